@@ -1,0 +1,1 @@
+"""Execution backends, one sub-package each (dry run here; PyBullet and the dVRK in their own)."""

@@ -1,0 +1,51 @@
+"""A stereo camera rendering a textured fronto-parallel plane with exact disparity.
+
+The left image is band-limited noise texture; the right image is the left shifted by
+d = f * B / Z pixels (x_right = x_left - d), as a rectified pair would show a plane at distance Z.
+The blunt-dissection phantom replaces this scene in its own issue.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from spm.backend import NoFrame, StereoFrame
+from spm.models import CameraConfig
+
+from backends.dryrun.clock import SimClock
+from backends.dryrun.faults import FaultBook
+
+
+class DryRunCamera:
+    FRAME_PERIOD_S = 1.0 / 30.0
+
+    def __init__(self, name: str, config: CameraConfig, distance_mm: float, clock: SimClock, faults: FaultBook, seed: int):
+        self.name = name
+        self.config = config
+        self.clock = clock
+        self.faults = faults
+        self.captures = 0
+        w, h = config.image_size_px
+        self.disparity_px = config.focal_px * config.baseline_mm / distance_mm
+        rng = np.random.default_rng(seed)
+        noise = rng.random((h // 4 + 1, w // 4 + 1)).astype(np.float32)
+        texture = cv2.resize(noise, (w, h), interpolation=cv2.INTER_CUBIC)
+        texture = cv2.normalize(texture, None, 20, 235, cv2.NORM_MINMAX)
+        self._left = cv2.cvtColor(texture.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        shift = np.float32([[1, 0, -self.disparity_px], [0, 1, 0]])
+        self._right = cv2.warpAffine(self._left, shift, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+    def get_stereo(self, timeout_s: float) -> StereoFrame:
+        self.captures += 1
+        if self.faults.take(camera=self.name, index=self.captures) == "camera_no_frame":
+            self.clock.sleep(timeout_s)
+            raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
+        self.clock.sleep(self.FRAME_PERIOD_S)
+        return StereoFrame(
+            self._left.copy(),
+            self._right.copy(),
+            self.clock.now(),
+            self.name,
+            {"disparity_px": self.disparity_px},
+        )

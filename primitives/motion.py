@@ -1,0 +1,138 @@
+"""Cartesian primitives. Positions in mm in the arm's base frame (origin at the RCM); the tool
+axis is the direction the instrument points (from the RCM towards the tip for a straight wrist)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from spm.geometry import Pose
+from spm.models import NonNegativeFloat, PositiveFloat, StrictModel, Vec3
+from spm.planning import ArmState, Dwell, MotionPlan, Move
+from spm.primitive import PlanInput, PrimitivePlugin
+
+
+def _end(given: PlanInput, pose: Pose) -> ArmState:
+    return ArmState(pose, given.state.jaw_rad, given.state.holding)
+
+
+class MoveToParams(StrictModel):
+    position_mm: Vec3
+    speed_mm_s: PositiveFloat = 10.0
+    tool_axis: Vec3 | None = None
+    """Direction the tool points, base frame (normalised); default: along the shaft from the RCM."""
+
+
+class MoveTo(PrimitivePlugin):
+    """Straight-line move of the tool tip to an absolute position in the arm's base frame."""
+
+    name = "move_to"
+    summary = "move the tool tip in a straight line to a position (mm, base frame)"
+    Params = MoveToParams
+
+    def plan(self, params: MoveToParams, given: PlanInput) -> MotionPlan:
+        axis = np.array(params.tool_axis) if params.tool_axis is not None else None
+        if axis is not None and np.linalg.norm(axis) < 1e-9:
+            axis = None
+        target = Pose.from_position(np.array(params.position_mm) / 1000.0, axis)
+        return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_to")], _end(given, target))
+
+
+class MoveRelativeParams(StrictModel):
+    offset_mm: Vec3
+    frame: Literal["base", "tool"] = "base"
+    speed_mm_s: PositiveFloat = 10.0
+
+
+class MoveRelative(PrimitivePlugin):
+    """Straight-line move by an offset, in the base frame or in the tool frame (z along the tool axis)."""
+
+    name = "move_relative"
+    summary = "move the tool tip by an offset (mm) in the base or tool frame, keeping its orientation"
+    Params = MoveRelativeParams
+
+    def plan(self, params: MoveRelativeParams, given: PlanInput) -> MotionPlan:
+        offset = np.array(params.offset_mm) / 1000.0
+        pose = given.state.pose
+        if params.frame == "tool":
+            offset = pose.rotation @ offset
+        target = pose.translated(offset)
+        return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_relative")], _end(given, target))
+
+
+class PenetrateParams(StrictModel):
+    depth_mm: PositiveFloat = 3.0
+    speed_mm_s: PositiveFloat = 2.0
+
+
+class Penetrate(PrimitivePlugin):
+    """Push the tool tip forward along its tool axis (into tissue). Defaults: 3 mm at 2 mm/s."""
+
+    name = "penetrate"
+    summary = "push the tip forward along the tool axis by depth_mm"
+    Params = PenetrateParams
+
+    def plan(self, params: PenetrateParams, given: PlanInput) -> MotionPlan:
+        pose = given.state.pose
+        target = pose.translated(pose.tool_axis * params.depth_mm / 1000.0)
+        return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "penetrate")], _end(given, target))
+
+
+class PullOutParams(StrictModel):
+    distance_mm: PositiveFloat = 6.0
+    speed_mm_s: PositiveFloat = 5.0
+
+
+class PullOut(PrimitivePlugin):
+    """Pull the tool tip back along its tool axis. Defaults: 6 mm at 5 mm/s."""
+
+    name = "pull_out"
+    summary = "pull the tip back along the tool axis by distance_mm"
+    Params = PullOutParams
+
+    def plan(self, params: PullOutParams, given: PlanInput) -> MotionPlan:
+        pose = given.state.pose
+        target = pose.translated(-pose.tool_axis * params.distance_mm / 1000.0)
+        return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "pull_out")], _end(given, target))
+
+
+class RetreatParams(StrictModel):
+    speed_mm_s: PositiveFloat = 10.0
+    withdraw_mm: NonNegativeFloat = 0.0
+    """First pull back this far along the tool axis, then go to the safe pose."""
+
+
+class Retreat(PrimitivePlugin):
+    """Go to the arm's safe pose (``setup.arms.<arm>.safe_pose``), optionally withdrawing first."""
+
+    name = "retreat"
+    summary = "withdraw along the tool axis, then move to the arm's safe pose"
+    Params = RetreatParams
+
+    def plan(self, params: RetreatParams, given: PlanInput) -> MotionPlan:
+        speed = params.speed_mm_s / 1000.0
+        steps = []
+        pose = given.state.pose
+        if params.withdraw_mm > 0:
+            pose = pose.translated(-pose.tool_axis * params.withdraw_mm / 1000.0)
+            steps.append(Move(pose, speed, "withdraw"))
+        safe = given.limits.safe_state().pose
+        steps.append(Move(safe, speed, "retreat"))
+        return MotionPlan(steps, _end(given, safe))
+
+
+class HoldParams(StrictModel):
+    duration_s: NonNegativeFloat = Field(default=1.0)
+
+
+class Hold(PrimitivePlugin):
+    """Keep the current pose and jaw for a time."""
+
+    name = "hold"
+    summary = "keep still for duration_s"
+    Params = HoldParams
+
+    def plan(self, params: HoldParams, given: PlanInput) -> MotionPlan:
+        return MotionPlan([Dwell(params.duration_s, "hold")], given.state)

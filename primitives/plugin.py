@@ -1,0 +1,14 @@
+"""Registers the built-in primitives."""
+
+from spm.hookspecs import hookimpl
+
+from primitives.jaw import CloseJaw, Grasp, OpenJaw, Release
+from primitives.motion import Hold, MoveRelative, MoveTo, PullOut, Penetrate, Retreat
+
+PRIMITIVES = (MoveTo, MoveRelative, Penetrate, PullOut, OpenJaw, CloseJaw, Grasp, Release, Retreat, Hold)
+
+
+@hookimpl
+def spm_register_primitives(register):
+    for cls in PRIMITIVES:
+        register(cls())

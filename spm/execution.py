@@ -1,0 +1,92 @@
+"""What a running subtask sees: its guarded arm, the cameras, the record, and primitive execution."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from spm.backend import Backend, LimitViolation, NoFrame, StereoFrame
+from spm.guarded_arm import GuardedArm
+from spm.planning import ArmState, apply_step
+from spm.primitive import PlanInput
+from spm.record import RunRecorder
+from spm.subtask import PlanContext, PrimitiveCall
+
+
+@dataclass
+class RunContext:
+    """Handed to a :class:`~spm.subtask.SubtaskRun`; ``arm`` is None for arm-less subtasks."""
+
+    plan_ctx: PlanContext
+    plan: list[PrimitiveCall]
+    backend: Backend
+    arms: dict[str, GuardedArm]
+    recorder: RunRecorder
+    camera_timeouts: dict[str, float]
+    data: dict[str, Any] = field(default_factory=dict)
+    iterations: int = 0
+
+    @property
+    def spec(self):
+        return self.plan_ctx.spec
+
+    @property
+    def params(self):
+        return self.plan_ctx.params
+
+    @property
+    def arm(self) -> GuardedArm | None:
+        return self.arms.get(self.plan_ctx.arm) if self.plan_ctx.arm else None
+
+    @property
+    def clock(self):
+        return self.backend.clock
+
+    def record(self, type_: str, **fields: Any) -> None:
+        self.recorder.event(type_, subtask=self.spec.id, **fields)
+
+    def _plan_from(self, call: PrimitiveCall, state: ArmState):
+        arm = self._require_arm()
+        return call.primitive.plan(call.params, PlanInput(state, arm.limits, self.spec.id))
+
+    def _require_arm(self) -> GuardedArm:
+        arm = self.arm
+        if arm is None:
+            raise LimitViolation(f"subtask {self.spec.id} has no arm to move")
+        return arm
+
+    def check_plan_from_measured(self, calls: list[PrimitiveCall]) -> None:
+        """Re-plan ``calls`` from the measured state and check all of them before the first moves."""
+        arm = self._require_arm()
+        state = arm.state()
+        for call in calls:
+            plan = self._plan_from(call, state)
+            problems, state = arm.limits.check_plan(plan, state)
+            if problems:
+                raise LimitViolation(f"{call.loc}: step {problems[0][0] + 1}: {problems[0][1]}")
+
+    def execute(self, call: PrimitiveCall) -> ArmState:
+        """Plan ``call`` from the measured state, check the whole plan, then execute it step by step."""
+        arm = self._require_arm()
+        start = arm.state()
+        plan = self._plan_from(call, start)
+        problems, _ = arm.limits.check_plan(plan, start)
+        if problems:
+            raise LimitViolation(f"{call.loc}: step {problems[0][0] + 1}: {problems[0][1]}")
+        self.record("primitive", arm=arm.name, primitive=call.name, params=call.params.model_dump())
+        state = start
+        for step in plan.steps:
+            arm.run_step(step, call.name)
+            state = apply_step(step, state)
+        if plan.end is not None:
+            arm.holding = plan.end.holding
+        return arm.state()
+
+    def capture(self, camera: str | None = None) -> StereoFrame:
+        """A stereo frame from ``camera`` (default: the first camera); raises :class:`NoFrame`."""
+        if not self.backend.cameras:
+            raise NoFrame("the setup has no camera")
+        name = camera or next(iter(self.backend.cameras))
+        frame = self.backend.cameras[name].get_stereo(self.camera_timeouts.get(name, 2.0))
+        self.record("capture", camera=name, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
+        return frame

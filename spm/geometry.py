@@ -1,0 +1,106 @@
+"""Poses and rotations, SI units (metres, radians).
+
+A :class:`Pose` is the tool-tip frame expressed in an arm's base frame. For a PSM-like arm the base
+frame's origin is the remote centre of motion (RCM) and, with all joints at zero, the instrument
+points along the base frame's -z axis (the dVRK convention).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) @ Ry(pitch) @ Rx(roll); angles in rad."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def rotation_aligning_z(direction: np.ndarray) -> np.ndarray:
+    """A rotation whose z axis is ``direction`` (normalised), x axis as close to base x as possible."""
+    z = np.asarray(direction, dtype=float)
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    y = np.cross(z, ref)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return np.column_stack([x, y, z])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Position (m) and rotation (3x3) of a frame; the tool axis is the rotation's z column."""
+
+    position: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    @classmethod
+    def from_position(cls, position_m, tool_axis=None) -> "Pose":
+        """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from the RCM)."""
+        p = np.asarray(position_m, dtype=float)
+        axis = tool_axis if tool_axis is not None else (p if np.linalg.norm(p) > 1e-9 else np.array([0, 0, -1.0]))
+        return cls(p, rotation_aligning_z(axis))
+
+    @property
+    def tool_axis(self) -> np.ndarray:
+        """Unit vector along which the instrument points (rotation's z column)."""
+        return self.rotation[:, 2]
+
+    def translated(self, offset_m: np.ndarray) -> "Pose":
+        return Pose(self.position + np.asarray(offset_m, dtype=float), self.rotation)
+
+    def distance_to(self, other: "Pose") -> float:
+        return float(np.linalg.norm(self.position - other.position))
+
+    def angle_to(self, other: "Pose") -> float:
+        """Rotation angle (rad) between the two frames."""
+        r = self.rotation.T @ other.rotation
+        return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
+
+    def to_json(self) -> dict:
+        return {
+            "position_mm": [round(float(v) * 1000.0, 4) for v in self.position],
+            "tool_axis": [round(float(v), 6) for v in self.tool_axis],
+        }
+
+
+def rcm_joints(position_m: np.ndarray) -> tuple[float, float, float]:
+    """Outer yaw, outer pitch (rad) and insertion (m) that put the tip at ``position_m``.
+
+    The shaft passes through the RCM at the base origin; zero joints point along -z:
+    direction = (sin(yaw) cos(pitch), -sin(pitch), -cos(yaw) cos(pitch)).
+    """
+    p = np.asarray(position_m, dtype=float)
+    insertion = float(np.linalg.norm(p))
+    if insertion < 1e-12:
+        return 0.0, 0.0, 0.0
+    d = p / insertion
+    pitch = float(np.arcsin(np.clip(-d[1], -1.0, 1.0)))
+    yaw = float(np.arctan2(d[0], -d[2]))
+    return yaw, pitch, insertion
+
+
+def rcm_position(yaw: float, pitch: float, insertion: float) -> np.ndarray:
+    """Forward kinematics of :func:`rcm_joints`: tip position (m) in the base frame."""
+    return insertion * np.array([np.sin(yaw) * np.cos(pitch), -np.sin(pitch), -np.cos(yaw) * np.cos(pitch)])
+
+
+def rcm_joints_many(points_m: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`rcm_joints` for an (N, 3) array; returns (N, 3) of yaw, pitch, insertion."""
+    p = np.asarray(points_m, dtype=float)
+    ins = np.linalg.norm(p, axis=1)
+    safe = np.where(ins < 1e-12, 1.0, ins)
+    d = p / safe[:, None]
+    pitch = np.arcsin(np.clip(-d[:, 1], -1.0, 1.0))
+    yaw = np.arctan2(d[:, 0], -d[:, 2])
+    return np.column_stack([yaw, pitch, ins])

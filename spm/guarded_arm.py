@@ -1,0 +1,134 @@
+"""An arm wrapper that checks every command against the arm's limits before it is sent.
+
+Nothing reaches the backend without passing :class:`~spm.planning.ArmLimits`: the straight path
+from the measured pose to the goal, the speed, the wrist angle, the jaw angle and speed. A move
+must also complete within its timeout (1.5 x its nominal duration + 1 s, capped by the arm's
+``move_timeout_s``). Every command and the pose measured after it go to the run record.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from spm.backend import Arm, ArmFault, LimitViolation, State
+from spm.geometry import Pose
+from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, Step
+
+Recorder = Callable[..., None]
+
+
+def move_timeout(nominal_s: float, cap_s: float) -> float:
+    return min(cap_s, 1.5 * nominal_s + 1.0)
+
+
+class GuardedArm:
+    def __init__(self, arm: Arm, limits: ArmLimits, record: Recorder, clock):
+        self.arm = arm
+        self.limits = limits
+        self.record = record
+        self.clock = clock
+        self.holding: str | None = None
+
+    @property
+    def name(self) -> str:
+        return self.limits.name
+
+    def state(self) -> ArmState:
+        """The measured state (pose and jaw) of the arm."""
+        pose = self.arm.measured_cp().pose
+        jaw = self.arm.jaw.measured_js().position[0] if self.arm.jaw is not None else 0.0
+        return ArmState(pose, jaw, self.holding)
+
+    def _ready(self) -> None:
+        op = self.arm.operating_state()
+        if op.state != State.ENABLED:
+            raise ArmFault(f"{self.name} is {op.state.value}, not ENABLED")
+        if not op.is_homed:
+            raise ArmFault(f"{self.name} is not homed")
+
+    def check(self, step: Step, state: ArmState | None = None) -> None:
+        """Raise :class:`LimitViolation` if ``step`` from ``state`` (default: measured) breaks a limit."""
+        state = state or self.state()
+        problems = self.limits.step_violations(step, state)
+        if problems:
+            raise LimitViolation(f"{step.label} refused before motion: " + "; ".join(problems))
+
+    def run_step(self, step: Step, primitive: str) -> None:
+        """Check, send, wait and record one step."""
+        self._ready()
+        state = self.state()
+        self.check(step, state)
+        if isinstance(step, Move):
+            nominal = state.pose.distance_to(step.target) / step.speed_m_s
+            self.record(
+                "command",
+                arm=self.name,
+                primitive=primitive,
+                step=step.label,
+                command="move_cp",
+                target=step.target.to_json(),
+                speed_mm_s=round(step.speed_m_s * 1000, 4),
+                nominal_s=round(nominal, 4),
+            )
+            self.arm.move_cp(step.target, step.speed_m_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
+            measured = self.arm.measured_cp()
+            self.record(
+                "measured",
+                arm=self.name,
+                pose=measured.pose.to_json(),
+                error_mm=round(measured.pose.distance_to(step.target) * 1000, 4),
+                stamp_s=round(measured.stamp_s, 6),
+            )
+        elif isinstance(step, JawMove):
+            jaw = self.arm.jaw
+            assert jaw is not None  # checked by jaw_violations
+            nominal = abs(step.angle_rad - state.jaw_rad) / step.speed_rad_s
+            self.record(
+                "command",
+                arm=self.name,
+                primitive=primitive,
+                step=step.label,
+                command="jaw.move_jp",
+                jaw_deg=round(math.degrees(step.angle_rad), 4),
+                speed_deg_s=round(math.degrees(step.speed_rad_s), 4),
+                grasp=step.grasp,
+                release=step.release,
+            )
+            jaw.move_jp(step.angle_rad, step.speed_rad_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
+            self.record("measured", arm=self.name, jaw_deg=round(math.degrees(jaw.measured_js().position[0]), 4))
+        elif isinstance(step, Dwell):
+            self.record("command", arm=self.name, primitive=primitive, step=step.label, command="hold", duration_s=step.duration_s)
+            self.arm.hold()
+            self.clock.sleep(step.duration_s)
+
+    def safe_stop(self, reason: str) -> list[str]:
+        """Stop, set the jaw as configured, retreat to the safe pose. Returns what could not be done.
+
+        Each action is tried even if an earlier one failed; all are still limit-checked.
+        """
+        cfg = self.limits.config.safe_stop
+        problems: list[str] = []
+        self.record("safe_stop", arm=self.name, reason=reason, jaw=cfg.jaw, retreat=cfg.retreat)
+        try:
+            self.arm.hold()
+        except Exception as exc:  # noqa: BLE001 - a safe stop tries everything it can
+            problems.append(f"hold: {exc}")
+        if self.arm.jaw is not None and cfg.jaw != "keep":
+            angle = math.radians(cfg.jaw_open_deg) if cfg.jaw == "open" else self.limits.grasp_jaw
+            try:
+                self.run_step(JawMove(angle, self.limits.max_jaw_speed / 2, release=cfg.jaw == "open", label="safe_stop_jaw"), "safe_stop")
+                if cfg.jaw == "open":
+                    self.holding = None
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"jaw: {exc}")
+        if cfg.retreat:
+            target = self.limits.safe_state().pose
+            try:
+                self.run_step(Move(target, min(self.limits.max_speed, cfg.speed_mm_s / 1000.0), "retreat"), "safe_stop")
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"retreat: {exc}")
+        return problems
+
+    def pose(self) -> Pose:
+        return self.arm.measured_cp().pose

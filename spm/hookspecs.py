@@ -1,0 +1,67 @@
+"""Hook specifications: the contract between spm and its plugins.
+
+A plugin is a module (or object) with functions marked ``@spm.hookimpl``; built-ins are loaded by
+default, third-party plugins through the ``spm`` entry-point group of their distribution::
+
+    [project.entry-points.spm]
+    my_plugin = "my_package.plugin"
+
+Every hook receives a ``register`` callable and calls it once per component it provides. A name
+may be registered by one plugin only: two plugins registering the same name is an error naming
+both. Hooks must not import heavy optional dependencies at module import time (do it lazily in the
+component), so that ``spm plugins`` and ``spm validate`` stay fast and work without them.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("spm")
+hookimpl = pluggy.HookimplMarker("spm")
+
+
+@hookspec
+def spm_register_subtasks(register: Callable[[object], None]) -> None:
+    """Register subtask plugins.
+
+    Call ``register(plugin)`` with an instance of :class:`spm.subtask.SubtaskPlugin` for each
+    subtask type. ``plugin.name`` is the ``type:`` used in a workflow; ``plugin.Params`` is the
+    pydantic model its ``params:`` are validated against (units in field names); its ``states`` and
+    ``transitions`` declare its state machine, to which the engine adds the safe-stop and terminal
+    states. It must plan what it can before the run (``static_plan``) so that a dry run checks it.
+    """
+
+
+@hookspec
+def spm_register_primitives(register: Callable[[object], None]) -> None:
+    """Register motion primitives.
+
+    Call ``register(primitive)`` with an instance of :class:`spm.primitive.PrimitivePlugin`.
+    ``primitive.name`` is the key used in a ``primitives:`` list; ``primitive.Params`` validates
+    its params; ``primitive.plan`` must return a :class:`spm.planning.MotionPlan` computed from the
+    arm's state alone, without moving anything, so that it can be checked before execution.
+    """
+
+
+@hookspec
+def spm_register_backends(register: Callable[[object], None]) -> None:
+    """Register execution backends.
+
+    Call ``register(backend)`` with an instance of :class:`spm.backend.BackendPlugin`.
+    ``backend.name`` is the value of ``setup.backend`` (or ``spm run --backend``);
+    ``backend.Options`` validates ``setup.backends.<name>``; ``backend.create`` returns an object
+    implementing :class:`spm.backend.Backend`. Creating it must not move any arm.
+    """
+
+
+@hookspec
+def spm_register_perception(register: Callable[[object], None]) -> None:
+    """Register perception components.
+
+    Call ``register(component)`` with an instance of :class:`spm.perception.PerceptionPlugin`.
+    ``component.name`` is how subtasks and the CLI refer to it; ``component.Params`` validates its
+    parameters. Its results carry a confidence in [0, 1]; a result below the caller's threshold is
+    a refusal with a reason, never a guess.
+    """

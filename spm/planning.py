@@ -1,0 +1,231 @@
+"""Motion plans and their checks against an arm's limits, before anything moves.
+
+A primitive turns its params and the arm's state into a :class:`MotionPlan`: a list of steps
+(:class:`Move`, :class:`JawMove`, :class:`Dwell`) and the state the arm ends in. :class:`ArmLimits`
+checks every step (each waypoint, the straight path between waypoints, speeds and jaw angles) and
+returns readable violations. The same checks guard every command at run time
+(:mod:`spm.guarded_arm`).
+
+Everything here is SI: metres, radians, seconds; positions in the arm's base frame (origin at the
+RCM, instrument along -z at zero joints).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Union
+
+import numpy as np
+
+from spm.geometry import Pose, rcm_joints_many
+from spm.models import ArmConfig, deg, mm
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """What an arm is doing between steps: pose, jaw angle (rad), and which subtask it holds tissue for."""
+
+    pose: Pose
+    jaw_rad: float
+    holding: str | None = None
+
+
+@dataclass(frozen=True)
+class Move:
+    """Straight-line Cartesian move of the tool tip to ``target`` at ``speed_m_s``."""
+
+    target: Pose
+    speed_m_s: float
+    label: str = "move"
+
+
+@dataclass(frozen=True)
+class JawMove:
+    """Jaw to ``angle_rad`` at ``speed_rad_s``; ``grasp`` closes on tissue, ``release`` lets it go."""
+
+    angle_rad: float
+    speed_rad_s: float
+    grasp: bool = False
+    release: bool = False
+    label: str = "jaw"
+
+
+@dataclass(frozen=True)
+class Dwell:
+    """Keep still for ``duration_s`` (holding the current pose and jaw)."""
+
+    duration_s: float
+    label: str = "hold"
+
+
+Step = Union[Move, JawMove, Dwell]
+
+
+@dataclass
+class MotionPlan:
+    """Steps of one primitive and the state the arm is in afterwards."""
+
+    steps: list[Step] = field(default_factory=list)
+    end: ArmState | None = None
+
+    def duration_s(self, start: ArmState) -> float:
+        """Nominal duration: distance over speed for moves, angle over speed for the jaw."""
+        total, pose, jaw = 0.0, start.pose, start.jaw_rad
+        for step in self.steps:
+            if isinstance(step, Move):
+                total += pose.distance_to(step.target) / step.speed_m_s
+                pose = step.target
+            elif isinstance(step, JawMove):
+                total += abs(step.angle_rad - jaw) / step.speed_rad_s
+                jaw = step.angle_rad
+            else:
+                total += step.duration_s
+        return total
+
+
+class ArmLimits:
+    """The workspace, speed and jaw limits of one arm, in SI, derived from its :class:`ArmConfig`."""
+
+    PATH_SAMPLE_M = 0.001
+    """Spacing of the points checked along a straight path (1 mm)."""
+
+    def __init__(self, name: str, config: ArmConfig):
+        ws = config.workspace
+        self.name = name
+        self.config = config
+        self.yaw = (deg(ws.yaw_deg[0]), deg(ws.yaw_deg[1]))
+        self.pitch = (deg(ws.pitch_deg[0]), deg(ws.pitch_deg[1]))
+        self.insertion = (mm(ws.insertion_mm[0]), mm(ws.insertion_mm[1]))
+        self.box = (
+            (np.array(ws.box_min_mm) / 1000.0, np.array(ws.box_max_mm) / 1000.0)
+            if ws.box_min_mm is not None and ws.box_max_mm is not None
+            else None
+        )
+        self.wrist = deg(ws.wrist_deg)
+        self.max_speed = mm(config.speed_limits.linear_mm_s)
+        self.max_jaw_speed = deg(config.speed_limits.jaw_deg_s)
+        self.jaw = (deg(config.jaw.min_deg), deg(config.jaw.max_deg)) if config.jaw else None
+        self.grasp_jaw = deg(config.jaw.grasp_deg) if config.jaw else 0.0
+        self.move_timeout_s = config.move_timeout_s
+
+    # -- states ---------------------------------------------------------------------------
+    def safe_state(self) -> ArmState:
+        sp = self.config.safe_pose
+        return ArmState(Pose.from_position(np.array(sp.position_mm) / 1000.0), deg(sp.jaw_deg))
+
+    # -- checks ---------------------------------------------------------------------------
+    def point_violations(self, points_m: np.ndarray) -> list[str]:
+        """Violations of the first point in ``points_m`` (N, 3) that leaves the workspace, if any."""
+        pts = np.atleast_2d(np.asarray(points_m, dtype=float))
+        j = rcm_joints_many(pts)
+        bad = (
+            (j[:, 0] < self.yaw[0] - 1e-9)
+            | (j[:, 0] > self.yaw[1] + 1e-9)
+            | (j[:, 1] < self.pitch[0] - 1e-9)
+            | (j[:, 1] > self.pitch[1] + 1e-9)
+            | (j[:, 2] < self.insertion[0] - 1e-9)
+            | (j[:, 2] > self.insertion[1] + 1e-9)
+        )
+        if self.box is not None:
+            lo, hi = self.box
+            bad |= np.any(pts < lo - 1e-9, axis=1) | np.any(pts > hi + 1e-9, axis=1)
+        if not bad.any():
+            return []
+        i = int(np.argmax(bad))
+        yaw, pitch, ins = j[i]
+        p_mm = ", ".join(f"{v * 1000:.1f}" for v in pts[i])
+        out = []
+        if not self.yaw[0] - 1e-9 <= yaw <= self.yaw[1] + 1e-9:
+            out.append(f"yaw {math.degrees(yaw):.1f} deg outside [{math.degrees(self.yaw[0]):.1f}, {math.degrees(self.yaw[1]):.1f}] deg")
+        if not self.pitch[0] - 1e-9 <= pitch <= self.pitch[1] + 1e-9:
+            out.append(
+                f"pitch {math.degrees(pitch):.1f} deg outside [{math.degrees(self.pitch[0]):.1f}, {math.degrees(self.pitch[1]):.1f}] deg"
+            )
+        if not self.insertion[0] - 1e-9 <= ins <= self.insertion[1] + 1e-9:
+            out.append(f"insertion {ins * 1000:.1f} mm outside [{self.insertion[0] * 1000:.1f}, {self.insertion[1] * 1000:.1f}] mm")
+        if self.box is not None:
+            lo, hi = self.box
+            if np.any(pts[i] < lo - 1e-9) or np.any(pts[i] > hi + 1e-9):
+                out.append("outside the workspace box")
+        return [f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out)]
+
+    def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[str]:
+        """Violations along the straight segment from ``start_m`` to ``end_m`` (ends included)."""
+        length = float(np.linalg.norm(np.asarray(end_m) - np.asarray(start_m)))
+        n = max(2, int(math.ceil(length / self.PATH_SAMPLE_M)) + 1)
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        return self.point_violations(np.asarray(start_m) * (1 - t) + np.asarray(end_m) * t)
+
+    def orientation_violations(self, pose: Pose) -> list[str]:
+        """The wrist can bend the tool axis at most ``wrist`` rad away from the shaft."""
+        norm = float(np.linalg.norm(pose.position))
+        if norm < 1e-9:
+            return []
+        shaft = pose.position / norm
+        angle = math.acos(max(-1.0, min(1.0, float(np.dot(shaft, pose.tool_axis)))))
+        if angle > self.wrist + 1e-9:
+            return [f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg"]
+        return []
+
+    def speed_violations(self, speed_m_s: float) -> list[str]:
+        if not speed_m_s > 0:
+            return [f"speed {speed_m_s * 1000:.1f} mm/s must be positive"]
+        if speed_m_s > self.max_speed + 1e-12:
+            return [f"speed {speed_m_s * 1000:.1f} mm/s exceeds the limit {self.max_speed * 1000:.1f} mm/s of {self.name}"]
+        return []
+
+    def jaw_violations(self, angle_rad: float, speed_rad_s: float) -> list[str]:
+        if self.jaw is None:
+            return [f"arm {self.name} has no jaw"]
+        out = []
+        if not self.jaw[0] - 1e-9 <= angle_rad <= self.jaw[1] + 1e-9:
+            out.append(
+                f"jaw angle {math.degrees(angle_rad):.1f} deg outside [{math.degrees(self.jaw[0]):.1f}, {math.degrees(self.jaw[1]):.1f}] deg"
+            )
+        if not speed_rad_s > 0:
+            out.append("jaw speed must be positive")
+        elif speed_rad_s > self.max_jaw_speed + 1e-12:
+            out.append(
+                f"jaw speed {math.degrees(speed_rad_s):.1f} deg/s exceeds the limit {math.degrees(self.max_jaw_speed):.1f} deg/s"
+            )
+        return out
+
+    def step_violations(self, step: Step, state: ArmState) -> list[str]:
+        """Every limit ``step`` would break when started from ``state``."""
+        if isinstance(step, Move):
+            out = self.speed_violations(step.speed_m_s)
+            out += self.path_violations(state.pose.position, step.target.position)
+            out += self.orientation_violations(step.target)
+            if step.speed_m_s > 0:
+                nominal = state.pose.distance_to(step.target) / step.speed_m_s
+                if nominal > self.move_timeout_s:
+                    out.append(
+                        f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s, "
+                        f"longer than move_timeout_s {self.move_timeout_s:.1f} s"
+                    )
+            return out
+        if isinstance(step, JawMove):
+            return self.jaw_violations(step.angle_rad, step.speed_rad_s)
+        if step.duration_s < 0:
+            return ["a hold cannot last a negative time"]
+        return []
+
+    def check_plan(self, plan: MotionPlan, start: ArmState) -> tuple[list[tuple[int, str]], ArmState]:
+        """Check every step from ``start``. Returns ``[(step index, violation)]`` and the end state."""
+        problems: list[tuple[int, str]] = []
+        state = start
+        for i, step in enumerate(plan.steps):
+            problems.extend((i, v) for v in self.step_violations(step, state))
+            state = apply_step(step, state)
+        return problems, plan.end or state
+
+
+def apply_step(step: Step, state: ArmState) -> ArmState:
+    """The arm state after ``step``, assuming it is executed exactly."""
+    if isinstance(step, Move):
+        return replace(state, pose=step.target)
+    if isinstance(step, JawMove):
+        holding = None if step.release else state.holding
+        return replace(state, jaw_rad=step.angle_rad, holding=holding)
+    return state

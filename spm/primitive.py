@@ -1,0 +1,45 @@
+"""The base of motion primitives: a params model, a plan checkable before motion, and execution.
+
+A primitive never moves an arm itself: it returns a :class:`~spm.planning.MotionPlan`; the engine
+checks it against the arm's limits and executes it step by step through a guarded arm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from pydantic import BaseModel
+
+from spm.planning import ArmLimits, ArmState, MotionPlan
+
+
+@dataclass(frozen=True)
+class PlanInput:
+    """What a primitive may use to plan: the arm's state and limits, and which subtask runs it."""
+
+    state: ArmState
+    limits: ArmLimits
+    subtask_id: str
+
+
+class PrimitivePlugin:
+    """Subclass and set ``name``, ``summary``, ``Params``; implement :meth:`plan`."""
+
+    name: ClassVar[str]
+    summary: ClassVar[str]
+    Params: ClassVar[type[BaseModel]]
+    needs_jaw: ClassVar[bool] = False
+
+    def plan(self, params: Any, given: PlanInput) -> MotionPlan:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {
+            "kind": "primitive",
+            "name": self.name,
+            "summary": self.summary,
+            "doc": (type(self).__doc__ or "").strip(),
+            "needs_jaw": self.needs_jaw,
+            "params_schema": self.Params.model_json_schema(),
+        }

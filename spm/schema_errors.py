@@ -1,0 +1,91 @@
+"""Pydantic validation errors as :class:`~spm.diagnostics.Diagnostic` s pointing at YAML lines."""
+
+from __future__ import annotations
+
+import types
+from typing import Annotated, Any, Union, get_args, get_origin
+
+from pydantic import BaseModel, ValidationError
+
+from spm.diagnostics import Diagnostic, did_you_mean, format_loc
+from spm.yamlio import locate
+
+
+def _strip(tp: Any) -> Any:
+    while get_origin(tp) is Annotated:
+        tp = get_args(tp)[0]
+    return tp
+
+
+def _child_type(tp: Any, part: str | int) -> Any:
+    tp = _strip(tp)
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        for arg in get_args(tp):
+            if arg is not type(None):
+                found = _child_type(arg, part)
+                if found is not None:
+                    return found
+        return None
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        field = tp.model_fields.get(str(part))
+        return field.annotation if field else None
+    if origin is dict:
+        return get_args(tp)[1]
+    if origin is list:
+        return get_args(tp)[0]
+    return None
+
+
+def _fields_at(model: type[BaseModel], path: tuple) -> list[str]:
+    tp: Any = model
+    for part in path:
+        tp = _child_type(tp, part)
+        if tp is None:
+            return []
+    tp = _strip(tp)
+    if get_origin(tp) in (Union, types.UnionType):
+        tp = next((a for a in get_args(tp) if a is not type(None)), None)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return list(tp.model_fields)
+    return []
+
+
+def _message(err: dict, model: type[BaseModel]) -> str:
+    kind = err["type"]
+    loc = tuple(err["loc"])
+    value = err.get("input")
+    if kind == "extra_forbidden":
+        name = str(loc[-1])
+        return f"unknown field '{name}'{did_you_mean(name, _fields_at(model, loc[:-1]))}"
+    if kind == "missing":
+        return f"missing required field '{loc[-1]}'"
+    if kind == "string_pattern_mismatch":
+        return f"{value!r} is not a valid id: use lowercase letters, digits and '_', starting with a letter"
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        return msg[len("Value error, ") :]
+    if kind.endswith("_type") or kind in ("literal_error", "enum", "too_short", "too_long", "greater_than", "less_than", "greater_than_equal", "less_than_equal"):
+        shown = repr(value)
+        if len(shown) > 60:
+            shown = shown[:57] + "..."
+        return f"{msg}, got {shown}"
+    return msg
+
+
+def diagnostics_from(exc: ValidationError, model: type[BaseModel], node: Any, base_loc: tuple) -> list[Diagnostic]:
+    """One diagnostic per pydantic error; ``node`` is the YAML value that was validated."""
+    out = []
+    for err in exc.errors(include_url=False):
+        loc = tuple(err["loc"])
+        out.append(Diagnostic.at(locate(node, loc), format_loc(base_loc + loc), _message(err, model)))
+    return out
+
+
+def validate_model(model: type[BaseModel], node: Any, base_loc: tuple, errors: list[Diagnostic]) -> Any | None:
+    """``model.model_validate(node)``, or None with the diagnostics appended to ``errors``."""
+    try:
+        return model.model_validate(node)
+    except ValidationError as exc:
+        errors.extend(diagnostics_from(exc, model, node, base_loc))
+        return None

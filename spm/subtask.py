@@ -1,0 +1,186 @@
+"""The base of subtask plugins: params, requirements, a plan checkable before the run, and a
+declarative state machine that the engine drives.
+
+A subtask plugin declares its own states and transitions (``transitions``' dict form). The engine
+adds, for every plugin, the same safety tail (see :mod:`spm.machine`): from any working state the
+triggers ``fail``, ``abort`` and ``refuse`` lead to ``safe_stop``, which stops the arms (jaws as
+configured, retreat) and then ends in ``fault``, ``aborted`` or ``refused``; ``done`` is success.
+
+Each working state ``S`` has a handler ``do_S()`` on the run object that performs one step and
+returns the name of the trigger to fire next. Handlers raise
+:class:`~spm.backend.BackendError` (or :class:`Refusal`) on trouble; the engine turns that into
+``fail``/``abort``/``refuse`` with the reason logged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+from pydantic import BaseModel, ValidationError
+
+from spm.diagnostics import Mark
+from spm.models import SubtaskSpec
+from spm.planning import ArmLimits
+from spm.primitive import PrimitivePlugin
+
+if TYPE_CHECKING:
+    from spm.execution import RunContext
+    from spm.registry import Registry
+
+
+class Refusal(Exception):
+    """Perception or a precondition says the subtask must not act; a reason is required."""
+
+
+class SubtaskAbort(Exception):
+    """An iteration, time or operator limit ends the subtask (status ``aborted``)."""
+
+
+@dataclass(frozen=True)
+class PrimitiveCall:
+    """A primitive with validated params, and where in the workflow it was written."""
+
+    name: str
+    primitive: PrimitivePlugin
+    params: BaseModel
+    loc: str
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """Something a subtask needs from the setup or from earlier subtasks, checked before the run.
+
+    ``kind``: ``camera`` (``target`` a camera name, or None for any camera), ``jaw`` (its arm has
+    a jaw), ``holding`` (``target`` is an earlier subtask that holds tissue, e.g. a retraction,
+    on another arm). ``field`` names the param the requirement comes from, for error messages.
+    """
+
+    kind: Literal["camera", "jaw", "holding"]
+    target: str | None = None
+    field: str | None = None
+
+
+class PlanError(Exception):
+    """A plugin could not build its plan from its params (e.g. an unknown primitive)."""
+
+
+@dataclass
+class PlanContext:
+    """What a subtask plugin sees when it plans, before anything moves."""
+
+    spec: SubtaskSpec
+    params: Any
+    arm: str | None
+    limits: ArmLimits | None
+    calls: list[PrimitiveCall]
+    registry: "Registry"
+    loc: str
+    mark: Mark
+
+    def call(self, name: str, label: str | None = None, **params: Any) -> PrimitiveCall:
+        """Build a call of a registered primitive; params in the primitive's own (unit-named) fields."""
+        primitive = self.registry.primitive(name)
+        if primitive is None:
+            raise PlanError(f"subtask {self.spec.type!r} needs primitive {name!r}, which no plugin registers")
+        try:
+            validated = primitive.Params.model_validate(params)
+        except ValidationError as exc:
+            raise PlanError(f"{name}: {exc.errors()[0]['msg']}") from None
+        return PrimitiveCall(name, primitive, validated, f"{self.loc}.{label or name}", self.mark)
+
+
+class SubtaskRun:
+    """The model the state machine drives; subclass and add ``do_<state>`` handlers."""
+
+    state: str
+
+    def __init__(self, plugin: "SubtaskPlugin", ctx: "RunContext"):
+        self.plugin = plugin
+        self.ctx = ctx
+        self.outcome: tuple[str, str] | None = None
+        """(status, reason) decided when the run leaves its working states."""
+
+    # conditions used by the safety tail
+    def outcome_failed(self) -> bool:
+        return self.outcome is not None and self.outcome[0] == "failed"
+
+    def outcome_aborted(self) -> bool:
+        return self.outcome is not None and self.outcome[0] == "aborted"
+
+    def outcome_refused(self) -> bool:
+        return self.outcome is not None and self.outcome[0] == "refused"
+
+
+class PlannedRun(SubtaskRun):
+    """A run that executes a static plan, one primitive per tick, in state ``execute``."""
+
+    def __init__(self, plugin: "SubtaskPlugin", ctx: "RunContext"):
+        super().__init__(plugin, ctx)
+        self.remaining = list(ctx.plan)
+
+    def do_check(self) -> str:
+        self.ctx.check_plan_from_measured(self.remaining)
+        return "checked"
+
+    def do_execute(self) -> str:
+        if not self.remaining:
+            return "finished"
+        self.ctx.execute(self.remaining.pop(0))
+        return "next" if self.remaining else "finished"
+
+
+class SubtaskPlugin:
+    """Subclass and set the class attributes; override the methods you need."""
+
+    name: ClassVar[str]
+    summary: ClassVar[str]
+    Params: ClassVar[type[BaseModel]]
+    accepts_primitives: ClassVar[bool] = False
+    """True if the subtask takes a ``primitives:`` list in YAML."""
+    needs_arm: ClassVar[bool] = True
+    holds_tissue: ClassVar[bool] = False
+    """True if the subtask leaves its arm holding tissue until :meth:`release_plan` runs."""
+
+    states: ClassVar[list[str]] = ["check", "execute"]
+    transitions: ClassVar[list[dict]] = [
+        {"trigger": "checked", "source": "check", "dest": "execute"},
+        {"trigger": "next", "source": "execute", "dest": "execute"},
+        {"trigger": "finished", "source": "execute", "dest": "done"},
+    ]
+    initial: ClassVar[str] = "check"
+    run_class: ClassVar[type[SubtaskRun]] = PlannedRun
+
+    def requirements(self, ctx: PlanContext) -> list[Requirement]:
+        """What must hold before the run; checked by ``spm validate``."""
+        return []
+
+    def static_plan(self, ctx: PlanContext) -> list[PrimitiveCall] | None:
+        """The primitives this subtask will execute, if known before the run (else None)."""
+        return None
+
+    def release_plan(self, ctx: PlanContext) -> list[PrimitiveCall]:
+        """For ``holds_tissue`` subtasks: what to do when the phase ends to let go of the tissue."""
+        return []
+
+    def timeout_s(self, params: Any) -> float | None:
+        """The subtask's time limit in s (engine-enforced), from a ``timeout_s`` param if present."""
+        return getattr(params, "timeout_s", None)
+
+    def new_run(self, ctx: "RunContext") -> SubtaskRun:
+        return self.run_class(self, ctx)
+
+    def describe(self) -> dict:
+        from spm.machine import mermaid
+
+        return {
+            "kind": "subtask",
+            "name": self.name,
+            "summary": self.summary,
+            "doc": (type(self).__doc__ or "").strip(),
+            "accepts_primitives": self.accepts_primitives,
+            "holds_tissue": self.holds_tissue,
+            "params_schema": self.Params.model_json_schema(),
+            "state_machine": mermaid(self),
+        }

@@ -1,0 +1,377 @@
+"""Dry-run validation: a workflow file becomes a :class:`Workflow`, or every problem is reported.
+
+Checks, in order, collecting all problems: YAML syntax, duplicate keys and ``use`` composition;
+the schema and types of every node; that every subtask type, primitive, arm, camera and backend
+named exists; params against each plugin's model; ``after`` naming only earlier subtasks; the
+requirements each subtask declares; and the motion plan of every subtask whose plan is known
+before the run, each step checked against its arm's workspace, speed and jaw limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from pydantic import BaseModel
+
+from spm.compose import Composer, Unresolved
+from spm.diagnostics import Diagnostic, Mark, WorkflowError, did_you_mean, format_loc
+from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
+from spm.planning import ArmLimits, ArmState
+from spm.primitive import PlanInput
+from spm.registry import Registry
+from spm.schema_errors import validate_model
+from spm.subtask import PlanContext, PlanError, PrimitiveCall, SubtaskPlugin
+from spm.yamlio import MarkedDict, MarkedList, read_yaml_file
+
+
+@dataclass
+class ValidSubtask:
+    spec: SubtaskSpec
+    plugin: SubtaskPlugin | None
+    plan_ctx: PlanContext | None
+    plan: list[PrimitiveCall] | None
+    """Known before the run; None for surgeon subtasks and subtasks planned at run time."""
+    loc: str
+    mark: Mark
+
+    @property
+    def id(self) -> str:
+        return self.spec.id
+
+
+@dataclass
+class ValidPhase:
+    spec: PhaseSpec
+    subtasks: list[ValidSubtask]
+    releases: list[tuple[ValidSubtask, list[PrimitiveCall]]]
+    """Holding subtasks still holding at the end of the phase, with the plan that releases them."""
+    loc: str
+
+    @property
+    def id(self) -> str:
+        return self.spec.id
+
+
+@dataclass
+class Workflow:
+    path: Path
+    procedure: ProcedureSpec
+    phases: list[ValidPhase]
+    setup: SetupSpec
+    backend: str
+    backend_options: BaseModel
+    registry: Registry
+    limits: dict[str, ArmLimits] = field(default_factory=dict)
+
+    def subtasks(self) -> Iterator[ValidSubtask]:
+        for phase in self.phases:
+            yield from phase.subtasks
+
+    def tree(self) -> str:
+        """The hierarchy as indented text."""
+        lines = [f"procedure {self.procedure.id}" + (f" ({self.procedure.name})" if self.procedure.name else "")]
+        for pi, phase in enumerate(self.phases):
+            last_phase = pi == len(self.phases) - 1
+            lines.append(("└── " if last_phase else "├── ") + f"phase {phase.id}" + (f" ({phase.spec.name})" if phase.spec.name else ""))
+            pad = "    " if last_phase else "│   "
+            for si, sub in enumerate(phase.subtasks):
+                branch = "└── " if si == len(phase.subtasks) - 1 else "├── "
+                s = sub.spec
+                if s.performed_by == "surgeon":
+                    what = "surgeon (hand-over)"
+                else:
+                    what = f"{s.type} on {s.arm}" if s.arm else str(s.type)
+                    if sub.plan is not None:
+                        what += f", {len(sub.plan)} primitive{'s' if len(sub.plan) != 1 else ''} checked"
+                    else:
+                        what += ", planned at run time"
+                after = f" after {', '.join(s.after)}" if s.after else ""
+                lines.append(f"{pad}{branch}{s.id}: {what}{after}")
+        lines.append(f"setup: backend {self.backend}; arms {', '.join(self.setup.arms)}; cameras {', '.join(self.setup.cameras) or 'none'}")
+        return "\n".join(lines)
+
+
+def _top_level(doc: MarkedDict, errors: list[Diagnostic]) -> bool:
+    version = doc.get("spm", None)
+    if "spm" in doc and version != 1:
+        errors.append(
+            Diagnostic.at(doc.mark_of("spm"), "spm", f"unsupported schema version {version!r}: this spm reads 'spm: 1'")
+        )
+        return False
+    before = len(errors)
+    validate_model(DocumentSpec, doc, (), errors)
+    return len(errors) == before
+
+
+class Validator:
+    def __init__(self, registry: Registry, backend_override: str | None = None):
+        self.registry = registry
+        self.backend_override = backend_override
+        self.errors: list[Diagnostic] = []
+
+    def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
+        self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))
+
+    # ---------------------------------------------------------------- setup
+    def setup(self, node: Any) -> tuple[SetupSpec | None, str | None, BaseModel | None]:
+        spec = validate_model(SetupSpec, node, ("setup",), self.errors)
+        if spec is None:
+            return None, None, None
+        backend = self.backend_override or spec.backend
+        known = self.registry.names("backend")
+        if self.registry.backend(backend) is None:
+            where = node.mark_of("backend") if isinstance(node, MarkedDict) else None
+            how = " (from --backend)" if self.backend_override else ""
+            self.error(where, "setup.backend", f"unknown backend '{backend}'{how}{did_you_mean(backend, known)}")
+        bnode = node.get("backends", {}) if isinstance(node, MarkedDict) else {}
+        for name in spec.backends:
+            if self.registry.backend(name) is None:
+                self.error(bnode.key_mark_of(name) if isinstance(bnode, MarkedDict) else None, ("setup", "backends", name), f"unknown backend '{name}'{did_you_mean(name, known)}")
+        options = None
+        plugin = self.registry.backend(backend)
+        if plugin is not None:
+            raw = bnode.get(backend, MarkedDict(mark=getattr(bnode, "mark", None))) if isinstance(bnode, dict) else {}
+            options = validate_model(plugin.Options, raw, ("setup", "backends", backend), self.errors)
+        return spec, backend, options
+
+    # ---------------------------------------------------------------- subtasks
+    def primitive_calls(self, node: MarkedDict, spec: SubtaskSpec, loc: tuple, arm: ArmLimits | None) -> list[PrimitiveCall]:
+        items = node.get("primitives")
+        calls: list[PrimitiveCall] = []
+        if not isinstance(items, MarkedList):
+            return calls
+        known = self.registry.names("primitive")
+        for i, item in enumerate(items):
+            iloc = loc + ("primitives", i)
+            mark = items.mark_of(i)
+            if not isinstance(item, MarkedDict) or len(item) != 1:
+                self.error(mark, iloc, "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')")
+                continue
+            (name, params), = item.items()
+            primitive = self.registry.primitive(name)
+            if primitive is None:
+                self.error(item.key_mark_of(name), iloc, f"unknown primitive '{name}'{did_you_mean(str(name), known)}")
+                continue
+            if params is None:
+                params = MarkedDict(mark=item.mark_of(name))
+            validated = validate_model(primitive.Params, params, iloc + (name,), self.errors)
+            if validated is None:
+                continue
+            if primitive.needs_jaw and arm is not None and arm.jaw is None:
+                self.error(item.key_mark_of(name), iloc, f"primitive '{name}' needs a jaw, and arm '{spec.arm}' has none")
+                continue
+            calls.append(PrimitiveCall(name, primitive, validated, format_loc(iloc + (name,)), item.key_mark_of(name)))
+        return calls
+
+    def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: "_WalkState") -> ValidSubtask | None:
+        spec = validate_model(SubtaskSpec, node, loc, self.errors)
+        if spec is None:
+            if isinstance(node, MarkedDict) and isinstance(node.get("id"), str):
+                ctx.seen[node["id"]] = mark  # so later 'after' does not cascade
+                ctx.order.append(node["id"])
+            return None
+        if spec.id in ctx.seen:
+            self.error(node.mark_of("id"), loc + ("id",), f"duplicate subtask id '{spec.id}' (first defined at line {ctx.seen[spec.id].line})")
+        for j, dep in enumerate(spec.after):
+            dmark = node["after"].mark_of(j) if isinstance(node.get("after"), MarkedList) else node.mark_of("after")
+            if dep == spec.id:
+                self.error(dmark, loc + ("after", j), f"subtask '{spec.id}' cannot come after itself")
+            elif dep in ctx.seen:
+                continue
+            elif dep in ctx.all_ids:
+                self.error(dmark, loc + ("after", j), f"'{dep}' comes later in the procedure; 'after' may only name earlier subtasks")
+            else:
+                self.error(dmark, loc + ("after", j), f"unknown subtask '{dep}'{did_you_mean(dep, ctx.seen)}")
+        ctx.seen.setdefault(spec.id, mark)
+        ctx.order.append(spec.id)
+        if spec.performed_by == "surgeon":
+            return ValidSubtask(spec, None, None, None, format_loc(loc), mark)
+        plugin: SubtaskPlugin | None = self.registry.subtask(spec.type or "")
+        if plugin is None:
+            self.error(node.mark_of("type"), loc + ("type",), f"unknown subtask type '{spec.type}'{did_you_mean(spec.type or '', self.registry.names('subtask'))}")
+            return None
+        limits = None
+        ok = True
+        if plugin.needs_arm:
+            if spec.arm is None:
+                self.error(mark, loc, f"subtask type '{spec.type}' needs an 'arm'")
+                ok = False
+            elif spec.arm not in ctx.limits:
+                if ctx.setup_ok:
+                    self.error(node.mark_of("arm"), loc + ("arm",), f"unknown arm '{spec.arm}'{did_you_mean(spec.arm, ctx.limits)}")
+                ok = False
+            else:
+                limits = ctx.limits[spec.arm]
+        elif spec.arm is not None:
+            self.error(node.mark_of("arm"), loc + ("arm",), f"subtask type '{spec.type}' uses no arm")
+        if plugin.accepts_primitives and spec.primitives is None:
+            self.error(mark, loc, f"subtask type '{spec.type}' needs a 'primitives' list")
+            ok = False
+        elif not plugin.accepts_primitives and spec.primitives is not None:
+            self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
+            ok = False
+        params_node = node.get("params", MarkedDict(mark=mark))
+        params = validate_model(plugin.Params, params_node, loc + ("params",), self.errors)
+        calls = self.primitive_calls(node, spec, loc, limits)
+        if params is None or not ok:
+            return None
+        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, format_loc(loc), mark)
+        self.requirements(plugin, pctx, node, loc, ctx)
+        try:
+            plan = plugin.static_plan(pctx)
+        except PlanError as exc:
+            self.error(mark, loc, str(exc))
+            return None
+        sub = ValidSubtask(spec, plugin, pctx, plan, format_loc(loc), mark)
+        if limits is not None and spec.arm is not None:
+            state = ctx.arm_state.get(spec.arm) or limits.safe_state()
+            if plan is None:
+                ctx.arm_state[spec.arm] = None  # unknown until run time; assume the safe pose next
+            else:
+                ctx.arm_state[spec.arm] = self.check_calls(plan, state, limits, spec.id)
+                end = ctx.arm_state[spec.arm]
+                if plugin.holds_tissue and end is not None and end.holding == spec.id:
+                    ctx.holders[spec.id] = sub
+        return sub
+
+    def requirements(self, plugin: SubtaskPlugin, pctx: PlanContext, node: MarkedDict, loc: tuple, ctx: "_WalkState") -> None:
+        params_node = node.get("params")
+
+        def where(field: str | None) -> tuple[Mark, tuple]:
+            if field and isinstance(params_node, MarkedDict) and field in params_node:
+                return params_node.mark_of(field), loc + ("params", field)
+            return node.mark, loc
+
+        for req in plugin.requirements(pctx):
+            mark, rloc = where(req.field)
+            if req.kind == "camera":
+                if not ctx.cameras:
+                    self.error(mark, rloc, f"subtask type '{plugin.name}' needs a camera, and setup.cameras is empty")
+                elif req.target is not None and req.target not in ctx.cameras:
+                    self.error(mark, rloc, f"unknown camera '{req.target}'{did_you_mean(req.target, ctx.cameras)}")
+            elif req.kind == "jaw":
+                if pctx.limits is not None and pctx.limits.jaw is None:
+                    self.error(mark, rloc, f"subtask type '{plugin.name}' needs a jaw, and arm '{pctx.arm}' has none")
+            elif req.kind == "holding":
+                holder = ctx.holders.get(req.target or "")
+                if holder is not None and (ctx.arm_state.get(holder.spec.arm or "") or limits_none).holding != holder.id:
+                    self.error(mark, rloc, f"'{req.target}' no longer holds the tissue here (released earlier in the phase)")
+                elif holder is None:
+                    in_phase = [h for h in ctx.holders]
+                    self.error(
+                        mark,
+                        rloc,
+                        f"needs '{req.target}' to be an earlier subtask of this phase that holds the tissue"
+                        f"{did_you_mean(req.target or '', in_phase) if in_phase else ' (no retraction holds tissue here)'}",
+                    )
+                elif holder.spec.arm == pctx.arm:
+                    self.error(mark, rloc, f"'{req.target}' holds the tissue with arm '{pctx.arm}', the arm this subtask needs")
+
+    def check_calls(self, calls: list[PrimitiveCall], state: ArmState, limits: ArmLimits, subtask_id: str) -> ArmState:
+        for call in calls:
+            plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
+            problems, state = limits.check_plan(plan, state)
+            for index, message in problems:
+                label = getattr(plan.steps[index], "label", "step")
+                self.error(call.mark, call.loc, f"waypoint {index + 1} ({label}): {message}")
+        return state
+
+
+class _NoState:
+    holding = None
+
+
+limits_none = _NoState()
+
+
+@dataclass
+class _WalkState:
+    limits: dict[str, ArmLimits]
+    cameras: dict
+    setup_ok: bool
+    all_ids: set[str]
+    seen: dict[str, Mark] = field(default_factory=dict)
+    order: list[str] = field(default_factory=list)
+    arm_state: dict[str, ArmState | None] = field(default_factory=dict)
+    holders: dict[str, ValidSubtask] = field(default_factory=dict)
+
+
+def _all_ids(phases: Any) -> set[str]:
+    ids: set[str] = set()
+    for phase in phases if isinstance(phases, list) else []:
+        if isinstance(phase, dict):
+            for sub in phase.get("subtasks") or []:
+                if isinstance(sub, dict) and isinstance(sub.get("id"), str):
+                    ids.add(sub["id"])
+    return ids
+
+
+def validate_file(path: str | Path, registry: Registry | None = None, backend: str | None = None) -> Workflow:
+    """Validate the workflow at ``path``; raise :class:`WorkflowError` with every problem found."""
+    if registry is None:
+        from spm.plugins import get_registry
+
+        registry = get_registry()
+    path = Path(path)
+    display = str(path)
+    doc, errors = read_yaml_file(path, display)
+    if doc is None:
+        raise WorkflowError(errors)
+    if not isinstance(doc, MarkedDict):
+        raise WorkflowError(errors + [Diagnostic.at(getattr(doc, "mark", Mark(display, 1, 1)), "", "the top level must be a mapping with 'spm', 'procedure' and 'setup'")])
+    v = Validator(registry, backend)
+    v.errors.extend(errors)
+    if not _top_level(doc, v.errors):
+        raise WorkflowError(v.errors)
+
+    setup, backend_name, options = v.setup(doc["setup"])
+    limits = {name: ArmLimits(name, cfg) for name, cfg in (setup.arms.items() if setup else [])}
+    proc_node = doc["procedure"]
+    procedure = validate_model(ProcedureSpec, proc_node, ("procedure",), v.errors)
+    composer = Composer(path.parent.resolve(), path.parent)
+    phases_node = composer.expand(proc_node.get("phases"), "phase", path.resolve(), ("procedure", "phases")) if isinstance(proc_node, MarkedDict) else None
+    v.errors.extend(composer.errors)
+
+    walk = _WalkState(limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
+    phases: list[ValidPhase] = []
+    phase_ids: dict[str, Mark] = {}
+    for pi, pnode in enumerate(phases_node if isinstance(phases_node, MarkedList) else []):
+        ploc = ("procedure", "phases", pi)
+        pmark = phases_node.mark_of(pi)
+        if isinstance(pnode, Unresolved):
+            continue
+        pspec = validate_model(PhaseSpec, pnode, ploc, v.errors)
+        if pspec is None:
+            continue
+        if pspec.id in phase_ids:
+            v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
+        phase_ids.setdefault(pspec.id, pmark)
+        walk.holders = {}
+        subs: list[ValidSubtask] = []
+        snodes = pnode["subtasks"]
+        for si, snode in enumerate(snodes):
+            if isinstance(snode, Unresolved):
+                continue
+            sub = v.subtask(snode, ploc + ("subtasks", si), snodes.mark_of(si), walk)
+            if sub is not None:
+                subs.append(sub)
+        releases = []
+        for holder in walk.holders.values():
+            arm = holder.spec.arm
+            if arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id:
+                continue
+            assert holder.plugin is not None and holder.plan_ctx is not None
+            try:
+                calls = holder.plugin.release_plan(holder.plan_ctx)
+            except PlanError as exc:
+                v.error(holder.mark, holder.loc, str(exc))
+                continue
+            walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id)
+            releases.append((holder, calls))
+        phases.append(ValidPhase(pspec, subs, releases, format_loc(ploc)))
+
+    if v.errors or procedure is None or setup is None or backend_name is None or options is None:
+        raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
+    return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits)

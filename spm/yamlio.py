@@ -1,0 +1,245 @@
+"""YAML reading that keeps where every value came from.
+
+PyYAML traps avoided here:
+
+- duplicate keys are reported (PyYAML keeps the last silently);
+- only ``true``/``false`` are booleans: YAML 1.1's ``on``/``off``/``yes``/``no`` stay strings;
+- every mapping key, mapping value and list item keeps its :class:`~spm.diagnostics.Mark`.
+
+The C parser (libyaml) is used when PyYAML was built with it, for speed.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from spm.diagnostics import Diagnostic, Mark, format_loc
+
+try:
+    from yaml._yaml import CParser as _Parser
+except ImportError:  # pragma: no cover - PyYAML built without libyaml
+    _Parser = None
+
+
+class _Resolver(yaml.resolver.BaseResolver):
+    """The YAML 1.1 resolver without its extended booleans, sexagesimals and ``=`` values."""
+
+
+_BOOL = re.compile(r"^(?:true|false)$")
+_INT = re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|0x[0-9a-fA-F_]+)$")
+_FLOAT = re.compile(
+    r"^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)"
+    r"|\.[0-9_]+(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
+)
+_NULL = re.compile(r"^(?:~|null|Null|NULL|)$")
+_Resolver.add_implicit_resolver("tag:yaml.org,2002:bool", _BOOL, list("tf"))
+_Resolver.add_implicit_resolver("tag:yaml.org,2002:int", _INT, list("-+0123456789"))
+_Resolver.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
+_Resolver.add_implicit_resolver("tag:yaml.org,2002:null", _NULL, ["~", "n", "N", ""])
+
+
+if _Parser is not None:
+
+    class _Loader(_Parser, yaml.constructor.SafeConstructor, _Resolver):  # type: ignore[misc, valid-type]
+        def __init__(self, stream: str):
+            _Parser.__init__(self, stream)
+            yaml.constructor.SafeConstructor.__init__(self)
+            _Resolver.__init__(self)
+
+else:  # pragma: no cover - PyYAML without libyaml
+
+    class _Loader(  # type: ignore[no-redef]
+        yaml.reader.Reader,
+        yaml.scanner.Scanner,
+        yaml.parser.Parser,
+        yaml.composer.Composer,
+        yaml.constructor.SafeConstructor,
+        _Resolver,
+    ):
+        def __init__(self, stream: str):
+            yaml.reader.Reader.__init__(self, stream)
+            yaml.scanner.Scanner.__init__(self)
+            yaml.parser.Parser.__init__(self)
+            yaml.composer.Composer.__init__(self)
+            yaml.constructor.SafeConstructor.__init__(self)
+            _Resolver.__init__(self)
+
+
+class MarkedDict(dict):
+    """A dict that knows the :class:`Mark` of itself, of each key and of each value."""
+
+    mark: Mark
+    key_marks: dict[str, Mark]
+    value_marks: dict[str, Mark]
+
+    def __init__(self, *args: Any, mark: Mark | None = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.mark = mark or Mark("<generated>", 0, 0)
+        self.key_marks = {}
+        self.value_marks = {}
+
+    def mark_of(self, key: Any) -> Mark:
+        return self.value_marks.get(key, self.mark)
+
+    def key_mark_of(self, key: Any) -> Mark:
+        return self.key_marks.get(key, self.mark)
+
+    def __deepcopy__(self, memo: dict) -> "MarkedDict":
+        new = MarkedDict(mark=self.mark)
+        for k, v in self.items():
+            new[k] = copy.deepcopy(v, memo)
+        new.key_marks = dict(self.key_marks)
+        new.value_marks = dict(self.value_marks)
+        return new
+
+
+class MarkedList(list):
+    """A list that knows the :class:`Mark` of itself and of each item."""
+
+    mark: Mark
+    item_marks: list[Mark]
+
+    def __init__(self, *args: Any, mark: Mark | None = None):
+        super().__init__(*args)
+        self.mark = mark or Mark("<generated>", 0, 0)
+        self.item_marks = []
+
+    def mark_of(self, index: int) -> Mark:
+        if 0 <= index < len(self.item_marks):
+            return self.item_marks[index]
+        return self.mark
+
+    def __deepcopy__(self, memo: dict) -> "MarkedList":
+        new = MarkedList((copy.deepcopy(v, memo) for v in self), mark=self.mark)
+        new.item_marks = list(self.item_marks)
+        return new
+
+
+def mark_of_node(node: Any) -> Mark | None:
+    """The mark a parsed value carries, if it is a marked container."""
+    return getattr(node, "mark", None)
+
+
+def locate(root: Any, path: tuple[str | int, ...]) -> Mark:
+    """The mark of the deepest node along ``path`` that exists under ``root``.
+
+    Used to point a pydantic error (whose ``loc`` is such a path) at a file and line.
+    """
+    node = root
+    mark = mark_of_node(root) or Mark("<unknown>", 0, 0)
+    for part in path:
+        if isinstance(node, MarkedDict) and part in node:
+            mark = node.mark_of(part)
+            node = node[part]
+        elif isinstance(node, MarkedDict) and isinstance(part, str) and part in node.key_marks:
+            mark = node.key_mark_of(part)
+            break
+        elif isinstance(node, MarkedList) and isinstance(part, int) and 0 <= part < len(node):
+            mark = node.mark_of(part)
+            node = node[part]
+        else:
+            break
+    return mark
+
+
+def _mark(file: str, node: yaml.Node) -> Mark:
+    return Mark(file, node.start_mark.line + 1, node.start_mark.column + 1)
+
+
+class _Converter:
+    """Turns a composed YAML node tree into Marked containers, collecting duplicate keys."""
+
+    def __init__(self, file: str, loader: _Loader):
+        self.file = file
+        self.loader = loader
+        self.errors: list[Diagnostic] = []
+
+    def convert(self, node: yaml.Node, path: tuple) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            return self._mapping(node, path)
+        if isinstance(node, yaml.SequenceNode):
+            out = MarkedList(mark=_mark(self.file, node))
+            for i, item in enumerate(node.value):
+                out.append(self.convert(item, path + (i,)))
+                out.item_marks.append(_mark(self.file, item))
+            return out
+        return self.loader.construct_object(node, deep=True)
+
+    def _mapping(self, node: yaml.MappingNode, path: tuple) -> MarkedDict:
+        out = MarkedDict(mark=_mark(self.file, node))
+        for key_node, value_node in node.value:
+            if isinstance(key_node, (yaml.MappingNode, yaml.SequenceNode)):
+                self.errors.append(
+                    Diagnostic.at(_mark(self.file, key_node), format_loc(path), "a key must be a plain value")
+                )
+                continue
+            key = self.loader.construct_object(key_node)
+            if key == "<<" and key_node.tag == "tag:yaml.org,2002:merge":
+                self.errors.append(
+                    Diagnostic.at(_mark(self.file, key_node), format_loc(path), "merge keys (<<) are not supported")
+                )
+                continue
+            key_mark = _mark(self.file, key_node)
+            if key in out:
+                first = out.key_marks[key]
+                self.errors.append(
+                    Diagnostic.at(
+                        key_mark,
+                        format_loc(path + (key,)),
+                        f"duplicate key '{key}' (first defined at line {first.line})",
+                    )
+                )
+                continue
+            out[key] = self.convert(value_node, path + (key,))
+            out.key_marks[key] = key_mark
+            out.value_marks[key] = _mark(self.file, value_node)
+        return out
+
+
+def parse_yaml(text: str, file: str) -> tuple[Any, list[Diagnostic]]:
+    """Parse one YAML document. Returns ``(value, diagnostics)``; value is None on a syntax error."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = Mark(file, mark.line + 1, mark.column + 1) if mark else Mark(file, 1, 1)
+        problem = exc.problem or "invalid YAML"
+        if exc.context:
+            problem = f"{exc.context}: {problem}"
+        return None, [Diagnostic.at(where, "", f"YAML syntax error: {problem}")]
+    except yaml.YAMLError as exc:
+        return None, [Diagnostic.at(Mark(file, 1, 1), "", f"YAML error: {exc}")]
+    finally:
+        loader.dispose()
+    if node is None:
+        return None, [Diagnostic.at(Mark(file, 1, 1), "", "the file is empty")]
+    converter = _Converter(file, loader)
+    try:
+        value = converter.convert(node, ())
+    except yaml.constructor.ConstructorError as exc:
+        mark = exc.problem_mark
+        where = Mark(file, mark.line + 1, mark.column + 1) if mark else Mark(file, 1, 1)
+        return None, [Diagnostic.at(where, "", f"YAML error: {exc.problem}")]
+    return value, converter.errors
+
+
+def read_yaml_file(path: Path, display: str | None = None) -> tuple[Any, list[Diagnostic]]:
+    """Read and parse ``path``; ``display`` is the file name used in diagnostics."""
+    name = display or str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, [Diagnostic.at(Mark(name, 0, 0), "", "no such file")]
+    except IsADirectoryError:
+        return None, [Diagnostic.at(Mark(name, 0, 0), "", "is a directory, not a YAML file")]
+    except (OSError, UnicodeDecodeError) as exc:
+        return None, [Diagnostic.at(Mark(name, 0, 0), "", f"cannot read: {exc}")]
+    return parse_yaml(text, name)

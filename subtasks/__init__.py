@@ -1,0 +1,1 @@
+"""Built-in subtask plugins, one sub-package each."""

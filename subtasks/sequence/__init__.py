@@ -1,0 +1,1 @@
+"""The ``sequence`` subtask: primitives composed in YAML, executed in order."""
