@@ -109,6 +109,9 @@ class GuardedArm:
         """
         cfg = self.limits.config.safe_stop
         problems: list[str] = []
+        if self._already_safe():
+            self.record("safe_stop", arm=self.name, reason=reason, already_safe=True)
+            return problems
         self.record("safe_stop", arm=self.name, reason=reason, jaw=cfg.jaw, retreat=cfg.retreat)
         try:
             self.arm.hold()
@@ -129,6 +132,15 @@ class GuardedArm:
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"retreat: {exc}")
         return problems
+
+    def _already_safe(self) -> bool:
+        """At the safe pose (within 1 mm), holding nothing, and not in FAULT."""
+        try:
+            if self.arm.operating_state().state != State.ENABLED or self.holding is not None:
+                return False
+            return self.state().pose.distance_to(self.limits.safe_state().pose) < 1e-3
+        except Exception:  # noqa: BLE001 - unknown means not safe
+            return False
 
     def pose(self) -> Pose:
         return self.arm.measured_cp().pose

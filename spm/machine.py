@@ -58,5 +58,9 @@ def mermaid(plugin: "SubtaskPlugin") -> str:
     from transitions.extensions import GraphMachine
 
     model = _Model()
-    GraphMachine(model=model, auto_transitions=False, graph_engine="mermaid", title=plugin.name, **machine_definition(plugin))
-    return model.get_graph().draw(None)
+    GraphMachine(model=model, auto_transitions=False, graph_engine="mermaid", show_conditions=True, **machine_definition(plugin))
+    text = model.get_graph().draw(None)
+    if text.startswith("---"):  # transitions writes a bare title line; Mermaid front matter wants 'title:'
+        end = text.index("---", 3) + 3
+        text = f"---\ntitle: {plugin.name}\n---" + text[end:]
+    return text

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
@@ -45,7 +46,7 @@ class RunRecorder:
             "type": type_,
             "t_sim_s": round(sim, 6) if sim is not None else None,
             "t_wall_s": round(time.monotonic() - self._t0, 6),
-            "wall_time": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime()) + f".{int(time.time() * 1000) % 1000:03d}Z",
+            "wall_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
             **fields,
         }
         self._file.write(json.dumps(event, default=_default) + "\n")

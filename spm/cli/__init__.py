@@ -1,0 +1,1 @@
+"""The ``spm`` command line: validate, plugins, describe, run."""

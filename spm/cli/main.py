@@ -1,0 +1,40 @@
+"""Entry point of the ``spm`` console script."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import pluggy
+
+from spm import __version__
+from spm.cli import describe_cmd, plugins_cmd, run_cmd, validate_cmd
+from spm.cli.common import UsageError
+from spm.registry import RegistryError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
+    parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in (validate_cmd, plugins_cmd, describe_cmd, run_cmd):
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        print(f"spm: error: {exc}", file=sys.stderr)
+        return 2
+    except (RegistryError, pluggy.PluginValidationError) as exc:
+        print(f"spm: plugin error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

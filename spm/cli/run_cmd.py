@@ -1,0 +1,94 @@
+"""``spm run WORKFLOW``: validate, then execute on a backend, writing the run record."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+from spm.cli.common import print_json, report_workflow_error
+from spm.diagnostics import WorkflowError
+from spm.engine import Engine
+from spm.validate import ValidSubtask, validate_file
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="validate a workflow, then execute it on a backend")
+    p.add_argument("workflow")
+    p.add_argument("--backend", help="override setup.backend")
+    p.add_argument("--out", type=Path, help="run record folder (default runs/<timestamp>-<procedure id>)")
+    p.add_argument("--seed", type=int, help="seed for simulated noise and scenes")
+    p.add_argument("--yes", action="store_true", help="confirm surgeon hand-overs without asking")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+class Progress:
+    """One line per subtask as it starts and ends."""
+
+    def __init__(self, stream=sys.stdout):
+        self.stream = stream
+
+    def __call__(self, event: dict) -> None:
+        kind = event["type"]
+        t = event.get("t_sim_s") or 0.0
+        if kind == "phase_start":
+            self._line(t, f"phase {event['phase']}")
+        elif kind == "subtask_start":
+            self._line(t, f"  {event['subtask']} ({event['subtask_type']} on {event['arm']}) ...")
+        elif kind == "hand_over":
+            self._line(t, f"  {event['subtask']}: hand-over to the surgeon: {event['name']}")
+        elif kind == "subtask_end":
+            reason = f": {event['reason']}" if event.get("reason") and event["status"] != "succeeded" else ""
+            dur = f" in {event['duration_s']:.1f} s" if event.get("duration_s") else ""
+            self._line(t, f"  {event['subtask']} {event['status']}{dur}{reason}")
+        elif kind == "safe_stop":
+            self._line(t, f"  safe stop {event['arm']}: {event['reason']}")
+
+    def _line(self, t: float, text: str) -> None:
+        self.stream.write(f"[{t:8.2f} s] {text}\n")
+        self.stream.flush()
+
+
+def _ask(sub: ValidSubtask) -> bool:
+    if not sys.stdin.isatty():
+        print(f"hand-over '{sub.id}' needs the operator's confirmation: no terminal (use --yes)", file=sys.stderr)
+        return False
+    try:
+        answer = input(f"Surgeon: {sub.spec.name or sub.id}. Done? [y/N] ")
+    except EOFError:
+        return False
+    return answer.strip().lower() in ("y", "yes")
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        wf = validate_file(args.workflow, backend=args.backend)
+    except WorkflowError as exc:
+        return report_workflow_error(exc, args.json)
+    out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{wf.procedure.id}"
+    if out.exists() and any(out.iterdir()):
+        print(f"spm: error: {out} already holds files; choose another --out", file=sys.stderr)
+        return 2
+    listeners = [] if (args.quiet or args.json) else [Progress()]
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        result = Engine(wf, out, seed=args.seed, assume_yes=args.yes, confirm=_ask, listeners=listeners).run()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if args.json:
+        import json
+
+        print_json(json.loads((out / "summary.json").read_text()))
+    elif not args.quiet:
+        print(f"{result.status}" + (f": {result.reason}" if result.reason else "") + f"; run record in {out}")
+    elif result.status != "succeeded":
+        print(f"{result.status}: {result.reason}", file=sys.stderr)
+    return result.exit_code

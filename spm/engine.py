@@ -1,0 +1,324 @@
+"""The engine: executes a validated :class:`~spm.validate.Workflow` on a backend.
+
+Phases and subtasks run in order. Each robot subtask is its plugin's state machine
+(:mod:`spm.machine`) driven tick by tick: the engine calls the handler of the current state, fires
+the trigger it returns, and owns the time limit, so a fault, timeout or failed check always takes
+the machine through ``safe_stop`` with the reason logged. The first subtask that does not succeed
+stops the run: every arm goes to its safe state and the remaining subtasks are ``skipped``.
+Surgeon subtasks are hand-over points: the operator confirms (``--yes`` and simulated backends
+log and continue). Everything is written to the run record as it happens.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from spm.backend import Backend, BackendError, MoveTimeout, NoFrame
+from spm.execution import RunContext
+from spm.guarded_arm import GuardedArm
+from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, TERMINAL_STATUS, build_machine
+from spm.record import RunRecorder
+from spm.subtask import Refusal, SubtaskAbort
+from spm.validate import ValidPhase, ValidSubtask, Workflow
+
+MAX_TICKS = 100_000
+"""A machine that has not terminated after this many ticks is a plugin bug: it is failed."""
+
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+@dataclass
+class SubtaskResult:
+    id: str
+    type: str
+    status: str
+    reason: str | None = None
+    iterations: int = 0
+    duration_s: float = 0.0
+
+    def to_json(self) -> dict:
+        return {
+            "id": self.id,
+            "type": self.type,
+            "status": self.status,
+            "reason": self.reason,
+            "iterations": self.iterations,
+            "duration_s": round(self.duration_s, 4),
+        }
+
+
+@dataclass
+class RunResult:
+    status: str
+    exit_code: int
+    out_dir: Path
+    results: list[SubtaskResult] = field(default_factory=list)
+    reason: str | None = None
+
+
+Confirm = Callable[[ValidSubtask], bool]
+
+
+class Engine:
+    def __init__(
+        self,
+        workflow: Workflow,
+        out_dir: Path,
+        seed: int | None = None,
+        assume_yes: bool = False,
+        confirm: Confirm | None = None,
+        listeners: list[Callable[[dict], None]] | None = None,
+    ):
+        self.wf = workflow
+        self.out_dir = Path(out_dir)
+        self.seed = seed
+        self.assume_yes = assume_yes
+        self.confirm = confirm
+        self.listeners = listeners or []
+        self.backend: Backend | None = None
+        self.recorder: RunRecorder | None = None
+        self.arms: dict[str, GuardedArm] = {}
+        self.results: list[SubtaskResult] = []
+        self.interrupted = False
+
+    # ------------------------------------------------------------------ record
+    def _now(self) -> float:
+        return self.backend.clock.now() if self.backend is not None else 0.0
+
+    def event(self, type_: str, **fields) -> None:
+        assert self.recorder is not None
+        self.recorder.event(type_, **fields)
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> RunResult:
+        self.recorder = RunRecorder(self.out_dir, sim_clock=self._now)
+        self.recorder.listeners.extend(self.listeners)
+        status, reason = "succeeded", None
+        try:
+            self.event("run_start", procedure=self.wf.procedure.id, workflow=str(self.wf.path), backend=self.wf.backend, seed=self.seed)
+            status, reason = self._run_all()
+        except KeyboardInterrupt:
+            self.interrupted = True
+            status, reason = "aborted", "interrupted by the operator"
+            self.event("fault", reason=reason)
+            self._safe_stop_all(reason)
+        except Exception as exc:  # noqa: BLE001 - the run record must survive any fault
+            status, reason = "failed", f"internal error: {exc}"
+            self.event("fault", reason=reason, traceback=traceback.format_exc())
+            self._safe_stop_all(reason)
+        finally:
+            self._finish(status, reason)
+        if self.interrupted:
+            code = EXIT_INTERRUPTED
+        else:
+            code = EXIT_OK if status == "succeeded" else EXIT_FAILED
+        return RunResult(status, code, self.out_dir, self.results, reason)
+
+    def _connect(self) -> None:
+        plugin = self.wf.registry.backend(self.wf.backend)
+        self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed)
+        self.backend.start()
+        self.event("backend", name=self.wf.backend, capabilities=sorted(self.backend.capabilities))
+        for name, limits in self.wf.limits.items():
+            arm = self.backend.arms[name]
+            self.arms[name] = GuardedArm(arm, limits, self.event, self.backend.clock)
+            arm.enable(limits.move_timeout_s)
+            arm.home(limits.move_timeout_s)
+            op = arm.operating_state()
+            self.event("state", arm=name, state=op.state.value, is_homed=op.is_homed)
+
+    def _run_all(self) -> tuple[str, str | None]:
+        try:
+            self._connect()
+        except BackendError as exc:
+            reason = f"backend {self.wf.backend}: {exc}"
+            self.event("fault", reason=reason)
+            self._safe_stop_all(reason)
+            return "failed", reason
+        stopped: tuple[str, str] | None = None
+        for phase in self.wf.phases:
+            if stopped is not None:
+                self._skip(phase.subtasks, f"not run: the run stopped at {stopped[1]}")
+                continue
+            self.event("phase_start", phase=phase.id)
+            for i, sub in enumerate(phase.subtasks):
+                if stopped is not None:
+                    self._skip(phase.subtasks[i:], f"not run: the run stopped at {stopped[1]}")
+                    break
+                result = self._run_one(sub)
+                self.results.append(result)
+                if result.status != "succeeded":
+                    stopped = (result.status, sub.id)
+                    self._safe_stop_all(f"subtask {sub.id} {result.status}: {result.reason}")
+                    if self.interrupted:
+                        raise KeyboardInterrupt
+            if stopped is None:
+                failure = self._end_phase(phase)
+                if failure:
+                    stopped = ("failed", failure)
+            self.event("phase_end", phase=phase.id, status="stopped" if stopped else "succeeded")
+        if stopped is None:
+            return "succeeded", None
+        first_bad = next(r for r in self.results if r.status not in ("succeeded", "skipped"))
+        return first_bad.status, f"{first_bad.id}: {first_bad.reason}"
+
+    def _skip(self, subs: list[ValidSubtask], reason: str) -> None:
+        for sub in subs:
+            self.results.append(SubtaskResult(sub.id, sub.spec.type or "surgeon", "skipped", reason))
+            self.event("subtask_end", subtask=sub.id, status="skipped", reason=reason)
+
+    # ------------------------------------------------------------------ subtasks
+    def _run_one(self, sub: ValidSubtask) -> SubtaskResult:
+        done = {r.id for r in self.results if r.status == "succeeded"}
+        missing = [d for d in sub.spec.after if d not in done]
+        if missing:
+            reason = f"needs {', '.join(missing)} to have succeeded"
+            self.event("subtask_end", subtask=sub.id, status="skipped", reason=reason)
+            return SubtaskResult(sub.id, sub.spec.type or "surgeon", "skipped", reason)
+        if sub.plugin is None:
+            return self._hand_over(sub)
+        return self._run_machine(sub)
+
+    def _hand_over(self, sub: ValidSubtask) -> SubtaskResult:
+        assert self.backend is not None
+        t0 = self._now()
+        what = sub.spec.name or sub.id
+        self.event("hand_over", subtask=sub.id, name=what)
+        simulated = "simulated-time" in self.backend.capabilities
+        if self.assume_yes or simulated or self.confirm is None:
+            how = "--yes" if self.assume_yes else ("simulated backend" if simulated else "no operator prompt")
+            reason = f"performed by the surgeon (confirmation skipped: {how})"
+            ok = True
+        else:
+            for arm in self.arms.values():
+                arm.arm.hold()
+            ok = self.confirm(sub)
+            reason = "performed by the surgeon (confirmed by the operator)" if ok else "the operator did not confirm the hand-over"
+        status = "succeeded" if ok else "aborted"
+        self.event("subtask_end", subtask=sub.id, status=status, reason=reason)
+        return SubtaskResult(sub.id, "surgeon", status, reason, 0, self._now() - t0)
+
+    def _context(self, sub: ValidSubtask, plan) -> RunContext:
+        assert self.backend is not None and self.recorder is not None and sub.plan_ctx is not None
+        timeouts = {name: cam.frame_timeout_s for name, cam in self.wf.setup.cameras.items()}
+        return RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts)
+
+    def _run_machine(self, sub: ValidSubtask) -> SubtaskResult:
+        assert sub.plugin is not None and self.backend is not None
+        plugin = sub.plugin
+        ctx = self._context(sub, sub.plan)
+        run = plugin.new_run(ctx)
+        build_machine(plugin, run)
+        clock = self.backend.clock
+        t0, wall0 = clock.now(), time.monotonic()
+        limit = plugin.timeout_s(ctx.params)
+        self.event("subtask_start", subtask=sub.id, subtask_type=plugin.name, arm=sub.spec.arm)
+        self.event("state", subtask=sub.id, state=run.state)
+        for _ in range(MAX_TICKS):
+            if run.state in TERMINAL_STATUS:
+                break
+            trigger = self._tick(run, ctx, t0, limit)
+            before = run.state
+            run.trigger(trigger)
+            self.event("state", subtask=sub.id, source=before, trigger=trigger, state=run.state)
+        else:
+            run.outcome = ("failed", f"state machine did not terminate within {MAX_TICKS} ticks")
+            self._safe_stop_subtask(ctx, run.outcome[1])
+        status = TERMINAL_STATUS.get(run.state, "failed")
+        reason = run.outcome[1] if run.outcome else None
+        duration = clock.now() - t0
+        self.event("subtask_end", subtask=sub.id, status=status, reason=reason, iterations=ctx.iterations, duration_s=round(duration, 6), wall_s=round(time.monotonic() - wall0, 6))
+        return SubtaskResult(sub.id, plugin.name, status, reason, ctx.iterations, duration)
+
+    def _tick(self, run, ctx: RunContext, t0: float, limit: float | None) -> str:
+        """Run the current state's handler; return the trigger to fire (failures included)."""
+        if run.state == SAFE_STOP:
+            problems = self._safe_stop_subtask(ctx, run.outcome[1] if run.outcome else "safe stop")
+            if problems and run.outcome:
+                run.outcome = (run.outcome[0], run.outcome[1] + "; safe stop incomplete: " + "; ".join(problems))
+            return "stopped"
+        outcome: tuple[str, str] | None = None
+        if limit is not None and ctx.clock.now() - t0 > limit:
+            outcome = ("aborted", f"time limit of {limit:g} s reached")
+        else:
+            handler = getattr(run, f"do_{run.state}", None)
+            if handler is None:
+                outcome = ("failed", f"subtask plugin has no handler do_{run.state}")
+            else:
+                try:
+                    return handler()
+                except KeyboardInterrupt:
+                    self.interrupted = True
+                    outcome = ("aborted", "interrupted by the operator")
+                except MoveTimeout as exc:
+                    outcome = ("aborted", f"timeout: {exc}")
+                except SubtaskAbort as exc:
+                    outcome = ("aborted", str(exc))
+                except Refusal as exc:
+                    outcome = ("refused", str(exc))
+                except NoFrame as exc:
+                    outcome = ("failed", f"camera: {exc}")
+                except BackendError as exc:
+                    outcome = ("failed", f"{type(exc).__name__}: {exc}")
+                except Exception as exc:  # noqa: BLE001 - a plugin bug must still stop safely
+                    outcome = ("failed", f"internal error in subtask plugin {run.plugin.name}: {exc!r}")
+                    self.event("fault", subtask=ctx.spec.id, reason=outcome[1], traceback=traceback.format_exc())
+        run.outcome = outcome
+        self.event("fault", subtask=ctx.spec.id, state=run.state, status=outcome[0], reason=outcome[1])
+        return FAILURE_TRIGGERS[outcome[0]]
+
+    # ------------------------------------------------------------------ safety
+    def _safe_stop_subtask(self, ctx: RunContext, reason: str) -> list[str]:
+        arm = ctx.arm
+        return arm.safe_stop(reason) if arm is not None else []
+
+    def _safe_stop_all(self, reason: str) -> None:
+        for arm in self.arms.values():
+            try:
+                problems = arm.safe_stop(reason)
+            except Exception as exc:  # noqa: BLE001
+                problems = [repr(exc)]
+            if problems:
+                self.event("fault", arm=arm.name, reason="safe stop incomplete: " + "; ".join(problems))
+
+    def _end_phase(self, phase: ValidPhase) -> str | None:
+        """Release the tissue still held by this phase's subtasks. Returns a failure reason, if any."""
+        for holder, calls in phase.releases:
+            arm = self.arms.get(holder.spec.arm or "")
+            if arm is None or arm.holding != holder.id or not calls:
+                continue
+            ctx = self._context(holder, calls)
+            self.event("release", subtask=holder.id, arm=arm.name, phase=phase.id)
+            try:
+                for call in calls:
+                    ctx.execute(call)
+            except BackendError as exc:
+                reason = f"releasing {holder.id} at the end of phase {phase.id}: {exc}"
+                self.event("fault", subtask=holder.id, reason=reason)
+                self._safe_stop_all(reason)
+                self.results.append(SubtaskResult(holder.id + "_release", holder.plugin.name if holder.plugin else "", "failed", reason))
+                return reason
+        return None
+
+    # ------------------------------------------------------------------ end
+    def _finish(self, status: str, reason: str | None) -> None:
+        assert self.recorder is not None
+        summary = {
+            "status": status,
+            "reason": reason,
+            "procedure": self.wf.procedure.id,
+            "backend": self.wf.backend,
+            "seed": self.seed,
+            "subtasks": [r.to_json() for r in self.results],
+        }
+        try:
+            self.event("run_end", status=status, reason=reason)
+            if self.backend is not None:
+                self.backend.stop()
+        finally:
+            self.recorder.write_summary(summary)
+            self.recorder.close()
