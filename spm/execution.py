@@ -68,6 +68,7 @@ class RunContext:
     def execute(self, call: PrimitiveCall) -> ArmState:
         """Plan ``call`` from the measured state, check the whole plan, then execute it step by step."""
         arm = self._require_arm()
+        arm.subtask = self.spec.id
         start = arm.state()
         plan = self._plan_from(call, start)
         problems, _ = arm.limits.check_plan(plan, start)

@@ -29,6 +29,8 @@ class GuardedArm:
         self.record = record
         self.clock = clock
         self.holding: str | None = None
+        self.subtask: str | None = None
+        """The subtask commanding the arm, recorded with each command."""
 
     @property
     def name(self) -> str:
@@ -54,6 +56,9 @@ class GuardedArm:
         if problems:
             raise LimitViolation(f"{step.label} refused before motion: " + "; ".join(problems))
 
+    def _record(self, type_: str, **fields) -> None:
+        self.record(type_, subtask=self.subtask, **fields)
+
     def run_step(self, step: Step, primitive: str) -> None:
         """Check, send, wait and record one step."""
         self._ready()
@@ -61,7 +66,7 @@ class GuardedArm:
         self.check(step, state)
         if isinstance(step, Move):
             nominal = state.pose.distance_to(step.target) / step.speed_m_s
-            self.record(
+            self._record(
                 "command",
                 arm=self.name,
                 primitive=primitive,
@@ -73,7 +78,7 @@ class GuardedArm:
             )
             self.arm.move_cp(step.target, step.speed_m_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
             measured = self.arm.measured_cp()
-            self.record(
+            self._record(
                 "measured",
                 arm=self.name,
                 pose=measured.pose.to_json(),
@@ -84,7 +89,7 @@ class GuardedArm:
             jaw = self.arm.jaw
             assert jaw is not None  # checked by jaw_violations
             nominal = abs(step.angle_rad - state.jaw_rad) / step.speed_rad_s
-            self.record(
+            self._record(
                 "command",
                 arm=self.name,
                 primitive=primitive,
@@ -96,9 +101,9 @@ class GuardedArm:
                 release=step.release,
             )
             jaw.move_jp(step.angle_rad, step.speed_rad_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
-            self.record("measured", arm=self.name, jaw_deg=round(math.degrees(jaw.measured_js().position[0]), 4))
+            self._record("measured", arm=self.name, jaw_deg=round(math.degrees(jaw.measured_js().position[0]), 4))
         elif isinstance(step, Dwell):
-            self.record("command", arm=self.name, primitive=primitive, step=step.label, command="hold", duration_s=step.duration_s)
+            self._record("command", arm=self.name, primitive=primitive, step=step.label, command="hold", duration_s=step.duration_s)
             self.arm.hold()
             self.clock.sleep(step.duration_s)
 
@@ -110,9 +115,9 @@ class GuardedArm:
         cfg = self.limits.config.safe_stop
         problems: list[str] = []
         if self._already_safe():
-            self.record("safe_stop", arm=self.name, reason=reason, already_safe=True)
+            self._record("safe_stop", arm=self.name, reason=reason, already_safe=True)
             return problems
-        self.record("safe_stop", arm=self.name, reason=reason, jaw=cfg.jaw, retreat=cfg.retreat)
+        self._record("safe_stop", arm=self.name, reason=reason, jaw=cfg.jaw, retreat=cfg.retreat)
         try:
             self.arm.hold()
         except Exception as exc:  # noqa: BLE001 - a safe stop tries everything it can

@@ -10,7 +10,6 @@ from spm.hookspecs import hookimpl
 from spm.models import SetupSpec
 
 from backends.dryrun.arm import DryRunArm
-from backends.dryrun.camera import DryRunCamera
 from backends.dryrun.clock import SimClock
 from backends.dryrun.faults import FaultBook
 from backends.dryrun.options import DryRunOptions
@@ -36,6 +35,8 @@ class DryRunBackend:
             )
             for name, cfg in setup.arms.items()
         }
+        from backends.dryrun.camera import DryRunCamera  # OpenCV only when a backend is made
+
         self.cameras = {
             name: DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, int(rng.integers(2**31)))
             for name, cfg in setup.cameras.items()

@@ -10,8 +10,7 @@ from pathlib import Path
 
 from spm.cli.common import print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
-from spm.engine import Engine
-from spm.validate import ValidSubtask, validate_file
+from spm.validate import validate_file
 
 
 def add_parser(sub) -> None:
@@ -53,7 +52,7 @@ class Progress:
         self.stream.flush()
 
 
-def _ask(sub: ValidSubtask) -> bool:
+def _ask(sub) -> bool:
     if not sys.stdin.isatty():
         print(f"hand-over '{sub.id}' needs the operator's confirmation: no terminal (use --yes)", file=sys.stderr)
         return False
@@ -77,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         print(f"spm: error: {out} already holds files; choose another --out", file=sys.stderr)
         return 2
+    from spm.engine import Engine
+
     listeners = [] if (args.quiet or args.json) else [Progress()]
     previous = signal.signal(signal.SIGTERM, _sigterm)
     try:

@@ -1,0 +1,81 @@
+"""Shared helpers: run the real ``spm`` CLI in a subprocess; write workflows with a line marker."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MARK = "#!"
+"""Put ``#!`` at the end of the YAML line an error must point at."""
+
+
+@dataclass
+class Result:
+    code: int
+    out: str
+    err: str
+
+    def json(self):
+        return json.loads(self.out)
+
+
+def run_spm(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 120) -> Result:
+    full_env = {**os.environ, **(env or {})}
+    proc = subprocess.run(
+        [sys.executable, "-m", "spm.cli.main", *map(str, args)],
+        cwd=cwd or ROOT,
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+def marked_line(text: str) -> int:
+    """1-based line of the ``#!`` marker in ``text``."""
+    for i, line in enumerate(text.splitlines(), start=1):
+        if line.rstrip().endswith(MARK):
+            return i
+    raise AssertionError("no #! marker in the YAML")
+
+
+SETUP = """
+setup:
+  backend: dry-run
+  arms:
+    psm1:
+      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [25, 200]}
+      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}
+      safe_pose: {position_mm: [0, 0, -40]}
+    psm2:
+      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [25, 200]}
+      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}
+      safe_pose: {position_mm: [0, 0, -40]}
+  cameras:
+    stereo: {image_size_px: [320, 240], focal_px: 400, baseline_mm: 5}
+"""
+
+
+def workflow(body: str, setup: str = SETUP) -> str:
+    """``spm: 1`` + a procedure body (indented under ``procedure:``) + the standard two-arm setup."""
+    return "spm: 1\nprocedure:\n" + textwrap.indent(textwrap.dedent(body).strip("\n"), "  ") + "\n" + setup.lstrip("\n")
+
+
+@pytest.fixture
+def write(tmp_path):
+    def _write(text: str, name: str = "workflow.yaml") -> Path:
+        path = tmp_path / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        return path
+
+    return _write

@@ -1,0 +1,81 @@
+"""Plugins registered in-process (no distribution): a perception component and a backend."""
+
+import json
+import types
+
+from spm.backend import BackendPlugin
+from spm.engine import Engine
+from spm.hookspecs import hookimpl
+from spm.models import StrictModel
+from spm.perception import PerceptionPlugin, PerceptionResult
+from spm.plugins import build_registry, new_plugin_manager
+from spm.validate import validate_file
+
+from conftest import ROOT
+
+
+def _registry_with(name: str, **hooks):
+    module = types.ModuleType(name)
+    for hook_name, fn in hooks.items():
+        setattr(module, hook_name, hookimpl(fn))
+    pm = new_plugin_manager(load_entry_points=False)
+    pm.register(module, name=name)
+    return build_registry(pm)
+
+
+def test_spm_register_perception_accepts_components():
+    """The perception hook feeds the registry like the others (a component registered inline)."""
+    class Brightness(PerceptionPlugin):
+        name = "brightness"
+        summary = "mean intensity of the left image"
+        Params = StrictModel
+
+        def process(self, frame, params):
+            return PerceptionResult(self.name, 1.0, None, {"mean": float(frame.left.mean())})
+
+    def spm_register_perception(register):
+        register(Brightness())
+
+    registry = _registry_with("inline_perception", spm_register_perception=spm_register_perception)
+    assert registry.perception("brightness") is not None
+    assert registry.entries["perception"]["brightness"].plugin == "inline_perception"
+
+
+def test_spm_register_backends_adds_a_backend_the_engine_runs_on(tmp_path):
+    """A backend from a plugin: validated options, selected with --backend, run by the engine."""
+    from backends.dryrun.plugin import DryRunBackend
+
+    class SlowOptions(StrictModel):
+        slowdown: float = 2.0
+
+    class SlowBackend(DryRunBackend):
+        name = "slow-sim"
+
+        def __init__(self, setup, options, seed):
+            from backends.dryrun.options import DryRunOptions
+
+            super().__init__(setup, DryRunOptions(control_period_s=0.5 * options.slowdown), seed)
+
+    class Slow(BackendPlugin):
+        name = "slow-sim"
+        summary = "the dry run with a slow controller"
+        Options = SlowOptions
+        capabilities = frozenset({"cartesian", "jaw", "simulated-time"})
+
+        def create(self, setup, options, seed):
+            return SlowBackend(setup, options, seed)
+
+    def spm_register_backends(register):
+        register(Slow())
+
+    registry = _registry_with("slow_backend", spm_register_backends=spm_register_backends)
+    wf = validate_file(ROOT / "workflows" / "cholecystectomy.yaml", registry=registry, backend="slow-sim")
+    assert wf.backend == "slow-sim" and wf.backend_options.slowdown == 2.0
+    fast = Engine(validate_file(ROOT / "workflows" / "cholecystectomy.yaml", registry=registry), tmp_path / "a").run()
+    slow = Engine(wf, tmp_path / "b").run()
+    assert fast.exit_code == slow.exit_code == 0
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["backend"] == "slow-sim"
+    fast_s = {r.id: r.duration_s for r in fast.results}
+    slow_s = {r.id: r.duration_s for r in slow.results}
+    assert slow_s["probe_tissue"] > fast_s["probe_tissue"] + 5 * 0.9  # 6 primitives, about 1 s more each

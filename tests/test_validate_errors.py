@@ -1,0 +1,350 @@
+"""Every kind of bad input is reported through the real CLI with its file and line, exit 2."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import marked_line, run_spm, workflow
+
+GOOD_RETRACTION = """
+        - id: retract
+          type: retraction
+          arm: psm2
+          params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
+"""
+
+CASES = {
+    "duplicate_key": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    performed_by: surgeon
+                    performed_by: robot  #!
+            """
+        ),
+        "duplicate key 'performed_by'",
+    ),
+    "unknown_subtask_type": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: retractoin  #!
+                    arm: psm2
+            """
+        ),
+        "unknown subtask type 'retractoin' (did you mean 'retraction'?)",
+    ),
+    "bad_param_value": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: retraction
+                    arm: psm2
+                    params:
+                      grasp_point_mm: [10, -5, -120]
+                      pull_mm: [0, 12, 8]
+                      speed_mm_s: fast  #!
+            """
+        ),
+        "params.speed_mm_s: Input should be a valid number, got 'fast'",
+    ),
+    "yaml11_boolean_is_not_a_boolean": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: retraction
+                    arm: psm2
+                    params:
+                      grasp_point_mm: [10, -5, -120]
+                      pull_mm: [0, 12, 8]
+                      retreat_after_release: yes  #!
+            """
+        ),
+        "Input should be a valid boolean, got 'yes'",
+    ),
+    "unknown_arm": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: retraction
+                    arm: psm3  #!
+                    params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
+            """
+        ),
+        "unknown arm 'psm3'",
+    ),
+    "pose_outside_workspace": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: sequence
+                    arm: psm1
+                    primitives:
+                      - move_to: {position_mm: [0, 0, -100]}
+                      - move_to: {position_mm: [0, 0, -250], speed_mm_s: 10}  #!
+            """
+        ),
+        "insertion 201.0 mm outside [25.0, 200.0] mm",
+    ),
+    "speed_over_limit": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: sequence
+                    arm: psm1
+                    primitives:
+                      - move_to: {position_mm: [0, 0, -100], speed_mm_s: 80}  #!
+            """
+        ),
+        "speed 80.0 mm/s exceeds the limit 30.0 mm/s of psm1",
+    ),
+    "after_names_later_subtask": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    performed_by: surgeon
+                    after: [b]  #!
+                  - id: b
+                    performed_by: surgeon
+            """
+        ),
+        "'b' comes later in the procedure",
+    ),
+    "after_names_unknown_subtask": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: first
+                    performed_by: surgeon
+                  - id: b
+                    performed_by: surgeon
+                    after: [frist]  #!
+            """
+        ),
+        "unknown subtask 'frist' (did you mean 'first'?)",
+    ),
+    "duplicate_subtask_id": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    performed_by: surgeon
+              - id: q
+                subtasks:
+                  - id: a  #!
+                    performed_by: surgeon
+            """
+        ),
+        "duplicate subtask id 'a' (first defined at line",
+    ),
+    "wrong_spm_version": (
+        "spm: 2  #!\nprocedure: {id: p, phases: []}\nsetup: {arms: {psm1: {}}}\n",
+        "unsupported schema version 2",
+    ),
+    "yaml_syntax_error": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks: [{id: a, performed_by: surgeon}
+            """
+        )
+        + "bad: [\n",
+        "YAML syntax error",
+    ),
+    "top_level_not_a_mapping": ("- spm: 1  #!\n- procedure: {}\n", "the top level must be a mapping"),
+    "empty_file": ("#!\n", "the file is empty"),
+    "unknown_top_level_key": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks: [{id: a, performed_by: surgeon}]
+            """
+        )
+        + "setpu: {}  #!\n",
+        "unknown field 'setpu' (did you mean 'setup'?)",
+    ),
+    "bad_id": (
+        workflow(
+            """
+            id: Proc-1  #!
+            phases:
+              - id: p
+                subtasks: [{id: a, performed_by: surgeon}]
+            """
+        ),
+        "'Proc-1' is not a valid id",
+    ),
+    "missing_retractor_jaw_primitive": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: sequence
+                    arm: psm1
+                    primitives:
+                      - open_jaw: {angle_deg: 95}  #!
+            """
+        ),
+        "jaw angle 95.0 deg outside [-40.0, 80.0] deg",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_input_reports_file_line_and_exits_2(case, write):
+    text, message = CASES[case]
+    path = write(text)
+    res = run_spm("validate", path)
+    assert res.code == 2, res.out + res.err
+    assert "Traceback" not in res.err
+    line = marked_line(text) if "#!" in text else None
+    hits = [ln for ln in res.err.splitlines() if message in ln]
+    assert hits, f"expected {message!r} in:\n{res.err}"
+    if case == "yaml_syntax_error":
+        assert hits[0].startswith(f"{path}:"), hits[0]
+        return
+    assert hits[0].startswith(f"{path}:{line}:"), f"expected line {line}: {hits[0]}"
+    assert ": error: " in hits[0]
+
+
+def test_all_errors_are_reported_not_only_the_first(write):
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - id: p
+            subtasks:
+              - id: a
+                type: retractoin
+                arm: psm2
+              - id: b
+                type: sequence
+                arm: psm9
+                primitives: [{open_jaw: {angle_dg: 40}}]
+        """
+    )
+    res = run_spm("validate", write(text), "--json")
+    assert res.code == 2
+    doc = res.json()
+    assert doc["valid"] is False
+    messages = [e["message"] for e in doc["errors"]]
+    assert any("retractoin" in m for m in messages)
+    assert any("psm9" in m for m in messages)
+    assert any("angle_dg" in m and "angle_deg" in m for m in messages)
+    for e in doc["errors"]:
+        assert set(e) == {"file", "line", "column", "loc", "message"}
+        assert e["line"] > 0
+
+
+def test_json_loc_is_the_document_path(write):
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - id: p
+            subtasks:
+              - id: a
+                performed_by: surgeon
+          - id: q
+            subtasks:
+              - id: b
+                type: retraction
+                arm: psm2
+                params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8], distance_mm: 3}
+        """
+    )
+    doc = run_spm("validate", write(text), "--json").json()
+    assert [e["loc"] for e in doc["errors"]] == ["procedure.phases[1].subtasks[0].params.distance_mm"]
+
+
+def test_use_cycle_points_at_the_use_line(write):
+    write("spm: 1\nsubtasks:\n  - id: x\n    use: b.yaml#y  #!\n", "lib/a.yaml")
+    write("spm: 1\nsubtasks:\n  - id: y\n    use: a.yaml#x\n", "lib/b.yaml")
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - id: p
+            subtasks:
+              - use: lib/a.yaml#x
+        """
+    )
+    path = write(text)
+    res = run_spm("validate", path)
+    assert res.code == 2
+    cycle = [ln for ln in res.err.splitlines() if "'use' cycle" in ln]
+    assert cycle, res.err
+    assert "a.yaml#x" in cycle[0] and "b.yaml#y" in cycle[0]
+    assert ":4:" in cycle[0]  # the use line that closes the cycle, in lib/a.yaml
+
+
+def test_use_missing_file_and_id(write):
+    write("spm: 1\nsubtasks:\n  - id: x\n    performed_by: surgeon\n", "lib/a.yaml")
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - id: p
+            subtasks:
+              - use: lib/nothere.yaml#x
+              - use: lib/a.yaml#z
+        """
+    )
+    path = write(text)
+    res = run_spm("validate", path)
+    assert res.code == 2
+    lines = res.err.splitlines()
+    assert any(f"{path}:7:" in ln and "no such file" in ln for ln in lines), res.err
+    assert any(f"{path}:8:" in ln and "has no subtask with id 'z'" in ln for ln in lines), res.err
+
+
+def test_missing_file_is_a_clear_error():
+    res = run_spm("validate", "no/such/workflow.yaml")
+    assert res.code == 2
+    assert "no/such/workflow.yaml" in res.err and "no such file" in res.err
+    assert "Traceback" not in res.err
