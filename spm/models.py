@@ -25,7 +25,7 @@ NonNegativeFloat = Annotated[float, Field(ge=0)]
 class StrictModel(BaseModel):
     """Base of every model read from YAML: no unknown keys, no silent type coercion."""
 
-    model_config = ConfigDict(strict=True, extra="forbid")
+    model_config = ConfigDict(strict=True, extra="forbid", use_attribute_docstrings=True)
 
 
 def _check_range(name: str, r: list[float] | None) -> None:

@@ -28,6 +28,8 @@ def _fields(schema: dict) -> list[str]:
             kind = " | ".join(map(str, prop["enum"]))
         default = "required" if name in required else f"default {json.dumps(prop.get('default'))}"
         lines.append(f"  {name}: {kind} ({default})")
+        if prop.get("description"):
+            lines.append(f"      {prop['description']}")
     return lines
 
 
