@@ -14,7 +14,7 @@ from functools import lru_cache
 import pluggy
 
 from spm import hookspecs
-from spm.registry import Registry
+from spm.registry import Registry, RegistryError
 
 DEFAULT_PLUGINS = (
     "primitives.plugin",
@@ -49,27 +49,53 @@ def autoload_disabled() -> bool:
     return os.environ.get("SPM_DISABLE_PLUGIN_AUTOLOAD", "") not in ("", "0")
 
 
-def new_plugin_manager(load_entry_points: bool | None = None) -> pluggy.PluginManager:
-    pm = pluggy.PluginManager("spm")
+class PluginManager(pluggy.PluginManager):
+    """pluggy's manager, remembering the distribution of each plugin loaded from an entry point."""
+
+    def __init__(self) -> None:
+        super().__init__("spm")
+        self.distributions: dict[str, tuple[str, str]] = {}
+        """plugin name -> (distribution name, version)"""
+
+
+def new_plugin_manager(load_entry_points: bool | None = None) -> PluginManager:
+    pm = PluginManager()
     pm.add_hookspecs(hookspecs)
     for module_name in DEFAULT_PLUGINS:
         pm.register(importlib.import_module(module_name), name=module_name)
     if load_entry_points is None:
         load_entry_points = not autoload_disabled()
     if load_entry_points:
-        pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP)
+        _load_entry_points(pm)
     return pm
 
 
+def _load_entry_points(pm: PluginManager) -> None:
+    """``load_setuptools_entrypoints``, but a plugin that fails to load is named in the error."""
+    for dist in list(importlib.metadata.distributions()):
+        for ep in dist.entry_points:
+            if ep.group != ENTRY_POINT_GROUP or pm.get_plugin(ep.name) or pm.is_blocked(ep.name):
+                continue
+            where = f"plugin '{ep.name}' ({ep.value}) from {dist.metadata['name']} {dist.version}"
+            try:
+                plugin = ep.load()
+                pm.register(plugin, name=ep.name)
+            except pluggy.PluginValidationError as exc:
+                raise RegistryError(f"{where} does not match the hook specs: {exc}") from None
+            except Exception as exc:  # noqa: BLE001 - name the culprit, whatever it raised
+                raise RegistryError(
+                    f"{where} failed to load: {type(exc).__name__}: {exc} "
+                    "(uninstall it, or set SPM_DISABLE_PLUGIN_AUTOLOAD=1 to load the built-ins only)"
+                ) from None
+            pm.distributions[ep.name] = (dist.metadata["name"], dist.version)
+
+
 def plugin_infos(pm: pluggy.PluginManager) -> list[PluginInfo]:
-    dists = {id(plugin): dist for plugin, dist in pm.list_plugin_distinfo()}
+    dists = getattr(pm, "distributions", {})
     out = []
-    for name, plugin in pm.list_name_plugin():
-        dist = dists.get(id(plugin))
-        if dist is not None:
-            out.append(PluginInfo(name, dist.project_name, dist.version))
-        else:
-            out.append(PluginInfo(name, None, None))
+    for name, _plugin in pm.list_name_plugin():
+        dist, version = dists.get(name, (None, None))
+        out.append(PluginInfo(name, dist, version))
     return out
 
 
@@ -79,21 +105,28 @@ def build_registry(pm: pluggy.PluginManager) -> Registry:
     for kind, hook_name in _HOOKS.items():
         hook = getattr(pm.hook, hook_name)
         for impl in hook.get_hookimpls():
+            if impl.hookwrapper or impl.wrapper:
+                raise RegistryError(f"plugin {impl.plugin_name!r}: {hook_name} takes no wrappers; register components directly")
 
             def register(component: object, _kind: str = kind, _plugin: str = impl.plugin_name) -> None:
                 registry.add(_kind, component, _plugin)
 
-            impl.function(register=register)
+            try:
+                impl.function(register=register)
+            except RegistryError:
+                raise
+            except Exception as exc:  # noqa: BLE001
+                raise RegistryError(f"plugin {impl.plugin_name!r} failed in {hook_name}: {type(exc).__name__}: {exc}") from None
     return registry
 
 
 @lru_cache(maxsize=2)
-def _cached(load_entry_points: bool) -> tuple[pluggy.PluginManager, Registry]:
+def _cached(load_entry_points: bool) -> tuple[PluginManager, Registry]:
     pm = new_plugin_manager(load_entry_points)
     return pm, build_registry(pm)
 
 
-def load(load_entry_points: bool | None = None) -> tuple[pluggy.PluginManager, Registry]:
+def load(load_entry_points: bool | None = None) -> tuple[PluginManager, Registry]:
     """The plugin manager and the registry built from it (cached per process)."""
     if load_entry_points is None:
         load_entry_points = not autoload_disabled()

@@ -87,7 +87,8 @@ class PlanContext:
         try:
             validated = primitive.Params.model_validate(params)
         except ValidationError as exc:
-            raise PlanError(f"{name}: {exc.errors()[0]['msg']}") from None
+            problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+            raise PlanError(f"subtask {self.spec.type!r} built invalid params for primitive {name!r}: {problems}") from None
         return PrimitiveCall(name, primitive, validated, f"{self.loc}.{label or name}", self.mark)
 
 
