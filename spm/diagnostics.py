@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import asdict, dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 
-@dataclass(frozen=True)
-class Mark:
-    """A position in a source file; ``line`` and ``column`` are 1-based."""
+class Mark(NamedTuple):
+    """A position in a source file; ``line`` and ``column`` are 1-based (0: unknown)."""
 
     file: str
     line: int
@@ -52,6 +51,16 @@ class WorkflowError(Exception):
     def __init__(self, diagnostics: Sequence[Diagnostic]):
         self.diagnostics = sorted(diagnostics, key=lambda d: (d.file, d.line, d.column))
         super().__init__("\n".join(str(d) for d in self.diagnostics))
+
+
+class Loc(tuple):
+    """A path inside the document, formatted only when shown: ``str(Loc(("a", 1)))`` is ``a[1]``."""
+
+    def __str__(self) -> str:
+        return format_loc(self)
+
+    def child(self, *parts: str | int) -> "Loc":
+        return Loc(tuple(self) + parts)
 
 
 def format_loc(path: Iterable[str | int]) -> str:

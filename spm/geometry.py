@@ -7,6 +7,7 @@ points along the base frame's -z axis (the dVRK convention).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,13 +29,17 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def rotation_aligning_z(direction: np.ndarray) -> np.ndarray:
     """A rotation whose z axis is ``direction`` (normalised), x axis as close to base x as possible."""
-    z = np.asarray(direction, dtype=float)
-    z = z / np.linalg.norm(z)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    y = np.cross(z, ref)
-    y /= np.linalg.norm(y)
-    x = np.cross(y, z)
-    return np.column_stack([x, y, z])
+    zx, zy, zz = (float(v) for v in direction)  # scalar maths: this runs for every planned move
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    if abs(zx) < 0.9:  # y = z x (1, 0, 0)
+        yx, yy, yz = 0.0, zz, -zy
+    else:  # y = z x (0, 1, 0)
+        yx, yy, yz = -zz, 0.0, zx
+    m = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / m, yy / m, yz / m
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # x = y x z
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 @dataclass(frozen=True)
@@ -48,8 +53,9 @@ class Pose:
     def from_position(cls, position_m, tool_axis=None) -> "Pose":
         """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from the RCM)."""
         p = np.asarray(position_m, dtype=float)
-        axis = tool_axis if tool_axis is not None else (p if np.linalg.norm(p) > 1e-9 else np.array([0, 0, -1.0]))
-        return cls(p, rotation_aligning_z(axis))
+        if tool_axis is None:
+            tool_axis = p if abs(p[0]) + abs(p[1]) + abs(p[2]) > 1e-9 else (0.0, 0.0, -1.0)
+        return cls(p, rotation_aligning_z(tool_axis))
 
     @property
     def tool_axis(self) -> np.ndarray:
@@ -60,7 +66,8 @@ class Pose:
         return Pose(self.position + np.asarray(offset_m, dtype=float), self.rotation)
 
     def distance_to(self, other: "Pose") -> float:
-        return float(np.linalg.norm(self.position - other.position))
+        a, b = self.position, other.position
+        return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
 
     def angle_to(self, other: "Pose") -> float:
         """Rotation angle (rad) between the two frames."""

@@ -13,7 +13,7 @@ RCM, instrument along -z at zero joints).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Union
 
 import numpy as np
@@ -108,62 +108,98 @@ class ArmLimits:
         self.jaw = (deg(config.jaw.min_deg), deg(config.jaw.max_deg)) if config.jaw else None
         self.grasp_jaw = deg(config.jaw.grasp_deg) if config.jaw else 0.0
         self.move_timeout_s = config.move_timeout_s
+        self._safe: ArmState | None = None
 
     # -- states ---------------------------------------------------------------------------
     def safe_state(self) -> ArmState:
-        sp = self.config.safe_pose
-        return ArmState(Pose.from_position(np.array(sp.position_mm) / 1000.0), deg(sp.jaw_deg))
+        if self._safe is None:
+            sp = self.config.safe_pose
+            self._safe = ArmState(Pose.from_position(np.array(sp.position_mm) / 1000.0), deg(sp.jaw_deg))
+        return self._safe
 
     # -- checks ---------------------------------------------------------------------------
-    def point_violations(self, points_m: np.ndarray) -> list[str]:
-        """Violations of the first point in ``points_m`` (N, 3) that leaves the workspace, if any."""
-        pts = np.atleast_2d(np.asarray(points_m, dtype=float))
+    def _bad(self, pts: np.ndarray) -> np.ndarray:
+        """Boolean mask of the points of (N, 3) ``pts`` outside the workspace."""
         j = rcm_joints_many(pts)
+        eps = 1e-9
         bad = (
-            (j[:, 0] < self.yaw[0] - 1e-9)
-            | (j[:, 0] > self.yaw[1] + 1e-9)
-            | (j[:, 1] < self.pitch[0] - 1e-9)
-            | (j[:, 1] > self.pitch[1] + 1e-9)
-            | (j[:, 2] < self.insertion[0] - 1e-9)
-            | (j[:, 2] > self.insertion[1] + 1e-9)
+            (j[:, 0] < self.yaw[0] - eps)
+            | (j[:, 0] > self.yaw[1] + eps)
+            | (j[:, 1] < self.pitch[0] - eps)
+            | (j[:, 1] > self.pitch[1] + eps)
+            | (j[:, 2] < self.insertion[0] - eps)
+            | (j[:, 2] > self.insertion[1] + eps)
         )
         if self.box is not None:
             lo, hi = self.box
-            bad |= np.any(pts < lo - 1e-9, axis=1) | np.any(pts > hi + 1e-9, axis=1)
-        if not bad.any():
-            return []
-        i = int(np.argmax(bad))
-        yaw, pitch, ins = j[i]
-        p_mm = ", ".join(f"{v * 1000:.1f}" for v in pts[i])
+            bad |= np.any(pts < lo - eps, axis=1) | np.any(pts > hi + eps, axis=1)
+        return bad
+
+    def _explain(self, point: np.ndarray) -> str:
+        yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
+        eps = 1e-9
         out = []
-        if not self.yaw[0] - 1e-9 <= yaw <= self.yaw[1] + 1e-9:
+        if not self.yaw[0] - eps <= yaw <= self.yaw[1] + eps:
             out.append(f"yaw {math.degrees(yaw):.1f} deg outside [{math.degrees(self.yaw[0]):.1f}, {math.degrees(self.yaw[1]):.1f}] deg")
-        if not self.pitch[0] - 1e-9 <= pitch <= self.pitch[1] + 1e-9:
+        if not self.pitch[0] - eps <= pitch <= self.pitch[1] + eps:
             out.append(
                 f"pitch {math.degrees(pitch):.1f} deg outside [{math.degrees(self.pitch[0]):.1f}, {math.degrees(self.pitch[1]):.1f}] deg"
             )
-        if not self.insertion[0] - 1e-9 <= ins <= self.insertion[1] + 1e-9:
+        if not self.insertion[0] - eps <= ins <= self.insertion[1] + eps:
             out.append(f"insertion {ins * 1000:.1f} mm outside [{self.insertion[0] * 1000:.1f}, {self.insertion[1] * 1000:.1f}] mm")
         if self.box is not None:
             lo, hi = self.box
-            if np.any(pts[i] < lo - 1e-9) or np.any(pts[i] > hi + 1e-9):
+            if np.any(point < lo - eps) or np.any(point > hi + eps):
                 out.append("outside the workspace box")
-        return [f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out)]
+        p_mm = ", ".join(f"{v * 1000:.1f}" for v in point)
+        return f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out)
+
+    def point_violations(self, points_m: np.ndarray) -> list[str]:
+        """The violation of the first point in ``points_m`` (N, 3) that leaves the workspace, if any."""
+        pts = np.atleast_2d(np.asarray(points_m, dtype=float))
+        bad = self._bad(pts)
+        return [self._explain(pts[int(np.argmax(bad))])] if bad.any() else []
+
+    def segments_violations(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, str]:
+        """For (N, 3) segment ends, ``{segment index: violation}`` of the segments leaving the workspace.
+
+        Each straight segment is sampled every :attr:`PATH_SAMPLE_M` (ends included), all segments
+        in one vectorised pass; the first bad sample of a segment is the one explained.
+        """
+        starts = np.asarray(starts, dtype=float).reshape(-1, 3)
+        ends = np.asarray(ends, dtype=float).reshape(-1, 3)
+        if len(starts) == 0:
+            return {}
+        lengths = np.linalg.norm(ends - starts, axis=1)
+        counts = np.maximum(2, np.ceil(lengths / self.PATH_SAMPLE_M).astype(np.int64) + 1)
+        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        seg = np.repeat(np.arange(len(starts)), counts)
+        t = (np.arange(int(counts.sum())) - offsets[seg]) / (counts[seg] - 1)
+        pts = starts[seg] + (ends - starts)[seg] * t[:, None]
+        bad_idx = np.flatnonzero(self._bad(pts))
+        if bad_idx.size == 0:
+            return {}
+        out: dict[int, str] = {}
+        for i in bad_idx:
+            s_i = int(seg[i])
+            if s_i not in out:
+                out[s_i] = self._explain(pts[i])
+        return out
 
     def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[str]:
         """Violations along the straight segment from ``start_m`` to ``end_m`` (ends included)."""
-        length = float(np.linalg.norm(np.asarray(end_m) - np.asarray(start_m)))
-        n = max(2, int(math.ceil(length / self.PATH_SAMPLE_M)) + 1)
-        t = np.linspace(0.0, 1.0, n)[:, None]
-        return self.point_violations(np.asarray(start_m) * (1 - t) + np.asarray(end_m) * t)
+        found = self.segments_violations(np.asarray(start_m)[None, :], np.asarray(end_m)[None, :])
+        return [found[0]] if found else []
 
     def orientation_violations(self, pose: Pose) -> list[str]:
         """The wrist can bend the tool axis at most ``wrist`` rad away from the shaft."""
-        norm = float(np.linalg.norm(pose.position))
+        p = pose.position
+        norm = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
         if norm < 1e-9:
             return []
-        shaft = pose.position / norm
-        angle = math.acos(max(-1.0, min(1.0, float(np.dot(shaft, pose.tool_axis)))))
+        a = pose.rotation
+        cos = (p[0] * a[0, 2] + p[1] * a[1, 2] + p[2] * a[2, 2]) / norm
+        angle = math.acos(max(-1.0, min(1.0, float(cos))))
         if angle > self.wrist + 1e-9:
             return [f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg"]
         return []
@@ -191,11 +227,10 @@ class ArmLimits:
             )
         return out
 
-    def step_violations(self, step: Step, state: ArmState) -> list[str]:
-        """Every limit ``step`` would break when started from ``state``."""
+    def _scalar_violations(self, step: Step, state: ArmState) -> list[str]:
+        """Every limit ``step`` breaks from ``state``, except the path (checked in batches)."""
         if isinstance(step, Move):
             out = self.speed_violations(step.speed_m_s)
-            out += self.path_violations(state.pose.position, step.target.position)
             out += self.orientation_violations(step.target)
             if step.speed_m_s > 0:
                 nominal = state.pose.distance_to(step.target) / step.speed_m_s
@@ -211,21 +246,63 @@ class ArmLimits:
             return ["a hold cannot last a negative time"]
         return []
 
+    def step_violations(self, step: Step, state: ArmState) -> list[str]:
+        """Every limit ``step`` would break when started from ``state``."""
+        out = self._scalar_violations(step, state)
+        if isinstance(step, Move):
+            out[1:1] = self.path_violations(state.pose.position, step.target.position)
+        return out
+
     def check_plan(self, plan: MotionPlan, start: ArmState) -> tuple[list[tuple[int, str]], ArmState]:
         """Check every step from ``start``. Returns ``[(step index, violation)]`` and the end state."""
-        problems: list[tuple[int, str]] = []
+        batch = PlanBatch(self)
+        end = batch.add(plan, start, None)
+        return [(step, msg) for _tag, step, msg in batch.problems()], end
+
+
+class PlanBatch:
+    """Checks many plans of one arm, the path samples of all of them in one vectorised pass.
+
+    ``add`` checks speeds, jaw, wrist and durations at once and queues the straight paths;
+    ``problems`` samples every queued path and returns ``[(tag, step index, violation)]`` in the
+    order the plans were added.
+    """
+
+    def __init__(self, limits: ArmLimits):
+        self.limits = limits
+        self._scalar: list[tuple[int, object, int, str]] = []
+        self._segments: list[tuple[int, object, int]] = []
+        self._starts: list[np.ndarray] = []
+        self._ends: list[np.ndarray] = []
+        self._order = 0
+
+    def add(self, plan: MotionPlan, start: ArmState, tag: object) -> ArmState:
         state = start
+        order = self._order
+        self._order += 1
         for i, step in enumerate(plan.steps):
-            problems.extend((i, v) for v in self.step_violations(step, state))
+            for msg in self.limits._scalar_violations(step, state):
+                self._scalar.append((order, tag, i, msg))
+            if isinstance(step, Move):
+                self._segments.append((order, tag, i))
+                self._starts.append(state.pose.position)
+                self._ends.append(step.target.position)
             state = apply_step(step, state)
-        return problems, plan.end or state
+        return plan.end or state
+
+    def problems(self) -> list[tuple[object, int, str]]:
+        found = []
+        if self._segments:
+            bad = self.limits.segments_violations(np.array(self._starts), np.array(self._ends))
+            found = [(*self._segments[k], msg) for k, msg in bad.items()]
+        merged = sorted(found + self._scalar, key=lambda r: (r[0], r[2]))
+        return [(tag, step, msg) for _order, tag, step, msg in merged]
 
 
 def apply_step(step: Step, state: ArmState) -> ArmState:
     """The arm state after ``step``, assuming it is executed exactly."""
     if isinstance(step, Move):
-        return replace(state, pose=step.target)
+        return ArmState(step.target, state.jaw_rad, state.holding)
     if isinstance(step, JawMove):
-        holding = None if step.release else state.holding
-        return replace(state, jaw_rad=step.angle_rad, holding=holding)
+        return ArmState(state.pose, step.angle_rad, None if step.release else state.holding)
     return state

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ValidationError
 
-from spm.diagnostics import Mark
+from spm.diagnostics import Loc, Mark
 from spm.models import SubtaskSpec
 from spm.planning import ArmLimits
 from spm.primitive import PrimitivePlugin
@@ -44,7 +44,8 @@ class PrimitiveCall:
     name: str
     primitive: PrimitivePlugin
     params: BaseModel
-    loc: str
+    loc: Loc
+    """Where it was written (or which subtask built it); ``str(loc)`` is the dotted path."""
     mark: Mark
 
 
@@ -76,7 +77,7 @@ class PlanContext:
     limits: ArmLimits | None
     calls: list[PrimitiveCall]
     registry: "Registry"
-    loc: str
+    loc: Loc
     mark: Mark
 
     def call(self, name: str, label: str | None = None, **params: Any) -> PrimitiveCall:
@@ -89,7 +90,7 @@ class PlanContext:
         except ValidationError as exc:
             problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
             raise PlanError(f"subtask {self.spec.type!r} built invalid params for primitive {name!r}: {problems}") from None
-        return PrimitiveCall(name, primitive, validated, f"{self.loc}.{label or name}", self.mark)
+        return PrimitiveCall(name, primitive, validated, self.loc.child(label or name), self.mark)
 
 
 class SubtaskRun:

@@ -9,6 +9,8 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -16,9 +18,9 @@ from typing import Any, Iterator
 from pydantic import BaseModel
 
 from spm.compose import Composer, Unresolved
-from spm.diagnostics import Diagnostic, Mark, WorkflowError, did_you_mean, format_loc
+from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
 from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
-from spm.planning import ArmLimits, ArmState
+from spm.planning import ArmLimits, ArmState, PlanBatch
 from spm.primitive import PlanInput
 from spm.registry import Registry
 from spm.schema_errors import validate_model
@@ -33,7 +35,7 @@ class ValidSubtask:
     plan_ctx: PlanContext | None
     plan: list[PrimitiveCall] | None
     """Known before the run; None for surgeon subtasks and subtasks planned at run time."""
-    loc: str
+    loc: Loc
     mark: Mark
 
     @property
@@ -110,9 +112,10 @@ class Validator:
         self.registry = registry
         self.backend_override = backend_override
         self.errors: list[Diagnostic] = []
+        self.batches: dict[str, PlanBatch] = {}
 
     def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
-        self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))
+        self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))  # Loc too
 
     # ---------------------------------------------------------------- setup
     def setup(self, node: Any) -> tuple[SetupSpec | None, str | None, BaseModel | None]:
@@ -162,7 +165,7 @@ class Validator:
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
                 self.error(item.key_mark_of(name), iloc, f"primitive '{name}' needs a jaw, and arm '{spec.arm}' has none")
                 continue
-            calls.append(PrimitiveCall(name, primitive, validated, format_loc(iloc + (name,)), item.key_mark_of(name)))
+            calls.append(PrimitiveCall(name, primitive, validated, Loc(iloc + (name,)), item.key_mark_of(name)))
         return calls
 
     def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: "_WalkState") -> ValidSubtask | None:
@@ -187,7 +190,7 @@ class Validator:
         ctx.seen.setdefault(spec.id, mark)
         ctx.order.append(spec.id)
         if spec.performed_by == "surgeon":
-            return ValidSubtask(spec, None, None, None, format_loc(loc), mark)
+            return ValidSubtask(spec, None, None, None, Loc(loc), mark)
         plugin: SubtaskPlugin | None = self.registry.subtask(spec.type or "")
         if plugin is None:
             self.error(node.mark_of("type"), loc + ("type",), f"unknown subtask type '{spec.type}'{did_you_mean(spec.type or '', self.registry.names('subtask'))}")
@@ -217,14 +220,14 @@ class Validator:
         calls = self.primitive_calls(node, spec, loc, limits)
         if params is None or not ok:
             return None
-        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, format_loc(loc), mark)
+        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
         self.requirements(plugin, pctx, node, loc, ctx)
         try:
             plan = plugin.static_plan(pctx)
         except PlanError as exc:
             self.error(mark, loc, str(exc))
             return None
-        sub = ValidSubtask(spec, plugin, pctx, plan, format_loc(loc), mark)
+        sub = ValidSubtask(spec, plugin, pctx, plan, Loc(loc), mark)
         if limits is not None and spec.arm is not None:
             state = ctx.arm_state.get(spec.arm) or limits.safe_state()
             if plan is None:
@@ -270,13 +273,19 @@ class Validator:
                     self.error(mark, rloc, f"'{req.target}' holds the tissue with arm '{pctx.arm}', the arm this subtask needs")
 
     def check_calls(self, calls: list[PrimitiveCall], state: ArmState, limits: ArmLimits, subtask_id: str) -> ArmState:
+        """Plan ``calls`` in turn from ``state``; their checks are queued in the arm's batch."""
+        batch = self.batches.setdefault(limits.name, PlanBatch(limits))
         for call in calls:
             plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
-            problems, state = limits.check_plan(plan, state)
-            for index, message in problems:
+            state = batch.add(plan, state, (call, plan))
+        return state
+
+    def flush_plan_checks(self) -> None:
+        for batch in self.batches.values():
+            for (call, plan), index, message in batch.problems():
                 label = getattr(plan.steps[index], "label", "step")
                 self.error(call.mark, call.loc, f"waypoint {index + 1} ({label}): {message}")
-        return state
+        self.batches.clear()
 
 
 class _NoState:
@@ -308,8 +317,25 @@ def _all_ids(phases: Any) -> set[str]:
     return ids
 
 
+@contextmanager
+def _no_gc_pauses():
+    """Validation allocates millions of small acyclic objects: the cyclic collector only slows it."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def validate_file(path: str | Path, registry: Registry | None = None, backend: str | None = None) -> Workflow:
     """Validate the workflow at ``path``; raise :class:`WorkflowError` with every problem found."""
+    with _no_gc_pauses():
+        return _validate_file(path, registry, backend)
+
+
+def _validate_file(path: str | Path, registry: Registry | None, backend: str | None) -> Workflow:
     if registry is None:
         from spm.plugins import get_registry
 
@@ -370,8 +396,9 @@ def validate_file(path: str | Path, registry: Registry | None = None, backend: s
                 continue
             walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id)
             releases.append((holder, calls))
-        phases.append(ValidPhase(pspec, subs, releases, format_loc(ploc)))
+        phases.append(ValidPhase(pspec, subs, releases, Loc(ploc)))
 
+    v.flush_plan_checks()
     if v.errors or procedure is None or setup is None or backend_name is None or options is None:
         raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
     return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits)

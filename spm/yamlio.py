@@ -39,6 +39,18 @@ _FLOAT = re.compile(
     r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
 )
 _NULL = re.compile(r"^(?:~|null|Null|NULL|)$")
+def _fast_resolve(self, kind, value, implicit):
+    """Scalars are resolved for every value parsed: skip PyYAML's generic path machinery."""
+    if kind is yaml.ScalarNode:
+        if implicit[0]:
+            for tag, regexp in self.yaml_implicit_resolvers.get(value[:1] if value else "", ()):
+                if regexp.match(value):
+                    return tag
+        return self.DEFAULT_SCALAR_TAG
+    return yaml.resolver.BaseResolver.resolve(self, kind, value, implicit)
+
+
+_Resolver.resolve = _fast_resolve
 _Resolver.add_implicit_resolver("tag:yaml.org,2002:bool", _BOOL, list("tf"))
 _Resolver.add_implicit_resolver("tag:yaml.org,2002:int", _INT, list("-+0123456789"))
 _Resolver.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
@@ -72,24 +84,34 @@ else:  # pragma: no cover - PyYAML without libyaml
             _Resolver.__init__(self)
 
 
+def _as_mark(raw: Any, container: Mark) -> Mark:
+    """Marks are kept as PyYAML's own (0-based) until asked for: converting all of them is slow."""
+    if raw is None:
+        return container
+    if type(raw) is Mark:
+        return raw
+    return Mark(container.file, raw.line + 1, raw.column + 1)
+
+
 class MarkedDict(dict):
     """A dict that knows the :class:`Mark` of itself, of each key and of each value."""
 
+    __slots__ = ("mark", "key_marks", "value_marks")
     mark: Mark
     key_marks: dict[str, Mark]
     value_marks: dict[str, Mark]
 
-    def __init__(self, *args: Any, mark: Mark | None = None, **kwargs: Any):
-        super().__init__(*args, **kwargs)
+    def __init__(self, mark: Mark | None = None):
+        super().__init__()
         self.mark = mark or Mark("<generated>", 0, 0)
         self.key_marks = {}
         self.value_marks = {}
 
     def mark_of(self, key: Any) -> Mark:
-        return self.value_marks.get(key, self.mark)
+        return _as_mark(self.value_marks.get(key), self.mark)
 
     def key_mark_of(self, key: Any) -> Mark:
-        return self.key_marks.get(key, self.mark)
+        return _as_mark(self.key_marks.get(key), self.mark)
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
         new = MarkedDict(mark=self.mark)
@@ -103,6 +125,7 @@ class MarkedDict(dict):
 class MarkedList(list):
     """A list that knows the :class:`Mark` of itself and of each item."""
 
+    __slots__ = ("mark", "item_marks")
     mark: Mark
     item_marks: list[Mark]
 
@@ -113,7 +136,7 @@ class MarkedList(list):
 
     def mark_of(self, index: int) -> Mark:
         if 0 <= index < len(self.item_marks):
-            return self.item_marks[index]
+            return _as_mark(self.item_marks[index], self.mark)
         return self.mark
 
     def __deepcopy__(self, memo: dict) -> "MarkedList":
@@ -149,6 +172,10 @@ def locate(root: Any, path: tuple[str | int, ...]) -> Mark:
     return mark
 
 
+_STR, _INT, _FLT = "tag:yaml.org,2002:str", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+_BOOL, _NUL = "tag:yaml.org,2002:bool", "tag:yaml.org,2002:null"
+
+
 def _mark(file: str, node: yaml.Node) -> Mark:
     return Mark(file, node.start_mark.line + 1, node.start_mark.column + 1)
 
@@ -162,14 +189,38 @@ class _Converter:
         self.errors: list[Diagnostic] = []
 
     def convert(self, node: yaml.Node, path: tuple) -> Any:
+        if isinstance(node, yaml.ScalarNode):
+            return self._scalar(node)
         if isinstance(node, yaml.MappingNode):
             return self._mapping(node, path)
         if isinstance(node, yaml.SequenceNode):
             out = MarkedList(mark=_mark(self.file, node))
             for i, item in enumerate(node.value):
                 out.append(self.convert(item, path + (i,)))
-                out.item_marks.append(_mark(self.file, item))
+                out.item_marks.append(item.start_mark)
             return out
+        return self.loader.construct_object(node, deep=True)  # pragma: no cover - no other node kinds
+
+    def _scalar(self, node: yaml.ScalarNode) -> Any:
+        """The core-schema scalars directly (fast); any other tag through PyYAML's constructor."""
+        tag, value = node.tag, node.value
+        if tag == _STR:
+            return value
+        if tag == _INT:
+            return int(value.replace("_", ""), 0)
+        if tag == _FLT:
+            low = value.lower()
+            if low in (".inf", "+.inf"):
+                return float("inf")
+            if low == "-.inf":
+                return float("-inf")
+            if low == ".nan":
+                return float("nan")
+            return float(value.replace("_", ""))
+        if tag == _BOOL:
+            return value == "true"
+        if tag == _NUL:
+            return None
         return self.loader.construct_object(node, deep=True)
 
     def _mapping(self, node: yaml.MappingNode, path: tuple) -> MarkedDict:
@@ -180,15 +231,15 @@ class _Converter:
                     Diagnostic.at(_mark(self.file, key_node), format_loc(path), "a key must be a plain value")
                 )
                 continue
-            key = self.loader.construct_object(key_node)
+            key = self._scalar(key_node)
             if key == "<<" and key_node.tag == "tag:yaml.org,2002:merge":
                 self.errors.append(
                     Diagnostic.at(_mark(self.file, key_node), format_loc(path), "merge keys (<<) are not supported")
                 )
                 continue
-            key_mark = _mark(self.file, key_node)
             if key in out:
-                first = out.key_marks[key]
+                first = out.key_mark_of(key)
+                key_mark = _mark(self.file, key_node)
                 self.errors.append(
                     Diagnostic.at(
                         key_mark,
@@ -198,8 +249,8 @@ class _Converter:
                 )
                 continue
             out[key] = self.convert(value_node, path + (key,))
-            out.key_marks[key] = key_mark
-            out.value_marks[key] = _mark(self.file, value_node)
+            out.key_marks[key] = key_node.start_mark
+            out.value_marks[key] = value_node.start_mark
         return out
 
 
