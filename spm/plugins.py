@@ -21,6 +21,7 @@ DEFAULT_PLUGINS = (
     "backends.dryrun.plugin",
     "subtasks.retraction.plugin",
     "subtasks.sequence.plugin",
+    "spm.perception.plugin",
 )
 """Built-in plugins, imported by name so that the core never imports a concrete component."""
 

@@ -41,9 +41,10 @@ def test_builtins_register_through_the_hooks():
     assert {"move_to", "move_relative", "penetrate", "pull_out", "open_jaw", "close_jaw", "grasp", "release", "retreat", "hold"} <= set(
         registry.names("primitive")
     )
-    for kind in ("subtask", "primitive", "backend"):
+    assert registry.names("perception") == ["stereo_disparity"]
+    for kind in ("subtask", "primitive", "backend", "perception"):
         for name in registry.names(kind):
             entry = registry.entries[kind][name]
-            assert entry.plugin.split(".")[0] in ("primitives", "backends", "subtasks")
+            assert entry.plugin.split(".")[0] in ("primitives", "backends", "subtasks", "spm")
             info = entry.component.describe()
             assert info["summary"] and info["params_schema"]["type"] == "object"

@@ -26,7 +26,12 @@ def _fields(schema: dict) -> list[str]:
         kind = prop.get("type") or " | ".join(a.get("type", a.get("$ref", "?").split("/")[-1]) for a in prop.get("anyOf", [])) or prop.get("$ref", "?").split("/")[-1]
         if "enum" in prop:
             kind = " | ".join(map(str, prop["enum"]))
-        default = "required" if name in required else f"default {json.dumps(prop.get('default'))}"
+        if name in required:
+            default = "required"
+        elif "default" in prop:
+            default = f"default {json.dumps(prop['default'])}"
+        else:
+            default = "defaults: spm describe --json"
         lines.append(f"  {name}: {kind} ({default})")
         if prop.get("description"):
             lines.append(f"      {prop['description']}")

@@ -9,7 +9,7 @@ import sys
 import pluggy
 
 from spm import __version__
-from spm.cli import describe_cmd, plugins_cmd, run_cmd, validate_cmd
+from spm.cli import describe_cmd, disparity_cmd, plugins_cmd, run_cmd, validate_cmd
 from spm.cli.common import UsageError
 from spm.registry import RegistryError
 
@@ -18,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
     parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (validate_cmd, plugins_cmd, describe_cmd, run_cmd):
+    for module in (validate_cmd, plugins_cmd, describe_cmd, run_cmd, disparity_cmd):
         module.add_parser(sub)
     return parser
 
