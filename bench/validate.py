@@ -282,7 +282,7 @@ def run(sizes: list[int], repeat: int | None) -> dict:
 
 # ------------------------------------------------------------------------------ output
 def table(report: dict) -> str:
-    head = ["subtasks", "file", "validate med (s)", "validate best (s)", "per subtask (us)", f"parse med (s)", "validate/parse"]
+    head = ["subtasks", "file", "validate med (s)", "validate best (s)", "per subtask (us)", "parse med (s)", "validate/parse"]
     rows = []
     for r in report["results"]:
         ratio = r["ratio_validate_parse"]

@@ -27,8 +27,10 @@ class Result:
         return json.loads(self.out)
 
 
-def run_spm(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 120) -> Result:
-    full_env = {**os.environ, **(env or {})}
+def run_spm(*args: str, cwd: Path | None = None, env: dict | None = None, unset: tuple[str, ...] = (), timeout: float = 120) -> Result:
+    """Run ``python -m spm.cli.main ARGS`` with ``env`` added to (and ``unset`` removed from) ours."""
+    full_env = {k: v for k, v in os.environ.items() if k not in unset}
+    full_env.update(env or {})
     proc = subprocess.run(
         [sys.executable, "-m", "spm.cli.main", *map(str, args)],
         cwd=cwd or ROOT,
@@ -38,6 +40,11 @@ def run_spm(*args: str, cwd: Path | None = None, env: dict | None = None, timeou
         timeout=timeout,
     )
     return Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+def events(out: Path) -> list[dict]:
+    """The events of a run record folder."""
+    return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
 
 
 def marked_line(text: str) -> int:

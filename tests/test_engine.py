@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import SETUP, ROOT, run_spm, workflow
+from conftest import ROOT, SETUP, events, run_spm, workflow
 from spm.engine import Engine
 from spm.validate import validate_file
 
@@ -45,10 +44,6 @@ phases:
 
 def with_faults(faults: str) -> str:
     return workflow(TWO_ARM, SETUP + f"  backends:\n    dry-run:\n      faults: {faults}\n")
-
-
-def events(out: Path) -> list[dict]:
-    return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
 
 
 def test_run_writes_a_complete_record(write, tmp_path):
@@ -197,11 +192,9 @@ def test_invalid_workflow_runs_nothing(write, tmp_path):
 
 def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
     """SIGINT while a hand-over waits for the operator: safe stop, summary written, exit 130."""
-    import os
     import signal
     import subprocess
     import sys
-    import time
 
     text = workflow(TWO_ARM)
     path = write(text)

@@ -15,13 +15,13 @@ import shutil
 import subprocess
 import sys
 import types
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import spm.plugins
+from conftest import Result, events, run_spm
 from spm.hookspecs import hookimpl
 from spm.registry import RegistryError
 
@@ -64,36 +64,12 @@ def plugin_site(tmp_path_factory) -> Path:
 # --------------------------------------------------------------------------- running spm
 
 
-@dataclass
-class Result:
-    code: int
-    out: str
-    err: str
-
-    def json(self):
-        return json.loads(self.out)
-
-
 def spm_cli(*args, site: Path | None, cwd: Path, autoload: bool = True) -> Result:
-    """Run ``python -m spm.cli.main ARGS``; the plugin is installed iff ``site`` is given."""
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SPM_DISABLE_PLUGIN_AUTOLOAD")}
-    if site is not None:
-        env["PYTHONPATH"] = str(site)
+    """Run the real CLI; the plugin is installed iff ``site`` is given."""
+    env = {"PYTHONPATH": str(site)} if site is not None else {}
     if not autoload:
         env["SPM_DISABLE_PLUGIN_AUTOLOAD"] = "1"
-    proc = subprocess.run(
-        [sys.executable, "-m", "spm.cli.main", *map(str, args)],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    return Result(proc.returncode, proc.stdout, proc.stderr)
-
-
-def events(out: Path) -> list[dict]:
-    return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    return run_spm(*args, cwd=cwd, env=env, unset=("PYTHONPATH", "SPM_DISABLE_PLUGIN_AUTOLOAD"))
 
 
 def line_of(text: str, needle: str) -> int:
