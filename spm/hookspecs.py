@@ -65,3 +65,15 @@ def spm_register_perception(register: Callable[[object], None]) -> None:
     parameters. Its results carry a confidence in [0, 1]; a result below the caller's threshold is
     a refusal with a reason, never a guess.
     """
+
+
+@hookspec
+def spm_register_commands(register: Callable[[object], None]) -> None:
+    """Register command-line commands.
+
+    Call ``register(command)`` with an instance of :class:`spm.cli.command.Command`:
+    ``command.name`` becomes ``spm NAME``; ``add_arguments(parser)`` declares its arguments on an
+    ``argparse`` parser; ``run(args)`` returns the exit code (0 success; 2 bad input, printed as a
+    clear message, never a traceback: raise :class:`spm.cli.common.UsageError`). A command may not
+    reuse a built-in name (``validate``, ``plugins``, ``describe``, ``run``, ``disparity``).
+    """

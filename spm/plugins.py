@@ -32,6 +32,7 @@ _HOOKS = {
     "primitive": "spm_register_primitives",
     "backend": "spm_register_backends",
     "perception": "spm_register_perception",
+    "command": "spm_register_commands",
 }
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-KINDS = ("subtask", "primitive", "backend", "perception")
+KINDS = ("subtask", "primitive", "backend", "perception", "command")
 
 
 class RegistryError(Exception):

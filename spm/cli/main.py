@@ -14,17 +14,37 @@ from spm.cli.common import UsageError
 from spm.registry import RegistryError
 
 
+BUILTIN_COMMANDS = (validate_cmd, plugins_cmd, describe_cmd, run_cmd, disparity_cmd)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The built-in commands, then those that plugins register (``spm_register_commands``)."""
+    from spm.plugins import get_registry
+
     parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
     parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (validate_cmd, plugins_cmd, describe_cmd, run_cmd, disparity_cmd):
+    for module in BUILTIN_COMMANDS:
         module.add_parser(sub)
+    builtin = set(sub.choices)
+    registry = get_registry()
+    for name in registry.names("command"):
+        command = registry.get("command", name)
+        if name in builtin:
+            raise RegistryError(f"plugin {registry.entries['command'][name].plugin!r} registers command {name!r}, a built-in command")
+        p = sub.add_parser(name, help=command.summary, description=command.summary)
+        command.add_arguments(p)
+        p.set_defaults(func=command.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()
+    except (RegistryError, pluggy.PluginValidationError) as exc:
+        print(f"spm: plugin error: {exc}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     try:
         return args.func(args)
     except UsageError as exc:

@@ -1,0 +1,575 @@
+"""The dissection profile and the next target (Elek, Nagy et al. 2017, and the authors' MATLAB code).
+
+Inputs: a disparity map aligned with the LEFT rectified image (H x W, pixels, NaN or <= 0 invalid;
+x_right = x_left - d), the reprojection matrix Q (OpenCV convention: ``Q @ [u, v, d, 1]`` gives the
+point in mm in the left camera frame, x right, y down, z forward, after division by w) and the
+dissection line drawn by the surgeon, start and end in left-image pixels ``[u, v]``.
+
+Steps (:func:`locate_dissection`):
+
+1. ROI: start and end depth from the median disparity in a small patch at each point; keep the
+   pixels of the band around the line (half-width: the cross window + 1.5 px of interpolation
+   support) whose depth lies in [min(start, end) - ``roi_margin_mm``, max(start, end) +
+   ``max_groove_depth_mm``].
+2. Profile: the line is sampled every <= ``sample_step_px``; at each sample a window across the
+   line (``cross_half_width_px`` each side, 1 px apart) samples the ROI disparity (bilinear,
+   NaN-aware) in one vectorised gather; each window is smoothed by a moving average and its deepest
+   interior local minimum of disparity (the deepest point: Z = f B / d) is the profile point.
+   Where there is none, or the window is mostly invalid, the point falls back to the line sample
+   with the disparity interpolated between the start and end disparities.
+3. A Hampel filter on the across-line offset and the disparity replaces outliers (in either) by
+   the window medians of both.
+4. 3-D profile through Q; the surface under each profile point is interpolated (in disparity,
+   exact for a plane) between the robust disparities at the two ends of its cross window;
+   ``groove_depth_mm`` = profile Z - surface Z (positive: deeper than the surface).
+5. Target: the profile is cut into groups of ``group_size`` points; the group of least mean groove
+   depth that is not among the last ``recent_excluded`` picks (so the dissection advances evenly);
+   its centre point, and the approach direction: the unit normal of a plane fitted to the surface
+   points at the ends of the group's cross windows, pointing away from the camera (into the tissue).
+6. Exposure: ``groove_depth_mm >= target_depth_mm`` along ``exposed_fraction`` of the profile.
+7. Confidence: the weakest of the components (each in [0, 1]) — the ROI band's valid fraction,
+   the fraction of profile points that are real minima (not fallback, not outliers), the profile's
+   continuity (steps across the line no steeper than ``max_offset_slope``), the mean stereo
+   confidence along the profile (if a map is given) and the textured fraction of the band (if
+   ``texture_gradient_min`` is set and the image given). Below ``min_confidence``: a refusal, whose
+   reason names every failing component, and never a target. Continuity is what refuses noise: a
+   random disparity map has minima everywhere, but they jump across the line from sample to sample.
+   An intact surface (no groove yet) has no minima and is refused too: the first incision needs
+   the surgeon's line itself, not this finder.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import Field, model_validator
+
+from spm.models import NonNegativeFloat, PositiveFloat, StrictModel
+from spm.perception import PerceptionResult
+from subtasks.blunt_dissection.signal import (
+    local_minimum,
+    moving_average,
+    nanmedian_rows,
+    rolling_median_sigma,
+)
+
+_ENDPOINT_MIN_VALID = 0.25
+"""Share of an endpoint patch that must hold valid disparity for its depth to count."""
+_BAND_SUPPORT_PX = 1.5
+"""The ROI band reaches this far beyond the cross windows, for the bilinear sampling."""
+
+
+class DissectionPerceptionParams(StrictModel):
+    """Parameters of the dissection-profile finder; defaults from the authors' code where it has them."""
+
+    sample_step_px: PositiveFloat = 1.0
+    """Largest spacing of the profile samples along the line (the authors: every pixel column)."""
+    cross_half_width_px: int = Field(20, ge=4)
+    """Half-length of the window across the line, in 1 px samples; also the ROI band half-width."""
+    smoothing_span: int = Field(5, ge=1)
+    """Moving-average span (odd, samples) applied to each cross window before the minimum search."""
+    min_window_valid_fraction: float = Field(0.5, gt=0, le=1)
+    """A cross window with fewer valid samples than this share falls back to the line."""
+    endpoint_patch_px: int = Field(3, ge=0)
+    """Half-size of the square patch whose median disparity gives the start / end depth."""
+    roi_margin_mm: NonNegativeFloat = 15.0
+    """The ROI reaches this much nearer to the camera than the nearer of start and end."""
+    max_groove_depth_mm: PositiveFloat = 20.0
+    """The ROI reaches this much deeper than the deeper of start and end."""
+    hampel_window: int = Field(7, ge=3)
+    """Hampel window length in profile samples (odd; MATLAB's k = 3 neighbours each side)."""
+    hampel_sigmas: PositiveFloat = 3.0
+    hampel_floor_px: NonNegativeFloat = 0.25
+    """Deviations below this (offset and disparity, px) are never outliers, even where MAD = 0."""
+    surface_end_px: int = Field(4, ge=1)
+    """Samples at each end of a cross window whose median disparity is the surface there."""
+    group_size: int = Field(30, ge=1)
+    """Profile points per target group (the authors' ``groupN``)."""
+    recent_excluded: int = Field(3, ge=0)
+    """The last picks skipped when choosing the next group (the authors' ``memN``)."""
+    target_depth_mm: PositiveFloat = 5.0
+    """Groove depth at which the layer counts as exposed there."""
+    exposed_fraction: float = Field(0.9, gt=0, le=1)
+    """Share of the profile that must reach ``target_depth_mm`` for the exposure to be complete."""
+    max_offset_slope: NonNegativeFloat = 1.0
+    """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
+    min_confidence: float = Field(0.5, ge=0, le=1)
+    """Below this the result is a refusal."""
+    texture_gradient_min: PositiveFloat | None = None
+    """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
+    share of the band with a Sobel gradient at least this strong. Off by default."""
+
+    @model_validator(mode="after")
+    def _shapes(self) -> DissectionPerceptionParams:
+        for name in ("smoothing_span", "hampel_window"):
+            if getattr(self, name) % 2 == 0:
+                raise ValueError(f"{name} must be odd, got {getattr(self, name)}")
+        if 2 * self.surface_end_px >= self.cross_half_width_px:
+            raise ValueError("surface_end_px must be below half of cross_half_width_px")
+        return self
+
+
+@dataclass
+class DissectionResult:
+    """Everything :func:`locate_dissection` computed, so a run can record and draw it.
+
+    Pixels are ``[u, v]`` in the left rectified image; mm in the left camera frame. Profile arrays
+    have one row per line sample, in order from start to end (empty when refused before profiling).
+    """
+
+    status: Literal["ok", "refused"]
+    reason: str | None
+    confidence: float
+    components: dict[str, float]
+    """The confidence components, each in [0, 1]; ``confidence`` is their minimum."""
+    start_px: np.ndarray
+    end_px: np.ndarray
+    start_disparity_px: float
+    end_disparity_px: float
+    roi_depth_range_mm: tuple[float, float] | None
+    roi_mask: np.ndarray
+    """H x W bool: band pixels with valid disparity in the ROI depth range."""
+    profile_px: np.ndarray
+    """N x 2."""
+    profile_offset_px: np.ndarray
+    """N: signed distance across the line (along the unit normal ``(-t_v, t_u)``)."""
+    profile_disparity_px: np.ndarray
+    profile_mm: np.ndarray
+    """N x 3."""
+    surface_mm: np.ndarray
+    """N x 3: the surface point on the same pixel ray."""
+    groove_depth_mm: np.ndarray
+    """N: profile Z - surface Z; NaN where the surface is unknown."""
+    fallback_mask: np.ndarray
+    outlier_mask: np.ndarray
+    group_bounds: np.ndarray
+    """G x 2: [first, stop) profile indices of each group."""
+    group_depth_mm: np.ndarray
+    """G: mean groove depth of each group (NaN where unknown)."""
+    target: dict[str, Any] | None
+    """{"px", "mm", "index", "group", "depth_mm", "approach", "approach_from"} or None."""
+    exposed: bool
+    exposure_fraction: float
+    params: DissectionPerceptionParams
+    elapsed_ms: float = 0.0
+
+    def to_json(self, full: bool = False) -> dict[str, Any]:
+        """Plain JSON types (NaN becomes null). ``full`` adds every intermediate but the ROI mask."""
+        out = {
+            "status": self.status,
+            "reason": self.reason,
+            "confidence": round(self.confidence, 4),
+            "profile_px": _plain(self.profile_px, 3),
+            "profile_mm": _plain(self.profile_mm, 4),
+            "groove_depth_mm": _plain(self.groove_depth_mm, 4),
+            "target": None if self.target is None else {"px": self.target["px"], "mm": self.target["mm"]},
+            "exposed": self.exposed,
+        }
+        if full:
+            out.update(
+                components={k: round(v, 4) for k, v in self.components.items()},
+                start_px=_plain(self.start_px, 3),
+                end_px=_plain(self.end_px, 3),
+                start_disparity_px=_plain(self.start_disparity_px, 4),
+                end_disparity_px=_plain(self.end_disparity_px, 4),
+                roi_depth_range_mm=_plain(self.roi_depth_range_mm, 4),
+                roi_pixels=int(self.roi_mask.sum()),
+                profile_offset_px=_plain(self.profile_offset_px, 3),
+                profile_disparity_px=_plain(self.profile_disparity_px, 4),
+                fallback=self.fallback_mask.tolist(),
+                outlier=self.outlier_mask.tolist(),
+                group_bounds=self.group_bounds.tolist(),
+                group_depth_mm=_plain(self.group_depth_mm, 4),
+                target=self.target,
+                exposure_fraction=round(self.exposure_fraction, 4),
+                elapsed_ms=round(self.elapsed_ms, 3),
+                params=self.params.model_dump(),
+            )
+        return out
+
+    def to_perception_result(self) -> PerceptionResult:
+        data = {k: v for k, v in self.to_json().items() if k not in ("confidence", "reason")}
+        return PerceptionResult("dissection_profile", self.confidence, self.reason, data)
+
+    def draw(self, left_image: np.ndarray) -> np.ndarray:
+        """A BGR copy of ``left_image`` (grey or BGR, same size as the disparity) with the ROI tinted,
+        the line (yellow), the profile (green; fallback orange, outliers red), group ticks, the target
+        (magenta, with its approach direction) and the status."""
+        img = _bgr8(left_image)
+        if img.shape[:2] != self.roi_mask.shape:
+            raise ValueError(f"image is {img.shape[1]}x{img.shape[0]}, the result {self.roi_mask.shape[1]}x{self.roi_mask.shape[0]}")
+        if self.roi_mask.any():
+            tint = np.array([255, 160, 0], np.float32)
+            img[self.roi_mask] = (0.75 * img[self.roi_mask] + 0.25 * tint).astype(np.uint8)
+        aa, s = cv2.LINE_AA, 16
+        fix = lambda p: tuple(int(round(c * s)) for c in p)  # 4-bit sub-pixel coordinates
+        cv2.line(img, fix(self.start_px), fix(self.end_px), (0, 255, 255), 1, aa, 4)
+        if len(self.profile_px) > 1:
+            pts = np.round(self.profile_px * s).astype(np.int32).reshape(-1, 1, 2)
+            cv2.polylines(img, [pts], False, (0, 200, 0), 1, aa, 4)
+        for mask, colour in ((self.fallback_mask, (0, 140, 255)), (self.outlier_mask, (0, 0, 255))):
+            for p in self.profile_px[mask]:
+                cv2.circle(img, fix(p), 2 * s, colour, 1, aa, 4)
+        for first, _ in self.group_bounds[1:]:
+            cv2.circle(img, fix(self.profile_px[first]), s, (255, 255, 255), -1, aa, 4)
+        if self.target is not None:
+            p = self.target["px"]
+            cv2.circle(img, fix(p), 6 * s, (255, 0, 255), 2, aa, 4)
+            cv2.putText(img, f"g{self.target['group']}", (int(p[0]) + 8, int(p[1]) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 0, 255), 1, aa)
+        text = f"{self.status} conf {self.confidence:.2f}" + (f" exposed {self.exposure_fraction:.0%}" if self.status == "ok" else "")
+        lines = [text] + ([self.reason[i : i + 70] for i in range(0, len(self.reason), 70)] if self.reason else [])
+        for i, t in enumerate(lines):
+            org = (6, 16 + 15 * i)
+            cv2.putText(img, t, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, aa)
+            cv2.putText(img, t, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255) if self.status == "ok" else (80, 80, 255), 1, aa)
+        return img
+
+
+def locate_dissection(
+    disparity_px: np.ndarray,
+    Q: np.ndarray,
+    start_px: Sequence[float],
+    end_px: Sequence[float],
+    *,
+    left_image: np.ndarray | None = None,
+    confidence_map: np.ndarray | None = None,
+    recent_targets: Sequence[int] = (),
+    params: DissectionPerceptionParams | None = None,
+) -> DissectionResult:
+    """Find the dissection profile along the surgeon's line and the next target; see the module doc.
+
+    ``recent_targets``: group indices of the earlier picks, oldest first (``result.target["group"]``).
+    ``confidence_map``: H x W in [0, 1] from the stereo module (NaN counts as 0).
+    Raises ValueError on malformed input; an unusable scene is a refusal, not an exception.
+    """
+    t0 = time.perf_counter()
+    p = params or DissectionPerceptionParams()
+    disp, Q, start, end = _check_inputs(disparity_px, Q, start_px, end_px, left_image, confidence_map, recent_targets)
+    h, w = disp.shape
+    hw = p.cross_half_width_px
+
+    d_start, d_end = (_patch_median(disp, pt, p.endpoint_patch_px) for pt in (start, end))
+    z_start, z_end = (_depth(Q, pt[0], pt[1], d) for pt, d in ((start, d_start), (end, d_end)))
+    base = dict(start=start, end=end, d_start=d_start, d_end=d_end, shape=(h, w), params=p, t0=t0)
+    for name, pt, z in (("start", start, z_start), ("end", end, z_end)):
+        if not (np.isfinite(z) and z > 0):
+            return _early_refusal(f"no valid disparity around the {name} point ({pt[0]:.0f}, {pt[1]:.0f})", **base)
+
+    # --- geometry of the line and the cross windows
+    length = float(np.hypot(*(end - start)))
+    along = (end - start) / length
+    normal = np.array([-along[1], along[0]])
+    n = max(2, math.ceil(length / p.sample_step_px - 1e-9) + 1)
+    s = np.linspace(0.0, length, n)
+    line = start + s[:, None] * along
+    offsets = np.arange(-hw, hw + 1, dtype=np.float64)
+
+    # --- ROI: the band around the line, valid disparity, depth in range (on the band's bounding box)
+    reach = hw + _BAND_SUPPORT_PX
+    corners = np.array([start - _BAND_SUPPORT_PX * along + reach * normal, end + _BAND_SUPPORT_PX * along + reach * normal,
+                        end + _BAND_SUPPORT_PX * along - reach * normal, start - _BAND_SUPPORT_PX * along - reach * normal])
+    x0, y0 = (max(0, math.floor(corners[:, i].min())) for i in (0, 1))
+    x1, y1 = min(w, math.ceil(corners[:, 0].max()) + 2), min(h, math.ceil(corners[:, 1].max()) + 2)
+    band = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(band, np.round((corners - [x0, y0]) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+    band = band.astype(bool)
+    crop = disp[y0:y1, x0:x1]
+    z_lo, z_hi = min(z_start, z_end) - p.roi_margin_mm, max(z_start, z_end) + p.max_groove_depth_mm
+    roi = band & _in_depth_range(Q, crop, x0, y0, max(z_lo, 0.0), z_hi)
+    roi_mask = np.zeros((h, w), bool)
+    roi_mask[y0:y1, x0:x1] = roi
+    band_count = max(int(band.sum()), 1)
+    sampler = _Sampler(np.where(roi, crop, 0.0).astype(np.float32), roi, x0, y0)
+
+    # --- cross windows: one gather for all, then smoothing and the deepest local minimum
+    grid_u = line[:, 0:1] + offsets * normal[0]  # n x M
+    grid_v = line[:, 1:2] + offsets * normal[1]
+    raw = sampler(grid_u, grid_v)
+    smooth = moving_average(raw, p.smoothing_span)
+    pos, vertex, found = local_minimum(smooth)
+    found &= np.isfinite(raw).mean(axis=1) >= p.min_window_valid_fraction
+    offset = np.where(found, pos - hw, 0.0)
+    at = line + offset[:, None] * normal
+    d_prof = sampler(at[:, 0], at[:, 1])
+    d_prof = np.where(np.isfinite(d_prof), d_prof, vertex)
+    d_line = d_start + (d_end - d_start) * s / length
+    d_prof = np.where(found, d_prof, d_line)
+    fallback = ~found
+
+    # --- Hampel on offset and disparity: an outlier in either takes both window medians
+    signals = np.stack([offset, d_prof])
+    med, sig = rolling_median_sigma(signals, p.hampel_window)
+    with np.errstate(invalid="ignore"):
+        outlier = (np.abs(signals - med) > np.maximum(p.hampel_sigmas * sig, p.hampel_floor_px)).any(axis=0)
+    offset, d_prof = np.where(outlier, med, signals)
+    profile_px = line + offset[:, None] * normal
+
+    # --- 3-D profile, the surface under it, groove depth
+    profile_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_prof)
+    k = p.surface_end_px
+    d_left, d_right = nanmedian_rows(np.stack([raw[:, :k], raw[:, -k:]]))
+    o_left, o_right = -hw + (k - 1) / 2, hw - (k - 1) / 2
+    d_surf = np.where(np.isfinite(d_left) & np.isfinite(d_right),
+                      d_left + (d_right - d_left) * (offset - o_left) / (o_right - o_left),
+                      np.where(np.isfinite(d_left), d_left, d_right))
+    surface_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_surf)
+    groove = profile_mm[:, 2] - surface_mm[:, 2]
+
+    # --- groups
+    bounds = _group_bounds(n, p.group_size)
+    finite = np.isfinite(groove)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        group_depth = np.add.reduceat(np.where(finite, groove, 0.0), bounds[:, 0]) / np.add.reduceat(finite, bounds[:, 0])
+
+    # --- exposure
+    with np.errstate(invalid="ignore"):
+        exposure = float(np.mean(groove >= p.target_depth_mm))
+
+    # --- confidence
+    spacing = length / (n - 1)
+    steps = np.abs(np.diff(offset))
+    components = {
+        "roi_valid": float(roi.sum()) / band_count,
+        "minima": float(np.mean(found & ~outlier)),
+        "continuity": float(np.mean(steps <= p.max_offset_slope * spacing + 1.0)),
+    }
+    if confidence_map is not None:
+        cmap = np.asarray(confidence_map, np.float32)
+        c = _Sampler(np.nan_to_num(cmap, nan=0.0), np.isfinite(cmap), 0, 0)(profile_px[:, 0], profile_px[:, 1])
+        components["confidence_map"] = float(np.mean(np.nan_to_num(c, nan=0.0)))
+    if p.texture_gradient_min is not None and left_image is not None:
+        g = _grey32(np.asarray(left_image)[y0:y1, x0:x1])
+        mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+        components["texture"] = float((band & (mag >= p.texture_gradient_min)).sum()) / band_count
+    confidence = min(components.values())
+    failing = [_REASONS[name](value, (z_lo, z_hi)) for name, value in components.items() if value < p.min_confidence]
+    if not failing and not np.isfinite(group_depth).any():
+        failing = ["the groove depth could not be measured anywhere (no surface at the window ends)"]
+        confidence = 0.0
+
+    target = None
+    if not failing:
+        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm)
+        target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
+    return DissectionResult(
+        status="refused" if failing else "ok",
+        reason="; ".join(failing) if failing else None,
+        confidence=float(confidence),
+        components=components,
+        start_px=start, end_px=end, start_disparity_px=d_start, end_disparity_px=d_end,
+        roi_depth_range_mm=(float(z_lo), float(z_hi)),
+        roi_mask=roi_mask,
+        profile_px=profile_px, profile_offset_px=offset, profile_disparity_px=d_prof,
+        profile_mm=profile_mm, surface_mm=surface_mm, groove_depth_mm=groove,
+        fallback_mask=fallback, outlier_mask=outlier,
+        group_bounds=bounds, group_depth_mm=group_depth,
+        target=target,
+        exposed=bool(not failing and exposure >= p.exposed_fraction),
+        exposure_fraction=exposure,
+        params=p,
+        elapsed_ms=(time.perf_counter() - t0) * 1e3,
+    )
+
+
+_REASONS = {
+    "roi_valid": lambda v, r: f"only {v:.0%} of the ROI band has valid disparity within the depth range [{r[0]:.1f}, {r[1]:.1f}] mm",
+    "minima": lambda v, r: f"only {v:.0%} of the profile has a groove minimum (the rest fell back to the line or were outliers)",
+    "continuity": lambda v, r: f"the profile is continuous along only {v:.0%} of its steps",
+    "confidence_map": lambda v, r: f"the stereo confidence along the profile is only {v:.2f}",
+    "texture": lambda v, r: f"only {v:.0%} of the ROI band is textured",
+}
+
+
+# ----------------------------------------------------------------------------------------- helpers
+
+
+def _check_inputs(disparity, Q, start_px, end_px, left_image, confidence_map, recent_targets):
+    disp = np.asarray(disparity)
+    if disp.ndim != 2 or disp.size == 0 or not np.issubdtype(disp.dtype, np.number):
+        raise ValueError(f"disparity must be a non-empty H x W numeric array, got shape {disp.shape} of {disp.dtype}")
+    disp = disp.astype(np.float32, copy=False)
+    h, w = disp.shape
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape != (4, 4) or not np.isfinite(Q).all():
+        raise ValueError(f"Q must be a finite 4 x 4 reprojection matrix, got shape {Q.shape}")
+    pts = []
+    for name, pt in (("start", start_px), ("end", end_px)):
+        a = np.asarray(pt, dtype=np.float64).reshape(-1)
+        if a.shape != (2,) or not np.isfinite(a).all():
+            raise ValueError(f"{name}_px must be [u, v], got {pt!r}")
+        if not (0 <= a[0] <= w - 1 and 0 <= a[1] <= h - 1):
+            raise ValueError(f"{name}_px {a.tolist()} is outside the {w}x{h} image")
+        pts.append(a)
+    if np.hypot(*(pts[1] - pts[0])) < 2.0:
+        raise ValueError(f"start_px and end_px must be at least 2 px apart, got {pts[0].tolist()} and {pts[1].tolist()}")
+    if left_image is not None:
+        img = np.asarray(left_image)
+        if img.shape[:2] != (h, w) or img.ndim not in (2, 3):
+            raise ValueError(f"left_image has shape {img.shape}, the disparity {(h, w)}")
+    if confidence_map is not None:
+        c = np.asarray(confidence_map)
+        if c.shape != (h, w):
+            raise ValueError(f"confidence_map has shape {c.shape}, the disparity {(h, w)}")
+        if np.nanmin(c, initial=0.0) < 0 or np.nanmax(c, initial=1.0) > 1:
+            raise ValueError("confidence_map values must lie in [0, 1]")
+    for r in recent_targets:
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)):
+            raise ValueError(f"recent_targets must be group indices (int), got {r!r}")
+    return disp, Q, pts[0], pts[1]
+
+
+def _grey32(img: np.ndarray) -> np.ndarray:
+    """Grey float32 on the 8-bit scale (uint16 and float in [0, 1] rescaled)."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3] if img.dtype == np.uint8 else img[..., :3].astype(np.float32), cv2.COLOR_BGR2GRAY)
+    g = img.astype(np.float32)
+    if img.dtype == np.uint16:
+        g /= 257.0
+    elif np.issubdtype(img.dtype, np.floating) and np.nanmax(g, initial=0.0) <= 1.0:
+        g *= 255.0
+    return g
+
+
+def _bgr8(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        img = cv2.normalize(np.nan_to_num(img.astype(np.float32)), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        return np.ascontiguousarray(img[..., :3]).copy()
+    raise ValueError(f"expected a grey or BGR image, got shape {img.shape}")
+
+
+def _depth(Q: np.ndarray, u, v, d):
+    """Z (mm) of pixel(s) (u, v) with disparity d through Q."""
+    return (Q[2, 0] * u + Q[2, 1] * v + Q[2, 2] * d + Q[2, 3]) / (Q[3, 0] * u + Q[3, 1] * v + Q[3, 2] * d + Q[3, 3])
+
+
+def _reproject(Q: np.ndarray, u: np.ndarray, v: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """N x 3 points (mm, left camera frame) of pixels (u, v) with disparities d; NaN where d is."""
+    hom = np.stack([u, v, d, np.ones_like(u)], axis=-1) @ Q.T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return hom[:, :3] / hom[:, 3:]
+
+
+def _patch_median(disp: np.ndarray, pt: np.ndarray, half: int) -> float:
+    u, v = int(round(pt[0])), int(round(pt[1]))
+    patch = disp[max(0, v - half) : v + half + 1, max(0, u - half) : u + half + 1]
+    good = patch[np.isfinite(patch) & (patch > 0)]
+    if good.size < max(1, _ENDPOINT_MIN_VALID * patch.size):
+        return float("nan")
+    return float(np.median(good))
+
+
+class _Sampler:
+    """NaN-aware bilinear sampling of an image given as values (0 where invalid) and a validity
+    mask, whose pixel (0, 0) is image pixel (x0, y0): invalid or outside corners drop out and the
+    rest are renormalised; NaN where they carry less than half of the weight. Two ``cv2.remap``
+    calls for any number of points (OpenCV's 1/32 px interpolation table)."""
+
+    def __init__(self, values: np.ndarray, valid: np.ndarray, x0: int, y0: int):
+        self.values, self.valid = values.astype(np.float32, copy=False), valid.astype(np.float32)
+        self.x0, self.y0 = x0, y0
+
+    def __call__(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        mu = (np.asarray(u, np.float64) - self.x0).astype(np.float32)
+        mv = (np.asarray(v, np.float64) - self.y0).astype(np.float32)
+        flat = (mu.reshape(1, -1), mv.reshape(1, -1)) if mu.ndim != 2 else (mu, mv)
+        total = cv2.remap(self.values, *flat, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        weight = cv2.remap(self.valid, *flat, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(weight >= 0.5 - 1e-6, total.astype(np.float64) / weight, np.nan)
+        return out.reshape(mu.shape)
+
+
+def _in_depth_range(Q: np.ndarray, disp: np.ndarray, x0: int, y0: int, z_lo: float, z_hi: float) -> np.ndarray:
+    """Mask of valid disparities (finite, > 0) whose depth lies in [z_lo, z_hi]; ``disp`` is the crop
+    whose pixel (0, 0) is image pixel (x0, y0). For an OpenCV Q (depth a function of d alone) the
+    depth range becomes a disparity range, else depth is computed per pixel."""
+    if not Q[2, :2].any() and not Q[3, :2].any():
+        zs = np.array([z_lo, z_hi], np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ds = (Q[2, 3] - zs * Q[3, 3]) / (zs * Q[3, 2] - Q[2, 2])  # Z(d) = (Q22 d + Q23) / (Q32 d + Q33)
+        lo, hi = np.nanmin(ds), np.nanmax(ds)
+        z_mid = _depth(Q, 0, 0, 0.5 * (lo + hi)) if np.isfinite(lo + hi) else np.nan
+        if np.isfinite(z_mid) and z_lo <= z_mid <= z_hi:  # monotonic and in front of the camera
+            return (disp > 0) & (disp >= lo) & (disp <= hi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = _depth(Q, np.arange(x0, x0 + disp.shape[1])[None, :], np.arange(y0, y0 + disp.shape[0])[:, None], disp)
+        return (disp > 0) & (z >= z_lo) & (z <= z_hi)
+
+
+def _group_bounds(n: int, size: int) -> np.ndarray:
+    """[first, stop) of consecutive groups of ``size`` points; a tail shorter than half a group
+    joins the last full group."""
+    starts = list(range(0, n, size))
+    if len(starts) > 1 and n - starts[-1] < size / 2:
+        starts.pop()
+    stops = starts[1:] + [n]
+    return np.array(list(zip(starts, stops)), dtype=np.int64).reshape(-1, 2)
+
+
+def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm) -> dict[str, Any]:
+    """The group of least mean groove depth not among the last ``excluded`` picks (fewer if every
+    measured group was picked that recently); its centre point."""
+    order = [int(g) for g in np.argsort(np.where(np.isfinite(group_depth), group_depth, np.inf)) if np.isfinite(group_depth[g])]
+    for k in range(min(excluded, len(recent)), -1, -1):
+        skip = set(recent[len(recent) - k :]) if k else set()
+        choice = next((g for g in order if g not in skip), None)
+        if choice is not None:
+            break
+    a, b = bounds[choice]
+    i = int(a + (b - a) // 2)
+    return {"px": [round(float(c), 3) for c in profile_px[i]], "mm": [round(float(c), 4) for c in profile_mm[i]],
+            "index": i, "group": int(choice), "depth_mm": round(float(group_depth[choice]), 4)}
+
+
+def _approach(Q, raw, grid_u, grid_v, bound, k, target_mm) -> tuple[list[float], str]:
+    """Unit normal of the plane through the surface samples at the ends of the group's cross windows,
+    pointing away from the camera (+z); the viewing ray through the target if too few or collinear."""
+    a, b = bound
+    ends = np.concatenate([np.arange(k), np.arange(raw.shape[1] - k, raw.shape[1])])
+    pts = _reproject(Q, grid_u[a:b, ends].ravel(), grid_v[a:b, ends].ravel(), raw[a:b, ends].ravel())
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) >= 6:
+        centred = pts - pts.mean(axis=0)
+        _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+        if sv[1] > 1e-3 * sv[0] and sv[1] > 1e-6:
+            nrm = vt[2] * (1.0 if vt[2][2] >= 0 else -1.0)
+            return [round(float(c), 6) for c in nrm / np.linalg.norm(nrm)], "surface_plane"
+    ray = np.asarray(target_mm, dtype=np.float64)
+    return [round(float(c), 6) for c in ray / np.linalg.norm(ray)], "view_ray"
+
+
+def _plain(a, digits: int):
+    """Nested lists of rounded floats, None for NaN."""
+    if a is None:
+        return None
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim == 0:
+        return round(float(arr), digits) if np.isfinite(arr) else None
+    out = np.round(arr, digits).astype(object)
+    out[~np.isfinite(arr)] = None
+    return out.tolist()
+
+
+def _early_refusal(reason: str, *, start, end, d_start, d_end, shape, params, t0) -> DissectionResult:
+    e2, e3 = np.zeros((0, 2)), np.zeros((0, 3))
+    e1, eb = np.zeros(0), np.zeros(0, bool)
+    return DissectionResult(
+        status="refused", reason=reason, confidence=0.0, components={},
+        start_px=start, end_px=end, start_disparity_px=d_start, end_disparity_px=d_end,
+        roi_depth_range_mm=None, roi_mask=np.zeros(shape, bool),
+        profile_px=e2, profile_offset_px=e1, profile_disparity_px=e1, profile_mm=e3, surface_mm=e3,
+        groove_depth_mm=e1, fallback_mask=eb, outlier_mask=eb,
+        group_bounds=np.zeros((0, 2), np.int64), group_depth_mm=e1,
+        target=None, exposed=False, exposure_fraction=0.0, params=params,
+        elapsed_ms=(time.perf_counter() - t0) * 1e3,
+    )

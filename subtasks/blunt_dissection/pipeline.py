@@ -1,0 +1,77 @@
+"""Stereo pair -> dissection profile and target: the perception the blunt-dissection subtask runs
+on every capture, and ``spm locate`` on recorded frames.
+
+Frames: the profile and target are in the RECTIFIED left image (px) and the left camera frame (mm,
+x right, y down, z forward). With a calibration, the surgeon's raw-image points are mapped to the
+rectified image first.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from pydantic import Field
+
+from spm.models import StrictModel
+from spm.perception.calibration import StereoCalibration
+from spm.perception.params import StereoParams
+from subtasks.blunt_dissection.perception import DissectionPerceptionParams, DissectionResult, locate_dissection
+
+
+class BluntDissectionPerceptionParams(StrictModel):
+    """Stereo matching and profile-finding parameters (``spm locate --params``, the subtask's ``perception``)."""
+
+    stereo: StereoParams = Field(default_factory=StereoParams)
+    profile: DissectionPerceptionParams = Field(default_factory=DissectionPerceptionParams)
+
+
+@dataclass
+class Located:
+    result: DissectionResult
+    disparity: np.ndarray
+    left_rectified: np.ndarray
+    start_px: np.ndarray
+    end_px: np.ndarray
+    """The line's end points in the rectified left image."""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+class DissectionPipeline:
+    """Rectification maps and matcher settings are prepared once and reused for every frame."""
+
+    def __init__(self, calib: StereoCalibration, params: BluntDissectionPerceptionParams | None = None, rectify: bool = True):
+        from spm.perception.stereo import StereoPipeline
+
+        self.params = params or BluntDissectionPerceptionParams()
+        self.calib = calib
+        self.stereo = StereoPipeline(calib if rectify else None, self.params.stereo)
+        self._q = self.stereo.Q if rectify else np.array(calib.Q, float)
+
+    def map_points(self, points_px: Sequence[Sequence[float]]) -> np.ndarray:
+        """Raw left-image points to the rectified left image (identity for a rectified pair)."""
+        pts = np.asarray(points_px, float).reshape(-1, 2)
+        if self.stereo.rectifier is None:
+            return pts
+        return self.stereo.rectifier.rectify_points(pts, "left")
+
+    def locate(self, left: np.ndarray, right: np.ndarray, start_px, end_px, recent_targets: Sequence[int] = (), map_points: bool = True) -> Located:
+        t0 = time.perf_counter()
+        stereo = self.stereo.process(left, right)
+        t1 = time.perf_counter()
+        start, end = self.map_points([start_px, end_px]) if map_points else np.asarray([start_px, end_px], float)
+        result = locate_dissection(
+            stereo.data["disparity"],
+            self._q,
+            start,
+            end,
+            left_image=stereo.data["left_rectified"],
+            confidence_map=stereo.data["confidence_map"],
+            recent_targets=recent_targets,
+            params=self.params.profile,
+        )
+        t2 = time.perf_counter()
+        timings = {**stereo.data["timings_ms"], "profile_ms": (t2 - t1) * 1e3, "total_ms": (t2 - t0) * 1e3}
+        return Located(result, stereo.data["disparity"], stereo.data["left_rectified"], start, end, timings)

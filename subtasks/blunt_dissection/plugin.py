@@ -1,0 +1,48 @@
+"""The blunt-dissection plugin: its perception component and the ``spm locate`` command.
+
+Loaded through the ``spm`` entry-point group (see pyproject.toml), exactly as a third-party
+plugin would be. The subtask itself joins in its own issue.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from spm.hookspecs import hookimpl
+from spm.perception import PerceptionPlugin, PerceptionResult
+
+from subtasks.blunt_dissection.locate_cmd import Locate
+
+
+class DissectionProfile(PerceptionPlugin):
+    """The reference paper's dissection profile and next target on a stereo frame.
+
+    ``process(frame, params, calibration, start_px, end_px, recent_targets)``: ``frame`` a
+    ``StereoFrame``; ``calibration`` a ``StereoCalibration`` (rectified pinhole for a rectified
+    pair). Data: the profile (px, mm), groove depth, target, exposure, every intermediate.
+    """
+
+    name = "dissection_profile"
+    summary = "dissection profile between two tissue layers, the next target and exposure (Elek, Nagy 2017)"
+
+    @property
+    def Params(self):  # noqa: N802 - the plugin attribute name
+        from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
+
+        return BluntDissectionPerceptionParams
+
+    def process(self, frame: Any, params, calibration=None, start_px=None, end_px=None, recent_targets=()) -> PerceptionResult:
+        from subtasks.blunt_dissection.pipeline import DissectionPipeline
+
+        located = DissectionPipeline(calibration, params).locate(frame.left, frame.right, start_px, end_px, recent_targets)
+        return located.result.to_perception_result()
+
+
+@hookimpl
+def spm_register_perception(register):
+    register(DissectionProfile())
+
+
+@hookimpl
+def spm_register_commands(register):
+    register(Locate())
