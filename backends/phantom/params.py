@@ -1,0 +1,129 @@
+"""Parameters of the blunt-dissection phantom and of the stereo rig that looks at it.
+
+Units are in the field names (``_mm``, ``_deg``, ``_px``). Phantom-plane coordinates ``(u, v)`` are
+in mm from the centre of the phantom: ``u`` along its width, ``v`` along its height; with
+``rotation_deg = tilt_deg = 0`` they are parallel to the left camera's x (right) and y (down).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from annotated_types import Len
+from pydantic import Field, model_validator
+
+from spm.models import StrictModel
+
+Vec2 = Annotated[list[float], Len(2, 2)]
+TextureKind = Literal["checkerboard", "kraft", "tissue", "plain", "specular"]
+
+DEFAULT_FOCAL_PX = 1200.0
+"""Chosen so that at the default 350 mm the 100 x 80 mm phantom covers 343 x 274 px (54 % x 57 % of
+640 x 480) *and* the whole default 60 mm line stays inside the right view too: with a 50 mm
+baseline the disparity is f*B/Z = 171 px, so only left pixels x >= 171 have a correspondence, and
+the line's left end is at x = 217. A focal that makes the phantom fill 85 % of the width
+(~1900 px) would put a third of the line outside the right image."""
+
+
+class LineParams(StrictModel):
+    """The dissection line: a segment in the phantom plane (mm), from ``start_mm`` to ``end_mm``."""
+
+    start_mm: Vec2 = [-30.0, 0.0]
+    end_mm: Vec2 = [30.0, 0.0]
+
+    @model_validator(mode="after")
+    def _length(self) -> "LineParams":
+        if math.dist(self.start_mm, self.end_mm) < 5.0:
+            raise ValueError("the dissection line must be at least 5 mm long")
+        return self
+
+
+class DuctParams(StrictModel):
+    """A target structure (a duct) lying under the dissection line, shown once the groove reaches it."""
+
+    depth_mm: float = Field(5.0, gt=0)
+    """Depth of the duct's top below the phantom surface."""
+    diameter_mm: float = Field(3.0, gt=0, le=10)
+    color_bgr: Annotated[list[int], Len(3, 3)] = [70, 180, 170]
+    """Yellow-green (bile-duct like), distinct from every texture."""
+
+
+class DissectionParams(StrictModel):
+    """How one dissection (push in, open the jaw, pull out) deepens and widens the groove."""
+
+    depth_step_mm: float = Field(1.5, gt=0, le=5)
+    """Depth added at the centre of the bump by one dissection of an unopened groove; the step shrinks
+    linearly to zero as the depth approaches ``max_depth_mm``."""
+    width_step_mm: float = Field(1.0, ge=0, le=5)
+    """Width added at the centre of the bump, shrinking likewise towards ``max_width_mm``."""
+    max_depth_mm: float = Field(8.0, gt=0, le=20)
+    max_width_mm: float = Field(14.0, gt=0, le=40)
+    jaw_length_mm: float = Field(9.0, gt=0, le=30)
+    """Jaw length: the bump's span along the line (FWHM) is the jaw tip separation 2 L sin(angle/2)."""
+    miss_sigma_mm: float = Field(2.0, gt=0)
+    """A dissection off the groove (beyond its half width) counts less: Gaussian fall-off of this sigma."""
+
+
+class PhantomParams(StrictModel):
+    """Two silicone layers joined along a dissection line; the top layer retracted so a groove is open."""
+
+    size_mm: Vec2 = [100.0, 80.0]
+    """Width (along u) and height (along v) of the phantom."""
+    line: LineParams = Field(default_factory=LineParams)
+    rotation_deg: float = Field(0.0, ge=0, lt=360)
+    """Rotation about the viewing axis (camera z); positive turns u towards the camera's y (clockwise
+    in the image, whose y points down)."""
+    tilt_deg: float = Field(0.0, ge=-30, le=30)
+    """Tilt about the camera x axis, applied after the rotation (right-hand rule: positive turns y
+    towards z, so the part of the phantom below the image centre, +y, moves away from the camera)."""
+    distance_mm: float = Field(350.0, ge=250, le=500)
+    """Distance from the left camera centre to the phantom centre, along the optical axis."""
+    texture: TextureKind = "tissue"
+    groove_depth_mm: float = Field(2.0, ge=0, le=20)
+    """Initial depth of the groove along the line (tapering to zero just beyond its ends)."""
+    groove_width_mm: float = Field(6.0, gt=0, le=40)
+    """Initial width of the groove at the surface."""
+    duct: DuctParams | None = Field(default_factory=DuctParams)
+    dissection: DissectionParams = Field(default_factory=DissectionParams)
+    texel_mm: float = Field(0.2, ge=0.05, le=0.5)
+    """Resolution of the texture and of the height field."""
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "PhantomParams":
+        w, h = self.size_mm
+        if not (20 <= w <= 300 and 20 <= h <= 300):
+            raise ValueError(f"size_mm {self.size_mm}: each side must be in [20, 300] mm")
+        for name in ("start_mm", "end_mm"):
+            u, v = getattr(self.line, name)
+            if abs(u) > w / 2 or abs(v) > h / 2:
+                raise ValueError(f"line.{name} {[u, v]} is outside the {w} x {h} mm phantom")
+        if self.groove_depth_mm > self.dissection.max_depth_mm:
+            raise ValueError(f"groove_depth_mm {self.groove_depth_mm} exceeds dissection.max_depth_mm {self.dissection.max_depth_mm}")
+        if self.groove_width_mm > self.dissection.max_width_mm:
+            raise ValueError(f"groove_width_mm {self.groove_width_mm} exceeds dissection.max_width_mm {self.dissection.max_width_mm}")
+        return self
+
+
+class StereoRigParams(StrictModel):
+    """A rectified pinhole stereo pair; both cameras share K, the right one is at +baseline along x."""
+
+    image_size_px: Annotated[list[int], Len(2, 2)] = [640, 480]
+    """Width, height."""
+    focal_px: float = Field(DEFAULT_FOCAL_PX, gt=0)
+    principal_point_px: Vec2 | None = None
+    """(cx, cy); default the image centre ((w - 1) / 2, (h - 1) / 2)."""
+    baseline_mm: float = Field(50.0, gt=0)
+    noise_sigma: float = Field(1.0, ge=0)
+    """Sensor noise: standard deviation in grey levels, independent per pixel and channel."""
+    light_offset_mm: Annotated[list[float], Len(3, 3)] | None = None
+    """Point light in the left camera frame; default the middle of the baseline, (B/2, 0, 0)."""
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _size(self) -> "StereoRigParams":
+        w, h = self.image_size_px
+        if not (16 <= w <= 4096 and 16 <= h <= 4096):
+            raise ValueError(f"image_size_px {self.image_size_px}: each side must be in [16, 4096]")
+        return self

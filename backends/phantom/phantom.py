@@ -1,0 +1,158 @@
+"""The ground-truth phantom: plane pose, texture, and the groove state, with the fields the renderer
+samples (depth field, albedo), cached until the next dissection.
+
+Frames and units: see :mod:`backends.phantom.geometry` (camera frame = left camera, OpenCV axes, mm;
+phantom plane ``(u, v)`` in mm from its centre, ``w`` into the phantom).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from backends.phantom.geometry import PlaneGrid, PlanePose, Segment, cross_section
+from backends.phantom.params import PhantomParams
+from backends.phantom.progress import DissectionStep, GrooveProfile, GrooveState
+from backends.phantom.textures import Texture, make_texture
+
+CONNECTIVE_BGR = (0.62, 0.66, 0.86)
+"""The softer connective layer seen on the groove walls of the tissue texture (pale pink)."""
+
+
+class Phantom:
+    """Two silicone layers joined along a dissection line, the top one retracted: an open groove.
+
+    Mutable: :meth:`dissect` deepens and widens the groove; everything else reads the true state.
+    """
+
+    def __init__(self, params: PhantomParams | None = None):
+        self.params = params or PhantomParams()
+        p = self.params
+        self.pose = PlanePose.from_params(p.rotation_deg, p.tilt_deg, p.distance_mm)
+        self.segment = Segment.from_points(p.line.start_mm, p.line.end_mm)
+        self.grid = PlaneGrid(tuple(p.size_mm), p.texel_mm)
+        self.texture: Texture = make_texture(p.texture, self.grid, p.seed)
+        self.groove = GrooveState(self.segment.length_mm, p.groove_depth_mm, p.groove_width_mm, p.dissection)
+        uu, vv = np.meshgrid(self.grid.u_mm, self.grid.v_mm)
+        self._s_texel, self._r_texel = (a.astype(np.float32) for a in self.segment.coordinates(uu, vv))
+        self._cache: dict[str, tuple[int, object]] = {}
+
+    # -- the true state -------------------------------------------------------------------------
+
+    @property
+    def line_length_mm(self) -> float:
+        return self.segment.length_mm
+
+    @property
+    def version(self) -> int:
+        """Changes whenever the groove changes."""
+        return self.groove.version
+
+    def groove_depth_at(self, s_mm):
+        """True groove depth (mm, >= 0) at arc position(s) ``s_mm`` along the line."""
+        return self.groove.depth_at(s_mm)
+
+    def groove_width_at(self, s_mm):
+        """True groove width at the surface (mm) at arc position(s) ``s_mm``."""
+        return self.groove.width_at(s_mm)
+
+    def profile(self, spacing_mm: float = 0.5) -> GrooveProfile:
+        """Depth and width along the line, s in [0, length]."""
+        return self.groove.profile(spacing_mm)
+
+    def exposure_fraction(self, target_depth_mm: float) -> float:
+        """Fraction of the line where the true groove depth >= ``target_depth_mm``."""
+        return self.groove.exposure_fraction(target_depth_mm)
+
+    def line_position(self, at: Sequence[float]) -> tuple[float, float]:
+        """Nearest line position of a point: ``(s_mm, offset_mm)``; ``at`` is ``(u, v)`` in the phantom
+        plane or ``(x, y, z)`` in the left camera frame (projected along the plane normal). ``s`` is
+        not clipped (< 0 or > length beyond the ends)."""
+        a = np.asarray(at, float)
+        if a.shape == (3,):
+            a = self.pose.to_plane(a)[:2]
+        elif a.shape != (2,):
+            raise ValueError(f"a point is (u, v) in the phantom plane or (x, y, z) in the camera frame, got shape {a.shape}")
+        s, r = self.segment.coordinates(a[0], a[1])
+        return float(s), float(r)
+
+    def dissect(self, at: Sequence[float], jaw_open_deg: float = 40.0, *, jaw_length_mm: float | None = None) -> DissectionStep:
+        """One blunt dissection at ``at`` ((u, v) plane mm, or (x, y, z) left-camera mm) with the jaw
+        opened to ``jaw_open_deg``: deepens and widens the groove around the nearest line position
+        (see :meth:`GrooveState.dissect`)."""
+        s, r = self.line_position(at)
+        return self.groove.dissect(s, r, jaw_open_deg, jaw_length_mm)
+
+    def height_at(self, u_mm, v_mm):
+        """The height field h(u, v) = -D(u, v) <= 0 (mm; negative = away from the camera) at plane
+        points, evaluated from the profile itself rather than the texel grid."""
+        s, r = self.segment.coordinates(np.asarray(u_mm, float), np.asarray(v_mm, float))
+        d = -self.groove.depth_at(s) * cross_section(r, np.asarray(self.groove.width_at(s)))
+        return float(d) if np.ndim(d) == 0 else d
+
+    def line_points(self, spacing_mm: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """The true dissection line (the groove bottom): arc positions (N,) and camera-frame points (N, 3), mm."""
+        prof = self.profile(spacing_mm)
+        uv = self.segment.point(prof.s_mm)
+        uvw = np.column_stack([uv, prof.depth_mm])
+        return prof.s_mm, self.pose.to_camera(uvw)
+
+    # -- fields for the renderer ----------------------------------------------------------------
+
+    def cached(self, key: str, make, *, static: bool = False):
+        """``make()``, memoised under ``key`` until the groove changes (for ever if ``static``)."""
+        version = -1 if static else self.version
+        hit = self._cache.get(key)
+        if hit is None or hit[0] != version:
+            hit = (version, make())
+            self._cache[key] = hit
+        return hit[1]
+
+    def _groove_roi(self) -> tuple[slice, slice]:
+        """Texel rows and columns outside which the groove can never reach (at its maximum width)."""
+        half = self.params.dissection.max_width_mm / 2 + 2 * self.grid.texel_mm
+        s = self.groove.s_mm
+        band = (np.abs(self._r_texel) <= half) & (self._s_texel >= s[0]) & (self._s_texel <= s[-1])
+        rows, cols = np.flatnonzero(band.any(axis=1)), np.flatnonzero(band.any(axis=0))
+        if rows.size == 0:
+            return slice(0, 0), slice(0, 0)
+        return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+    @property
+    def groove_roi(self) -> tuple[slice, slice]:
+        """(rows, cols) slices of :attr:`grid` containing every texel the groove can ever change."""
+        return self.cached("roi", self._groove_roi, static=True)
+
+    def depth_field(self) -> np.ndarray:
+        """(rows, cols) float32: the surface depth D(u, v) >= 0 (mm) on :attr:`grid`; height = -D."""
+
+        def make():
+            rs, cs = self.groove_roi
+            out = np.zeros(self.grid.shape, np.float32)
+            s, r = self._s_texel[rs, cs], self._r_texel[rs, cs]
+            d = np.interp(s, self.groove.s_mm, self.groove.depth_mm, left=0.0, right=0.0)
+            w = np.interp(s, self.groove.s_mm, self.groove.width_mm)
+            out[rs, cs] = d * cross_section(r, w)
+            return out
+
+        return self.cached("depth", make)
+
+    def albedo(self, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """(rows, cols, 3) float32 BGR in [0, 1] on a block of :attr:`grid`: the texture, with the
+        connective layer on the groove walls (tissue texture) and the duct where the groove reaches it."""
+        a = self.texture.albedo[rows, cols]
+        d = self.depth_field()[rows, cols]
+        if self.params.texture == "tissue":
+            k = (np.clip(d / 1.5, 0, 1) * 0.5)[..., None]
+            a = a * (1 - k) + np.float32(CONNECTIVE_BGR) * k
+        duct = self.params.duct
+        if duct is not None:
+            radius = duct.diameter_mm / 2
+            r_abs = np.abs(self._r_texel[rows, cols])
+            top = duct.depth_mm + radius - np.sqrt(radius**2 - np.minimum(r_abs, radius) ** 2)
+            alpha = np.clip((d - top) / 0.3, 0, 1) * (r_abs < radius)
+            if alpha.any():
+                alpha = alpha[..., None]
+                a = a * (1 - alpha) + (np.float32(duct.color_bgr) / 255.0) * alpha
+        return np.ascontiguousarray(a, dtype=np.float32)
