@@ -25,6 +25,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/validate.py
+	$(BIN)/python bench/render.py
+	$(BIN)/python bench/perception.py
+	$(BIN)/python bench/accuracy.py
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

@@ -52,25 +52,33 @@ def specular_mask(left: np.ndarray, value: int = 235, saturation: int = 60, dila
     return mask
 
 
-def confidence_map(left: np.ndarray, disparity: np.ndarray, params: ConfidenceParams | None = None) -> np.ndarray:
-    """Per-pixel confidence in [0, 1] (float32), aligned with the left image."""
+def confidence_parts(left: np.ndarray, params: ConfidenceParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The texture map and the specular mask of the left image (see :func:`confidence_map`)."""
     p = params or ConfidenceParams()
-    tex = texture_map(left, p.texture_window_px, p.texture_ref)
-    spec = specular_mask(left, p.specular_value, p.specular_saturation, p.specular_dilate_px)
+    return texture_map(left, p.texture_window_px, p.texture_ref), specular_mask(left, p.specular_value, p.specular_saturation, p.specular_dilate_px)
+
+
+def confidence_map(left: np.ndarray, disparity: np.ndarray, params: ConfidenceParams | None = None, parts=None) -> np.ndarray:
+    """Per-pixel confidence in [0, 1] (float32), aligned with the left image."""
+    tex, spec = parts or confidence_parts(left, params)
     conf = tex * np.isfinite(disparity)
     conf[spec] = 0.0
     return conf.astype(np.float32)
 
 
-def region_confidence(left: np.ndarray, disparity: np.ndarray, region: np.ndarray | None = None, params: ConfidenceParams | None = None) -> RegionConfidence:
-    """The confidence of ``region`` (bool mask; default: the whole image) with the failing factor named."""
+def region_confidence(
+    left: np.ndarray, disparity: np.ndarray, region: np.ndarray | None = None, params: ConfidenceParams | None = None, parts=None
+) -> RegionConfidence:
+    """The confidence of ``region`` (bool mask; default: the whole image) with the failing factor named.
+
+    ``parts``: the ``(texture, specular)`` pair of :func:`confidence_parts`, if already computed.
+    """
     p = params or ConfidenceParams()
     region = np.ones(disparity.shape, bool) if region is None else region.astype(bool)
     n = int(region.sum())
     if n == 0:
         return RegionConfidence(0.0, 0.0, 0.0, 0.0, "the region is empty")
-    tex = texture_map(left, p.texture_window_px, p.texture_ref)
-    spec = specular_mask(left, p.specular_value, p.specular_saturation, p.specular_dilate_px)
+    tex, spec = parts or confidence_parts(left, p)
     valid = np.isfinite(disparity)
     valid_fraction = float(valid[region].mean())
     texture = float(tex[region].mean())

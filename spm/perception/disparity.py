@@ -124,7 +124,9 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, params: DisparityPara
     t0 = time.perf_counter()
     gl, gr = _grey(left), _grey(right)
     m = matcher(params)
-    pad = params.num_disparities + max(params.min_disparity, 0) if params.pad_left else 0
+    # with the pair padded by num_disparities, every x >= min_disparity gets a cost volume; pixels
+    # left of min_disparity have no correspondence in the right image anyway
+    pad = params.num_disparities if params.pad_left else 0
     disp = _match(m, gl, gr, pad)
     t1 = time.perf_counter()
     timings = {"sgbm_ms": (t1 - t0) * 1000.0}

@@ -61,6 +61,13 @@ class Rectifier:
         (l1, l2), (r1, r2) = self._maps
         return cv2.remap(left, l1, l2, cv2.INTER_LINEAR), cv2.remap(right, r1, r2, cv2.INTER_LINEAR)
 
+    def rectify_region(self, image: np.ndarray, camera: str, rows: slice, cols: slice) -> np.ndarray:
+        """The rectified image of one camera, only over ``rows`` x ``cols`` of the rectified frame."""
+        if self._maps is None:
+            self._maps = self._build()
+        m1, m2 = self._maps[0] if camera == "left" else self._maps[1]
+        return cv2.remap(image, m1[rows, cols], m2[rows, cols], cv2.INTER_LINEAR)
+
     def rectify_points(self, points_px: np.ndarray, camera: str = "left") -> np.ndarray:
         """Raw pixel coordinates (N, 2) of one camera to rectified pixel coordinates."""
         a, r = self._a, self.rect

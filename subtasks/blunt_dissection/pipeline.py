@@ -26,6 +26,8 @@ class BluntDissectionPerceptionParams(StrictModel):
 
     stereo: StereoParams = Field(default_factory=StereoParams)
     profile: DissectionPerceptionParams = Field(default_factory=DissectionPerceptionParams)
+    roi_only: bool = True
+    """Match only the band around the line (the rest of the disparity is NaN); False: the whole image."""
 
 
 @dataclass
@@ -57,11 +59,22 @@ class DissectionPipeline:
             return pts
         return self.stereo.rectifier.rectify_points(pts, "left")
 
+    def roi(self, start: np.ndarray, end: np.ndarray, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
+        """The band the profile finder reads: the line's bounding box grown by the cross window
+        (and a margin for smoothing and interpolation); None (the whole image) if ``roi`` is off."""
+        if not self.params.roi_only:
+            return None
+        p = self.params.profile
+        grow = p.cross_half_width_px + max(p.endpoint_patch_px, p.surface_end_px) + 8
+        x0, y0 = np.minimum(start, end) - grow
+        x1, y1 = np.maximum(start, end) + grow + 1
+        return int(x0), int(y0), int(x1), int(y1)
+
     def locate(self, left: np.ndarray, right: np.ndarray, start_px, end_px, recent_targets: Sequence[int] = (), map_points: bool = True) -> Located:
         t0 = time.perf_counter()
-        stereo = self.stereo.process(left, right)
-        t1 = time.perf_counter()
         start, end = self.map_points([start_px, end_px]) if map_points else np.asarray([start_px, end_px], float)
+        stereo = self.stereo.process(left, right, roi=self.roi(start, end, left.shape[:2]))
+        t1 = time.perf_counter()
         result = locate_dissection(
             stereo.data["disparity"],
             self._q,
@@ -75,3 +88,15 @@ class DissectionPipeline:
         t2 = time.perf_counter()
         timings = {**stereo.data["timings_ms"], "profile_ms": (t2 - t1) * 1e3, "total_ms": (t2 - t0) * 1e3}
         return Located(result, stereo.data["disparity"], stereo.data["left_rectified"], start, end, timings)
+
+
+def disparity_range(focal_px: float, baseline_mm: float, z_min_mm: float, z_max_mm: float) -> tuple[int, int]:
+    """``(min_disparity, num_disparities)`` covering depths z_min..z_max (mm): d = f B / Z, the
+    search range rounded out to a multiple of 16 as SGBM requires."""
+    if not 0 < z_min_mm < z_max_mm:
+        raise ValueError(f"need 0 < z_min_mm < z_max_mm, got {z_min_mm}, {z_max_mm}")
+    d_hi = focal_px * baseline_mm / z_min_mm
+    d_lo = focal_px * baseline_mm / z_max_mm
+    lo = max(0, int(np.floor(d_lo)) - 2)
+    num = int(np.ceil((d_hi + 2 - lo) / 16.0)) * 16
+    return lo, max(16, num)
