@@ -155,17 +155,28 @@ class Backend(Protocol):
     def stop(self) -> None:
         """Disconnect; must be safe to call more than once and after a fault."""
 
+    def camera_calibration(self, camera: str):
+        """The camera's ``StereoCalibration`` if the backend knows it (simulators do), else None."""
+
+    def hand_eye(self, arm: str, camera: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(R, t_mm)`` with p_arm_base = R p_camera + t, if the backend knows it, else None."""
+
 
 class BackendPlugin:
-    """Subclass and set ``name``, ``summary``, ``Options``, ``capabilities``; implement :meth:`create`."""
+    """Subclass and set ``name``, ``summary``, ``Options``, ``capabilities``; implement :meth:`create`.
+
+    ``Scene``: the model of ``setup.scene`` for a simulating backend (None: it takes no scene).
+    """
 
     name: str
     summary: str
     Options: type
+    Scene: type | None = None
     capabilities: frozenset[str] = frozenset()
 
-    def create(self, setup, options, seed: int | None) -> Backend:  # pragma: no cover - abstract
-        """Connect to (or build) the backend described by ``setup``; must not move anything."""
+    def create(self, setup, options, seed: int | None, scene=None) -> Backend:  # pragma: no cover - abstract
+        """Connect to (or build) the backend described by ``setup``; must not move anything.
+        ``scene`` is the validated ``setup.scene`` (None if the backend takes none)."""
         raise NotImplementedError
 
     def describe(self) -> dict:

@@ -120,7 +120,10 @@ class Engine:
 
     def _connect(self) -> None:
         plugin = self.wf.registry.backend(self.wf.backend)
-        self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed)
+        if getattr(plugin, "Scene", None) is not None:
+            self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed, scene=self.wf.scene)
+        else:
+            self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed)
         self.backend.start()
         self.event("backend", name=self.wf.backend, capabilities=sorted(self.backend.capabilities))
         for name, limits in self.wf.limits.items():

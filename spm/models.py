@@ -122,6 +122,8 @@ class SetupSpec(StrictModel):
     cameras: dict[Id, CameraConfig] = {}
     backends: dict[str, dict[str, Any]] = {}
     """Options per backend name, validated by that backend's options model."""
+    scene: dict[str, Any] = {}
+    """The simulated scene (phantom, arm mounts), validated by a simulating backend's scene model."""
 
 
 class SubtaskSpec(StrictModel):

@@ -66,6 +66,7 @@ class Workflow:
     backend_options: BaseModel
     registry: Registry
     limits: dict[str, ArmLimits] = field(default_factory=dict)
+    scene: BaseModel | None = None
 
     def subtasks(self) -> Iterator[ValidSubtask]:
         for phase in self.phases:
@@ -113,6 +114,7 @@ class Validator:
         self.backend_override = backend_override
         self.errors: list[Diagnostic] = []
         self.batches: dict[str, PlanBatch] = {}
+        self.scene: BaseModel | None = None
 
     def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
         self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))  # Loc too
@@ -133,10 +135,16 @@ class Validator:
             if self.registry.backend(name) is None:
                 self.error(bnode.key_mark_of(name) if isinstance(bnode, MarkedDict) else None, ("setup", "backends", name), f"unknown backend '{name}'{did_you_mean(name, known)}")
         options = None
+        self.scene = None
         plugin = self.registry.backend(backend)
         if plugin is not None:
             raw = bnode.get(backend, MarkedDict(mark=getattr(bnode, "mark", None))) if isinstance(bnode, dict) else {}
             options = validate_model(plugin.Options, raw, ("setup", "backends", backend), self.errors)
+            scene_node = node.get("scene") if isinstance(node, MarkedDict) else None
+            if getattr(plugin, "Scene", None) is not None:
+                self.scene = validate_model(plugin.Scene, scene_node if scene_node is not None else MarkedDict(mark=node.mark), ("setup", "scene"), self.errors)
+            elif spec.scene:
+                self.error(node.key_mark_of("scene"), "setup.scene", f"backend '{backend}' simulates no scene; remove setup.scene or use a simulating backend")
         return spec, backend, options
 
     # ---------------------------------------------------------------- subtasks
@@ -401,4 +409,4 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     v.flush_plan_checks()
     if v.errors or procedure is None or setup is None or backend_name is None or options is None:
         raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
-    return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits)
+    return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits, v.scene)

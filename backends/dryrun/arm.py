@@ -55,6 +55,8 @@ class DryRunJaw:
     def __init__(self, arm: "DryRunArm"):
         self.arm = arm
         self.angle = 0.0
+        self.on_opened = None
+        """Called as ``on_opened(arm, angle_rad)`` when an opening move completes (the scene hook)."""
 
     def measured_js(self) -> JointState:
         return JointState((self.angle,), self.arm.clock.now())
@@ -68,6 +70,8 @@ class DryRunJaw:
 
         def finish() -> None:
             self.angle = angle_rad
+            if angle_rad > start and self.on_opened is not None:
+                self.on_opened(self.arm, angle_rad)
 
         def partial(frac: float, fault: bool = False) -> None:
             self.angle = start + (angle_rad - start) * frac

@@ -49,3 +49,36 @@ class DryRunCamera:
             self.name,
             {"disparity_px": self.disparity_px},
         )
+
+
+class PhantomCamera:
+    """The stereo camera rendering the scene's phantom (ground-truth geometry, dissection state).
+
+    The rig is the camera's ``setup.cameras`` entry (image size, focal, baseline): a rectified pinhole
+    pair; each capture draws new sensor noise.
+    """
+
+    FRAME_PERIOD_S = 1.0 / 30.0
+
+    def __init__(self, name: str, config: CameraConfig, phantom, clock: SimClock, faults: FaultBook, seed: int):
+        from backends.phantom import StereoRigParams
+
+        self.name = name
+        self.config = config
+        self.phantom = phantom
+        self.clock = clock
+        self.faults = faults
+        self.captures = 0
+        self.rig = StereoRigParams(image_size_px=list(config.image_size_px), focal_px=config.focal_px, baseline_mm=config.baseline_mm, seed=seed)
+        self.rng = np.random.default_rng(seed)
+
+    def get_stereo(self, timeout_s: float) -> StereoFrame:
+        from backends.phantom import render
+
+        self.captures += 1
+        if self.faults.take(camera=self.name, index=self.captures) == "camera_no_frame":
+            self.clock.sleep(timeout_s)
+            raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
+        self.clock.sleep(self.FRAME_PERIOD_S)
+        frame = render(self.phantom, self.rig, self.rng)
+        return StereoFrame(frame.left, frame.right, self.clock.now(), self.name, {"ground_truth": frame})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from spm.backend import BackendPlugin
@@ -13,13 +15,15 @@ from backends.dryrun.arm import DryRunArm
 from backends.dryrun.clock import SimClock
 from backends.dryrun.faults import FaultBook
 from backends.dryrun.options import DryRunOptions
+from backends.phantom.scene import SceneSpec
 
 
 class DryRunBackend:
     name = "dry-run"
     capabilities = frozenset({"cartesian", "jaw", "stereo", "fault-injection", "simulated-time"})
 
-    def __init__(self, setup: SetupSpec, options: DryRunOptions, seed: int | None):
+    def __init__(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene=None):
+        self.setup = setup
         self.clock = SimClock()
         self.faults = FaultBook(options.faults)
         rng = np.random.default_rng(seed)
@@ -35,12 +39,50 @@ class DryRunBackend:
             )
             for name, cfg in setup.arms.items()
         }
-        from backends.dryrun.camera import DryRunCamera  # OpenCV only when a backend is made
+        self.scene = scene
+        self.phantom = None
+        self.dissections: list[dict] = []
+        """Every jaw opening the phantom counted as a dissection: ground truth for tests and benchmarks."""
+        if scene is not None and scene.phantom is not None:
+            from backends.phantom import Phantom
 
-        self.cameras = {
-            name: DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, int(rng.integers(2**31)))
-            for name, cfg in setup.cameras.items()
-        }
+            self.phantom = Phantom(scene.phantom)
+            for name, arm in self.arms.items():
+                if arm.jaw is not None and scene.mount(name) is not None:
+                    arm.jaw.on_opened = self._jaw_opened
+        from backends.dryrun.camera import DryRunCamera, PhantomCamera  # OpenCV only when a backend is made
+
+        self.cameras = {}
+        for name, cfg in setup.cameras.items():
+            cam_seed = int(rng.integers(2**31))
+            if self.phantom is not None:
+                self.cameras[name] = PhantomCamera(name, cfg, self.phantom, self.clock, self.faults, cam_seed)
+            else:
+                self.cameras[name] = DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, cam_seed)
+
+    def _jaw_opened(self, arm: DryRunArm, angle_rad: float) -> None:
+        """Opening the jaws at (or inside) the groove surface dissects the phantom there."""
+        mount = self.scene.mount(arm.name)
+        tip_cam = mount.base_to_camera(arm._pose.position * 1000.0)
+        u, v, w = self.phantom.pose.to_plane(tip_cam)
+        surface_w = -self.phantom.height_at(u, v)
+        if w < surface_w - self.scene.dissection_reach_mm:
+            return  # opened in the air above the tissue
+        step = self.phantom.dissect(tip_cam, math.degrees(angle_rad))
+        self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "below_surface_mm": float(w - surface_w), "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
+
+    def camera_calibration(self, camera: str):
+        """The simulated camera's exact (rectified pinhole) calibration."""
+        from spm.perception.calibration import StereoCalibration
+
+        cfg = self.setup.cameras[camera]
+        return StereoCalibration.rectified_pinhole(tuple(cfg.image_size_px), cfg.focal_px, cfg.baseline_mm)
+
+    def hand_eye(self, arm: str, camera: str):
+        """The true camera-to-arm transform of the scene, (R, t_mm): p_base = R p_camera + t."""
+        if self.scene is None or self.scene.mount(arm) is None:
+            return None
+        return self.scene.mount(arm).hand_eye()
 
     def start(self) -> None:
         """Nothing to connect to."""
@@ -57,12 +99,13 @@ class DryRun(BackendPlugin):
     """
 
     name = "dry-run"
-    summary = "kinematic PSM-like arms and a rendered stereo camera in simulated time, with fault injection"
+    summary = "kinematic PSM-like arms and a stereo camera rendering the phantom in simulated time, with fault injection"
     Options = DryRunOptions
+    Scene = SceneSpec
     capabilities = DryRunBackend.capabilities
 
-    def create(self, setup: SetupSpec, options: DryRunOptions, seed: int | None) -> DryRunBackend:
-        return DryRunBackend(setup, options, seed)
+    def create(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene: SceneSpec | None = None) -> DryRunBackend:
+        return DryRunBackend(setup, options, seed, scene)
 
 
 @hookimpl

@@ -1,0 +1,62 @@
+"""The simulated scene of a workflow (``setup.scene``): the phantom and where each arm is mounted.
+
+Frames: the camera frame is the LEFT camera (OpenCV: x right, y down, z forward, mm). Each arm's
+base frame has its origin at the arm's RCM and the instrument along its -z at zero joints;
+``arms.<name>`` gives that frame's pose in the camera frame. The hand-eye transform the simulated
+backends report follows from it: p_base = R p_camera + t.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from backends.phantom.params import PhantomParams
+from spm.geometry import rotation_rpy
+from spm.models import Id, StrictModel, Vec3
+
+# Default mounts: both RCMs about 120 mm in front of the phantom (at 350 mm), left and right of
+# the viewing axis; each base frame is the camera frame turned 180 deg about x, so the instrument
+# (base -z) points away from the camera, towards the phantom.
+DEFAULT_MOUNTS = {
+    "psm1": {"position_mm": [45.0, -30.0, 230.0], "rpy_deg": [180.0, 0.0, 0.0]},
+    "psm2": {"position_mm": [-55.0, -30.0, 240.0], "rpy_deg": [180.0, 0.0, 0.0]},
+}
+
+
+class ArmMount(StrictModel):
+    """Pose of an arm's base frame (origin: its RCM) in the left camera frame."""
+
+    position_mm: Vec3
+    rpy_deg: Vec3 = [180.0, 0.0, 0.0]
+    """Roll, pitch, yaw (deg) of the base frame in the camera frame, R = Rz(yaw) Ry(pitch) Rx(roll)."""
+
+    def rotation(self) -> np.ndarray:
+        r, p, y = np.radians(self.rpy_deg)
+        return rotation_rpy(r, p, y)
+
+    def base_to_camera(self, p_base_mm: np.ndarray) -> np.ndarray:
+        return self.rotation() @ np.asarray(p_base_mm, float) + np.asarray(self.position_mm)
+
+    def hand_eye(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R, t_mm) with p_base = R p_camera + t (camera to robot)."""
+        rot = self.rotation()
+        return rot.T, -rot.T @ np.asarray(self.position_mm)
+
+
+class SceneSpec(StrictModel):
+    """``setup.scene`` of a simulated backend."""
+
+    phantom: PhantomParams | None = Field(default_factory=PhantomParams)
+    """The blunt-dissection phantom the camera sees (None: a plain textured plane)."""
+    arms: dict[Id, ArmMount] = {}
+    """Arm mounts; arms not listed use DEFAULT_MOUNTS (psm1, psm2)."""
+    dissection_reach_mm: float = Field(default=1.0, ge=0)
+    """Opening the jaws counts as a dissection when the tip is at most this far above the groove
+    surface (along the phantom normal) — i.e. touching it or inside the tissue."""
+
+    def mount(self, arm: str) -> ArmMount | None:
+        if arm in self.arms:
+            return self.arms[arm]
+        default = DEFAULT_MOUNTS.get(arm)
+        return ArmMount(**default) if default else None
