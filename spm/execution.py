@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from spm.backend import Backend, LimitViolation, NoFrame, StereoFrame
@@ -23,6 +24,8 @@ class RunContext:
     arms: dict[str, GuardedArm]
     recorder: RunRecorder
     camera_timeouts: dict[str, float]
+    cameras_config: dict = field(default_factory=dict)
+    workflow_dir: Path = Path(".")
     data: dict[str, Any] = field(default_factory=dict)
     iterations: int = 0
 
@@ -82,6 +85,30 @@ class RunContext:
         if plan.end is not None:
             arm.holding = plan.end.holding
         return arm.state()
+
+    def camera_calibration(self, camera: str):
+        """The camera's calibration: ``setup.cameras.<camera>.calibration`` if set, else the backend's."""
+        from spm.perception.calibration import StereoCalibration
+
+        cfg = self.cameras_config.get(camera)
+        if cfg is not None and cfg.calibration:
+            return StereoCalibration.load(self.workflow_dir / cfg.calibration)
+        known = getattr(self.backend, "camera_calibration", None)
+        return known(camera) if known else None
+
+    def hand_eye(self, arm: str, camera: str):
+        """``(R, t_mm)`` with p_arm_base = R p_camera + t, from the backend (simulators know theirs)."""
+        known = getattr(self.backend, "hand_eye", None)
+        return known(arm, camera) if known else None
+
+    def save_image(self, name: str, image) -> str:
+        """Write ``image`` into the run record's ``images/`` folder; returns the path relative to it."""
+        import cv2
+
+        folder = self.recorder.dir / "images"
+        folder.mkdir(exist_ok=True)
+        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image)
+        return f"images/{self.spec.id}_{name}"
 
     def capture(self, camera: str | None = None) -> StereoFrame:
         """A stereo frame from ``camera`` (default: the first camera); raises :class:`NoFrame`."""

@@ -130,6 +130,13 @@ class GuardedArm:
                     self.holding = None
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"jaw: {exc}")
+        if cfg.withdraw_mm > 0:
+            try:
+                pose = self.state().pose
+                back = pose.translated(-pose.tool_axis * cfg.withdraw_mm / 1000.0)
+                self.run_step(Move(back, min(self.limits.max_speed, cfg.speed_mm_s / 1000.0), "withdraw"), "safe_stop")
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"withdraw: {exc}")
         if cfg.retreat:
             target = self.limits.safe_state().pose
             try:

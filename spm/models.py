@@ -86,6 +86,8 @@ class SafeStop(StrictModel):
     """What the arm does when its subtask faults, times out or fails a check."""
 
     jaw: Literal["open", "close", "keep"] = "open"
+    withdraw_mm: NonNegativeFloat = 0.0
+    """First pull back this far along the tool axis (out of tissue), then retreat."""
     retreat: bool = True
     speed_mm_s: PositiveFloat = 10.0
     jaw_open_deg: float = 30.0

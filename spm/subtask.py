@@ -158,6 +158,11 @@ class SubtaskPlugin:
         """What must hold before the run; checked by ``spm validate``."""
         return []
 
+    def check(self, ctx: PlanContext, setup) -> list[tuple[str, str]]:
+        """Static checks of the params against ``setup`` (a ``SetupSpec``) that the schema cannot
+        express: ``[(param field, message)]``, reported by ``spm validate`` at that field."""
+        return []
+
     def static_plan(self, ctx: PlanContext) -> list[PrimitiveCall] | None:
         """The primitives this subtask will execute, if known before the run (else None)."""
         return None

@@ -230,6 +230,10 @@ class Validator:
             return None
         pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
         self.requirements(plugin, pctx, node, loc, ctx)
+        params_node = node.get("params")
+        for field_name, message in plugin.check(pctx, ctx.setup) if ctx.setup is not None else []:
+            where = params_node.mark_of(field_name) if isinstance(params_node, MarkedDict) and field_name in params_node else mark
+            self.error(where, loc + ("params", field_name), message)
         try:
             plan = plugin.static_plan(pctx)
         except PlanError as exc:
@@ -305,6 +309,7 @@ limits_none = _NoState()
 
 @dataclass
 class _WalkState:
+    setup: SetupSpec | None
     limits: dict[str, ArmLimits]
     cameras: dict
     setup_ok: bool
@@ -368,7 +373,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     phases_node = composer.expand(proc_node.get("phases"), "phase", path.resolve(), ("procedure", "phases")) if isinstance(proc_node, MarkedDict) else None
     v.errors.extend(composer.errors)
 
-    walk = _WalkState(limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
+    walk = _WalkState(setup, limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
     phases: list[ValidPhase] = []
     phase_ids: dict[str, Mark] = {}
     for pi, pnode in enumerate(phases_node if isinstance(phases_node, MarkedList) else []):

@@ -11,7 +11,7 @@ from spm.perception import PerceptionPlugin, PerceptionResult
 from spm.plugins import build_registry, new_plugin_manager
 from spm.validate import validate_file
 
-from conftest import ROOT
+from conftest import workflow
 
 
 def _registry_with(name: str, **hooks):
@@ -69,9 +69,30 @@ def test_spm_register_backends_adds_a_backend_the_engine_runs_on(tmp_path):
         register(Slow())
 
     registry = _registry_with("slow_backend", spm_register_backends=spm_register_backends)
-    wf = validate_file(ROOT / "workflows" / "cholecystectomy.yaml", registry=registry, backend="slow-sim")
+    path = tmp_path / "w.yaml"
+    path.write_text(
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: probe_tissue
+                    type: sequence
+                    arm: psm1
+                    primitives:
+                      - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}
+                      - penetrate: {depth_mm: 3, speed_mm_s: 2}
+                      - open_jaw: {angle_deg: 45}
+                      - pull_out: {distance_mm: 6, speed_mm_s: 5}
+                      - close_jaw: {}
+                      - retreat: {speed_mm_s: 20}
+            """
+        )
+    )
+    wf = validate_file(path, registry=registry, backend="slow-sim")
     assert wf.backend == "slow-sim" and wf.backend_options.slowdown == 2.0
-    fast = Engine(validate_file(ROOT / "workflows" / "cholecystectomy.yaml", registry=registry), tmp_path / "a").run()
+    fast = Engine(validate_file(path, registry=registry), tmp_path / "a").run()
     slow = Engine(wf, tmp_path / "b").run()
     assert fast.exit_code == slow.exit_code == 0
     summary = json.loads((tmp_path / "b" / "summary.json").read_text())

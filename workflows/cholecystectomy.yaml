@@ -1,6 +1,7 @@
 # Laparoscopic cholecystectomy as a surgical process model: the seven Cholec80 phases.
 # The robot works in the Calot-triangle phase: psm2 retracts the gallbladder and holds it while
-# psm1 works between the tissue layers; every other step is the surgeon's (a hand-over point).
+# psm1 dissects bluntly between the tissue layers (Elek, Nagy et al. 2017) until the duct is
+# exposed; every other step is the surgeon's (a hand-over point).
 spm: 1
 procedure:
   id: laparoscopic_cholecystectomy
@@ -23,11 +24,30 @@ procedure:
           name: Identify the Calot triangle and the dissection line
           performed_by: surgeon
         - use: lib/calot.yaml#retract_gallbladder
-        - use: lib/calot.yaml#probe_tissue
+        - id: dissect_calot_triangle
+          name: Blunt dissection along the line between the two layers until the duct is exposed
+          type: blunt_dissection
+          arm: psm1
+          after: [retract_gallbladder]
+          params:
+            retractor: retract_gallbladder
+            camera: stereo
+            line: {start_px: [219, 241], end_px: [420, 238]}   # as the surgeon drew it
+            approach_offset_mm: 40
+            penetration_depth_mm: 3
+            penetration_speed_mm_s: 2
+            jaw_open_deg: 45
+            pull_out_mm: 6
+            pull_out_speed_mm_s: 5
+            speed_mm_s: 20
+            target_depth_mm: 4            # measured groove depth; stereo under-reads a narrow groove by ~1 mm
+            exposed_fraction: 0.85
+            max_iterations: 60
+            depth_range_mm: [290, 420]
         - id: inspect_critical_view
           name: Check the critical view of safety
           performed_by: surgeon
-          after: [probe_tissue]
+          after: [dissect_calot_triangle]
 
     - id: clipping_and_cutting
       name: Clipping and cutting
@@ -75,7 +95,7 @@ setup:
         insertion_mm: [25, 200]
       speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}
       safe_pose: {position_mm: [0, 0, -40], jaw_deg: 0}
-      safe_stop: {jaw: keep, retreat: true, speed_mm_s: 10}
+      safe_stop: {jaw: close, withdraw_mm: 10, retreat: true, speed_mm_s: 10}
     psm2:                      # the retractor
       tool: large_needle_driver
       workspace:
@@ -86,10 +106,21 @@ setup:
       safe_pose: {position_mm: [0, 0, -40], jaw_deg: 0}
       safe_stop: {jaw: open, retreat: true, speed_mm_s: 10}
   cameras:
-    stereo:
+    stereo:                    # the paper's rig: two 640x480 cameras, 50 mm apart, ~350 mm away
       image_size_px: [640, 480]
-      focal_px: 800
-      baseline_mm: 5
+      focal_px: 1200
+      baseline_mm: 50
   backends:
     dry-run:
       tracking_noise_mm: 0.05
+  scene:                       # what the simulated camera sees, and where the arms stand
+    phantom:
+      texture: tissue
+      rotation_deg: 0
+      distance_mm: 350
+      line: {start_mm: [-30, 0], end_mm: [30, 0]}
+      groove_depth_mm: 2
+      seed: 7
+    arms:
+      psm1: {position_mm: [45, -30, 230], rpy_deg: [180, 0, 0]}
+      psm2: {position_mm: [-55, -30, 240], rpy_deg: [180, 0, 0]}

@@ -1,7 +1,6 @@
-"""The blunt-dissection plugin: its perception component and the ``spm locate`` command.
-
-Loaded through the ``spm`` entry-point group (see pyproject.toml), exactly as a third-party
-plugin would be. The subtask itself joins in its own issue.
+"""The blunt-dissection plugin: the ``blunt_dissection`` subtask, its perception component and the
+``spm locate`` command. Loaded through the ``spm`` entry-point group (see pyproject.toml), exactly
+as a third-party plugin would be.
 """
 
 from __future__ import annotations
@@ -41,6 +40,13 @@ class DissectionProfile(PerceptionPlugin):
 @hookimpl
 def spm_register_perception(register):
     register(DissectionProfile())
+
+
+@hookimpl
+def spm_register_subtasks(register):
+    from subtasks.blunt_dissection.subtask import BluntDissection
+
+    register(BluntDissection())
 
 
 @hookimpl

@@ -8,8 +8,8 @@ subtasks:
     type: retraction
     arm: psm2
     params:
-      grasp_point_mm: [10, -5, -120]
-      pull_mm: [0, 12, 8]
+      grasp_point_mm: [45, -15, -110]   # the top layer's edge, psm2 base frame
+      pull_mm: [0, 8, 8]
       approach_offset_mm: 20
       speed_mm_s: 15
       pull_speed_mm_s: 5

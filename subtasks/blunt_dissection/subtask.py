@@ -1,0 +1,247 @@
+"""The ``blunt_dissection`` subtask: the loop of the reference paper, closed through stereo.
+
+capture -> locate -> approach (jaws closed) -> penetrate -> open_jaws -> pull_out -> close_jaws ->
+retreat (out of the camera's view) -> capture -> check_exposed -> locate ... -> done; the engine's
+safety tail adds ``refused`` (perception cannot support a target: stop safely, never guess),
+``fault`` and ``aborted``.
+
+Frames: perception works in the rectified left camera frame (mm, x right, y down, z forward); the
+target goes to the arm's base frame through the hand-eye transform p_base = R p_camera + t (from
+the backend for simulators, from ``setup.hand_eye`` for a real rig). Before the first motion of
+every iteration the whole iteration (approach, contact, penetrate, open, pull out, close, retreat)
+is planned from the measured pose and checked against the arm's limits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from spm.backend import LimitViolation
+from spm.subtask import PlanContext, Refusal, Requirement, SubtaskAbort, SubtaskPlugin, SubtaskRun
+from subtasks.blunt_dissection.params import BluntDissectionParams
+
+
+class BluntDissectionRun(SubtaskRun):
+    def __init__(self, plugin, ctx):
+        super().__init__(plugin, ctx)
+        self.p: BluntDissectionParams = ctx.params
+        self.pipeline = None
+        self.hand_eye: tuple[np.ndarray, np.ndarray] | None = None
+        self.frame = None
+        self.perceived_frame = None
+        self.located = None
+        self.recent_groups: list[int] = []
+        self.calls = []
+        self.target: dict | None = None
+        self.before_depth: float | None = None
+        self.exposure_history: list[float] = []
+
+    # ---------------------------------------------------------------- set-up
+    def _prepare(self) -> None:
+        from subtasks.blunt_dissection.pipeline import DissectionPipeline, disparity_range
+
+        ctx, p = self.ctx, self.p
+        calib = ctx.camera_calibration(p.camera)
+        if calib is None:
+            raise Refusal(f"no calibration for camera {p.camera}: set setup.cameras.{p.camera}.calibration")
+        self.hand_eye = ctx.hand_eye(ctx.arm.name, p.camera)
+        if self.hand_eye is None:
+            raise Refusal(f"no hand-eye transform between camera {p.camera} and arm {ctx.arm.name}: set setup.hand_eye")
+        perception = p.perception.model_copy(deep=True)
+        if "min_disparity" not in perception.stereo.disparity.model_fields_set:
+            rect_f = calib.P1[0][0] if calib.P1 else calib.left.K[0][0]
+            lo, num = disparity_range(rect_f, calib.baseline_mm, *p.depth_range_mm)
+            perception.stereo.disparity = perception.stereo.disparity.model_copy(update={"min_disparity": lo, "num_disparities": num})
+        perception.profile = perception.profile.model_copy(update={"target_depth_mm": p.target_depth_mm, "exposed_fraction": p.exposed_fraction})
+        self.pipeline = DissectionPipeline(calib, perception)
+
+    def _check_retractor(self) -> None:
+        holder = next((a for a in self.ctx.arms.values() if a.holding == self.p.retractor), None)
+        if holder is None:
+            raise Refusal(f"retraction '{self.p.retractor}' is not holding the tissue: no dissection without counter-traction")
+
+    # ---------------------------------------------------------------- perception
+    def _perceive(self) -> None:
+        located = self.pipeline.locate(self.frame.left, self.frame.right, self.p.line.start_px, self.p.line.end_px, self.recent_groups)
+        self.located = located
+        self.perceived_frame = self.frame
+        r = located.result
+        index = self.ctx.iterations
+        overlay = self.ctx.save_image(f"iter_{index:03d}_overlay.png", r.draw(located.left_rectified))
+        disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.png", _colour(located.disparity))
+        self.ctx.record(
+            "perception",
+            iteration=index,
+            status=r.status,
+            reason=r.reason,
+            confidence=round(r.confidence, 4),
+            exposed=r.exposed,
+            exposure_fraction=round(r.exposure_fraction, 4),
+            target=None if r.target is None else {"px": r.target["px"], "mm": r.target["mm"], "group": r.target["group"]},
+            profile_px=json.loads(json.dumps(r.to_json()["profile_px"])),
+            groove_depth_mm=r.to_json()["groove_depth_mm"],
+            images={"overlay": overlay, "disparity": disparity},
+            timings_ms={k: round(v, 2) for k, v in located.timings_ms.items()},
+        )
+        if r.status != "ok":
+            raise Refusal(f"perception refused: {r.reason}")
+        self.exposure_history.append(r.exposure_fraction)
+
+    # ---------------------------------------------------------------- states
+    def do_capture(self) -> str:
+        if self.pipeline is None:
+            self._prepare()
+        self._check_retractor()
+        self.frame = self.ctx.capture(self.p.camera)
+        return "new_frame" if self.ctx.iterations else "first_frame"
+
+    def do_check_exposed(self) -> str:
+        self._perceive()
+        self._record_iteration_end()
+        if self.located.result.exposed:
+            return "exposed"
+        if self.ctx.iterations >= self.p.max_iterations:
+            raise SubtaskAbort(f"not exposed after {self.ctx.iterations} iterations (max_iterations); exposure {self.located.result.exposure_fraction:.0%}")
+        return "not_exposed"
+
+    def do_locate(self) -> str:
+        if self.perceived_frame is not self.frame:  # the first frame: check_exposed did not see it
+            self._perceive()
+            if self.located.result.exposed:
+                return "exposed"
+        r = self.located.result
+        target = r.target
+        cam = np.asarray(target["mm"], float)
+        R, t = self.hand_eye
+        base_mm = R @ cam + t
+        approach_cam = np.asarray(target["approach"], float)
+        axis = R @ approach_cam
+        shaft = base_mm / np.linalg.norm(base_mm)
+        if math.degrees(math.acos(float(np.clip(np.dot(axis, shaft), -1, 1)))) > math.degrees(self.ctx.arm.limits.wrist) * 0.9:
+            axis = shaft  # the wrist cannot align with the surface normal: go in along the shaft
+        axis = axis / np.linalg.norm(axis)
+        approach = base_mm - axis * self.p.approach_offset_mm
+        ctx, p = self.ctx.plan_ctx, self.p
+        self.calls = [
+            ctx.call("close_jaw", "close_jaw"),
+            ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s, tool_axis=axis.tolist()),
+            ctx.call("move_to", "contact", position_mm=base_mm.tolist(), speed_mm_s=p.contact_speed_mm_s, tool_axis=axis.tolist()),
+            ctx.call("penetrate", "penetrate", depth_mm=p.penetration_depth_mm, speed_mm_s=p.penetration_speed_mm_s),
+            ctx.call("open_jaw", "open_jaw", angle_deg=p.jaw_open_deg),
+            ctx.call("pull_out", "pull_out", distance_mm=p.pull_out_mm, speed_mm_s=p.pull_out_speed_mm_s),
+            ctx.call("close_jaw", "close_jaw"),
+            ctx.call("retreat", "retreat", speed_mm_s=p.speed_mm_s),
+        ]
+        try:
+            self.ctx.check_plan_from_measured(self.calls)
+        except LimitViolation as exc:
+            raise LimitViolation(f"target {np.round(base_mm, 1).tolist()} mm (arm base) rejected before motion: {exc}") from None
+        depth = r.groove_depth_mm[target["index"]]
+        self.before_depth = None if not np.isfinite(depth) else float(depth)
+        self.target = {"px": target["px"], "camera_mm": target["mm"], "base_mm": base_mm.round(3).tolist(), "tool_axis": axis.round(5).tolist(), "group": target["group"], "index": target["index"]}
+        self.recent_groups.append(int(target["group"]))
+        self.ctx.record("target", iteration=self.ctx.iterations, **self.target, groove_depth_before_mm=self.before_depth)
+        return "target_found"
+
+    def do_approach(self) -> str:
+        self.ctx.execute(self.calls[0])
+        self.ctx.execute(self.calls[1])
+        self.ctx.execute(self.calls[2])
+        return "at_tissue"
+
+    def do_penetrate(self) -> str:
+        self.ctx.execute(self.calls[3])
+        return "penetrated"
+
+    def do_open_jaws(self) -> str:
+        self.ctx.execute(self.calls[4])
+        return "opened"
+
+    def do_pull_out(self) -> str:
+        self.ctx.execute(self.calls[5])
+        return "pulled_out"
+
+    def do_close_jaws(self) -> str:
+        self.ctx.execute(self.calls[6])
+        return "closed"
+
+    def do_retreat(self) -> str:
+        self.ctx.execute(self.calls[7])
+        self.ctx.iterations += 1
+        return "retreated"
+
+    def _record_iteration_end(self) -> None:
+        if self.target is None:
+            return
+        r = self.located.result
+        after = r.groove_depth_mm[self.target["index"]] if r.status == "ok" and self.target["index"] < len(r.groove_depth_mm) else float("nan")
+        self.ctx.record(
+            "iteration",
+            iteration=self.ctx.iterations - 1,
+            target=self.target,
+            groove_depth_before_mm=self.before_depth,
+            groove_depth_after_mm=None if not np.isfinite(after) else round(float(after), 4),
+            exposure_fraction=round(r.exposure_fraction, 4),
+        )
+
+
+def _colour(disparity: np.ndarray) -> np.ndarray:
+    from spm.cli.disparity_cmd import colourise
+
+    return colourise(disparity)
+
+
+class BluntDissection(SubtaskPlugin):
+    """Blunt dissection of the reference paper (Elek, Nagy et al. 2017), in closed loop through stereo.
+
+    While the retractor holds the top layer, the dissector goes to the shallowest part of the
+    dissection profile, pushes in, opens its jaws, pulls out, closes, leaves the camera's view, and
+    a new stereo image decides whether the target structure is exposed (the groove is at least
+    ``target_depth_mm`` deep along ``exposed_fraction`` of the profile). Perception that cannot
+    support a target ends the subtask as ``refused`` with the arm retreated; nothing is guessed.
+    """
+
+    name = "blunt_dissection"
+    summary = "the paper's blunt-dissection loop: locate the shallowest groove point, push, open, pull out, repeat until exposed"
+    Params = BluntDissectionParams
+    states = ["capture", "locate", "approach", "penetrate", "open_jaws", "pull_out", "close_jaws", "retreat", "check_exposed"]
+    transitions = [
+        {"trigger": "first_frame", "source": "capture", "dest": "locate"},
+        {"trigger": "new_frame", "source": "capture", "dest": "check_exposed"},
+        {"trigger": "exposed", "source": ["locate", "check_exposed"], "dest": "done"},
+        {"trigger": "not_exposed", "source": "check_exposed", "dest": "locate"},
+        {"trigger": "target_found", "source": "locate", "dest": "approach"},
+        {"trigger": "at_tissue", "source": "approach", "dest": "penetrate"},
+        {"trigger": "penetrated", "source": "penetrate", "dest": "open_jaws"},
+        {"trigger": "opened", "source": "open_jaws", "dest": "pull_out"},
+        {"trigger": "pulled_out", "source": "pull_out", "dest": "close_jaws"},
+        {"trigger": "closed", "source": "close_jaws", "dest": "retreat"},
+        {"trigger": "retreated", "source": "retreat", "dest": "capture"},
+    ]
+    initial = "capture"
+    run_class = BluntDissectionRun
+
+    def requirements(self, ctx: PlanContext) -> list[Requirement]:
+        p: BluntDissectionParams = ctx.params
+        return [Requirement("camera", p.camera, "camera"), Requirement("jaw"), Requirement("holding", p.retractor, "retractor")]
+
+    def check(self, ctx: PlanContext, setup) -> list[tuple[str, str]]:
+        """Static checks of the params against the setup: ``[(param field, message)]``."""
+        p: BluntDissectionParams = ctx.params
+        out = []
+        cam = setup.cameras.get(p.camera)
+        if cam is not None:
+            w, h = cam.image_size_px
+            for name, (u, v) in (("start_px", p.line.start_px), ("end_px", p.line.end_px)):
+                if not (0 <= u <= w - 1 and 0 <= v <= h - 1):
+                    out.append(("line", f"line.{name} [{u:g}, {v:g}] is outside the {w}x{h} image of camera {p.camera}"))
+        if ctx.limits is not None:
+            lim = ctx.limits
+            for field, speed in (("speed_mm_s", p.speed_mm_s), ("contact_speed_mm_s", p.contact_speed_mm_s), ("penetration_speed_mm_s", p.penetration_speed_mm_s), ("pull_out_speed_mm_s", p.pull_out_speed_mm_s)):
+                out += [(field, v) for v in lim.speed_violations(speed / 1000.0)]
+            if lim.jaw is not None and math.radians(p.jaw_open_deg) > lim.jaw[1] + 1e-9:
+                out.append(("jaw_open_deg", f"jaw_open_deg {p.jaw_open_deg:g} exceeds the jaw limit {math.degrees(lim.jaw[1]):.1f} deg of {ctx.arm}"))
+        return out
