@@ -99,7 +99,22 @@ class Engine:
         self.recorder.listeners.extend(self.listeners)
         status, reason = "succeeded", None
         try:
-            self.event("run_start", procedure=self.wf.procedure.id, workflow=str(self.wf.path), backend=self.wf.backend, seed=self.seed)
+            self.event(
+                "run_start",
+                procedure=self.wf.procedure.id,
+                procedure_name=self.wf.procedure.name,
+                workflow=str(self.wf.path),
+                backend=self.wf.backend,
+                seed=self.seed,
+                phases=[
+                    {
+                        "id": ph.id,
+                        "name": ph.spec.name,
+                        "subtasks": [{"id": s.id, "name": s.spec.name, "type": s.spec.type or "surgeon", "arm": s.spec.arm} for s in ph.subtasks],
+                    }
+                    for ph in self.wf.phases
+                ],
+            )
             status, reason = self._run_all()
         except KeyboardInterrupt:
             self.interrupted = True

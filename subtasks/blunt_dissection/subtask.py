@@ -83,7 +83,8 @@ class BluntDissectionRun(SubtaskRun):
             target=None if r.target is None else {"px": r.target["px"], "mm": r.target["mm"], "group": r.target["group"]},
             profile_px=json.loads(json.dumps(r.to_json()["profile_px"])),
             groove_depth_mm=r.to_json()["groove_depth_mm"],
-            images={"overlay": overlay, "disparity": disparity},
+            images={"left image: line, profile and target": overlay, "disparity": disparity},
+            series={"groove depth along the profile (mm)": r.to_json()["groove_depth_mm"]},
             timings_ms={k: round(v, 2) for k, v in located.timings_ms.items()},
         )
         if r.status != "ok":
