@@ -44,7 +44,14 @@ class Progress:
             reason = f": {event['reason']}" if event.get("reason") and event["status"] != "succeeded" else ""
             dur = f" in {event['duration_s']:.1f} s" if event.get("duration_s") else ""
             self._line(t, f"  {event['subtask']} {event['status']}{dur}{reason}")
-        elif kind == "safe_stop":
+        elif kind == "iteration":
+            target = event.get("target") or {}
+            px = target.get("px")
+            where = f" at {px[0]:.0f},{px[1]:.0f} px" if px else ""
+            exposure = event.get("exposure_fraction")
+            shown = f", exposure {exposure:.0%}" if exposure is not None else ""
+            self._line(t, f"    {event['subtask']} iteration {event['iteration'] + 1}{where}{shown}")
+        elif kind == "safe_stop" and not event.get("already_safe"):
             self._line(t, f"  safe stop {event['arm']}: {event['reason']}")
 
     def _line(self, t: float, text: str) -> None:
