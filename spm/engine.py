@@ -223,7 +223,8 @@ class Engine:
     def _context(self, sub: ValidSubtask, plan) -> RunContext:
         assert self.backend is not None and self.recorder is not None and sub.plan_ctx is not None
         timeouts = {name: cam.frame_timeout_s for name, cam in self.wf.setup.cameras.items()}
-        return RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, self.wf.setup.cameras, self.wf.path.parent)
+        setup = self.wf.setup
+        return RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent)
 
     def _run_machine(self, sub: ValidSubtask) -> SubtaskResult:
         assert sub.plugin is not None and self.backend is not None

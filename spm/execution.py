@@ -25,6 +25,7 @@ class RunContext:
     recorder: RunRecorder
     camera_timeouts: dict[str, float]
     cameras_config: dict = field(default_factory=dict)
+    hand_eye_files: dict = field(default_factory=dict)
     workflow_dir: Path = Path(".")
     data: dict[str, Any] = field(default_factory=dict)
     iterations: int = 0
@@ -97,7 +98,12 @@ class RunContext:
         return known(camera) if known else None
 
     def hand_eye(self, arm: str, camera: str):
-        """``(R, t_mm)`` with p_arm_base = R p_camera + t, from the backend (simulators know theirs)."""
+        """``(R, t_mm)`` with p_arm_base = R p_camera + t: ``setup.hand_eye.<arm>`` if set, else the
+        backend's (simulators know theirs)."""
+        if arm in self.hand_eye_files:
+            from spm.calibration.hand_eye import load_hand_eye
+
+            return load_hand_eye(self.workflow_dir / self.hand_eye_files[arm])
         known = getattr(self.backend, "hand_eye", None)
         return known(arm, camera) if known else None
 

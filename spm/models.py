@@ -124,6 +124,9 @@ class SetupSpec(StrictModel):
     cameras: dict[Id, CameraConfig] = {}
     backends: dict[str, dict[str, Any]] = {}
     """Options per backend name, validated by that backend's options model."""
+    hand_eye: dict[Id, str] = {}
+    """Per arm, a ``handeye.yaml`` (``spm calibrate hand-eye``), relative to the workflow file:
+    the camera-to-arm transform. Simulated backends know theirs when none is given."""
     scene: dict[str, Any] = {}
     """The simulated scene (phantom, arm mounts), validated by a simulating backend's scene model."""
 

@@ -115,15 +115,47 @@ class Validator:
         self.errors: list[Diagnostic] = []
         self.batches: dict[str, PlanBatch] = {}
         self.scene: BaseModel | None = None
+        self.base_dir: Path | None = None
 
     def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
         self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))  # Loc too
 
     # ---------------------------------------------------------------- setup
+    def setup_files(self, node: MarkedDict, spec: SetupSpec, base: Path) -> None:
+        """Calibration and hand-eye files named in the setup exist and parse."""
+        from spm.calibration.hand_eye import load_hand_eye
+        from spm.perception.calibration import StereoCalibration
+
+        cams = node.get("cameras") if isinstance(node.get("cameras"), MarkedDict) else MarkedDict(mark=node.mark)
+        for name, cam in spec.cameras.items():
+            if cam.calibration:
+                mark = cams[name].mark_of("calibration") if isinstance(cams.get(name), MarkedDict) else node.mark
+                try:
+                    calib = StereoCalibration.load(base / cam.calibration)
+                except ValueError as exc:
+                    self.error(mark, ("setup", "cameras", name, "calibration"), str(exc).replace(str(base / cam.calibration), cam.calibration))
+                    continue
+                if list(calib.image_size) != list(cam.image_size_px):
+                    self.error(mark, ("setup", "cameras", name, "calibration"), f"{cam.calibration} is for {calib.image_size[0]}x{calib.image_size[1]} images, the camera is {cam.image_size_px[0]}x{cam.image_size_px[1]}")
+        he = node.get("hand_eye") if isinstance(node.get("hand_eye"), MarkedDict) else MarkedDict(mark=node.mark)
+        for arm, file in spec.hand_eye.items():
+            mark = he.mark_of(arm)
+            if arm not in spec.arms:
+                self.error(he.key_mark_of(arm), ("setup", "hand_eye", arm), f"unknown arm '{arm}'{did_you_mean(arm, spec.arms)}")
+            if not (base / file).is_file():
+                self.error(mark, ("setup", "hand_eye", arm), f"no such file: {file}")
+                continue
+            try:
+                load_hand_eye(base / file)
+            except ValueError as exc:
+                self.error(mark, ("setup", "hand_eye", arm), str(exc).replace(str(base / file), file))
+
     def setup(self, node: Any) -> tuple[SetupSpec | None, str | None, BaseModel | None]:
         spec = validate_model(SetupSpec, node, ("setup",), self.errors)
         if spec is None:
             return None, None, None
+        if self.base_dir is not None and (spec.hand_eye or any(c.calibration for c in spec.cameras.values())):
+            self.setup_files(node, spec, self.base_dir)
         backend = self.backend_override or spec.backend
         known = self.registry.names("backend")
         if self.registry.backend(backend) is None:
@@ -361,6 +393,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     if not isinstance(doc, MarkedDict):
         raise WorkflowError(errors + [Diagnostic.at(getattr(doc, "mark", Mark(display, 1, 1)), "", "the top level must be a mapping with 'spm', 'procedure' and 'setup'")])
     v = Validator(registry, backend)
+    v.base_dir = path.parent
     v.errors.extend(errors)
     if not _top_level(doc, v.errors):
         raise WorkflowError(v.errors)

@@ -1,0 +1,84 @@
+"""Reading a run record: ``events.jsonl`` line by line (a cut or corrupt line is skipped with a
+warning naming it) and ``summary.json`` (optional: a crashed run may not have written it)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+class ReportError(Exception):
+    """The report cannot be built (or written); the message says why."""
+
+
+class RecordError(ReportError):
+    """The folder holds no readable run record."""
+
+
+@dataclass
+class Record:
+    dir: Path
+    events: list[dict]
+    summary: dict | None
+    warnings: list[str] = field(default_factory=list)
+
+
+def load_record(run_dir: Path) -> Record:
+    run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise RecordError(f"{run_dir}: no such folder")
+    if not run_dir.is_dir():
+        raise RecordError(f"{run_dir}: not a folder (give the run record folder)")
+    path = run_dir / "events.jsonl"
+    if not path.is_file():
+        raise RecordError(f"{run_dir}: no events.jsonl: not a run record folder")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    warnings: list[str] = []
+    events = _parse_events(path, data, warnings)
+    if not events:
+        raise RecordError(f"{path}: no readable event" + (f" ({warnings[0]})" if warnings else " (the file is empty)"))
+    return Record(run_dir, events, _read_summary(run_dir / "summary.json", warnings), warnings)
+
+
+def _parse_events(path: Path, data: bytes, warnings: list[str]) -> list[dict]:
+    lines = data.split(b"\n")
+    last = max((i for i, raw in enumerate(lines) if raw.strip()), default=-1)
+    cut = not data.endswith(b"\n")
+    events: list[dict] = []
+    for i, raw in enumerate(lines):
+        if not raw.strip():
+            continue
+        where = f"{path}:{i + 1}"
+        try:
+            event = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            warnings.append(f"{where}: not UTF-8 text; line skipped")
+            continue
+        except json.JSONDecodeError as exc:
+            tail = " (the last line, cut off: the run did not finish writing it)" if i == last and cut else ""
+            warnings.append(f"{where}: not valid JSON ({exc.msg}, column {exc.colno}){tail}; line skipped")
+            continue
+        if not isinstance(event, dict) or not isinstance(event.get("type"), str):
+            warnings.append(f"{where}: not an event (a JSON object with a 'type'); line skipped")
+            continue
+        events.append(event)
+    return events
+
+
+def _read_summary(path: Path, warnings: list[str]) -> dict | None:
+    if not path.exists():
+        warnings.append(f"{path.parent}: no summary.json (the run did not finish): statuses derived from the events")
+        return None
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        warnings.append(f"{path}: unreadable ({exc}): statuses derived from the events")
+        return None
+    if not isinstance(summary, dict) or not isinstance(summary.get("subtasks", []), list):
+        warnings.append(f"{path}: not a run summary: statuses derived from the events")
+        return None
+    return summary
