@@ -157,7 +157,7 @@ def test_feature_poor_and_specular_regions_are_named():
     textured = (rng.random((200, 200)) * 255).astype(np.uint8)
     textured = cv2.GaussianBlur(textured, (3, 3), 0)
     shiny = cv2.cvtColor(textured, cv2.COLOR_GRAY2BGR)
-    cv2.circle(shiny, (100, 100), 40, (255, 255, 255), -1)
+    cv2.circle(shiny, (100, 100), 65, (255, 255, 255), -1)
     d2 = compute_disparity(shiny, np.roll(shiny, -8, axis=1)).disparity
     conf2 = region_confidence(shiny, d2)
     assert conf2.reason and "specular" in conf2.reason

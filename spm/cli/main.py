@@ -9,12 +9,12 @@ import sys
 import pluggy
 
 from spm import __version__
-from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, run_cmd, validate_cmd
+from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, report_cmd, run_cmd, validate_cmd
 from spm.cli.common import UsageError
 from spm.registry import RegistryError
 
 
-BUILTIN_COMMANDS = (validate_cmd, plugins_cmd, describe_cmd, run_cmd, disparity_cmd, calibrate_cmd)
+BUILTIN_COMMANDS = (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

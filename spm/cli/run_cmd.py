@@ -87,8 +87,12 @@ def run(args: argparse.Namespace) -> int:
 
     listeners = [] if (args.quiet or args.json) else [Progress()]
     previous = signal.signal(signal.SIGTERM, _sigterm)
+    report = None
     try:
-        result = Engine(wf, out, seed=args.seed, assume_yes=args.yes, confirm=_ask, listeners=listeners).run()
+        try:
+            result = Engine(wf, out, seed=args.seed, assume_yes=args.yes, confirm=_ask, listeners=listeners).run()
+        finally:
+            report = write_report(out)  # after every run that left a record, whatever happened
     finally:
         signal.signal(signal.SIGTERM, previous)
     if args.json:
@@ -97,6 +101,21 @@ def run(args: argparse.Namespace) -> int:
         print_json(json.loads((out / "summary.json").read_text()))
     elif not args.quiet:
         print(f"{result.status}" + (f": {result.reason}" if result.reason else "") + f"; run record in {out}")
+        if report is not None:
+            print(f"report: {report}")
     elif result.status != "succeeded":
         print(f"{result.status}: {result.reason}", file=sys.stderr)
     return result.exit_code
+
+
+def write_report(out: Path) -> Path | None:
+    """``OUT/report.html``; a failure (or Ctrl-C while it is built) is a warning, never the exit code."""
+    if not (out / "events.jsonl").is_file():
+        return None
+    try:
+        from spm.report import build_report
+
+        return build_report(out, on_warning=lambda message: print(f"spm: warning: report: {message}", file=sys.stderr))
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the run's outcome stands
+        print(f"spm: warning: the run report was not written: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return None

@@ -51,7 +51,8 @@ class ConfidenceParams(StrictModel):
     specular_dilate_px: int = Field(default=5, ge=0)
     min_valid_fraction: float = Field(default=0.5, ge=0, le=1)
     min_texture: float = Field(default=0.35, ge=0, le=1)
-    max_specular_fraction: float = Field(default=0.15, ge=0, le=1)
+    max_specular_fraction: float = Field(default=0.25, ge=0, le=1)
+    """Measured on the phantom band: tissue (diffuse white fat blotches) 16 %, liver-like specular 30-41 %."""
 
 
 class StereoParams(StrictModel):

@@ -101,6 +101,11 @@ class DissectionPerceptionParams(StrictModel):
     """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
     min_confidence: float = Field(0.5, ge=0, le=1)
     """Below this the result is a refusal."""
+    min_groove_contrast_px: NonNegativeFloat = 0.3
+    """The groove must stand out of the surface by at least this much disparity (median along the
+    profile); below it the stereo rig cannot resolve the groove at that depth and the result is a
+    refusal. A 2 mm groove is 0.97 px at 350 mm and 0.48 px at 500 mm with f = 1200 px and B = 50 mm;
+    SGBM measures about half of it on the phantom (0.50 px at 350 mm)."""
     texture_gradient_min: PositiveFloat | None = None
     """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
     share of the band with a Sobel gradient at least this strong. Off by default."""
@@ -349,6 +354,14 @@ def locate_dissection(
         components["texture"] = float((band & (mag >= p.texture_gradient_min)).sum()) / band_count
     confidence = min(components.values())
     failing = [_REASONS[name](value, (z_lo, z_hi)) for name, value in components.items() if value < p.min_confidence]
+    with np.errstate(invalid="ignore"):
+        contrast = float(np.nanmedian(d_surf - d_prof)) if np.isfinite(d_surf - d_prof).any() else float("nan")
+    if not failing and not contrast >= p.min_groove_contrast_px:
+        failing.append(
+            f"the groove is not resolved: its median disparity contrast {contrast:.2f} px is below "
+            f"{p.min_groove_contrast_px:g} px (too far, or no groove yet)"
+        )
+        confidence = min(confidence, max(0.0, contrast / p.min_groove_contrast_px) * p.min_confidence if np.isfinite(contrast) else 0.0)
     if not failing and not np.isfinite(group_depth).any():
         failing = ["the groove depth could not be measured anywhere (no surface at the window ends)"]
         confidence = 0.0

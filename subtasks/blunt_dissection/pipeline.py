@@ -9,7 +9,7 @@ rectified image first.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -28,6 +28,10 @@ class BluntDissectionPerceptionParams(StrictModel):
     profile: DissectionPerceptionParams = Field(default_factory=DissectionPerceptionParams)
     roi_only: bool = True
     """Match only the band around the line (the rest of the disparity is NaN); False: the whole image."""
+    core_fraction: float = Field(default=0.7, ge=0, lt=1)
+    """The surface check leaves out the strip within this share of the cross half-width of the line
+    (the groove walls: their shading is texture a plain surface does not have). Measured on the
+    phantom, band texture beyond 0.7 x 20 px: plain 0.13-0.17, kraft 0.63, tissue 0.99."""
 
 
 @dataclass
@@ -59,6 +63,27 @@ class DissectionPipeline:
             return pts
         return self.stereo.rectifier.rectify_points(pts, "left")
 
+    def _check_surroundings(self, result: DissectionResult, left: np.ndarray, disparity: np.ndarray, start: np.ndarray, end: np.ndarray) -> DissectionResult:
+        """Refuse when the surface on both sides of the groove cannot be trusted (feature-poor,
+        specular, or unmatched): the groove depth is measured against it. The strip along the line
+        itself is left out, since the groove's own shading is texture a plain surface does not have."""
+        from spm.perception.confidence import region_confidence
+
+        if result.status != "ok":
+            return result
+        p = self.params.profile
+        h, w = disparity.shape
+        ys, xs = np.mgrid[0:h, 0:w]
+        d = end - start
+        length = float(np.hypot(*d))
+        along = ((xs - start[0]) * d[0] + (ys - start[1]) * d[1]) / length
+        across = np.abs((xs - start[0]) * d[1] - (ys - start[1]) * d[0]) / length
+        region = (along >= 0) & (along <= length) & (across <= p.cross_half_width_px) & (across > p.cross_half_width_px * self.params.core_fraction)
+        rc = region_confidence(left, disparity, region, self.params.stereo.confidence)
+        if rc.reason is None:
+            return result
+        return replace(result, status="refused", reason=f"the surface around the line cannot be trusted: {rc.reason}", target=None, exposed=False, confidence=min(result.confidence, rc.confidence))
+
     def roi(self, start: np.ndarray, end: np.ndarray, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
         """The band the profile finder reads: the line's bounding box grown by the cross window
         (and a margin for smoothing and interpolation); None (the whole image) if ``roi`` is off."""
@@ -85,6 +110,7 @@ class DissectionPipeline:
             recent_targets=recent_targets,
             params=self.params.profile,
         )
+        result = self._check_surroundings(result, stereo.data["left_rectified"], stereo.data["disparity"], start, end)
         t2 = time.perf_counter()
         timings = {**stereo.data["timings_ms"], "profile_ms": (t2 - t1) * 1e3, "total_ms": (t2 - t0) * 1e3}
         return Located(result, stereo.data["disparity"], stereo.data["left_rectified"], start, end, timings)

@@ -1,0 +1,519 @@
+"""Collect camera-to-robot point pairs: move the tool through poses, triangulate its tip marker.
+
+The paper's procedure (Elek, Nagy et al. 2017): a small checkerboard on the tool tip is moved
+through poses inside the arm's workspace; at each, the stereo camera gives the marker's centre in
+the camera frame and the arm its measured tip position; the pairs feed ``spm calibrate hand-eye``.
+
+1. **Through the guarded path.** The workflow is validated first; the backend is created from it
+   (a simulating backend is told to draw the marker: ``setup.scene.tool_marker``); the arms are
+   enabled and homed; every motion is a :class:`~spm.planning.Move` sent by
+   :meth:`GuardedArm.run_step`, so each command is checked against the arm's limits from the
+   measured pose and recorded, as in any run.
+2. **Poses.** Candidates are drawn (seeded) in the rectified left camera frame: a left pixel and a
+   depth in ``[near, far]`` (default ``far`` = the scene's nearest surface depth, which a simulator
+   reports, minus ``CLEARANCE_MM``; ``near`` = ``far`` - ``DEPTH_SPAN_MM``), kept where the whole
+   marker (its border and a margin) is inside both rectified images. Each is carried into the arm's
+   base frame with a *prior* camera-to-arm transform (``setup.hand_eye.<arm>`` if set, else the
+   backend's own, which a simulator knows) and kept if it is inside the workspace. The poses are a
+   farthest-point spread of ``N`` of them (the first one at random), visited nearest first; a leg
+   whose straight path leaves the workspace goes through the safe pose. The prior only decides where
+   the arm goes: the pairs come from triangulation and the arm's measurement alone.
+3. **Each pose.** Move, settle (a hold of ``settle_s``), capture a stereo frame, rectify it, find the
+   board in both views (``cv2.findChessboardCorners``, then ``cv2.cornerSubPix`` with a window of
+   0.4 x the corner spacing), match the corners (the grid symmetry that best satisfies the
+   rectified epipolar constraint), triangulate every corner with P1, P2 (``cv2.triangulatePoints``),
+   and take their mean: the board centre, in the rectified left camera frame (mm). The robot point is
+   ``measured_cp`` (mm, base frame). A pose without the board in both views, with a row mismatch
+   above ``MAX_ROW_MISMATCH_PX`` or without a frame is skipped, with the reason.
+4. **The end.** The arm returns to its safe pose; on any error or interruption every arm is
+   safe-stopped (:meth:`GuardedArm.safe_stop`) before the error propagates. Fewer than 3 good poses
+   is a :class:`CollectError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from spm.backend import NoFrame
+from spm.calibration.stereo import CRITERIA, Board, CalibrationError
+from spm.geometry import Pose
+from spm.guarded_arm import GuardedArm
+from spm.planning import ArmLimits, Dwell, Move
+
+CLEARANCE_MM = 15.0
+"""Default: the farthest poses stay this far in front of the scene's nearest surface (camera z)."""
+DEPTH_SPAN_MM = 50.0
+"""Default depth span of the poses (camera z)."""
+MARGIN_PX = 10.0
+"""Margin between the marker's outline and the image border."""
+MAX_ROW_MISMATCH_PX = 1.0
+"""A pose whose matched corners differ by more than this in rectified rows (mean) is skipped."""
+CANDIDATES_PER_POSE = 200
+PRIMITIVE = "collect_hand_eye"
+CSV_COLUMNS = ("camera_x_mm", "camera_y_mm", "camera_z_mm", "robot_x_mm", "robot_y_mm", "robot_z_mm", "pose", "corners", "row_mismatch_px")
+
+
+class CollectError(CalibrationError):
+    """Input (or a collection) that cannot give hand-eye pairs; nothing moved, or the arms are safe."""
+
+
+@dataclass
+class CollectSettings:
+    arm: str
+    poses: int
+    camera: str | None = None
+    board: Board = field(default_factory=lambda: Board(3, 3, 2.5))
+    seed: int | None = None
+    speed_mm_s: float | None = None
+    """Default: 20 mm/s or the arm's limit if lower."""
+    depth_mm: tuple[float, float] | None = None
+    """Camera-z range of the poses (default from the scene, see the module doc)."""
+    settle_s: float = 0.2
+
+
+@dataclass
+class PoseRecord:
+    index: int
+    """1-based, in visiting order."""
+    target_mm: list[float]
+    """Commanded tip position, base frame."""
+    status: str = "used"
+    """``used`` or ``skipped``."""
+    reason: str | None = None
+    camera_mm: list[float] | None = None
+    robot_mm: list[float] | None = None
+    corners: int = 0
+    row_mismatch_px: float | None = None
+
+    def to_json(self) -> dict:
+        out = {"pose": self.index, "status": self.status, "target_mm": [round(v, 3) for v in self.target_mm]}
+        if self.status == "used":
+            out.update(camera_mm=[round(v, 4) for v in self.camera_mm], robot_mm=[round(v, 4) for v in self.robot_mm], corners=self.corners, row_mismatch_px=round(self.row_mismatch_px, 4))
+        else:
+            out["reason"] = self.reason
+        return out
+
+
+@dataclass
+class CollectResult:
+    arm: str
+    camera: str
+    poses: list[PoseRecord]
+    events: list[dict]
+    depth_mm: tuple[float, float]
+    prior: str
+    calibration: str
+    timings_s: dict[str, float]
+    seed: int | None = None
+    safe: bool = False
+    """The arm ended at its safe pose."""
+
+    @property
+    def used(self) -> list[PoseRecord]:
+        return [p for p in self.poses if p.status == "used"]
+
+    @property
+    def skipped(self) -> list[PoseRecord]:
+        return [p for p in self.poses if p.status == "skipped"]
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Camera and robot points (N x 3, mm) of the used poses."""
+        used = self.used
+        return np.array([p.camera_mm for p in used], float).reshape(-1, 3), np.array([p.robot_mm for p in used], float).reshape(-1, 3)
+
+    def write_csv(self, path: Path) -> None:
+        with Path(path).open("w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(CSV_COLUMNS)
+            for p in self.used:
+                w.writerow([f"{v:.4f}" for v in p.camera_mm] + [f"{v:.4f}" for v in p.robot_mm] + [p.index, p.corners, f"{p.row_mismatch_px:.4f}"])
+
+    def to_json(self) -> dict:
+        return {
+            "arm": self.arm,
+            "camera": self.camera,
+            "seed": self.seed,
+            "poses_requested": len(self.poses),
+            "poses_used": len(self.used),
+            "skipped": [p.to_json() for p in self.skipped],
+            "poses": [p.to_json() for p in self.poses],
+            "depth_mm": [round(v, 3) for v in self.depth_mm],
+            "prior": self.prior,
+            "calibration": self.calibration,
+            "safe_pose_reached": self.safe,
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+        }
+
+
+# ---------------------------------------------------------------------- marker detection
+
+
+def _grid_orders(cols: int, rows: int) -> list[np.ndarray]:
+    """Index permutations of a cols x rows corner grid under its symmetries (4, or 8 if square)."""
+    grid = np.arange(cols * rows).reshape(rows, cols)
+    shapes = [grid, grid[::-1, ::-1], grid[::-1, :], grid[:, ::-1]]
+    if cols == rows:
+        shapes += [g.T for g in shapes]
+    return [g.ravel() for g in shapes]
+
+
+def find_board(grey: np.ndarray, board: Board) -> np.ndarray | None:
+    """(cols * rows, 2) sub-pixel corners of ``board`` in ``grey``, or None. The refinement window is
+    0.4 x the median corner spacing (a small target: the usual 11 x 11 window would span corners)."""
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(grey, (board.cols, board.rows), flags=flags)
+    if not found:
+        return None
+    pts = corners.reshape(board.rows, board.cols, 2)
+    spacing = np.concatenate([np.linalg.norm(np.diff(pts, axis=0), axis=2).ravel(), np.linalg.norm(np.diff(pts, axis=1), axis=2).ravel()])
+    half = int(max(2, min(11, math.floor(0.4 * float(np.median(spacing))))))
+    refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), CRITERIA)
+    return refined.reshape(-1, 2).astype(np.float64)
+
+
+def match_corners(left: np.ndarray, right: np.ndarray, board: Board) -> tuple[np.ndarray, float]:
+    """``right`` reordered to correspond to ``left`` (a rectified pair: the same rows, one disparity
+    per board), and the mean row mismatch (px) of the chosen order."""
+    best, best_cost, best_rows = right, math.inf, math.inf
+    for order in _grid_orders(board.cols, board.rows):
+        r = right[order]
+        rows = np.abs(left[:, 1] - r[:, 1])
+        cost = float((rows**2).mean() + np.var(left[:, 0] - r[:, 0]))
+        if cost < best_cost:
+            best, best_cost, best_rows = r, cost, float(rows.mean())
+    return best, best_rows
+
+
+def triangulate(P1: np.ndarray, P2: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """(N, 3) points (mm, rectified left camera frame) from matched rectified pixels."""
+    X = cv2.triangulatePoints(P1, P2, left.T.astype(np.float64), right.T.astype(np.float64))
+    return (X[:3] / X[3]).T
+
+
+# ---------------------------------------------------------------------- poses
+
+
+@dataclass
+class PosePlan:
+    targets_mm: list[np.ndarray]
+    """Base-frame tip positions, in visiting order."""
+    via_safe: list[bool]
+    """Whether the leg to each target goes through the safe pose."""
+    candidates: int
+    reachable: int
+
+
+def plan_poses(
+    n: int,
+    limits: ArmLimits,
+    prior: tuple[np.ndarray, np.ndarray],
+    P1: np.ndarray,
+    P2: np.ndarray,
+    image_size: tuple[int, int],
+    board: Board,
+    depth_mm: tuple[float, float],
+    rng: np.random.Generator,
+) -> PosePlan:
+    """``n`` tip positions (base frame, mm) where the camera sees the whole marker, inside the workspace."""
+    R, t = prior
+    w, h = image_size
+    near, far = depth_mm
+    m = CANDIDATES_PER_POSE * n
+    f = float(P1[0, 0])
+    z = rng.uniform(near, far, m)
+    half_diag = math.hypot((board.cols + 3) * board.square_mm / 2.0, (board.rows + 3) * board.square_mm / 2.0)
+    margin = half_diag * f / z + MARGIN_PX
+    u = rng.uniform(0.0, w - 1.0, m)
+    v = rng.uniform(0.0, h - 1.0, m)
+    # back-project the left pixel through P1 (rectified: P1 = [K1' | 0])
+    K = P1[:, :3]
+    cam = (np.linalg.inv(K) @ np.vstack([u, v, np.ones(m)])).T * z[:, None]
+    pr = np.column_stack([cam, np.ones(m)]) @ P2.T
+    ur, vr = pr[:, 0] / pr[:, 2], pr[:, 1] / pr[:, 2]
+    inside = np.ones(m, bool)
+    for x, y in ((u, v), (ur, vr)):
+        inside &= (x >= margin) & (x <= w - 1 - margin) & (y >= margin) & (y <= h - 1 - margin)
+    base = cam[inside] @ R.T + t
+    ok = ~limits._bad(base / 1000.0)
+    pool = base[ok]
+    if len(pool) < n:
+        raise CollectError(
+            f"only {len(pool)} of {m} sampled positions are both inside the workspace of {limits.name} and where the camera sees the whole marker "
+            f"(camera depth {near:.0f}-{far:.0f} mm); check the prior camera-to-arm transform, the workspace, or --depth-mm"
+        )
+    chosen = [int(rng.integers(len(pool)))]
+    dist = np.linalg.norm(pool - pool[chosen[0]], axis=1)
+    while len(chosen) < n:
+        k = int(np.argmax(dist))
+        chosen.append(k)
+        dist = np.minimum(dist, np.linalg.norm(pool - pool[k], axis=1))
+    remaining = [pool[k] for k in chosen]
+    safe = limits.safe_state().pose.position * 1000.0
+    here = safe
+    targets, via = [], []
+
+    def clear(a, b) -> bool:
+        return not limits.path_violations(a / 1000.0, b / 1000.0)
+
+    while remaining:
+        order = sorted(range(len(remaining)), key=lambda i: float(np.linalg.norm(remaining[i] - here)))
+        pick = next((i for i in order if clear(here, remaining[i])), None)
+        through_safe = False
+        if pick is None:
+            pick = next((i for i in order if clear(here, safe) and clear(safe, remaining[i])), None)
+            through_safe = True
+        if pick is None:  # unreachable by straight legs: drop it (cannot happen for a convex-enough workspace)
+            remaining.pop(order[0])
+            continue
+        here = remaining.pop(pick)
+        targets.append(here)
+        via.append(through_safe)
+    if len(targets) < 3:
+        raise CollectError(f"only {len(targets)} of the chosen positions can be reached by straight moves inside the workspace of {limits.name}")
+    return PosePlan(targets, via, m, len(pool))
+
+
+# ---------------------------------------------------------------------- the session
+
+
+def _with_marker(plugin, scene, arm: str, board: Board):
+    """The scene with ``tool_marker`` set, for a simulating backend whose scene model has one."""
+    model = getattr(plugin, "Scene", None)
+    if model is None or scene is None or "tool_marker" not in getattr(model, "model_fields", {}):
+        return scene
+    data = scene.model_dump()
+    data["tool_marker"] = {"arm": arm, "board": [board.cols, board.rows], "square_mm": float(board.square_mm)}
+    return model.model_validate(data)
+
+
+class _Events:
+    """Events kept in memory, and forwarded to a :class:`~spm.record.RunRecorder` if one is given."""
+
+    def __init__(self, recorder=None, listener: Callable[[dict], None] | None = None):
+        self.recorder = recorder
+        self.listener = listener
+        self.events: list[dict] = []
+        self.clock = None
+
+    def __call__(self, type_: str, **fields) -> None:
+        if self.recorder is not None:
+            event = self.recorder.event(type_, **fields)
+        else:
+            now = self.clock.now() if self.clock is not None else None
+            event = {"seq": len(self.events) + 1, "type": type_, "t_sim_s": None if now is None else round(now, 6), **fields}
+        self.events.append(event)
+        if self.listener is not None:
+            self.listener(event)
+
+
+def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Callable[[dict], None] | None = None) -> CollectResult:
+    """Run the collection on the workflow's backend (see the module doc); ``wf`` is a validated
+    :class:`~spm.validate.Workflow`. Raises :class:`CollectError` for bad input or too few good poses
+    (the arms are safe by then), :class:`~spm.backend.BackendError` for a fault (after a safe stop),
+    ``KeyboardInterrupt`` (after a safe stop)."""
+    from spm.diagnostics import did_you_mean
+
+    t_start = time.perf_counter()
+    if settings.arm not in wf.limits:
+        raise CollectError(f"unknown arm '{settings.arm}'{did_you_mean(settings.arm, wf.limits)}")
+    if settings.poses < 3:
+        raise CollectError(f"--poses {settings.poses}: at least 3 poses are needed (10 or more recommended)")
+    cameras = wf.setup.cameras
+    if not cameras:
+        raise CollectError("the setup has no camera (setup.cameras)")
+    camera = settings.camera or next(iter(cameras))
+    if camera not in cameras:
+        raise CollectError(f"unknown camera '{camera}'{did_you_mean(camera, cameras)}")
+    limits = wf.limits[settings.arm]
+    speed = settings.speed_mm_s if settings.speed_mm_s is not None else min(20.0, limits.max_speed * 1000.0)
+    if not 0 < speed <= limits.max_speed * 1000.0 + 1e-9:
+        raise CollectError(f"--speed-mm-s {speed:g}: must be positive and at most the limit {limits.max_speed * 1000:g} mm/s of {settings.arm}")
+    if settings.depth_mm is not None and not 0 < settings.depth_mm[0] < settings.depth_mm[1]:
+        raise CollectError(f"--depth-mm {settings.depth_mm[0]:g},{settings.depth_mm[1]:g}: expected 0 < NEAR < FAR")
+
+    plugin = wf.registry.backend(wf.backend)
+    if getattr(plugin, "Scene", None) is not None:
+        backend = plugin.create(wf.setup, wf.backend_options, settings.seed, scene=_with_marker(plugin, wf.scene, settings.arm, settings.board))
+    else:
+        backend = plugin.create(wf.setup, wf.backend_options, settings.seed)
+    record = _Events(recorder, listener)
+    record.clock = backend.clock
+    arms: dict[str, GuardedArm] = {}
+    poses: list[PoseRecord] = []
+    timings = {"detect_s": 0.0, "capture_s": 0.0}
+    try:
+        backend.start()
+        calib, calib_src = _calibration(wf, backend, camera)
+        prior, prior_src = _prior(wf, backend, settings.arm, camera)
+        depth = settings.depth_mm or _depth_range(backend, camera)
+        from spm.perception.rectify import Rectifier
+
+        rectifier = Rectifier(calib)
+        P1, P2 = rectifier.rect.P1, rectifier.rect.P2
+        rng = np.random.default_rng(settings.seed)
+        t0 = time.perf_counter()
+        plan = plan_poses(settings.poses, limits, prior, P1, P2, tuple(calib.image_size), settings.board, depth, rng)
+        timings["plan_s"] = time.perf_counter() - t0
+        record(
+            "collect_start", arm=settings.arm, camera=camera, poses=settings.poses, board={"cols": settings.board.cols, "rows": settings.board.rows, "square_mm": settings.board.square_mm},
+            seed=settings.seed, depth_mm=list(depth), prior=prior_src, calibration=calib_src, speed_mm_s=speed, candidates=plan.candidates, reachable=plan.reachable,
+            targets_mm=[np.round(p, 3).tolist() for p in plan.targets_mm], workflow=str(wf.path), backend=wf.backend,
+        )
+        record("backend", name=wf.backend, capabilities=sorted(backend.capabilities))
+        for name, lim in wf.limits.items():
+            raw = backend.arms[name]
+            arms[name] = GuardedArm(raw, lim, record, backend.clock)
+            arms[name].subtask = PRIMITIVE
+            raw.enable(lim.move_timeout_s)
+            raw.home(lim.move_timeout_s)
+            op = raw.operating_state()
+            record("state", arm=name, state=op.state.value, is_homed=op.is_homed)
+        arm = arms[settings.arm]
+        cam = backend.cameras[camera]
+        timeout = cameras[camera].frame_timeout_s
+        safe_mm = limits.safe_state().pose.position * 1000.0
+        t_poses = time.perf_counter()
+        for i, (target, via) in enumerate(zip(plan.targets_mm, plan.via_safe), start=1):
+            pose = PoseRecord(i, target.tolist())
+            poses.append(pose)
+            if via:
+                _move(arm, safe_mm, speed, f"pose_{i}_via_safe_pose")
+            _move(arm, target, speed, f"pose_{i}")
+            if settings.settle_s > 0:
+                arm.run_step(Dwell(settings.settle_s, f"pose_{i}_settle"), PRIMITIVE)
+            t0 = time.perf_counter()
+            try:
+                frame = cam.get_stereo(timeout)
+            except NoFrame as exc:
+                pose.status, pose.reason = "skipped", f"no frame: {exc}"
+                record("pose_skipped", arm=arm.name, pose=i, reason=pose.reason)
+                continue
+            timings["capture_s"] += time.perf_counter() - t0
+            record("capture", arm=arm.name, pose=i, camera=camera, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
+            robot_mm = arm.pose().position * 1000.0
+            t0 = time.perf_counter()
+            found = _measure(frame, rectifier, P1, P2, settings.board)
+            timings["detect_s"] += time.perf_counter() - t0
+            if isinstance(found, str):
+                pose.status, pose.reason = "skipped", found
+                record("pose_skipped", arm=arm.name, pose=i, reason=found)
+                continue
+            centre, n_corners, mismatch = found
+            pose.camera_mm, pose.robot_mm, pose.corners, pose.row_mismatch_px = centre.tolist(), robot_mm.tolist(), n_corners, mismatch
+            record("marker", arm=arm.name, pose=i, camera_mm=np.round(centre, 4).tolist(), robot_mm=np.round(robot_mm, 4).tolist(), corners=n_corners, row_mismatch_px=round(mismatch, 4))
+        timings["poses_s"] = time.perf_counter() - t_poses
+        _move(arm, safe_mm, speed, "return_to_safe_pose")
+        safe = arm.pose().distance_to(limits.safe_state().pose) < 1e-3
+        good = sum(p.status == "used" for p in poses)
+        status = "succeeded" if good >= 3 else "failed"
+        reason = None if good >= 3 else f"the marker was found in both views at only {good} of {len(poses)} poses; at least 3 are needed"
+        record("collect_end", status=status, reason=reason, used=good, skipped=len(poses) - good, safe_pose_reached=safe)
+    except BaseException as exc:
+        reason = "interrupted by the operator" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        if arms:
+            record("fault", reason=reason)
+            for g in arms.values():
+                try:
+                    problems = g.safe_stop(reason)
+                except Exception as stop_exc:  # noqa: BLE001 - a safe stop tries every arm
+                    problems = [repr(stop_exc)]
+                if problems:
+                    record("fault", arm=g.name, reason="safe stop incomplete: " + "; ".join(problems))
+            record("collect_end", status="aborted" if isinstance(exc, KeyboardInterrupt) else "failed", reason=reason)
+        raise
+    finally:
+        try:
+            backend.stop()
+        finally:
+            timings["total_s"] = time.perf_counter() - t_start
+    result = CollectResult(settings.arm, camera, poses, record.events, tuple(depth), prior_src, calib_src, timings, settings.seed, safe)
+    if reason is not None:
+        raise CollectError(reason + _skip_summary(result))
+    return result
+
+
+def _skip_summary(result: CollectResult) -> str:
+    reasons: dict[str, int] = {}
+    for p in result.skipped:
+        reasons[p.reason or "?"] = reasons.get(p.reason or "?", 0) + 1
+    return "" if not reasons else " (skipped: " + "; ".join(f"{k} x{v}" for k, v in reasons.items()) + ")"
+
+
+def _move(arm: GuardedArm, target_mm: np.ndarray, speed_mm_s: float, label: str) -> None:
+    """A straight move, split so that each part fits well within the arm's move timeout."""
+    start = arm.pose().position * 1000.0
+    target_mm = np.asarray(target_mm, float)
+    dist = float(np.linalg.norm(target_mm - start))
+    max_len = 0.5 * arm.limits.move_timeout_s * speed_mm_s
+    parts = max(1, math.ceil(dist / max_len))
+    for k in range(1, parts + 1):
+        p = start + (target_mm - start) * (k / parts) if k < parts else target_mm
+        arm.run_step(Move(Pose.from_position(p / 1000.0), speed_mm_s / 1000.0, label if parts == 1 else f"{label}_{k}of{parts}"), PRIMITIVE)
+
+
+def _measure(frame, rectifier, P1, P2, board: Board):
+    """(centre mm, corners, row mismatch px) of the marker in ``frame``, or the reason it is not usable."""
+    left, right = rectifier.rectify(frame.left, frame.right)
+    grey = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for img in (left, right)]
+    cl, cr = find_board(grey[0], board), find_board(grey[1], board)
+    if cl is None or cr is None:
+        views = [v for v, c in (("left", cl), ("right", cr)) if c is None]
+        return f"marker not found in the {' and '.join(views)} view{'s' if len(views) > 1 else ''}"
+    cr, mismatch = match_corners(cl, cr, board)
+    if mismatch > MAX_ROW_MISMATCH_PX:
+        return f"the two views' corners differ by {mismatch:.2f} px in rectified rows (more than {MAX_ROW_MISMATCH_PX} px)"
+    pts = triangulate(P1, P2, cl, cr)
+    if not np.all(np.isfinite(pts)) or np.any(pts[:, 2] <= 0):
+        return "triangulated corners behind the camera"
+    return pts.mean(axis=0), len(pts), mismatch
+
+
+def _calibration(wf, backend, camera: str):
+    from spm.perception.calibration import StereoCalibration
+
+    cfg = wf.setup.cameras[camera]
+    if cfg.calibration:
+        path = wf.path.parent / cfg.calibration
+        try:
+            return StereoCalibration.load(path), str(cfg.calibration)
+        except ValueError as exc:
+            raise CollectError(str(exc)) from None
+    known = getattr(backend, "camera_calibration", None)
+    calib = known(camera) if known else None
+    if calib is None:
+        raise CollectError(f"no calibration for camera {camera}: run spm calibrate stereo and set setup.cameras.{camera}.calibration")
+    return calib, f"backend {wf.backend}"
+
+
+def _prior(wf, backend, arm: str, camera: str):
+    if arm in wf.setup.hand_eye:
+        from spm.calibration.hand_eye import load_hand_eye
+
+        try:
+            return load_hand_eye(wf.path.parent / wf.setup.hand_eye[arm]), str(wf.setup.hand_eye[arm])
+        except ValueError as exc:
+            raise CollectError(str(exc)) from None
+    known = getattr(backend, "hand_eye", None)
+    prior = known(arm, camera) if known else None
+    if prior is None:
+        raise CollectError(
+            f"no prior camera-to-arm transform for {arm}: the poses are chosen where the camera sees the marker; "
+            f"set setup.hand_eye.{arm} to a rough estimate (a handeye.yaml)"
+        )
+    return (np.asarray(prior[0], float), np.asarray(prior[1], float)), f"backend {wf.backend}"
+
+
+def _depth_range(backend, camera: str) -> tuple[float, float]:
+    known = getattr(backend, "scene_depth_mm", None)
+    if known is None:
+        raise CollectError("the backend does not know how far the scene is: give --depth-mm NEAR,FAR (camera z of the poses, mm)")
+    far = float(known(camera)) - CLEARANCE_MM
+    return far - DEPTH_SPAN_MM, far

@@ -1,0 +1,226 @@
+"""What the record says, as the report shows it: the run, its phases and subtasks, and for each
+subtask its state transitions, incidents, iterations and perception (media) events.
+
+Statuses come from ``summary.json`` when there is one, else from the events (``subtask_end``,
+terminal states, ``run_end``): a crashed run's record is still reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from numbers import Real
+
+from spm.machine import TERMINAL_STATUS
+from spm.report.load import Record
+
+INCIDENT_TYPES = ("fault", "safe_stop", "release")
+META_FIELDS = frozenset({"seq", "type", "t_sim_s", "t_wall_s", "wall_time", "subtask"})
+
+
+def number(value) -> float | None:
+    """``value`` as a float if it is a real number (not a bool), else None."""
+    if isinstance(value, Real) and not isinstance(value, bool):
+        return float(value)
+    return None
+
+
+@dataclass
+class Transition:
+    seq: int
+    t: float | None
+    source: str | None
+    trigger: str | None
+    state: str
+
+
+@dataclass
+class Subtask:
+    id: str
+    name: str | None = None
+    type: str | None = None
+    arm: str | None = None
+    phase: str | None = None
+    in_plan: bool = True
+    status: str | None = None
+    reason: str | None = None
+    iterations: int | None = None
+    duration_s: float | None = None
+    t_start: float | None = None
+    t_end: float | None = None
+    started: bool = False
+    ended: bool = False
+    transitions: list[Transition] = field(default_factory=list)
+    incidents: list[dict] = field(default_factory=list)
+    iteration_events: list[dict] = field(default_factory=list)
+    media: list[dict] = field(default_factory=list)
+    """Events with an ``images`` or a ``series`` mapping."""
+
+    @property
+    def has_details(self) -> bool:
+        return bool(self.transitions or self.incidents or self.iteration_events or self.media)
+
+
+@dataclass
+class Phase:
+    id: str
+    name: str | None
+    subtasks: list[Subtask]
+    status: str | None = None
+
+
+@dataclass
+class Run:
+    procedure: str | None = None
+    procedure_name: str | None = None
+    workflow: str | None = None
+    backend: str | None = None
+    capabilities: list[str] = field(default_factory=list)
+    seed: object = None
+    status: str = "incomplete"
+    reason: str | None = None
+    started_at: str | None = None
+    wall_s: float | None = None
+    sim_s: float | None = None
+    phases: list[Phase] = field(default_factory=list)
+    extra: list[Subtask] = field(default_factory=list)
+    """Subtasks in the record but not in ``run_start``'s plan (or all, if it is missing)."""
+    incidents: list[dict] = field(default_factory=list)
+    """Faults and safe stops outside any subtask."""
+    n_events: int = 0
+    from_summary: bool = False
+    finished: bool = False
+
+    @property
+    def subtasks(self) -> list[Subtask]:
+        return [s for ph in self.phases for s in ph.subtasks] + self.extra
+
+
+def build_run(record: Record) -> Run:
+    events = record.events
+    run = Run(n_events=len(events))
+    start = next((e for e in events if e["type"] == "run_start"), None)
+    by_id: dict[str, Subtask] = {}
+    if start is not None:
+        run.procedure = _text(start.get("procedure"))
+        run.procedure_name = _text(start.get("procedure_name"))
+        run.workflow = _text(start.get("workflow"))
+        run.backend = _text(start.get("backend"))
+        run.seed = start.get("seed")
+        for ph in start.get("phases") or []:
+            if not isinstance(ph, dict):
+                continue
+            subs = []
+            for s in ph.get("subtasks") or []:
+                if isinstance(s, dict) and isinstance(s.get("id"), str) and s["id"] not in by_id:
+                    sub = Subtask(s["id"], _text(s.get("name")), _text(s.get("type")), _text(s.get("arm")), _text(ph.get("id")))
+                    by_id[sub.id] = sub
+                    subs.append(sub)
+            run.phases.append(Phase(str(ph.get("id")), _text(ph.get("name")), subs))
+    run.started_at = _text(events[0].get("wall_time"))
+
+    def subtask(sid: str) -> Subtask:
+        if sid not in by_id:
+            by_id[sid] = Subtask(sid, in_plan=False)
+            run.extra.append(by_id[sid])
+        return by_id[sid]
+
+    current: Subtask | None = None
+    phases = {ph.id: ph for ph in run.phases}
+    for ev in events:
+        kind = ev["type"]
+        sid = ev.get("subtask") if isinstance(ev.get("subtask"), str) else None
+        sub = subtask(sid) if sid is not None else current
+        t = number(ev.get("t_sim_s"))
+        if kind == "backend":
+            run.backend = run.backend or _text(ev.get("name"))
+            run.capabilities = [str(c) for c in ev.get("capabilities") or []]
+        elif kind in ("subtask_start", "hand_over") and sub is not None:
+            sub.started, sub.t_start = True, t
+            sub.type = sub.type or _text(ev.get("subtask_type"))
+            sub.arm = sub.arm or _text(ev.get("arm"))
+            current = sub
+        elif kind == "state" and sid is not None and isinstance(ev.get("state"), str):
+            if not sub.started:
+                sub.started, sub.t_start = True, t
+            sub.transitions.append(Transition(int(ev.get("seq") or 0), t, _text(ev.get("source")), _text(ev.get("trigger")), ev["state"]))
+            current = sub
+        elif kind == "subtask_end" and sub is not None:
+            sub.ended, sub.t_end = True, t
+            if sub.t_start is None:
+                sub.t_start = t
+            sub.status, sub.reason = _text(ev.get("status")), _text(ev.get("reason"))
+            sub.iterations = _int(ev.get("iterations"))
+            sub.duration_s = number(ev.get("duration_s"))
+            if current is sub:
+                current = None
+        elif kind == "phase_end" and isinstance(ev.get("phase"), str) and ev["phase"] in phases:
+            phases[ev["phase"]].status = _text(ev.get("status"))
+        elif kind == "run_end":
+            run.finished = True
+            run.status, run.reason = _text(ev.get("status")) or "incomplete", _text(ev.get("reason"))
+        if kind in INCIDENT_TYPES:
+            (sub.incidents if sub is not None else run.incidents).append(ev)
+        if sub is not None:
+            if kind == "iteration":
+                sub.iteration_events.append(ev)
+            if isinstance(ev.get("images"), dict) or isinstance(ev.get("series"), dict):
+                sub.media.append(ev)
+    last = events[-1]
+    end = next((e for e in reversed(events) if e["type"] == "run_end"), last)
+    t0 = number(events[0].get("t_sim_s")) or 0.0
+    run.wall_s = number(end.get("t_wall_s"))
+    run.sim_s = None if number(end.get("t_sim_s")) is None else number(end.get("t_sim_s")) - t0
+    if not run.finished:
+        run.reason = "the record ends without run_end: the run was cut short (crash or kill) or the record is incomplete"
+    _apply_summary(run, record.summary, subtask)
+    _derive_missing(run)
+    return run
+
+
+def _apply_summary(run: Run, summary: dict | None, subtask) -> None:
+    if summary is None:
+        return
+    run.from_summary = True
+    if isinstance(summary.get("status"), str):
+        run.status, run.reason = summary["status"], _text(summary.get("reason"))
+    run.procedure = run.procedure or _text(summary.get("procedure"))
+    run.backend = run.backend or _text(summary.get("backend"))
+    if run.seed is None:
+        run.seed = summary.get("seed")
+    for item in summary.get("subtasks") or []:
+        if not isinstance(item, dict) or not isinstance(item.get("id"), str):
+            continue
+        sub = subtask(item["id"])
+        sub.type = sub.type or _text(item.get("type"))
+        sub.status = _text(item.get("status")) or sub.status
+        sub.reason = _text(item.get("reason"))
+        sub.iterations = _int(item.get("iterations"))
+        sub.duration_s = number(item.get("duration_s"))
+
+
+def _derive_missing(run: Run) -> None:
+    """Statuses the record does not state: from the terminal state reached, else from how far it got."""
+    for sub in run.subtasks:
+        if sub.status is not None:
+            continue
+        final = sub.transitions[-1].state if sub.transitions else None
+        if final in TERMINAL_STATUS:
+            sub.status = TERMINAL_STATUS[final]
+            sub.reason = sub.reason or "(no subtask_end in the record: status from its final state)"
+        elif sub.started:
+            sub.status = "aborted"
+            sub.reason = "the record ends while it was running (no subtask_end)"
+        else:
+            sub.status = "skipped"
+            sub.reason = "no record of it: the run stopped before it"
+        if sub.duration_s is None and sub.transitions and sub.transitions[0].t is not None and sub.transitions[-1].t is not None:
+            sub.duration_s = sub.transitions[-1].t - sub.transitions[0].t
+
+
+def _text(value) -> str | None:
+    return None if value is None else str(value)
+
+
+def _int(value) -> int | None:
+    v = number(value)
+    return None if v is None else int(v)

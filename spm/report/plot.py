@@ -1,0 +1,145 @@
+"""Line plots drawn with OpenCV into PNG bytes (no matplotlib).
+
+Only numbers are drawn into the image (OpenCV's Hershey fonts are ASCII-only): the title, the axis
+names and the legend go into the HTML around it, with the colours :func:`line_plot` returns.
+Nulls, NaN and infinities are gaps in a line; a point between two gaps is drawn as a dot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from spm.report.model import number
+
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#7f7f7f", "#bcbd22"]
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+@dataclass
+class Plot:
+    png: bytes
+    legend: list[tuple[str, str]]
+    """(series name, CSS colour) in drawing order."""
+    width: int
+    height: int
+
+
+def nice_ticks(lo: float, hi: float, target: int = 6) -> list[float]:
+    """Round tick values (1, 2, 5 x 10^k steps) covering [lo, hi]."""
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return [lo]
+    raw = (hi - lo) / max(target - 1, 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+    first = math.ceil(lo / step - 1e-9) * step
+    ticks = []
+    v = first
+    while v <= hi + step * 1e-9:
+        ticks.append(0.0 if abs(v) < step * 1e-9 else v)
+        v += step
+    return ticks
+
+
+def tick_label(v: float) -> str:
+    return f"{v:.6g}" if abs(v) < 1e5 else f"{v:.2e}"
+
+
+def _bgr(hex_colour: str) -> tuple[int, int, int]:
+    h = hex_colour.lstrip("#")
+    return int(h[4:6], 16), int(h[2:4], 16), int(h[0:2], 16)
+
+
+def _values(raw) -> np.ndarray:
+    out = np.full(len(raw), np.nan)
+    for i, v in enumerate(raw):
+        f = number(v)
+        if f is not None and math.isfinite(f):
+            out[i] = f
+    return out
+
+
+def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, int] = (640, 260)) -> Plot | None:
+    """The series against ``x`` (default: the sample index). None if there is no finite value."""
+    names = [str(n) for n in series]
+    ys = [_values(v if isinstance(v, (list, tuple)) else []) for v in series.values()]
+    n = max((len(y) for y in ys), default=0)
+    xs = _values(x) if x is not None else np.arange(n, dtype=float)
+    if n == 0 or not any(np.isfinite(y).any() for y in ys):
+        return None
+    if len(xs) < n:
+        xs = np.concatenate([xs, np.full(n - len(xs), np.nan)])
+    finite_y = np.concatenate([y[np.isfinite(y)] for y in ys])
+    finite_x = xs[np.isfinite(xs)]
+    y_lo, y_hi = float(finite_y.min()), float(finite_y.max())
+    x_lo, x_hi = (float(finite_x.min()), float(finite_x.max())) if finite_x.size else (0.0, 1.0)
+    y_lo, y_hi = _pad(y_lo, y_hi)
+    if x_hi <= x_lo:
+        x_lo, x_hi = x_lo - 0.5, x_hi + 0.5
+    yticks = nice_ticks(y_lo, y_hi, 5)
+    y_lo, y_hi = min(y_lo, yticks[0]), max(y_hi, yticks[-1])
+    xticks = nice_ticks(x_lo, x_hi, 8)
+
+    w, h = size
+    left = 12 + max(cv2.getTextSize(tick_label(t), FONT, 0.4, 1)[0][0] for t in yticks)
+    right, top, bottom = 14, 10, 26
+    img = np.full((h, w, 3), 255, np.uint8)
+    pw, ph = w - left - right, h - top - bottom
+
+    def px(xv, yv):
+        return (left + (xv - x_lo) / (x_hi - x_lo) * pw, top + (y_hi - yv) / (y_hi - y_lo) * ph)
+
+    grey, dark = (225, 225, 225), (90, 90, 90)
+    for t in yticks:
+        _, yy = px(x_lo, t)
+        yy = int(round(yy))
+        cv2.line(img, (left, yy), (left + pw, yy), grey, 1)
+        label = tick_label(t)
+        tw = cv2.getTextSize(label, FONT, 0.4, 1)[0][0]
+        cv2.putText(img, label, (left - 6 - tw, yy + 4), FONT, 0.4, dark, 1, cv2.LINE_AA)
+    for t in xticks:
+        xx, _ = px(t, y_lo)
+        xx = int(round(xx))
+        if left <= xx <= left + pw:
+            cv2.line(img, (xx, top), (xx, top + ph), grey, 1)
+            cv2.line(img, (xx, top + ph), (xx, top + ph + 4), dark, 1)
+            label = tick_label(t)
+            tw = cv2.getTextSize(label, FONT, 0.4, 1)[0][0]
+            cv2.putText(img, label, (min(max(xx - tw // 2, 0), w - tw), h - 8), FONT, 0.4, dark, 1, cv2.LINE_AA)
+    if y_lo < 0 < y_hi:
+        _, y0 = px(x_lo, 0.0)
+        cv2.line(img, (left, int(round(y0))), (left + pw, int(round(y0))), (170, 170, 170), 1)
+    cv2.rectangle(img, (left, top), (left + pw, top + ph), dark, 1)
+
+    legend = []
+    shift = 4  # sub-pixel precision for anti-aliased lines
+    for i, (name, y) in enumerate(zip(names, ys)):
+        colour = PALETTE[i % len(PALETTE)]
+        legend.append((name, colour))
+        ok = np.isfinite(y) & np.isfinite(xs[: len(y)])
+        pts = [(int(round(a * (1 << shift))), int(round(b * (1 << shift)))) for a, b in (px(xv, yv) for xv, yv in zip(xs[: len(y)], y))]
+        run: list[tuple[int, int]] = []
+        for j in range(len(y) + 1):
+            if j < len(y) and ok[j]:
+                run.append(pts[j])
+                continue
+            if len(run) == 1:
+                cv2.circle(img, run[0], 3 << shift, _bgr(colour), -1, cv2.LINE_AA, shift)
+            elif run:
+                cv2.polylines(img, [np.array(run, np.int32)], False, _bgr(colour), 2, cv2.LINE_AA, shift)
+            run = []
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover - encoding an 8-bit BGR image does not fail
+        return None
+    return Plot(buf.tobytes(), legend, w, h)
+
+
+def _pad(lo: float, hi: float) -> tuple[float, float]:
+    if hi > lo:
+        margin = (hi - lo) * 0.05
+        return lo - margin, hi + margin
+    d = abs(lo) * 0.1 or 1.0
+    return lo - d, hi + d

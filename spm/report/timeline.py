@@ -1,0 +1,152 @@
+"""Timelines as inline SVG: a horizontal strip of segments (states of a subtask, or subtasks of a
+run) over simulated time, with labels where they fit, a tooltip on every segment, markers for
+faults and a time axis. Without usable times the segments get equal widths."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from html import escape
+
+from spm.report.model import Transition
+from spm.report.plot import nice_ticks, tick_label
+
+STATE_COLOURS = {"done": "#2e7d32", "safe_stop": "#c62828", "fault": "#7f0000", "aborted": "#e65100", "refused": "#6a1b9a"}
+STATUS_COLOURS = {"succeeded": "#2e7d32", "failed": "#c62828", "aborted": "#e65100", "refused": "#6a1b9a", "skipped": "#9e9e9e"}
+PALETTE = ["#4e79a7", "#f2a541", "#76b7b2", "#8cd17d", "#edc948", "#b07aa1", "#ff9da7", "#9c755f", "#d37295", "#a0cbe8", "#bab0ac", "#499894"]
+CHAR_W = 6.2  # px per character at font-size 11 (sans-serif), a safe estimate
+
+
+@dataclass
+class Segment:
+    start: float | None
+    end: float | None
+    label: str
+    colour: str
+    title: str
+
+
+@dataclass
+class Marker:
+    t: float | None
+    colour: str
+    title: str
+
+
+def state_colours(states: list[str]) -> dict[str, str]:
+    """A colour per state: fixed ones for the safety tail, the palette in order of first appearance."""
+    out: dict[str, str] = {}
+    i = 0
+    for s in states:
+        if s in out:
+            continue
+        if s in STATE_COLOURS:
+            out[s] = STATE_COLOURS[s]
+        else:
+            out[s] = PALETTE[i % len(PALETTE)]
+            i += 1
+    return out
+
+
+def state_segments(transitions: list[Transition], t_end: float | None, colours: dict[str, str]) -> list[Segment]:
+    """One segment per state visit: from entering it to the next transition (the last: to t_end)."""
+    segs = []
+    for i, tr in enumerate(transitions):
+        nxt = transitions[i + 1] if i + 1 < len(transitions) else None
+        end = nxt.t if nxt is not None else (t_end if t_end is not None else tr.t)
+        how = f" (from {tr.source} via {tr.trigger})" if tr.source else " (initial)"
+        leave = f", left via {nxt.trigger}" if nxt is not None and nxt.trigger else ""
+        span = f"{tr.t:.3f}–{end:.3f} s, {end - tr.t:.3f} s" if tr.t is not None and end is not None else "time not recorded"
+        segs.append(Segment(tr.t, end, tr.state, colours.get(tr.state, "#999999"), f"{tr.state}: {span}{how}{leave}"))
+    return segs
+
+
+def first_cycle(transitions: list[Transition]) -> list[Transition]:
+    """The transitions up to (not including) the first re-entry of a state: one loop of a looping machine."""
+    seen: set[str] = set()
+    for i, tr in enumerate(transitions):
+        if tr.state in seen:
+            return transitions[: i + 1]  # keep the re-entry, so the cycle's last state has an end
+        seen.add(tr.state)
+    return transitions
+
+
+def _text_colour(hex_colour: str) -> str:
+    h = hex_colour.lstrip("#")
+    r, g, b = (int(h[i : i + 2], 16) for i in (0, 2, 4))
+    return "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 150 else "#fff"
+
+
+def strip_svg(
+    segments: list[Segment],
+    markers: list[Marker] = (),
+    end_label: tuple[str, str] | None = None,
+    outside_labels: bool = False,
+    width: int = 1000,
+    aria: str = "timeline",
+) -> str:
+    """The strip as an ``<svg>`` element (scales to its container's width)."""
+    times = [t for s in segments for t in (s.start, s.end) if t is not None]
+    timed = bool(times) and max(times) > min(times) and all(s.start is not None and s.end is not None for s in segments)
+    t0, t1 = (min(times), max(times)) if timed else (0.0, float(len(segments) or 1))
+    left, right = 6, 90 if end_label else 12
+    bar_y, bar_h = 16, 26
+    span = width - left - right
+
+    def xof(t: float) -> float:
+        return left + (t - t0) / (t1 - t0) * span
+
+    rows_below = 3 if outside_labels else 0
+    axis_y = bar_y + bar_h + 6 + rows_below * 14
+    height = axis_y + 26
+    parts = [f'<svg class="strip" viewBox="0 0 {width} {height}" width="100%" role="img" aria-label="{escape(aria)}" xmlns="http://www.w3.org/2000/svg" font-family="sans-serif" font-size="11">']
+    parts.append(f'<rect x="{left}" y="{bar_y}" width="{span}" height="{bar_h}" fill="#f3f3f3"/>')
+    row_end = [-1e9] * rows_below
+    for i, s in enumerate(segments):
+        a, b = (xof(s.start), xof(s.end)) if timed else (xof(i), xof(i + 1))
+        w = max(b - a, 0.6)
+        parts.append(f'<rect x="{a:.2f}" y="{bar_y}" width="{w:.2f}" height="{bar_h}" fill="{s.colour}"><title>{escape(s.title)}</title></rect>')
+        need = len(s.label) * CHAR_W + 6
+        if w >= need:
+            parts.append(f'<text x="{a + w / 2:.2f}" y="{bar_y + bar_h / 2 + 4}" text-anchor="middle" fill="{_text_colour(s.colour)}" pointer-events="none">{escape(s.label)}</text>')
+        elif outside_labels:
+            cx = a + w / 2
+            lx = min(max(cx, need / 2), width - need / 2)  # the label stays inside the picture
+            for r in range(rows_below):
+                if lx - need / 2 > row_end[r]:
+                    row_end[r] = lx + need / 2
+                    ly = bar_y + bar_h + 12 + r * 14
+                    parts.append(f'<path d="M{cx:.2f},{bar_y + bar_h} L{cx:.2f},{bar_y + bar_h + 3} L{lx:.2f},{ly - 9}" fill="none" stroke="#888" stroke-width="0.7"/>')
+                    parts.append(f'<text x="{lx:.2f}" y="{ly}" text-anchor="middle" fill="#333">{escape(s.label)}</text>')
+                    break
+    for m in markers:
+        if m.t is None or not timed:
+            continue
+        x = xof(min(max(m.t, t0), t1))
+        parts.append(f'<g><title>{escape(m.title)}</title><line x1="{x:.2f}" y1="{bar_y - 4}" x2="{x:.2f}" y2="{bar_y + bar_h + 2}" stroke="{m.colour}" stroke-width="2"/>'
+                     f'<path d="M{x - 5:.2f},{bar_y - 12} L{x + 5:.2f},{bar_y - 12} L{x:.2f},{bar_y - 3} Z" fill="{m.colour}"/></g>')
+    if end_label:
+        text, colour = end_label
+        parts.append(f'<text x="{left + span + 8}" y="{bar_y + bar_h / 2 + 4}" fill="{colour}" font-weight="bold">→ {escape(text)}</text>')
+    parts.append(f'<line x1="{left}" y1="{axis_y}" x2="{left + span}" y2="{axis_y}" stroke="#666"/>')
+    if timed:
+        for t in nice_ticks(t0, t1, 9):
+            x = xof(t)
+            parts.append(f'<line x1="{x:.2f}" y1="{axis_y}" x2="{x:.2f}" y2="{axis_y + 4}" stroke="#666"/>')
+            parts.append(f'<text x="{x:.2f}" y="{axis_y + 16}" text-anchor="middle" fill="#444">{escape(tick_label(t))} s</text>')
+    else:
+        parts.append(f'<text x="{left}" y="{axis_y + 16}" fill="#444">no simulated time elapsed or recorded: one equal slot per step</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def state_totals(segments: list[Segment]) -> list[tuple[str, str, int, float | None]]:
+    """(state, colour, visits, total time) in order of first visit."""
+    out: dict[str, list] = {}
+    for s in segments:
+        row = out.setdefault(s.label, [s.colour, 0, 0.0])
+        row[1] += 1
+        if s.start is not None and s.end is not None and row[2] is not None:
+            row[2] += s.end - s.start
+        else:
+            row[2] = None
+    return [(k, c, n, t) for k, (c, n, t) in out.items()]
