@@ -1,4 +1,4 @@
-"""Images into the page: PNG data URIs from files of the record folder (never outside it), and the
+"""Images into the page: data URIs (small PNGs as they are, camera images as JPEG) from files of the record folder (never outside it), and the
 subset of a large run whose images are embedded."""
 
 from __future__ import annotations
@@ -7,6 +7,8 @@ import base64
 from pathlib import Path
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+SMALL_PNG_BYTES = 60_000
+"""PNGs up to this size (plots, drawings) embed as they are; larger images are re-encoded as JPEG."""
 MAX_EMBEDDED_GROUPS = 40
 """Above this many iterations with images, images are embedded for a subset only."""
 
@@ -29,21 +31,23 @@ def image_uri(run_dir: Path, rel: object) -> tuple[str | None, str | None]:
         data = path.read_bytes()
     except OSError as exc:
         return None, f"{rel}: cannot read: {exc.strerror or exc}"
-    if not data.startswith(PNG_SIGNATURE):
-        data = _to_png(data)
-        if data is None:
-            return None, f"{rel}: not an image OpenCV can read"
-    return data_uri(data), None
+    if data.startswith(PNG_SIGNATURE) and len(data) <= SMALL_PNG_BYTES:
+        return data_uri(data), None
+    jpeg = _to_jpeg(data)
+    if jpeg is None:
+        return None, f"{rel}: not an image OpenCV can read"
+    return "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii"), None
 
 
-def _to_png(data: bytes) -> bytes | None:
+def _to_jpeg(data: bytes) -> bytes | None:
+    """Camera images and maps embed as JPEG (quality 85): a tenth of the PNG's size."""
     import cv2
     import numpy as np
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         return None
-    ok, buf = cv2.imencode(".png", img)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
     return buf.tobytes() if ok else None
 
 

@@ -91,7 +91,7 @@ def _header(run: Run, title: str) -> str:
         ("procedure", f"{esc(run.procedure or '—')}" + (f' <span class="muted">{esc(run.workflow)}</span>' if run.workflow else "")),
         ("backend", f"{esc(run.backend or '—')}{caps}"),
         ("seed", esc(fmt.value(run.seed))),
-        ("started", esc(run.started_at or "—") + " (UTC)"),
+        ("started", f"{esc(run.started_at)} (UTC)" if run.started_at else "—"),
         ("duration", f"{esc(fmt.duration(run.wall_s))} wall clock · {esc(fmt.duration(run.sim_s))} simulated (backend clock)"),
         ("subtasks", f"{len(run.subtasks)}: {esc(tally)}"),
     ]

@@ -49,6 +49,8 @@ class Subtask:
     t_end: float | None = None
     started: bool = False
     ended: bool = False
+    t_last: float | None = None
+    """The time of its last event (where a cut record leaves a subtask that did not end)."""
     transitions: list[Transition] = field(default_factory=list)
     incidents: list[dict] = field(default_factory=list)
     iteration_events: list[dict] = field(default_factory=list)
@@ -161,6 +163,8 @@ def build_run(record: Record) -> Run:
         if kind in INCIDENT_TYPES:
             (sub.incidents if sub is not None else run.incidents).append(ev)
         if sub is not None:
+            if t is not None and sub.started and not sub.ended:
+                sub.t_last = t
             if kind == "iteration":
                 sub.iteration_events.append(ev)
             if isinstance(ev.get("images"), dict) or isinstance(ev.get("series"), dict):
@@ -210,6 +214,7 @@ def _derive_missing(run: Run) -> None:
         elif sub.started:
             sub.status = "aborted"
             sub.reason = "the record ends while it was running (no subtask_end)"
+            sub.t_end = sub.t_last
         else:
             sub.status = "skipped"
             sub.reason = "no record of it: the run stopped before it"

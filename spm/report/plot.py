@@ -28,13 +28,15 @@ class Plot:
     height: int
 
 
-def nice_ticks(lo: float, hi: float, target: int = 6) -> list[float]:
-    """Round tick values (1, 2, 5 x 10^k steps) covering [lo, hi]."""
+def nice_ticks(lo: float, hi: float, target: int = 6, integer: bool = False) -> list[float]:
+    """Round tick values (1, 2, 5 x 10^k steps) covering [lo, hi]; whole numbers only if ``integer``."""
     if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
         return [lo]
     raw = (hi - lo) / max(target - 1, 1)
     mag = 10 ** math.floor(math.log10(raw))
     step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+    if integer:
+        step = max(1.0, float(round(step)) if step >= 1 else 1.0)
     first = math.ceil(lo / step - 1e-9) * step
     ticks = []
     v = first
@@ -62,8 +64,10 @@ def _values(raw) -> np.ndarray:
     return out
 
 
-def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, int] = (640, 260)) -> Plot | None:
-    """The series against ``x`` (default: the sample index). None if there is no finite value."""
+def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, int] = (640, 260), integer_x: bool | None = None) -> Plot | None:
+    """The series against ``x`` (default: the sample index). None if there is no finite value.
+
+    ``integer_x`` (default: when every x is a whole number) keeps x ticks on whole numbers."""
     names = [str(n) for n in series]
     ys = [_values(v if isinstance(v, (list, tuple)) else []) for v in series.values()]
     n = max((len(y) for y in ys), default=0)
@@ -81,7 +85,9 @@ def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, i
         x_lo, x_hi = x_lo - 0.5, x_hi + 0.5
     yticks = nice_ticks(y_lo, y_hi, 5)
     y_lo, y_hi = min(y_lo, yticks[0]), max(y_hi, yticks[-1])
-    xticks = nice_ticks(x_lo, x_hi, 8)
+    if integer_x is None:
+        integer_x = bool(finite_x.size) and bool(np.all(finite_x == np.round(finite_x)))
+    xticks = nice_ticks(x_lo, x_hi, 8, integer=integer_x)
 
     w, h = size
     left = 12 + max(cv2.getTextSize(tick_label(t), FONT, 0.4, 1)[0][0] for t in yticks)
@@ -120,7 +126,7 @@ def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, i
         colour = PALETTE[i % len(PALETTE)]
         legend.append((name, colour))
         ok = np.isfinite(y) & np.isfinite(xs[: len(y)])
-        pts = [(int(round(a * (1 << shift))), int(round(b * (1 << shift)))) for a, b in (px(xv, yv) for xv, yv in zip(xs[: len(y)], y))]
+        pts = [_fixed(px(xv, yv), shift) if good else None for xv, yv, good in zip(xs[: len(y)], y, ok)]
         run: list[tuple[int, int]] = []
         for j in range(len(y) + 1):
             if j < len(y) and ok[j]:
@@ -135,6 +141,10 @@ def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, i
     if not ok:  # pragma: no cover - encoding an 8-bit BGR image does not fail
         return None
     return Plot(buf.tobytes(), legend, w, h)
+
+
+def _fixed(point: tuple[float, float], shift: int) -> tuple[int, int]:
+    return int(round(point[0] * (1 << shift))), int(round(point[1] * (1 << shift)))
 
 
 def _pad(lo: float, hi: float) -> tuple[float, float]:

@@ -10,6 +10,7 @@ from typing import Callable
 
 from spm.report import embed, fmt
 from spm.report.fmt import esc
+from spm.machine import TERMINAL_STATUS
 from spm.report.model import META_FIELDS, Subtask, number
 from spm.report.plot import line_plot
 from spm.report.timeline import Marker, first_cycle, state_colours, state_segments, state_totals, strip_svg
@@ -74,7 +75,8 @@ def _timeline(sub: Subtask) -> str:
                for e in sub.incidents if e["type"] in ("fault", "safe_stop")]
     # the final (terminal) state is the end label, not a zero-width segment
     body = segs[:-1] if len(segs) > 1 and segs[-1].start == segs[-1].end else segs
-    out = ['<h4>States</h4>', strip_svg(body, markers, end_label=(final, colours[final]), aria=f"states of {sub.id}")]
+    end = (final, colours[final]) if sub.ended or final in TERMINAL_STATUS else ("record ends", "#777777")
+    out = ['<h4>States</h4>', strip_svg(body, markers, end_label=end, aria=f"states of {sub.id}")]
     if len(body) > ZOOM_ABOVE:
         cycle = first_cycle(sub.transitions)
         zsegs = state_segments(cycle[:-1], cycle[-1].t, colours)
@@ -130,13 +132,18 @@ def _media_groups(sub: Subtask) -> list[tuple[tuple, list[dict]]]:
 
 
 def _select(groups) -> set[tuple]:
-    """The groups whose media are embedded: all, or a subset above the limit."""
-    with_images = [k for k, evs in groups if any(isinstance(e.get("images"), dict) and e["images"] for e in evs)]
+    """The groups whose media are embedded: all, or a subset of the iterations above the limit
+    (media outside any iteration are always embedded)."""
+    with_images = [k for k, evs in groups if k[0] == "it" and _has_images(evs)]
     if len(with_images) <= embed.MAX_EMBEDDED_GROUPS:
         return {k for k, _ in groups}
     bad = tuple(i for i, k in enumerate(with_images) if any(e.get("status") not in (None, "ok") for e in dict(groups)[k]))
     chosen = {with_images[i] for i in embed.pick_subset(len(with_images), always=bad)}
     return chosen | {k for k, evs in groups if k not in with_images}
+
+
+def _has_images(evs: list[dict]) -> bool:
+    return any(isinstance(e.get("images"), dict) and e["images"] for e in evs)
 
 
 def _group_title(key: tuple, evs: list[dict]) -> str:
@@ -239,8 +246,8 @@ def _trends(sub: Subtask) -> str:
 # ---------------------------------------------------------------------- gallery
 def _gallery(page: Page, sub: Subtask, groups, selected: set[tuple]) -> str:
     a = page.anchor(sub)
-    n_img = sum(1 for k, evs in groups if any(isinstance(e.get("images"), dict) and e["images"] for e in evs))
-    shown = sum(1 for k, evs in groups if k in selected and any(isinstance(e.get("images"), dict) and e["images"] for e in evs))
+    n_img = sum(1 for k, evs in groups if k[0] == "it" and _has_images(evs))
+    shown = sum(1 for k, evs in groups if k[0] == "it" and k in selected and _has_images(evs))
     out = [f"<h4>Perception and images ({len(groups)} group{'s' if len(groups) != 1 else ''})</h4>"]
     if shown < n_img:
         out.append(f'<p class="note">{n_img} iterations have images; to keep this file small, images are embedded for {shown} of them '

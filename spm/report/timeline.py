@@ -88,7 +88,7 @@ def strip_svg(
     times = [t for s in segments for t in (s.start, s.end) if t is not None]
     timed = bool(times) and max(times) > min(times) and all(s.start is not None and s.end is not None for s in segments)
     t0, t1 = (min(times), max(times)) if timed else (0.0, float(len(segments) or 1))
-    left, right = 6, 90 if end_label else 12
+    left, right = 16, 90 if end_label else 22  # room for the first and last tick labels
     bar_y, bar_h = 16, 26
     span = width - left - right
 
@@ -98,7 +98,7 @@ def strip_svg(
     rows_below = 3 if outside_labels else 0
     axis_y = bar_y + bar_h + 6 + rows_below * 14
     height = axis_y + 26
-    parts = [f'<svg class="strip" viewBox="0 0 {width} {height}" width="100%" role="img" aria-label="{escape(aria)}" xmlns="http://www.w3.org/2000/svg" font-family="sans-serif" font-size="11">']
+    parts = [f'<svg class="strip" viewBox="0 0 {width} {height}" width="100%" role="img" aria-label="{escape(aria)}" font-family="sans-serif" font-size="11">']
     parts.append(f'<rect x="{left}" y="{bar_y}" width="{span}" height="{bar_h}" fill="#f3f3f3"/>')
     row_end = [-1e9] * rows_below
     for i, s in enumerate(segments):
@@ -119,9 +119,9 @@ def strip_svg(
                     parts.append(f'<text x="{lx:.2f}" y="{ly}" text-anchor="middle" fill="#333">{escape(s.label)}</text>')
                     break
     for m in markers:
-        if m.t is None or not timed:
-            continue
-        x = xof(min(max(m.t, t0), t1))
+        if m.t is None or not timed or not t0 - 1e-9 <= m.t <= t1 + 1e-9:
+            continue  # outside this strip: the list below the strip has it
+        x = xof(m.t)
         parts.append(f'<g><title>{escape(m.title)}</title><line x1="{x:.2f}" y1="{bar_y - 4}" x2="{x:.2f}" y2="{bar_y + bar_h + 2}" stroke="{m.colour}" stroke-width="2"/>'
                      f'<path d="M{x - 5:.2f},{bar_y - 12} L{x + 5:.2f},{bar_y - 12} L{x:.2f},{bar_y - 3} Z" fill="{m.colour}"/></g>')
     if end_label:
