@@ -130,6 +130,11 @@ class DryRunArm:
             pose = pose.translated(self.rng.normal(0.0, self.noise_m, 3))
         return MeasuredPose(pose, self.clock.now())
 
+    @property
+    def actual_pose(self) -> Pose:
+        """Where the tip really is (``measured_cp`` adds the tracking noise): the scene's ground truth."""
+        return self._pose
+
     def setpoint_cp(self) -> Pose:
         return self._setpoint
 

@@ -2,7 +2,8 @@
 
 The left image is band-limited noise texture; the right image is the left shifted by
 d = f * B / Z pixels (x_right = x_left - d), as a rectified pair would show a plane at distance Z.
-The blunt-dissection phantom replaces this scene in its own issue.
+The blunt-dissection phantom replaces this scene in its own issue. Either camera draws the scene's
+tool-tip checkerboard (``setup.scene.tool_marker``, :mod:`backends.dryrun.marker`) over both views.
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ from backends.dryrun.faults import FaultBook
 class DryRunCamera:
     FRAME_PERIOD_S = 1.0 / 30.0
 
-    def __init__(self, name: str, config: CameraConfig, distance_mm: float, clock: SimClock, faults: FaultBook, seed: int):
+    def __init__(self, name: str, config: CameraConfig, distance_mm: float, clock: SimClock, faults: FaultBook, seed: int, marker=None):
         self.name = name
+        self.marker = marker
+        """A :class:`~backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
         self.config = config
         self.clock = clock
         self.faults = faults
@@ -42,13 +45,11 @@ class DryRunCamera:
             self.clock.sleep(timeout_s)
             raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
         self.clock.sleep(self.FRAME_PERIOD_S)
-        return StereoFrame(
-            self._left.copy(),
-            self._right.copy(),
-            self.clock.now(),
-            self.name,
-            {"disparity_px": self.disparity_px},
-        )
+        left, right = self._left.copy(), self._right.copy()
+        meta = {"disparity_px": self.disparity_px}
+        if self.marker is not None:
+            meta["tool_marker"] = self.marker.draw(left, right, self.config, np.random.default_rng(self.captures), 0.0)
+        return StereoFrame(left, right, self.clock.now(), self.name, meta)
 
 
 class PhantomCamera:
@@ -60,10 +61,12 @@ class PhantomCamera:
 
     FRAME_PERIOD_S = 1.0 / 30.0
 
-    def __init__(self, name: str, config: CameraConfig, phantom, clock: SimClock, faults: FaultBook, seed: int):
+    def __init__(self, name: str, config: CameraConfig, phantom, clock: SimClock, faults: FaultBook, seed: int, marker=None):
         from backends.phantom import StereoRigParams
 
         self.name = name
+        self.marker = marker
+        """A :class:`~backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
         self.config = config
         self.phantom = phantom
         self.clock = clock
@@ -81,4 +84,7 @@ class PhantomCamera:
             raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
         self.clock.sleep(self.FRAME_PERIOD_S)
         frame = render(self.phantom, self.rig, self.rng)
-        return StereoFrame(frame.left, frame.right, self.clock.now(), self.name, {"ground_truth": frame})
+        meta = {"ground_truth": frame}
+        if self.marker is not None:  # the pair's ground truth stays the phantom's; the marker's is its own
+            meta["tool_marker"] = self.marker.draw(frame.left, frame.right, self.config, self.rng, self.rig.noise_sigma)
+        return StereoFrame(frame.left, frame.right, self.clock.now(), self.name, meta)

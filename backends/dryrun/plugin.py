@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from spm.backend import BackendPlugin
+from spm.backend import BackendError, BackendPlugin
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
 from spm.models import SetupSpec
@@ -50,15 +50,31 @@ class DryRunBackend:
             for name, arm in self.arms.items():
                 if arm.jaw is not None and scene.mount(name) is not None:
                     arm.jaw.on_opened = self._jaw_opened
+        self.marker = self._tool_marker(scene)
         from backends.dryrun.camera import DryRunCamera, PhantomCamera  # OpenCV only when a backend is made
 
+        self.scene_distance_mm = options.scene_distance_mm
         self.cameras = {}
         for name, cfg in setup.cameras.items():
             cam_seed = int(rng.integers(2**31))
             if self.phantom is not None:
-                self.cameras[name] = PhantomCamera(name, cfg, self.phantom, self.clock, self.faults, cam_seed)
+                self.cameras[name] = PhantomCamera(name, cfg, self.phantom, self.clock, self.faults, cam_seed, marker=self.marker)
             else:
-                self.cameras[name] = DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, cam_seed)
+                self.cameras[name] = DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, cam_seed, marker=self.marker)
+
+    def _tool_marker(self, scene):
+        """The tool-tip checkerboard of ``scene.tool_marker`` (None without one)."""
+        spec = getattr(scene, "tool_marker", None)
+        if spec is None:
+            return None
+        if spec.arm not in self.arms:
+            raise BackendError(f"setup.scene.tool_marker.arm: '{spec.arm}' is not an arm of the setup ({', '.join(self.arms)})")
+        mount = scene.mount(spec.arm)
+        if mount is None:
+            raise BackendError(f"setup.scene.tool_marker.arm: arm '{spec.arm}' has no mount in setup.scene.arms")
+        from backends.dryrun.marker import ToolMarker
+
+        return ToolMarker(spec, self.arms[spec.arm], mount)
 
     def _jaw_opened(self, arm: DryRunArm, angle_rad: float) -> None:
         """Opening the jaws at (or inside) the groove surface dissects the phantom there."""
@@ -83,6 +99,15 @@ class DryRunBackend:
         if self.scene is None or self.scene.mount(arm) is None:
             return None
         return self.scene.mount(arm).hand_eye()
+
+    def scene_depth_mm(self, camera: str) -> float:
+        """Depth (camera z, mm) of the nearest point of the scene's surface: the phantom's nearest
+        corner, or the textured plane's distance. Where a calibration target may safely go."""
+        if self.phantom is None:
+            return float(self.scene_distance_mm)
+        w, h = self.phantom.params.size_mm
+        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+        return float(self.phantom.pose.to_camera(corners)[:, 2].min())
 
     def start(self) -> None:
         """Nothing to connect to."""

@@ -8,12 +8,15 @@ backends report follows from it: p_base = R p_camera + t.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import numpy as np
+from annotated_types import Len
 from pydantic import Field
 
 from backends.phantom.params import PhantomParams
 from spm.geometry import rotation_rpy
-from spm.models import Id, StrictModel, Vec3
+from spm.models import Id, PositiveFloat, StrictModel, Vec3
 
 # Default mounts: both RCMs about 120 mm in front of the phantom (at 350 mm), left and right of
 # the viewing axis; each base frame is the camera frame turned 180 deg about x, so the instrument
@@ -44,6 +47,21 @@ class ArmMount(StrictModel):
         return rot.T, -rot.T @ np.asarray(self.position_mm)
 
 
+class ToolMarkerSpec(StrictModel):
+    """A small checkerboard fixed at an arm's tool tip, facing the camera: the hand-eye calibration
+    target (``spm calibrate collect-hand-eye`` sets it for its session; it may be set in YAML too).
+
+    The board's centre (the centre of its inner-corner grid) is the tool tip; its plane is
+    perpendicular to the ray from the middle of the stereo baseline to the tip; one square of white
+    border surrounds the squares. Every camera of the scene draws it over what it sees (never occluded).
+    """
+
+    arm: Id
+    board: Annotated[list[Annotated[int, Field(ge=2, le=15)]], Len(2, 2)] = [3, 3]
+    """Inner corners (columns, rows), as ``--board COLSxROWS``: (cols + 1) x (rows + 1) squares."""
+    square_mm: PositiveFloat = 2.5
+
+
 class SceneSpec(StrictModel):
     """``setup.scene`` of a simulated backend."""
 
@@ -54,6 +72,8 @@ class SceneSpec(StrictModel):
     dissection_reach_mm: float = Field(default=1.0, ge=0)
     """Opening the jaws counts as a dissection when the tip is at most this far above the groove
     surface (along the phantom normal) — i.e. touching it or inside the tissue."""
+    tool_marker: ToolMarkerSpec | None = None
+    """A checkerboard target drawn at an arm's tool tip (None: no marker)."""
 
     def mount(self, arm: str) -> ArmMount | None:
         if arm in self.arms:

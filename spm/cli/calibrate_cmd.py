@@ -1,10 +1,12 @@
-"""``spm calibrate stereo|hand-eye``: the stereo rig and the camera-to-robot transform."""
+"""``spm calibrate stereo|hand-eye|collect-hand-eye``: the stereo rig and the camera-to-robot transform."""
 
 from __future__ import annotations
 
 import argparse
 import glob
 import re
+import signal
+import sys
 from pathlib import Path
 
 from spm.cli.common import UsageError, print_json
@@ -27,22 +29,53 @@ def add_parser(sub) -> None:
     h.add_argument("-o", "--out", type=Path, required=True, help="handeye.yaml to write")
     h.add_argument("--json", action="store_true")
     h.set_defaults(func=run_hand_eye)
+    c = cs.add_parser(
+        "collect-hand-eye",
+        help="move an arm through poses and triangulate its tool-tip marker: the pairs for hand-eye",
+        description="Validate WORKFLOW, create its backend, and move ARM through N poses inside its workspace (every command "
+        "limit-checked by the guarded arm), where the camera sees a small checkerboard on the tool tip; at each, triangulate "
+        "the board's centre from the rectified stereo pair and read the arm's measured tip position. Writes the CSV that "
+        "spm calibrate hand-eye --pairs reads (camera point in the rectified left camera frame, robot point in the arm's "
+        "base frame, mm). The arm returns to its safe pose at the end, and on any error or Ctrl-C. Exit codes: 0 done; "
+        "1 a backend fault (arms safe-stopped); 2 bad input or fewer than 3 poses with the marker; 130 interrupted.",
+    )
+    c.add_argument("workflow")
+    c.add_argument("--arm", required=True, help="the arm carrying the marker (a key of setup.arms)")
+    c.add_argument("--poses", type=int, required=True, metavar="N", help="number of poses (at least 3; 10 or more recommended)")
+    c.add_argument("-o", "--out", type=Path, required=True, help="pairs CSV to write")
+    c.add_argument("--camera", help="a key of setup.cameras (default: the first)")
+    c.add_argument("--board", default="3x3", help="inner corners COLSxROWS of the tool-tip board (default 3x3)")
+    c.add_argument("--square-mm", type=float, default=2.5, help="side of a board square in mm (default 2.5)")
+    c.add_argument("--seed", type=int, help="seed of the poses and of simulated noise")
+    c.add_argument("--speed-mm-s", type=float, help="speed of the moves (default 20 mm/s or the arm's limit if lower)")
+    c.add_argument("--depth-mm", help="NEAR,FAR: camera-z range of the poses (default: in front of the scene, as a simulator reports it)")
+    c.add_argument("--backend", help="override setup.backend")
+    c.add_argument("--record", type=Path, help="folder for a run record of the session (events.jsonl, summary.json)")
+    c.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=run_collect_hand_eye)
+
+
+def _board(text: str, square_mm: float):
+    from spm.calibration.stereo import Board
+
+    m = re.fullmatch(r"(\d+)[xX](\d+)", text)
+    if not m or int(m.group(1)) < 2 or int(m.group(2)) < 2:
+        raise UsageError(f"--board {text!r}: expected inner corners COLSxROWS, e.g. 9x6")
+    if not square_mm > 0:
+        raise UsageError("--square-mm must be positive")
+    return Board(int(m.group(1)), int(m.group(2)), square_mm)
 
 
 def run_stereo(args: argparse.Namespace) -> int:
-    from spm.calibration.stereo import Board, CalibrationError, calibrate_stereo, write_previews
+    from spm.calibration.stereo import CalibrationError, calibrate_stereo, write_previews
 
-    m = re.fullmatch(r"(\d+)[xX](\d+)", args.board)
-    if not m or int(m.group(1)) < 2 or int(m.group(2)) < 2:
-        raise UsageError(f"--board {args.board!r}: expected inner corners COLSxROWS, e.g. 9x6")
-    if not args.square_mm > 0:
-        raise UsageError("--square-mm must be positive")
+    board = _board(args.board, args.square_mm)
     lefts, rights = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
     if not lefts:
         raise UsageError(f"--left {args.left!r}: no files match")
     if not rights:
         raise UsageError(f"--right {args.right!r}: no files match")
-    board = Board(int(m.group(1)), int(m.group(2)), args.square_mm)
     try:
         report = calibrate_stereo([Path(p) for p in lefts], [Path(p) for p in rights], board)
     except CalibrationError as exc:
@@ -83,3 +116,91 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     else:
         print(f"{args.out}: RMS {doc['rms_mm']:.3f} mm over {doc['n_points']} points" + (f"; outliers rejected: rows {', '.join(str(i + 2) for i in doc['outliers'])}" if doc["outliers"] else ""))
     return 0
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run_collect_hand_eye(args: argparse.Namespace) -> int:
+    from spm.backend import BackendError
+    from spm.calibration.collect import CollectError, CollectSettings, collect_hand_eye
+    from spm.cli.common import report_workflow_error
+    from spm.diagnostics import WorkflowError
+    from spm.validate import validate_file
+
+    board = _board(args.board, args.square_mm)
+    if args.poses < 3:
+        raise UsageError(f"--poses {args.poses}: at least 3 poses are needed (10 or more recommended)")
+    depth = None
+    if args.depth_mm is not None:
+        try:
+            depth = tuple(float(v) for v in args.depth_mm.split(","))
+        except ValueError:
+            depth = ()
+        if len(depth) != 2 or not 0 < depth[0] < depth[1]:
+            raise UsageError(f"--depth-mm {args.depth_mm!r}: expected NEAR,FAR in mm with 0 < NEAR < FAR")
+    if args.out.is_dir():
+        raise UsageError(f"-o {args.out}: is a folder; give the CSV file to write")
+    if not args.out.parent.is_dir():
+        raise UsageError(f"-o {args.out}: no folder {args.out.parent}")
+    if args.record is not None and args.record.exists() and any(args.record.iterdir()):
+        raise UsageError(f"--record {args.record}: already holds files; choose another folder")
+    try:
+        wf = validate_file(args.workflow, backend=args.backend)
+    except WorkflowError as exc:
+        return report_workflow_error(exc, args.json)
+    settings = CollectSettings(args.arm, args.poses, args.camera, board, args.seed, args.speed_mm_s, depth)
+    recorder = None
+    if args.record is not None:
+        from spm.record import RunRecorder
+
+        recorder = RunRecorder(args.record)
+    show = not (args.quiet or args.json)
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    status, reason, result = "failed", None, None
+    try:
+        result = collect_hand_eye(wf, settings, recorder, _progress(args.poses) if show else None)
+        status = "succeeded"
+    except CollectError as exc:
+        reason = str(exc)
+        raise UsageError(reason) from None
+    except BackendError as exc:
+        reason = f"backend {wf.backend}: {exc}"
+        print(f"spm: error: {reason}; the arms were safe-stopped", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        status, reason = "aborted", "interrupted by the operator"
+        print("spm: interrupted; the arms were safe-stopped", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if recorder is not None:
+            summary = {"status": status, "reason": reason, "workflow": str(wf.path), "arm": args.arm, "out": str(args.out)}
+            if result is not None:
+                summary.update(result.to_json())
+            recorder.write_summary(summary)
+            recorder.close()
+    result.write_csv(args.out)
+    doc = {"out": str(args.out), **result.to_json()}
+    if args.json:
+        print_json(doc)
+    elif not args.quiet:
+        skipped = f" ({len(result.skipped)} skipped)" if result.skipped else ""
+        back = "back at its safe pose" if result.safe else "NOT at its safe pose"
+        print(f"{args.out}: {len(result.used)} pairs from {len(result.poses)} poses{skipped}; {args.arm} {back}")
+    return 0
+
+
+def _progress(total: int):
+    def listener(event: dict) -> None:
+        kind = event["type"]
+        if kind == "marker":
+            c, r = event["camera_mm"], event["robot_mm"]
+            print(f"pose {event['pose']:>3}/{total}: marker at [{c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}] mm (camera), tool at [{r[0]:.2f}, {r[1]:.2f}, {r[2]:.2f}] mm ({event['arm']})", flush=True)
+        elif kind == "pose_skipped":
+            print(f"pose {event['pose']:>3}/{total}: skipped: {event['reason']}", flush=True)
+        elif kind == "safe_stop" and not event.get("already_safe"):
+            print(f"safe stop {event['arm']}: {event['reason']}", flush=True)
+
+    return listener
