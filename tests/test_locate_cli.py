@@ -139,3 +139,24 @@ def test_commands_hook_adds_locate_to_spm_and_rejects_builtin_names(tmp_path):
     )
     res = run_spm("plugins", env={"PYTHONPATH": str(tmp_path)})
     assert res.code == 2 and "registers command 'run', a built-in command" in res.err
+
+
+def test_locate_on_a_rendered_phantom_is_within_the_benchmarked_accuracy(tmp_path):
+    """bench/accuracy.py measures 0.16-0.22 mm in-plane (about 0.6-0.8 px) on tissue at 350 mm."""
+    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+
+    rig = StereoRigParams()
+    fr = render(Phantom(PhantomParams(texture="tissue", rotation_deg=40, seed=5)), rig)
+    cv2.imwrite(str(tmp_path / "l.png"), fr.left)
+    cv2.imwrite(str(tmp_path / "r.png"), fr.right)
+    (tmp_path / "p.yaml").write_text("stereo:\n  disparity: {min_disparity: 144, num_disparities: 48}\n")
+    s, e = fr.line_px[0], fr.line_px[-1]
+    res = run_spm("locate", tmp_path / "l.png", tmp_path / "r.png", "--start", f"{s[0] + 2:.1f},{s[1] - 2:.1f}", "--end", f"{e[0] - 2:.1f},{e[1] + 2:.1f}",
+                  "--focal-px", rig.focal_px, "--baseline-mm", rig.baseline_mm, "--params", tmp_path / "p.yaml", "--json")
+    assert res.code == 0, res.out + res.err
+    doc = json.loads(res.out)
+    profile = np.array(doc["profile_px"])
+    dist = np.min(np.linalg.norm(profile[:, None, :] - fr.line_px[None, :, :], axis=2), axis=1)
+    assert np.median(dist) < 1.0
+    target = np.array(doc["target"]["mm"])
+    assert np.min(np.linalg.norm(fr.line_mm - target, axis=1)) < 2.0
