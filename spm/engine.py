@@ -240,10 +240,14 @@ class Engine:
         for _ in range(MAX_TICKS):
             if run.state in TERMINAL_STATUS:
                 break
-            trigger = self._tick(run, ctx, t0, limit)
-            before = run.state
-            run.trigger(trigger)
-            self.event("state", subtask=sub.id, source=before, trigger=trigger, state=run.state)
+            try:
+                trigger = self._tick(run, ctx, t0, limit)
+                before = run.state
+                run.trigger(trigger)
+                self.event("state", subtask=sub.id, source=before, trigger=trigger, state=run.state)
+            except KeyboardInterrupt:  # between handlers: still end through safe_stop
+                self.interrupted = True
+                self._interrupt(run, sub.id)
         else:
             run.outcome = ("failed", f"state machine did not terminate within {MAX_TICKS} ticks")
             self._safe_stop_subtask(ctx, run.outcome[1])
@@ -253,10 +257,24 @@ class Engine:
         self.event("subtask_end", subtask=sub.id, status=status, reason=reason, iterations=ctx.iterations, duration_s=round(duration, 6), wall_s=round(time.monotonic() - wall0, 6))
         return SubtaskResult(sub.id, plugin.name, status, reason, ctx.iterations, duration)
 
+    def _interrupt(self, run, subtask: str) -> None:
+        """Ctrl-C landed outside a handler: send a working machine to safe_stop as ``aborted``."""
+        self.event("state", subtask=subtask, state=run.state, note="interrupted by the operator")
+        if run.state in TERMINAL_STATUS or run.state == SAFE_STOP:
+            return  # a safe stop in progress is simply run (again) on the next tick
+        run.outcome = ("aborted", "interrupted by the operator")
+        before = run.state
+        run.trigger(FAILURE_TRIGGERS["aborted"])
+        self.event("state", subtask=subtask, source=before, trigger=FAILURE_TRIGGERS["aborted"], state=run.state)
+
     def _tick(self, run, ctx: RunContext, t0: float, limit: float | None) -> str:
         """Run the current state's handler; return the trigger to fire (failures included)."""
         if run.state == SAFE_STOP:
-            problems = self._safe_stop_subtask(ctx, run.outcome[1] if run.outcome else "safe stop")
+            try:
+                problems = self._safe_stop_subtask(ctx, run.outcome[1] if run.outcome else "safe stop")
+            except KeyboardInterrupt:  # the run-level safe stop tries again
+                self.interrupted = True
+                problems = ["interrupted during the safe stop"]
             if problems and run.outcome:
                 run.outcome = (run.outcome[0], run.outcome[1] + "; safe stop incomplete: " + "; ".join(problems))
             return "stopped"

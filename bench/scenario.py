@@ -1,0 +1,581 @@
+"""The Calot-triangle scenario (workflows/cholecystectomy.yaml) on the dry-run backend over
+randomised phantoms: does the closed loop expose the duct, how close to the true line does every
+single dissection land, and how long does one scenario take?
+
+What it measures
+    N scenarios (default 24; ``--quick`` 6). Scenario i has the texture tissue, kraft or
+    checkerboard (in turn), a rotation in [0, 60) deg and a distance in [300, 450) mm drawn by
+    stratified sampling (a Latin hypercube: every 1/N-th of each range is used once) and its own
+    phantom and engine seed. Each variant is the workflow's YAML text with
+
+    * ``setup.scene.phantom``: ``rotation_deg``, ``distance_mm``, ``texture``, ``seed`` replaced;
+    * the blunt-dissection ``line.start_px`` / ``end_px`` where the surgeon would click for that
+      phantom: the true line ends projected into the left image (``render(...).line_px[0]`` and
+      ``[-1]``), plus uniform +-3 px click noise, rounded to whole pixels;
+    * ``depth_range_mm`` = [d - 60, d + 70] around the distance d;
+    * the arm mounts (``setup.scene.arms``) shifted along the camera z with the distance, by
+      d - 350 mm (psm1 at z = d - 120 mm, psm2 at z = d - 110 mm, as in the workflow at 350 mm): with
+      the workflow's fixed mounts psm1's RCM is 120 mm in front of the phantom at 350 mm, but
+      220+ mm at 450 mm, beyond its workspace (insertion <= 200 mm). ``--fixed-mounts`` keeps the
+      workflow's mounts, to show that.
+
+    The variant is written to a temporary folder (with workflows/lib, which it ``use``s), validated
+    (``validate_file``) and run in this process with the Engine API (``Engine(wf, out, seed).run()``).
+
+    Per scenario: success (the blunt_dissection subtask succeeded and the run's exit code is 0),
+    its status and reason, the iterations to exposure, the wall time (validate, run, total), the
+    true exposure at the end (``phantom.exposure_fraction(5.0)``: the duct lies 5 mm deep; and at
+    the subtask's ``target_depth_mm``), and for each dissection psm1 made (``backend.dissections``,
+    each jaw opening the phantom counted), from ``tip_camera_mm``:
+      - ``offset_mm``   |offset| of ``phantom.line_position(tip)``: the in-plane distance of the tip,
+                        projected along the phantom normal, from the line (infinite);
+      - ``line_mm``     the in-plane distance to the nearest point of the line *segment* (= offset
+                        unless the tip projects beyond an end); the 2 mm goal is on this;
+      - ``d3_end_mm``   3-D distance to the nearest of ``phantom.line_points()`` after the run;
+      - ``d3_mm``       3-D distance to the nearest line point (the groove bottom) as it was when the
+                        jaws opened (the line points are snapshot at psm1's jaw-open command);
+      - ``below_surface_mm`` how deep under the groove surface the jaws opened (the 3-D distances
+                        are dominated by it: the jaws open ~2.5 mm inside the groove by design).
+    Also, as evidence for a missed goal: the measured groove depth at every profile point of every
+    perception against the true depth there (``depth_bias_*_mm`` = measured - true, mean over the
+    profile; first and last perception), the perceived exposure of the last perception, whether
+    the duct is truly exposed (true depth >= 5 mm along >= ``exposed_fraction`` of the line), and
+    the CPU time of the run (``run_cpu_s``; wall time also counts other load on the machine).
+
+    Goals (printed met/missed): >= 98 % of scenarios expose the target; every single dissection
+    within 2 mm of the true line (the paper: 21 of 25 on the profile, misses <= 3 mm); < 10 s per
+    scenario (validate + run, wall clock).
+
+How to run
+    .venv/bin/python bench/scenario.py               # 24 scenarios: table on stderr, JSON on stdout
+    .venv/bin/python bench/scenario.py --quick       # 6 scenarios
+    .venv/bin/python bench/scenario.py --json-only   # JSON only
+    .venv/bin/python bench/scenario.py -n 12 --seed 3 --keep /tmp/records --fixed-mounts
+    .venv/bin/python bench/scenario.py --param timeout_s=1500 --only 0,1,11   # an experiment
+
+The exit code is 0 whether or not the goals are met (a benchmark, not a test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
+TEXTURES = ("tissue", "kraft", "checkerboard")
+ROTATION_DEG = (0.0, 60.0)
+DISTANCE_MM = (300.0, 450.0)
+CLICK_NOISE_PX = 3.0
+DEPTH_MARGIN_MM = (60.0, 70.0)
+DUCT_DEPTH_MM = 5.0
+REF_DISTANCE_MM = 350.0
+"""The distance the workflow's arm mounts are set up for."""
+GOAL_SUCCESS = 0.98
+GOAL_LINE_MM = 2.0
+GOAL_WALL_S = 10.0
+
+
+# ----------------------------------------------------------------------------- variants
+
+
+def dissection_subtask(doc: dict) -> dict:
+    for phase in doc["procedure"]["phases"]:
+        for sub in phase["subtasks"]:
+            if sub.get("type") == "blunt_dissection":
+                return sub
+    raise SystemExit(f"{WORKFLOW}: no blunt_dissection subtask")
+
+
+def draw_scenarios(n: int, seed: int) -> list[dict]:
+    """Stratified rotation and distance (each range cut in n strata, each used once), textures in turn."""
+    rng = np.random.default_rng(seed)
+    rot = (rng.permutation(n) + rng.random(n)) / n
+    dist = (rng.permutation(n) + rng.random(n)) / n
+    out = []
+    for i in range(n):
+        out.append(
+            {
+                "index": i,
+                "texture": TEXTURES[i % len(TEXTURES)],
+                "rotation_deg": round(float(ROTATION_DEG[0] + rot[i] * (ROTATION_DEG[1] - ROTATION_DEG[0])), 1),
+                "distance_mm": round(float(DISTANCE_MM[0] + dist[i] * (DISTANCE_MM[1] - DISTANCE_MM[0])), 1),
+                "phantom_seed": int(rng.integers(1, 10_000)),
+                "engine_seed": int(rng.integers(1, 10_000)),
+                "click_noise_px": rng.uniform(-CLICK_NOISE_PX, CLICK_NOISE_PX, (2, 2)).tolist(),
+            }
+        )
+    return out
+
+
+def true_line_px(phantom_params: dict, camera: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The true line's end points in the left image of the phantom as the run will first see it."""
+    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+
+    phantom = Phantom(PhantomParams.model_validate(phantom_params))
+    rig = StereoRigParams(image_size_px=list(camera["image_size_px"]), focal_px=camera["focal_px"], baseline_mm=camera["baseline_mm"])
+    frame = render(phantom, rig)
+    return frame.line_px[0], frame.line_px[-1]
+
+
+def set_param(params: dict, dotted: str, value) -> None:
+    """``params["a"]["b"] = value`` for ``dotted`` = ``a.b`` (creating the mappings on the way)."""
+    *path, last = dotted.split(".")
+    for key in path:
+        params = params.setdefault(key, {})
+    params[last] = value
+
+
+def make_variant(base: dict, sc: dict, fixed_mounts: bool, overrides: dict | None = None) -> tuple[dict, dict]:
+    """The workflow document for scenario ``sc`` and what was set in it."""
+    doc = json.loads(json.dumps(base))  # a deep copy of plain data
+    scene = doc["setup"]["scene"]
+    scene["phantom"].update(texture=sc["texture"], rotation_deg=sc["rotation_deg"], distance_mm=sc["distance_mm"], seed=sc["phantom_seed"])
+    d = sc["distance_mm"]
+    shift = 0.0 if fixed_mounts else d - REF_DISTANCE_MM
+    for mount in scene["arms"].values():
+        mount["position_mm"][2] = round(mount["position_mm"][2] + shift, 3)
+    sub = dissection_subtask(doc)
+    camera = doc["setup"]["cameras"][sub["params"].get("camera", "stereo")]
+    start, end = true_line_px(scene["phantom"], camera)
+    noise = np.asarray(sc["click_noise_px"])
+    clicks = [np.round(start + noise[0]).tolist(), np.round(end + noise[1]).tolist()]
+    sub["params"]["line"] = {"start_px": clicks[0], "end_px": clicks[1]}
+    sub["params"]["depth_range_mm"] = [d - DEPTH_MARGIN_MM[0], d + DEPTH_MARGIN_MM[1]]
+    for dotted, value in (overrides or {}).items():
+        set_param(sub["params"], dotted, value)
+    setting = {
+        "true_line_px": [np.round(start, 2).tolist(), np.round(end, 2).tolist()],
+        "line_px": clicks,
+        "depth_range_mm": sub["params"]["depth_range_mm"],
+        "mounts_z_mm": {arm: m["position_mm"][2] for arm, m in scene["arms"].items()},
+    }
+    return doc, setting
+
+
+# ----------------------------------------------------------------------------- one run
+
+
+class GroundTruthProbe:
+    """An engine listener reading the backend's ground truth while the run goes on.
+
+    * the true line points just before each psm1 jaw opening (the dissection the phantom counts
+      happens when that opening completes), keyed by the index the dissection will get in
+      ``backend.dissections``;
+    * for each successful perception: the measured groove depth at every profile point against the
+      true depth there (the profile pixel's ray meets the phantom plane at (u, v), whose arc position
+      s along the line gives ``phantom.groove_depth_at(s)``). The phantom does not change between a
+      capture and its perception event, so both describe the same groove.
+    """
+
+    def __init__(self, arm: str, subtask: str, camera: dict, target_depth_mm: float):
+        self.arm = arm
+        self.subtask = subtask
+        self.target_depth_mm = target_depth_mm
+        w, h = camera["image_size_px"]
+        self.f, self.cx, self.cy = float(camera["focal_px"]), (w - 1) / 2.0, (h - 1) / 2.0
+        self.engine = None
+        self.before: dict[int, np.ndarray] = {}
+        self.depth: list[dict] = []
+
+    def __call__(self, event: dict) -> None:
+        backend = self.engine.backend if self.engine is not None else None
+        if backend is None or getattr(backend, "phantom", None) is None:
+            return
+        if event["type"] == "command" and event.get("arm") == self.arm and event.get("command") == "jaw.move_jp":
+            self.before[len(backend.dissections)] = backend.phantom.line_points()[1]
+        elif event["type"] == "perception" and event.get("subtask") == self.subtask and event.get("status") == "ok":
+            self.depth.append(self._compare(backend.phantom, event))
+
+    def _compare(self, phantom, event: dict) -> dict:
+        px = np.array([[np.nan, np.nan] if p is None or p[0] is None else p for p in event["profile_px"]], float)
+        measured = np.array([np.nan if v is None else v for v in event["groove_depth_mm"]], float)
+        rays = np.column_stack([(px[:, 0] - self.cx) / self.f, (px[:, 1] - self.cy) / self.f, np.ones(len(px))])
+        n = phantom.pose.rotation[:, 2]
+        t = float(n @ phantom.pose.origin_mm) / (rays @ n)
+        uvw = phantom.pose.to_plane(rays * t[:, None])
+        s, _ = phantom.segment.coordinates(uvw[:, 0], uvw[:, 1])
+        true = np.asarray(phantom.groove_depth_at(s), float)
+        ok = np.isfinite(measured) & np.isfinite(true)
+        err = measured[ok] - true[ok]
+        return {
+            "iteration": event.get("iteration"),
+            "points": int(ok.sum()),
+            "bias_mm": round(float(err.mean()), 3) if ok.any() else None,
+            "mae_mm": round(float(np.abs(err).mean()), 3) if ok.any() else None,
+            "true_mean_mm": round(float(true[ok].mean()), 3) if ok.any() else None,
+            "measured_exposure": round(float(np.mean(measured[ok] >= self.target_depth_mm)), 4) if ok.any() else None,
+            "true_exposure_on_profile": round(float(np.mean(true[ok] >= self.target_depth_mm)), 4) if ok.any() else None,
+        }
+
+
+def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dict[int, np.ndarray]) -> list[dict]:
+    length = phantom.line_length_mm
+    end_line = phantom.line_points()[1]
+    out = []
+    for i, d in enumerate(dissections):
+        if d["arm"] != arm:
+            continue
+        tip = np.asarray(d["tip_camera_mm"], float)
+        s, offset = phantom.line_position(tip)
+        beyond = max(0.0, -s, s - length)
+        at_time = snapshots.get(i)
+        out.append(
+            {
+                "s_mm": round(s, 3),
+                "offset_mm": round(abs(offset), 3),
+                "line_mm": round(math.hypot(offset, beyond), 3),
+                "d3_mm": None if at_time is None else round(float(np.min(np.linalg.norm(at_time - tip, axis=1))), 3),
+                "d3_end_mm": round(float(np.min(np.linalg.norm(end_line - tip, axis=1))), 3),
+                "below_surface_mm": round(d["below_surface_mm"], 3),
+                "depth_before_mm": round(d["step"].depth_before_mm, 3),
+                "gain": round(d["step"].gain, 3),
+            }
+        )
+    return out
+
+
+def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides: dict | None = None) -> dict:
+    from spm.diagnostics import WorkflowError
+    from spm.engine import Engine
+    from spm.validate import validate_file
+
+    doc, setting = make_variant(base, sc, fixed_mounts, overrides)
+    folder = work / f"scenario_{sc['index']:03d}"
+    folder.mkdir(parents=True)
+    shutil.copytree(WORKFLOW.parent / "lib", folder / "lib")
+    path = folder / "workflow.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    sub_id = dissection_subtask(doc)["id"]
+    arm = dissection_subtask(doc)["arm"]
+    row = {**{k: sc[k] for k in ("index", "texture", "rotation_deg", "distance_mm", "phantom_seed", "engine_seed")}, **setting}
+
+    t0 = time.perf_counter()
+    try:
+        wf = validate_file(path)
+    except WorkflowError as exc:
+        row.update(success=False, status="invalid", reason="; ".join(str(e) for e in exc.errors)[:500], exit_code=2, iterations=None, validate_s=time.perf_counter() - t0, run_s=0.0, wall_s=time.perf_counter() - t0, dissections=[])
+        return row
+    t1 = time.perf_counter()
+    sub_spec = dissection_subtask(doc)
+    camera = doc["setup"]["cameras"][sub_spec["params"].get("camera", "stereo")]
+    target_depth = next(s for s in wf.subtasks() if s.id == sub_id).plan_ctx.params.target_depth_mm
+    snaps = GroundTruthProbe(arm, sub_id, camera, target_depth)
+    engine = Engine(wf, folder / "run", seed=sc["engine_seed"], listeners=[snaps])
+    snaps.engine = engine
+    c1 = time.process_time()
+    result = engine.run()
+    t2 = time.perf_counter()
+    cpu = time.process_time() - c1
+
+    sub = next((r for r in result.results if r.id == sub_id), None)
+    backend = engine.backend
+    phantom = backend.phantom
+    p = next(s for s in wf.subtasks() if s.id == sub_id).plan_ctx.params
+    row.update(
+        success=bool(sub is not None and sub.status == "succeeded" and result.exit_code == 0),
+        status=sub.status if sub else result.status,
+        reason=sub.reason if sub else result.reason,
+        exit_code=result.exit_code,
+        iterations=sub.iterations if sub else 0,
+        sim_s=round(sub.duration_s, 2) if sub else None,
+        validate_s=round(t1 - t0, 4),
+        run_s=round(t2 - t1, 4),
+        wall_s=round(t2 - t0, 4),
+        run_cpu_s=round(cpu, 4),
+        true_exposure_duct=round(phantom.exposure_fraction(DUCT_DEPTH_MM), 4),
+        true_exposure_target=round(phantom.exposure_fraction(p.target_depth_mm), 4),
+        exposed_fraction=p.exposed_fraction,
+        target_depth_mm=p.target_depth_mm,
+        duct_exposed=bool(phantom.exposure_fraction(DUCT_DEPTH_MM) >= p.exposed_fraction),
+        perceived_exposure=_last_perceived_exposure(folder / "run"),
+        depth_check=snaps.depth[-1] if snaps.depth else None,
+        depth_bias_first_mm=snaps.depth[0]["bias_mm"] if snaps.depth else None,
+        depth_bias_last_mm=snaps.depth[-1]["bias_mm"] if snaps.depth else None,
+        depth_bias_mean_mm=round(float(np.mean([d["bias_mm"] for d in snaps.depth if d["bias_mm"] is not None])), 3) if snaps.depth else None,
+        dissections=dissection_errors(phantom, backend.dissections, arm, snaps.before),
+        other_dissections=sum(1 for d in backend.dissections if d["arm"] != arm),
+    )
+    return row
+
+
+def _last_perceived_exposure(run_dir: Path) -> float | None:
+    last = None
+    with open(run_dir / "events.jsonl") as fh:
+        for line in fh:
+            if '"perception"' in line:
+                ev = json.loads(line)
+                if ev["type"] == "perception" and ev.get("status") == "ok":
+                    last = ev.get("exposure_fraction")
+    return last
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _stats(values: list[float]) -> dict:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return {"n": 0}
+    a = np.asarray(v)
+    return {"n": len(v), "mean": round(float(a.mean()), 3), "median": round(float(np.median(a)), 3), "p95": round(float(np.percentile(a, 95)), 3), "max": round(float(a.max()), 3), "min": round(float(a.min()), 3)}
+
+
+def aggregate(rows: list[dict]) -> dict:
+    dis = [d for r in rows for d in r["dissections"]]
+    ok = [r for r in rows if r["success"]]
+    within = [d for d in dis if d["line_mm"] <= GOAL_LINE_MM]
+    by = {}
+    for key in ("texture",):
+        for val in sorted({r[key] for r in rows}):
+            sel = [r for r in rows if r[key] == val]
+            sd = [d for r in sel for d in r["dissections"]]
+            by[f"{key}={val}"] = {
+                "scenarios": len(sel),
+                "succeeded": sum(r["success"] for r in sel),
+                "dissections": len(sd),
+                "within_2mm": sum(d["line_mm"] <= GOAL_LINE_MM for d in sd),
+                "line_mm_max": max((d["line_mm"] for d in sd), default=None),
+                "duct_exposed": sum(r.get("duct_exposed", False) for r in sel),
+                "iterations_mean": _stats([r["iterations"] for r in sel]).get("mean"),
+                "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in sel]).get("mean"),
+            }
+    for lo, hi in ((300, 350), (350, 400), (400, 450)):
+        sel = [r for r in rows if lo <= r["distance_mm"] < hi or (hi == DISTANCE_MM[1] and r["distance_mm"] == hi)]
+        sd = [d for r in sel for d in r["dissections"]]
+        by[f"distance={lo}-{hi}"] = {
+            "scenarios": len(sel),
+            "succeeded": sum(r["success"] for r in sel),
+            "dissections": len(sd),
+            "within_2mm": sum(d["line_mm"] <= GOAL_LINE_MM for d in sd),
+            "line_mm_max": max((d["line_mm"] for d in sd), default=None),
+            "duct_exposed": sum(r.get("duct_exposed", False) for r in sel),
+            "iterations_mean": _stats([r["iterations"] for r in sel]).get("mean"),
+            "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in sel]).get("mean"),
+        }
+    statuses: dict[str, int] = {}
+    for r in rows:
+        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    return {
+        "scenarios": len(rows),
+        "succeeded": len(ok),
+        "success_rate": round(len(ok) / len(rows), 4) if rows else None,
+        "statuses": statuses,
+        "iterations_to_exposure": _stats([r["iterations"] for r in ok]),
+        "dissections": len(dis),
+        "within_2mm": len(within),
+        "within_2mm_fraction": round(len(within) / len(dis), 4) if dis else None,
+        "within_3mm": sum(d["line_mm"] <= 3.0 for d in dis),
+        "line_mm": _stats([d["line_mm"] for d in dis]),
+        "offset_mm": _stats([d["offset_mm"] for d in dis]),
+        "d3_mm": _stats([d["d3_mm"] for d in dis]),
+        "d3_end_mm": _stats([d["d3_end_mm"] for d in dis]),
+        "below_surface_mm": _stats([d["below_surface_mm"] for d in dis]),
+        "true_exposure_duct": _stats([r.get("true_exposure_duct") for r in rows]),
+        "true_exposure_duct_succeeded": _stats([r.get("true_exposure_duct") for r in ok]),
+        "duct_exposed": sum(r.get("duct_exposed", False) for r in rows),
+        "succeeded_but_duct_not_exposed": sum(r["success"] and not r.get("duct_exposed", False) for r in rows),
+        "depth_bias_first_mm": _stats([r.get("depth_bias_first_mm") for r in rows]),
+        "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in rows]),
+        "wall_s": _stats([r["wall_s"] for r in rows]),
+        "run_cpu_s": _stats([r.get("run_cpu_s") for r in rows]),
+        "run_s": _stats([r["run_s"] for r in rows]),
+        "validate_s": _stats([r["validate_s"] for r in rows]),
+        "by": by,
+    }
+
+
+def goals(agg: dict, rows: list[dict]) -> list[dict]:
+    dis = agg["dissections"]
+    worst_wall = agg["wall_s"].get("max")
+    return [
+        {
+            "goal": f">= {GOAL_SUCCESS:.0%} of scenarios expose the target",
+            "value": f"{agg['succeeded']}/{agg['scenarios']} ({agg['success_rate']:.1%})",
+            "met": agg["success_rate"] is not None and agg["success_rate"] >= GOAL_SUCCESS,
+        },
+        {
+            "goal": f"every single dissection within {GOAL_LINE_MM:g} mm of the true line",
+            "value": f"{agg['within_2mm']}/{dis} within {GOAL_LINE_MM:g} mm, worst {agg['line_mm'].get('max', float('nan'))} mm" if dis else "no dissections",
+            "met": dis > 0 and agg["within_2mm"] == dis,
+        },
+        {
+            "goal": f"< {GOAL_WALL_S:g} s per scenario (validate + run, wall)",
+            "value": f"max {worst_wall} s, mean {agg['wall_s'].get('mean')} s" if worst_wall is not None else "-",
+            "met": worst_wall is not None and all(r["wall_s"] < GOAL_WALL_S for r in rows),
+        },
+        {
+            "goal": "(ground truth, for information) the duct exposed: true groove >= 5 mm along >= exposed_fraction of the line at the end",
+            "value": f"{agg['duct_exposed']}/{agg['scenarios']}; {agg['succeeded_but_duct_not_exposed']} succeeded without it",
+            "met": agg["scenarios"] > 0 and agg["duct_exposed"] / agg["scenarios"] >= GOAL_SUCCESS,
+            "informational": True,
+        },
+    ]
+
+
+def table(title: str, columns: list[str], rows: list[list], out=sys.stderr) -> None:
+    def fmt(v):
+        if v is None:
+            return "-"
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, float):
+            return "nan" if not math.isfinite(v) else (f"{v:.2f}" if abs(v) < 100 else f"{v:.1f}")
+        return str(v)
+
+    body = [[fmt(v) for v in r] for r in rows]
+    widths = [max([len(c)] + [len(r[i]) for r in body]) for i, c in enumerate(columns)]
+    print(f"\n{title}", file=out)
+    print("  ".join(c.rjust(w) for c, w in zip(columns, widths)), file=out)
+    print("  ".join("-" * w for w in widths), file=out)
+    for r in body:
+        print("  ".join(v.rjust(w) for v, w in zip(r, widths)), file=out)
+
+
+def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict, out=sys.stderr) -> None:
+    mounts = "fixed (the workflow's)" if config["fixed_mounts"] else "shifted along camera z by d - 350 mm (psm1 z = d - 120, psm2 z = d - 110)"
+    print(f"Calot-triangle scenario on the dry run: {len(rows)} randomised phantoms; arm mounts {mounts}", file=out)
+    if config.get("param_overrides"):
+        print(f"EXPERIMENT: blunt-dissection params overridden in every variant: {config['param_overrides']}", file=out)
+    table(
+        "per scenario",
+        ["#", "texture", "rot deg", "dist mm", "status", "iter", "n diss", "max line mm", "<=2mm", "max 3-D mm", "true exp 4mm", "true exp 5mm", "perceived", "depth bias mm", "wall s", "cpu s"],
+        [
+            [
+                r["index"],
+                r["texture"],
+                r["rotation_deg"],
+                r["distance_mm"],
+                r["status"],
+                r["iterations"],
+                len(r["dissections"]),
+                max((d["line_mm"] for d in r["dissections"]), default=None),
+                sum(d["line_mm"] <= GOAL_LINE_MM for d in r["dissections"]),
+                max((d["d3_mm"] for d in r["dissections"] if d["d3_mm"] is not None), default=None),
+                r.get("true_exposure_target"),
+                r.get("true_exposure_duct"),
+                r.get("perceived_exposure"),
+                r.get("depth_bias_last_mm"),
+                r["wall_s"],
+                r.get("run_cpu_s"),
+            ]
+            for r in rows
+        ],
+        out,
+    )
+    bad = [r for r in rows if not r["success"]]
+    if bad:
+        print("\nnot succeeded:", file=out)
+        for r in bad:
+            print(f"  #{r['index']} {r['texture']} rot {r['rotation_deg']} dist {r['distance_mm']}: {r['status']}: {r['reason']}", file=out)
+    far = [(r, d) for r in rows for d in r["dissections"] if d["line_mm"] > GOAL_LINE_MM]
+    if far:
+        print(f"\ndissections more than {GOAL_LINE_MM:g} mm from the true line:", file=out)
+        for r, d in far:
+            print(f"  #{r['index']} {r['texture']} rot {r['rotation_deg']} dist {r['distance_mm']}: line {d['line_mm']} mm (offset {d['offset_mm']}, s {d['s_mm']} of {config['line_length_mm']:g}), 3-D {d['d3_mm']} mm", file=out)
+    table(
+        "by texture / distance",
+        ["group", "scenarios", "succeeded", "duct exposed", "mean iter", "depth bias mm", "dissections", "<=2mm", "max line mm"],
+        [[k, v["scenarios"], v["succeeded"], v["duct_exposed"], v["iterations_mean"], v["depth_bias_last_mm"], v["dissections"], v["within_2mm"], v["line_mm_max"]] for k, v in agg["by"].items()],
+        out,
+    )
+
+    def s(name, unit):
+        st = agg[name]
+        return [name, st.get("n"), st.get("mean"), st.get("median"), st.get("p95"), st.get("max"), unit]
+
+    table(
+        "aggregate",
+        ["quantity", "n", "mean", "median", "p95", "max", "unit"],
+        [s("iterations_to_exposure", "iterations"), s("line_mm", "mm"), s("offset_mm", "mm"), s("d3_mm", "mm"), s("d3_end_mm", "mm"), s("below_surface_mm", "mm"), s("true_exposure_duct", "fraction"), s("depth_bias_first_mm", "mm"), s("depth_bias_last_mm", "mm"), s("wall_s", "s"), s("run_s", "s"), s("run_cpu_s", "s"), s("validate_s", "s")],
+        out,
+    )
+    print(f"\ndissections within 2 mm: {agg['within_2mm']}/{agg['dissections']} ({(agg['within_2mm_fraction'] or 0):.1%}); within 3 mm: {agg['within_3mm']}", file=out)
+    print("\ngoals:", file=out)
+    for g in verdicts:
+        verdict = ("yes" if g["met"] else "no") if g.get("informational") else ("met" if g["met"] else "MISSED")
+        print(f"  [{verdict}] {g['goal']}: {g['value']}", file=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("-n", "--scenarios", type=int, default=24)
+    ap.add_argument("--quick", action="store_true", help="6 scenarios")
+    ap.add_argument("--seed", type=int, default=2017, help="seed of the scenario draw")
+    ap.add_argument("--json-only", action="store_true", help="no table on stderr")
+    ap.add_argument("--keep", type=Path, help="keep the variants and run records in this folder")
+    ap.add_argument("--fixed-mounts", action="store_true", help="keep the workflow's arm mounts at every distance")
+    ap.add_argument("--param", action="append", default=[], metavar="DOTTED=JSON", help="an experiment: set a blunt-dissection param in every variant (e.g. timeout_s=1500, perception.profile.min_groove_contrast_px=0.1); the workflow is not changed")
+    ap.add_argument("--only", help="comma-separated scenario indices to run (after the same draw)")
+    args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.param:
+        key, _, value = item.partition("=")
+        if not key or not value:
+            ap.error(f"--param {item!r}: expected DOTTED=JSON")
+        overrides[key] = json.loads(value)
+    n = 6 if args.quick else args.scenarios
+
+    base = yaml.safe_load(WORKFLOW.read_text())
+    scenarios = draw_scenarios(n, args.seed)
+    if args.only:
+        keep = {int(i) for i in args.only.split(",")}
+        scenarios = [sc for sc in scenarios if sc["index"] in keep]
+    work = Path(tempfile.mkdtemp(prefix="spm-scenario-")) if args.keep is None else args.keep
+    work.mkdir(parents=True, exist_ok=True)
+    from backends.phantom import PhantomParams
+
+    config = {
+        "workflow": str(WORKFLOW.relative_to(ROOT)),
+        "scenarios": n,
+        "seed": args.seed,
+        "textures": list(TEXTURES),
+        "rotation_deg": list(ROTATION_DEG),
+        "distance_mm": list(DISTANCE_MM),
+        "click_noise_px": CLICK_NOISE_PX,
+        "depth_range_mm": f"[d - {DEPTH_MARGIN_MM[0]:g}, d + {DEPTH_MARGIN_MM[1]:g}]",
+        "fixed_mounts": args.fixed_mounts,
+        "param_overrides": overrides,
+        "only": args.only,
+        "mounts": "workflow's" if args.fixed_mounts else "z shifted by d - 350 mm (psm1 z = d - 120 mm, psm2 z = d - 110 mm): the fixed mounts put the phantom beyond psm1's 200 mm insertion at 450 mm",
+        "line_length_mm": math.dist(*[base["setup"]["scene"]["phantom"]["line"][k] for k in ("start_mm", "end_mm")]),
+        "duct_depth_mm": DUCT_DEPTH_MM,
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+    }
+    PhantomParams.model_validate(base["setup"]["scene"]["phantom"])  # fail early on a bad base
+    rows = []
+    try:
+        for sc in scenarios:
+            row = run_scenario(base, sc, work, args.fixed_mounts, overrides)
+            rows.append(row)
+            if not args.json_only:
+                nd = len(row["dissections"])
+                worst = max((d["line_mm"] for d in row["dissections"]), default=float("nan"))
+                print(f"  #{sc['index']:2d} {sc['texture']:12s} rot {sc['rotation_deg']:5.1f} dist {sc['distance_mm']:5.1f}: {row['status']:9s} {row['iterations']} it, {nd} diss, worst {worst:.2f} mm, {row['wall_s']:.2f} s", file=sys.stderr, flush=True)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    agg = aggregate(rows)
+    verdicts = goals(agg, rows)
+    if not args.json_only:
+        print_report(rows, agg, verdicts, config)
+    json.dump({"config": config, "aggregate": agg, "goals": verdicts, "scenarios": rows}, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
