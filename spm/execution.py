@@ -113,7 +113,7 @@ class RunContext:
 
         folder = self.recorder.dir / "images"
         folder.mkdir(exist_ok=True)
-        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image)
+        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image, [cv2.IMWRITE_PNG_COMPRESSION, 1])  # fast: runs every iteration
         return f"images/{self.spec.id}_{name}"
 
     def capture(self, camera: str | None = None) -> StereoFrame:

@@ -36,13 +36,14 @@ procedure:
             approach_offset_mm: 40
             penetration_depth_mm: 3
             penetration_speed_mm_s: 2
-            jaw_open_deg: 45
+            jaw_open_deg: 50              # the paper's range: 40-50 deg
             pull_out_mm: 6
             pull_out_speed_mm_s: 5
             speed_mm_s: 20
-            target_depth_mm: 4            # measured groove depth; stereo under-reads a narrow groove by ~1 mm
+            target_depth_mm: 5            # the duct lies 5 mm deep; stereo under-reads a groove by 0-1 mm, so this is conservative
             exposed_fraction: 0.85
-            max_iterations: 60
+            max_iterations: 80
+            timeout_s: 3000
             depth_range_mm: [290, 420]
         - id: inspect_critical_view
           name: Check the critical view of safety

@@ -20,7 +20,7 @@ the camera frame and the arm its measured tip position; the pairs feed ``spm cal
    the arm goes: the pairs come from triangulation and the arm's measurement alone.
 3. **Each pose.** Move, settle (a hold of ``settle_s``), capture a stereo frame, rectify it, find the
    board in both views (``cv2.findChessboardCorners``, then ``cv2.cornerSubPix`` with a window of
-   0.4 x the corner spacing), match the corners (the grid symmetry that best satisfies the
+   0.4 x the corner spacing, and a grid check: :func:`find_board`), match the corners (the grid symmetry that best satisfies the
    rectified epipolar constraint), triangulate every corner with P1, P2 (``cv2.triangulatePoints``),
    and take their mean: the board centre, in the rectified left camera frame (mm). The robot point is
    ``measured_cp`` (mm, base frame). A pose without the board in both views, with a row mismatch
@@ -113,6 +113,8 @@ class CollectResult:
     calibration: str
     timings_s: dict[str, float]
     seed: int | None = None
+    candidates: int = 0
+    reachable: int = 0
     safe: bool = False
     """The arm ended at its safe pose."""
 
@@ -142,6 +144,8 @@ class CollectResult:
             "camera": self.camera,
             "seed": self.seed,
             "poses_requested": len(self.poses),
+            "candidates": self.candidates,
+            "reachable_visible": self.reachable,
             "poses_used": len(self.used),
             "skipped": [p.to_json() for p in self.skipped],
             "poses": [p.to_json() for p in self.poses],
@@ -165,18 +169,62 @@ def _grid_orders(cols: int, rows: int) -> list[np.ndarray]:
     return [g.ravel() for g in shapes]
 
 
+DETECT_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+MAX_GRID_RESIDUAL = 0.15
+"""Grid check: the corners must fit a homography of the ideal grid within this fraction of their spacing."""
+
+
+def grid_residual(corners: np.ndarray, board: Board) -> float:
+    """Largest distance (px) of ``corners`` from the homography fit of the ideal cols x rows grid."""
+    ideal = board.object_points()[:, :2].astype(np.float64)
+    H, _ = cv2.findHomography(ideal, corners, 0)
+    if H is None:
+        return math.inf
+    fit = cv2.perspectiveTransform(ideal.reshape(-1, 1, 2), H).reshape(-1, 2)
+    return float(np.linalg.norm(fit - corners, axis=1).max())
+
+
+def _spacing(corners: np.ndarray, board: Board) -> float:
+    pts = corners.reshape(board.rows, board.cols, 2)
+    return float(np.median(np.concatenate([np.linalg.norm(np.diff(pts, axis=0), axis=2).ravel(), np.linalg.norm(np.diff(pts, axis=1), axis=2).ravel()])))
+
+
+def _subpix(grey: np.ndarray, corners: np.ndarray, spacing: float) -> np.ndarray:
+    half = int(max(2, min(11, math.floor(0.4 * spacing))))
+    pts = np.ascontiguousarray(corners, np.float32).reshape(-1, 1, 2)
+    return cv2.cornerSubPix(grey, pts, (half, half), (-1, -1), CRITERIA).reshape(-1, 2).astype(np.float64)
+
+
 def find_board(grey: np.ndarray, board: Board) -> np.ndarray | None:
-    """(cols * rows, 2) sub-pixel corners of ``board`` in ``grey``, or None. The refinement window is
-    0.4 x the median corner spacing (a small target: the usual 11 x 11 window would span corners)."""
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-    found, corners = cv2.findChessboardCorners(grey, (board.cols, board.rows), flags=flags)
+    """(cols * rows, 2) sub-pixel corners of ``board`` in ``grey``, or None.
+
+    ``findChessboardCorners``, then ``cornerSubPix`` with a window of 0.4 x the median corner
+    spacing (a small target: the usual 11 x 11 window would span several corners). The corners must
+    be a regular grid: a homography of the ideal grid fits them within :data:`MAX_GRID_RESIDUAL` x
+    the spacing. On a tiny board OpenCV sometimes returns one spurious corner (a square off) with the
+    rest out of order; then ``findChessboardCornersSB`` is tried on a crop around that detection
+    (three squares of margin; on the whole image it is 30 x slower), refined and checked the same way.
+    """
+    found, corners = cv2.findChessboardCorners(grey, (board.cols, board.rows), flags=DETECT_FLAGS)
     if not found:
         return None
-    pts = corners.reshape(board.rows, board.cols, 2)
-    spacing = np.concatenate([np.linalg.norm(np.diff(pts, axis=0), axis=2).ravel(), np.linalg.norm(np.diff(pts, axis=1), axis=2).ravel()])
-    half = int(max(2, min(11, math.floor(0.4 * float(np.median(spacing))))))
-    refined = cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), CRITERIA)
-    return refined.reshape(-1, 2).astype(np.float64)
+    corners = corners.reshape(-1, 2).astype(np.float64)
+    spacing = _spacing(corners, board)
+    refined = _subpix(grey, corners, spacing)
+    if grid_residual(refined, board) <= MAX_GRID_RESIDUAL * spacing:
+        return refined
+    h, w = grey.shape[:2]
+    x0, y0 = np.maximum(np.floor(corners.min(axis=0) - 3 * spacing), 0).astype(int)
+    x1, y1 = np.minimum(np.ceil(corners.max(axis=0) + 3 * spacing) + 1, (w, h)).astype(int)
+    crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
+    found, corners = cv2.findChessboardCornersSB(crop, (board.cols, board.rows), flags=SB_FLAGS)
+    if not found:
+        return None
+    corners = corners.reshape(-1, 2).astype(np.float64) + (x0, y0)
+    spacing = _spacing(corners, board)
+    refined = _subpix(grey, corners, spacing)
+    return refined if grid_residual(refined, board) <= MAX_GRID_RESIDUAL * spacing else None
 
 
 def match_corners(left: np.ndarray, right: np.ndarray, board: Board) -> tuple[np.ndarray, float]:
@@ -208,7 +256,11 @@ class PosePlan:
     via_safe: list[bool]
     """Whether the leg to each target goes through the safe pose."""
     candidates: int
+    """Positions sampled."""
     reachable: int
+    """Of those, inside the workspace with the whole marker in both views."""
+    unreachable_mm: list[np.ndarray] = field(default_factory=list)
+    """Chosen positions no straight leg inside the workspace leads to (not visited)."""
 
 
 def plan_poses(
@@ -229,6 +281,7 @@ def plan_poses(
     m = CANDIDATES_PER_POSE * n
     f = float(P1[0, 0])
     z = rng.uniform(near, far, m)
+    # the marker: (cols + 1) x (rows + 1) squares and a border of about a square
     half_diag = math.hypot((board.cols + 3) * board.square_mm / 2.0, (board.rows + 3) * board.square_mm / 2.0)
     margin = half_diag * f / z + MARGIN_PX
     u = rng.uniform(0.0, w - 1.0, m)
@@ -258,7 +311,7 @@ def plan_poses(
     remaining = [pool[k] for k in chosen]
     safe = limits.safe_state().pose.position * 1000.0
     here = safe
-    targets, via = [], []
+    targets, via, unreachable = [], [], []
 
     def clear(a, b) -> bool:
         return not limits.path_violations(a / 1000.0, b / 1000.0)
@@ -270,15 +323,15 @@ def plan_poses(
         if pick is None:
             pick = next((i for i in order if clear(here, safe) and clear(safe, remaining[i])), None)
             through_safe = True
-        if pick is None:  # unreachable by straight legs: drop it (cannot happen for a convex-enough workspace)
-            remaining.pop(order[0])
+        if pick is None:  # no straight leg inside the workspace leads there (rare: the workspace is nearly convex)
+            unreachable.append(remaining.pop(order[0]))
             continue
         here = remaining.pop(pick)
         targets.append(here)
         via.append(through_safe)
     if len(targets) < 3:
         raise CollectError(f"only {len(targets)} of the chosen positions can be reached by straight moves inside the workspace of {limits.name}")
-    return PosePlan(targets, via, m, len(pool))
+    return PosePlan(targets, via, m, len(pool), unreachable)
 
 
 # ---------------------------------------------------------------------- the session
@@ -356,6 +409,9 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
         depth = settings.depth_mm or _depth_range(backend, camera)
         from spm.perception.rectify import Rectifier
 
+        size = list(cameras[camera].image_size_px)
+        if cameras[camera].calibration and list(calib.image_size) != size:
+            raise CollectError(f"setup.cameras.{camera}: image_size_px {size} but its calibration is for {calib.image_size}")
         rectifier = Rectifier(calib)
         P1, P2 = rectifier.rect.P1, rectifier.rect.P2
         rng = np.random.default_rng(settings.seed)
@@ -409,6 +465,10 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
             centre, n_corners, mismatch = found
             pose.camera_mm, pose.robot_mm, pose.corners, pose.row_mismatch_px = centre.tolist(), robot_mm.tolist(), n_corners, mismatch
             record("marker", arm=arm.name, pose=i, camera_mm=np.round(centre, 4).tolist(), robot_mm=np.round(robot_mm, 4).tolist(), corners=n_corners, row_mismatch_px=round(mismatch, 4))
+        for target in plan.unreachable_mm:
+            pose = PoseRecord(len(poses) + 1, target.tolist(), "skipped", "no straight move inside the workspace leads there")
+            poses.append(pose)
+            record("pose_skipped", arm=arm.name, pose=pose.index, reason=pose.reason)
         timings["poses_s"] = time.perf_counter() - t_poses
         _move(arm, safe_mm, speed, "return_to_safe_pose")
         safe = arm.pose().distance_to(limits.safe_state().pose) < 1e-3
@@ -434,7 +494,10 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
             backend.stop()
         finally:
             timings["total_s"] = time.perf_counter() - t_start
-    result = CollectResult(settings.arm, camera, poses, record.events, tuple(depth), prior_src, calib_src, timings, settings.seed, safe)
+    result = CollectResult(
+        settings.arm, camera, poses, record.events, tuple(depth), prior_src, calib_src, timings,
+        seed=settings.seed, candidates=plan.candidates, reachable=plan.reachable, safe=safe,
+    )
     if reason is not None:
         raise CollectError(reason + _skip_summary(result))
     return result

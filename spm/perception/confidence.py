@@ -39,23 +39,43 @@ def texture_map(left: np.ndarray, window_px: int = 9, ref: float = 6.0) -> np.nd
     return np.clip(std / ref, 0.0, 1.0)
 
 
-def specular_mask(left: np.ndarray, value: int = 235, saturation: int = 60, dilate_px: int = 5) -> np.ndarray:
-    """Bright, desaturated pixels (and ``dilate_px`` around them): highlights a matcher cannot trust."""
+def specular_mask(
+    left: np.ndarray, value: int = 235, saturation: int = 60, dilate_px: int = 5,
+    right: np.ndarray | None = None, disparity: np.ndarray | None = None, view_change: int = 25,
+) -> np.ndarray:
+    """Bright, desaturated pixels (and ``dilate_px`` around them): highlights a matcher cannot trust.
+
+    With the right image and the disparity, only view-dependent bright pixels count: a highlight
+    moves with the viewpoint, so the right image at x - d differs from the left by more than
+    ``view_change`` grey levels there; a bright but diffuse surface (white fat, paper) looks the
+    same from both cameras and is kept. Bright pixels without a valid disparity still count.
+    """
     if left.ndim == 2:
         mask = left >= value
     else:
         hsv = cv2.cvtColor(left, cv2.COLOR_BGR2HSV)
         mask = (hsv[..., 2] >= value) & (hsv[..., 1] <= saturation)
+    if right is not None and disparity is not None and mask.any():
+        gl = left if left.ndim == 2 else cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
+        gr = right if right.ndim == 2 else cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)
+        h, w = gl.shape
+        xs = np.arange(w, dtype=np.float32)[None, :] - np.nan_to_num(disparity, nan=0.0).astype(np.float32)
+        ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, axis=1)
+        seen = cv2.remap(gr, xs, ys, cv2.INTER_LINEAR)
+        consistent = np.isfinite(disparity) & (np.abs(gl.astype(np.int16) - seen.astype(np.int16)) <= view_change)
+        mask &= ~consistent
     if dilate_px and mask.any():
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
         mask = cv2.dilate(mask.astype(np.uint8), kernel) > 0
     return mask
 
 
-def confidence_parts(left: np.ndarray, params: ConfidenceParams | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The texture map and the specular mask of the left image (see :func:`confidence_map`)."""
+def confidence_parts(left: np.ndarray, params: ConfidenceParams | None = None, right: np.ndarray | None = None, disparity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The texture map and the specular mask of the left image (see :func:`confidence_map`);
+    with ``right`` and ``disparity``, only view-dependent highlights are specular."""
     p = params or ConfidenceParams()
-    return texture_map(left, p.texture_window_px, p.texture_ref), specular_mask(left, p.specular_value, p.specular_saturation, p.specular_dilate_px)
+    spec = specular_mask(left, p.specular_value, p.specular_saturation, p.specular_dilate_px, right, disparity)
+    return texture_map(left, p.texture_window_px, p.texture_ref), spec
 
 
 def confidence_map(left: np.ndarray, disparity: np.ndarray, params: ConfidenceParams | None = None, parts=None) -> np.ndarray:

@@ -70,9 +70,13 @@ class StereoPipeline:
         disparity = np.full(left_full.shape[:2], np.nan, np.float32)
         disparity[rows, cols] = result.disparity
         t2 = time.perf_counter()
-        tex, spec = confidence_parts(left_crop, self.params.confidence)
+        tex, spec = confidence_parts(left_crop, self.params.confidence, right_crop, result.disparity)
         conf = np.zeros(left_full.shape[:2], np.float32)
         conf[rows, cols] = confidence_map(left_crop, result.disparity, self.params.confidence, (tex, spec))
+        texture_full = np.zeros(left_full.shape[:2], np.float32)
+        texture_full[rows, cols] = tex
+        specular_full = np.zeros(left_full.shape[:2], bool)
+        specular_full[rows, cols] = spec
         if region is None and roi is not None:
             region = np.zeros(left_full.shape[:2], bool)
             region[rows, cols] = True
@@ -90,6 +94,8 @@ class StereoPipeline:
             {
                 "disparity": disparity,
                 "confidence_map": conf,
+                "texture_map": texture_full,
+                "specular_mask": specular_full,
                 "left_rectified": left_full,
                 "Q": self.Q,
                 "roi": None if roi is None else [cols.start, rows.start, cols.stop, rows.stop],

@@ -101,11 +101,15 @@ class DissectionPerceptionParams(StrictModel):
     """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
     min_confidence: float = Field(0.5, ge=0, le=1)
     """Below this the result is a refusal."""
-    min_groove_contrast_px: NonNegativeFloat = 0.3
+    min_groove_contrast_px: NonNegativeFloat = 0.1
     """The groove must stand out of the surface by at least this much disparity (median along the
     profile); below it the stereo rig cannot resolve the groove at that depth and the result is a
     refusal. A 2 mm groove is 0.97 px at 350 mm and 0.48 px at 500 mm with f = 1200 px and B = 50 mm;
     SGBM measures about half of it on the phantom (0.50 px at 350 mm)."""
+    groove_contrast_sigmas: NonNegativeFloat = 2.0
+    """... and by at least this many times the surface noise (the robust spread of the surface
+    disparity about a straight line along the profile). Measured on the phantom: textured surfaces
+    6-80 x their noise, a repeated checkerboard 2-3 x, plain 1.1 x."""
     texture_gradient_min: PositiveFloat | None = None
     """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
     share of the band with a Sobel gradient at least this strong. Off by default."""
@@ -163,6 +167,10 @@ class DissectionResult:
     exposure_fraction: float
     params: DissectionPerceptionParams
     elapsed_ms: float = 0.0
+    groove_contrast_px: float = float("nan")
+    """Median disparity by which the groove stands out of the surface along the profile."""
+    surface_noise_px: float = float("nan")
+    """Robust spread of the surface disparity about a straight line along the profile."""
 
     def to_json(self, full: bool = False) -> dict[str, Any]:
         """Plain JSON types (NaN becomes null). ``full`` adds every intermediate but the ROI mask."""
@@ -356,12 +364,14 @@ def locate_dissection(
     failing = [_REASONS[name](value, (z_lo, z_hi)) for name, value in components.items() if value < p.min_confidence]
     with np.errstate(invalid="ignore"):
         contrast = float(np.nanmedian(d_surf - d_prof)) if np.isfinite(d_surf - d_prof).any() else float("nan")
-    if not failing and not contrast >= p.min_groove_contrast_px:
+    noise = _surface_noise(s, d_surf)
+    needed = max(p.min_groove_contrast_px, p.groove_contrast_sigmas * noise) if np.isfinite(noise) else p.min_groove_contrast_px
+    if not failing and not contrast >= needed:
         failing.append(
-            f"the groove is not resolved: its median disparity contrast {contrast:.2f} px is below "
-            f"{p.min_groove_contrast_px:g} px (too far, or no groove yet)"
+            f"the groove is not resolved: its median disparity contrast {contrast:.2f} px is below {needed:.2f} px "
+            f"(at least {p.min_groove_contrast_px:g} px and {p.groove_contrast_sigmas:g} x the surface noise {noise:.2f} px; too far, or no groove yet)"
         )
-        confidence = min(confidence, max(0.0, contrast / p.min_groove_contrast_px) * p.min_confidence if np.isfinite(contrast) else 0.0)
+        confidence = min(confidence, max(0.0, contrast / needed) * p.min_confidence if np.isfinite(contrast) else 0.0)
     if not failing and not np.isfinite(group_depth).any():
         failing = ["the groove depth could not be measured anywhere (no surface at the window ends)"]
         confidence = 0.0
@@ -375,6 +385,8 @@ def locate_dissection(
         reason="; ".join(failing) if failing else None,
         confidence=float(confidence),
         components=components,
+        groove_contrast_px=contrast,
+        surface_noise_px=noise,
         start_px=start, end_px=end, start_disparity_px=d_start, end_disparity_px=d_end,
         roi_depth_range_mm=(float(z_lo), float(z_hi)),
         roi_mask=roi_mask,
@@ -400,6 +412,17 @@ _REASONS = {
 
 
 # ----------------------------------------------------------------------------------------- helpers
+
+
+def _surface_noise(s: np.ndarray, d_surf: np.ndarray) -> float:
+    """Robust spread (px) of the surface disparity about a straight line along the profile: a plane's
+    disparity is linear along a straight image line, so what is left is the matcher's noise."""
+    ok = np.isfinite(d_surf)
+    if ok.sum() < 10:
+        return float("nan")
+    coef = np.polyfit(s[ok], d_surf[ok], 1)
+    res = d_surf[ok] - np.polyval(coef, s[ok])
+    return float(1.4826 * np.median(np.abs(res - np.median(res))))
 
 
 def _check_inputs(disparity, Q, start_px, end_px, left_image, confidence_map, recent_targets):

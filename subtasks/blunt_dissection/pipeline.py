@@ -63,7 +63,7 @@ class DissectionPipeline:
             return pts
         return self.stereo.rectifier.rectify_points(pts, "left")
 
-    def _check_surroundings(self, result: DissectionResult, left: np.ndarray, disparity: np.ndarray, start: np.ndarray, end: np.ndarray) -> DissectionResult:
+    def _check_surroundings(self, result: DissectionResult, stereo: dict, start: np.ndarray, end: np.ndarray) -> DissectionResult:
         """Refuse when the surface on both sides of the groove cannot be trusted (feature-poor,
         specular, or unmatched): the groove depth is measured against it. The strip along the line
         itself is left out, since the groove's own shading is texture a plain surface does not have."""
@@ -72,6 +72,7 @@ class DissectionPipeline:
         if result.status != "ok":
             return result
         p = self.params.profile
+        left, disparity = stereo["left_rectified"], stereo["disparity"]
         h, w = disparity.shape
         ys, xs = np.mgrid[0:h, 0:w]
         d = end - start
@@ -79,7 +80,7 @@ class DissectionPipeline:
         along = ((xs - start[0]) * d[0] + (ys - start[1]) * d[1]) / length
         across = np.abs((xs - start[0]) * d[1] - (ys - start[1]) * d[0]) / length
         region = (along >= 0) & (along <= length) & (across <= p.cross_half_width_px) & (across > p.cross_half_width_px * self.params.core_fraction)
-        rc = region_confidence(left, disparity, region, self.params.stereo.confidence)
+        rc = region_confidence(left, disparity, region, self.params.stereo.confidence, (stereo["texture_map"], stereo["specular_mask"]))
         if rc.reason is None:
             return result
         return replace(result, status="refused", reason=f"the surface around the line cannot be trusted: {rc.reason}", target=None, exposed=False, confidence=min(result.confidence, rc.confidence))
@@ -110,7 +111,7 @@ class DissectionPipeline:
             recent_targets=recent_targets,
             params=self.params.profile,
         )
-        result = self._check_surroundings(result, stereo.data["left_rectified"], stereo.data["disparity"], start, end)
+        result = self._check_surroundings(result, stereo.data, start, end)
         t2 = time.perf_counter()
         timings = {**stereo.data["timings_ms"], "profile_ms": (t2 - t1) * 1e3, "total_ms": (t2 - t0) * 1e3}
         return Located(result, stereo.data["disparity"], stereo.data["left_rectified"], start, end, timings)
