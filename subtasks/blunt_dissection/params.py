@@ -48,8 +48,9 @@ class BluntDissectionParams(StrictModel):
     """The target structure counts as exposed where the groove is at least this deep ..."""
     exposed_fraction: float = Field(default=0.9, gt=0, le=1)
     """... along at least this share of the dissection profile."""
-    max_iterations: int = Field(default=40, ge=1)
-    timeout_s: PositiveFloat = 900.0
+    max_iterations: int = Field(default=60, ge=1)
+    timeout_s: PositiveFloat = 1800.0
+    """Simulated or robot time; one iteration takes about 20 s with the default speeds."""
     depth_range_mm: Annotated[list[float], Len(2, 2)] = [250.0, 500.0]
     """Nearest and farthest depth the camera may see the tissue at; sets the stereo search range
     (unless perception.stereo.disparity sets min_disparity itself)."""
