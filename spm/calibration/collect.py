@@ -37,7 +37,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -386,6 +386,9 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
     if camera not in cameras:
         raise CollectError(f"unknown camera '{camera}'{did_you_mean(camera, cameras)}")
     limits = wf.limits[settings.arm]
+    outside = limits.point_violations(limits.safe_state().pose.position)
+    if outside:
+        raise CollectError(f"the safe pose of {settings.arm} is outside its workspace ({outside[0]}): every move starts and ends there")
     speed = settings.speed_mm_s if settings.speed_mm_s is not None else min(20.0, limits.max_speed * 1000.0)
     if not 0 < speed <= limits.max_speed * 1000.0 + 1e-9:
         raise CollectError(f"--speed-mm-s {speed:g}: must be positive and at most the limit {limits.max_speed * 1000:g} mm/s of {settings.arm}")
@@ -399,6 +402,8 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
         backend = plugin.create(wf.setup, wf.backend_options, settings.seed)
     record = _Events(recorder, listener)
     record.clock = backend.clock
+    if recorder is not None and recorder.sim_clock is None:
+        recorder.sim_clock = backend.clock.now
     arms: dict[str, GuardedArm] = {}
     poses: list[PoseRecord] = []
     timings = {"detect_s": 0.0, "capture_s": 0.0}

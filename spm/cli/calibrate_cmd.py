@@ -167,7 +167,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         raise UsageError(reason) from None
     except BackendError as exc:
         reason = f"backend {wf.backend}: {exc}"
-        print(f"spm: error: {reason}; the arms were safe-stopped", file=sys.stderr)
+        print(f"spm: error: {reason}; every connected arm was safe-stopped", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         status, reason = "aborted", "interrupted by the operator"
