@@ -400,6 +400,12 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
 
     setup, backend_name, options = v.setup(doc["setup"])
     limits = {name: ArmLimits(name, cfg) for name, cfg in (setup.arms.items() if setup else [])}
+    arms_node = doc["setup"].get("arms") if isinstance(doc["setup"], MarkedDict) else None
+    for name, lim in limits.items():  # every retreat and safe stop goes to the safe pose
+        for problem in lim.point_violations(lim.safe_state().pose.position[None, :]):
+            arm_node = arms_node.get(name) if isinstance(arms_node, MarkedDict) else None
+            mark = arm_node.mark_of("safe_pose") if isinstance(arm_node, MarkedDict) else None
+            v.error(mark, ("setup", "arms", name, "safe_pose"), f"the safe pose must be inside the workspace: {problem}")
     proc_node = doc["procedure"]
     procedure = validate_model(ProcedureSpec, proc_node, ("procedure",), v.errors)
     composer = Composer(path.parent.resolve(), path.parent)

@@ -348,3 +348,18 @@ def test_missing_file_is_a_clear_error():
     assert res.code == 2
     assert "no/such/workflow.yaml" in res.err and "no such file" in res.err
     assert "Traceback" not in res.err
+
+
+def test_safe_pose_outside_the_workspace_is_an_error(write):
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - id: p
+            subtasks: [{id: a, performed_by: surgeon}]
+        """
+    ).replace("      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:", "      safe_pose: {position_mm: [0, 0, -10]}  #!\n    psm2:")
+    path = write(text)
+    res = run_spm("validate", path)
+    assert res.code == 2
+    assert any(ln.startswith(f"{path}:{marked_line(text)}:") and "safe pose must be inside the workspace" in ln for ln in res.err.splitlines()), res.err
