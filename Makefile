@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/render.py
 	$(BIN)/python bench/perception.py
 	$(BIN)/python bench/accuracy.py
+	$(BIN)/python bench/scenario.py
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

@@ -222,7 +222,7 @@ def test_a_safe_pose_outside_the_workspace_is_refused_before_anything_moves(tmp_
     wf = _workflow(tmp_path, "      safe_pose: {position_mm: [0, 0, -40], jaw_deg: 0}\n      safe_stop: {jaw: close",
                    "      safe_pose: {position_mm: [0, 0, -10], jaw_deg: 0}\n      safe_stop: {jaw: close")
     res = run_spm("calibrate", "collect-hand-eye", wf, "--arm", "psm1", "--poses", "12", "-o", tmp_path / "pairs.csv")
-    assert res.code == 2 and "the safe pose of psm1 is outside its workspace" in res.err and "insertion 10.0 mm" in res.err, res.err
+    assert res.code == 2 and "safe pose must be inside the workspace" in res.err and "insertion 10.0 mm" in res.err, res.err
 
 
 def test_the_rendered_marker_is_found_where_it_is():

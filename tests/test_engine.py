@@ -203,7 +203,8 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
     # confirm slowly, so that the run is waiting for the operator when SIGINT arrives
     driver = tmp_path / "driver.py"
     driver.write_text(
-        "import sys, time\n"
+        "import signal, sys, time\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)  # as spm run does\n"
         "from pathlib import Path\n"
         "from spm.validate import validate_file\n"
         "from spm.engine import Engine\n"

@@ -18,6 +18,15 @@ from backends.dryrun.clock import SimClock
 from backends.dryrun.faults import FaultBook
 
 
+def _next_frame(camera, timeout_s: float) -> None:
+    """Count the capture; an injected ``camera_no_frame`` waits out the timeout and raises NoFrame."""
+    camera.captures += 1
+    if camera.faults.take(camera=camera.name, index=camera.captures) == "camera_no_frame":
+        camera.clock.sleep(timeout_s)
+        raise NoFrame(f"camera {camera.name} returned no frame within {timeout_s:.2f} s (injected fault)")
+    camera.clock.sleep(camera.FRAME_PERIOD_S)
+
+
 class DryRunCamera:
     FRAME_PERIOD_S = 1.0 / 30.0
 
@@ -40,11 +49,7 @@ class DryRunCamera:
         self._right = cv2.warpAffine(self._left, shift, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:
-        self.captures += 1
-        if self.faults.take(camera=self.name, index=self.captures) == "camera_no_frame":
-            self.clock.sleep(timeout_s)
-            raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
-        self.clock.sleep(self.FRAME_PERIOD_S)
+        _next_frame(self, timeout_s)
         left, right = self._left.copy(), self._right.copy()
         meta = {"disparity_px": self.disparity_px}
         if self.marker is not None:
@@ -78,11 +83,7 @@ class PhantomCamera:
     def get_stereo(self, timeout_s: float) -> StereoFrame:
         from backends.phantom import render
 
-        self.captures += 1
-        if self.faults.take(camera=self.name, index=self.captures) == "camera_no_frame":
-            self.clock.sleep(timeout_s)
-            raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
-        self.clock.sleep(self.FRAME_PERIOD_S)
+        _next_frame(self, timeout_s)
         frame = render(self.phantom, self.rig, self.rng)
         meta = {"ground_truth": frame}
         if self.marker is not None:  # the pair's ground truth stays the phantom's; the marker's is its own

@@ -158,6 +158,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         recorder = RunRecorder(args.record)
     show = not (args.quiet or args.json)
     previous = signal.signal(signal.SIGTERM, _sigterm)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C always stops the arm safely
     status, reason, result = "failed", None, None
     try:
         result = collect_hand_eye(wf, settings, recorder, _progress(args.poses) if show else None)
@@ -175,6 +176,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
         if recorder is not None:
             summary = {"status": status, "reason": reason, "workflow": str(wf.path), "arm": args.arm, "out": str(args.out)}
             if result is not None:

@@ -87,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
 
     listeners = [] if (args.quiet or args.json) else [Progress()]
     previous = signal.signal(signal.SIGTERM, _sigterm)
+    # Ctrl-C must always stop the robot safely, even when the shell that started us ignores SIGINT
+    # (a background job of a non-interactive shell inherits SIGINT ignored)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     report = None
     try:
         try:
@@ -95,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
             report = write_report(out)  # after every run that left a record, whatever happened
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     if args.json:
         import json
 
