@@ -89,7 +89,7 @@ def band_mask(shape: tuple[int, int], start: np.ndarray, end: np.ndarray, half_w
 # ----------------------------------------------------------------------------- tables
 
 
-def table(title: str, columns: Sequence[str], rows: Iterable[Sequence], out=None) -> None:
+def table(title: str, columns: Sequence[str], rows: Iterable[Sequence], out=None, digits: int = 3) -> None:
     """A plain text table (right-aligned numbers) on ``out`` (default: the current sys.stderr)."""
     out = out or sys.stderr
     def fmt(v):
@@ -98,7 +98,7 @@ def table(title: str, columns: Sequence[str], rows: Iterable[Sequence], out=None
         if isinstance(v, bool):
             return "yes" if v else "no"
         if isinstance(v, float):
-            return "nan" if not math.isfinite(v) else (f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}")
+            return "nan" if not math.isfinite(v) else (f"{v:.{digits}f}" if abs(v) < 100 else f"{v:.1f}")
         return str(v)
 
     body = [[fmt(v) for v in r] for r in rows]

@@ -73,6 +73,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402 - the benchmarks' shared helpers
+
 ROOT = Path(__file__).resolve().parent.parent
 WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
 TEXTURES = ("tissue", "kraft", "checkerboard")
@@ -426,22 +429,7 @@ def goals(agg: dict, rows: list[dict]) -> list[dict]:
 
 
 def table(title: str, columns: list[str], rows: list[list], out=sys.stderr) -> None:
-    def fmt(v):
-        if v is None:
-            return "-"
-        if isinstance(v, bool):
-            return "yes" if v else "no"
-        if isinstance(v, float):
-            return "nan" if not math.isfinite(v) else (f"{v:.2f}" if abs(v) < 100 else f"{v:.1f}")
-        return str(v)
-
-    body = [[fmt(v) for v in r] for r in rows]
-    widths = [max([len(c)] + [len(r[i]) for r in body]) for i, c in enumerate(columns)]
-    print(f"\n{title}", file=out)
-    print("  ".join(c.rjust(w) for c, w in zip(columns, widths)), file=out)
-    print("  ".join("-" * w for w in widths), file=out)
-    for r in body:
-        print("  ".join(v.rjust(w) for v, w in zip(r, widths)), file=out)
+    _common.table(title, columns, rows, out, digits=2)
 
 
 def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict, out=sys.stderr) -> None:
