@@ -108,12 +108,17 @@ class RunContext:
         return known(arm, camera) if known else None
 
     def save_image(self, name: str, image) -> str:
-        """Write ``image`` into the run record's ``images/`` folder; returns the path relative to it."""
+        """Write ``image`` into the run record's ``images/`` folder; returns the path relative to it.
+
+        ``.jpg`` names are written at quality 92 (about 4x faster than PNG here: this runs on every
+        iteration), ``.png`` names losslessly.
+        """
         import cv2
 
         folder = self.recorder.dir / "images"
         folder.mkdir(exist_ok=True)
-        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image, [cv2.IMWRITE_PNG_COMPRESSION, 1])  # fast: runs every iteration
+        flags = [cv2.IMWRITE_JPEG_QUALITY, 92] if name.endswith(".jpg") else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image, flags)
         return f"images/{self.spec.id}_{name}"
 
     def capture(self, camera: str | None = None) -> StereoFrame:

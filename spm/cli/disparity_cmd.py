@@ -32,14 +32,22 @@ def read_image(path: Path):
     return img
 
 
-def colourise(disparity, max_px: float | None = None):
-    """A JET-coloured 8-bit image of ``disparity`` (black where invalid)."""
+def colourise(disparity, range_px: tuple[float, float] | None = None):
+    """A JET-coloured 8-bit image of ``disparity`` (black where invalid), stretched over
+    ``range_px`` (default: the 1st to 99th percentile of the valid disparities)."""
     import cv2
     import numpy as np
 
     valid = np.isfinite(disparity)
-    top = max_px or (float(np.nanpercentile(disparity, 99)) if valid.any() else 1.0)
-    scaled = np.clip(np.nan_to_num(disparity, nan=0.0) / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
+    if range_px is None:
+        sample = disparity[::4, ::4]  # percentiles of a subsample: full-image percentiles are slow
+        sample = sample[np.isfinite(sample)]
+        range_px = (float(np.percentile(sample, 1)), float(np.percentile(sample, 99))) if sample.size else (0.0, 1.0)
+    lo, hi = range_px
+    hi = max(hi, lo + 1e-3)
+    d = np.where(valid, disparity, lo).astype(np.float32)
+    np.clip(d, lo, hi, out=d)
+    scaled = cv2.convertScaleAbs(d, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
     colour = cv2.applyColorMap(scaled, cv2.COLORMAP_JET)
     colour[~valid] = 0
     return colour

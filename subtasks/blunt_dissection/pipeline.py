@@ -74,13 +74,17 @@ class DissectionPipeline:
         p = self.params.profile
         left, disparity = stereo["left_rectified"], stereo["disparity"]
         h, w = disparity.shape
-        ys, xs = np.mgrid[0:h, 0:w]
+        half = p.cross_half_width_px + 1
+        x0, y0 = np.maximum(np.floor(np.minimum(start, end) - half).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(np.maximum(start, end) + half).astype(int) + 1, [w, h])
+        box = (slice(y0, y1), slice(x0, x1))  # only the band's bounding box
+        ys, xs = np.mgrid[y0:y1, x0:x1]
         d = end - start
         length = float(np.hypot(*d))
         along = ((xs - start[0]) * d[0] + (ys - start[1]) * d[1]) / length
         across = np.abs((xs - start[0]) * d[1] - (ys - start[1]) * d[0]) / length
         region = (along >= 0) & (along <= length) & (across <= p.cross_half_width_px) & (across > p.cross_half_width_px * self.params.core_fraction)
-        rc = region_confidence(left, disparity, region, self.params.stereo.confidence, (stereo["texture_map"], stereo["specular_mask"]))
+        rc = region_confidence(left[box], disparity[box], region, self.params.stereo.confidence, (stereo["texture_map"][box], stereo["specular_mask"][box]))
         if rc.reason is None:
             return result
         return replace(result, status="refused", reason=f"the surface around the line cannot be trusted: {rc.reason}", target=None, exposed=False, confidence=min(result.confidence, rc.confidence))

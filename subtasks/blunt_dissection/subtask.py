@@ -70,8 +70,8 @@ class BluntDissectionRun(SubtaskRun):
         self.perceived_frame = self.frame
         r = located.result
         index = self.ctx.iterations
-        overlay = self.ctx.save_image(f"iter_{index:03d}_overlay.png", r.draw(located.left_rectified))
-        disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.png", _colour(located.disparity))
+        overlay = self.ctx.save_image(f"iter_{index:03d}_overlay.jpg", r.draw(located.left_rectified))
+        disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.jpg", _colour(located.disparity))
         self.ctx.record(
             "perception",
             iteration=index,
