@@ -303,7 +303,8 @@ class Validator:
                     self.error(mark, rloc, f"subtask type '{plugin.name}' needs a jaw, and arm '{pctx.arm}' has none")
             elif req.kind == "holding":
                 holder = ctx.holders.get(req.target or "")
-                if holder is not None and (ctx.arm_state.get(holder.spec.arm or "") or limits_none).holding != holder.id:
+                holder_state = ctx.arm_state.get(holder.spec.arm or "") if holder is not None else None
+                if holder is not None and (holder_state is None or holder_state.holding != holder.id):
                     self.error(mark, rloc, f"'{req.target}' no longer holds the tissue here (released earlier in the phase)")
                 elif holder is None:
                     in_phase = [h for h in ctx.holders]
@@ -330,13 +331,6 @@ class Validator:
                 label = getattr(plan.steps[index], "label", "step")
                 self.error(call.mark, call.loc, f"waypoint {index + 1} ({label}): {message}")
         self.batches.clear()
-
-
-class _NoState:
-    holding = None
-
-
-limits_none = _NoState()
 
 
 @dataclass
