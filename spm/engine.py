@@ -84,6 +84,8 @@ class Engine:
         self.arms: dict[str, GuardedArm] = {}
         self.results: list[SubtaskResult] = []
         self.interrupted = False
+        self._current: ValidSubtask | None = None
+        """The subtask being run, so that an interrupt can still end it in the summary."""
 
     # ------------------------------------------------------------------ record
     def _now(self) -> float:
@@ -121,6 +123,13 @@ class Engine:
             status, reason = "aborted", "interrupted by the operator"
             self.event("fault", reason=reason)
             self._safe_stop_all(reason)
+            seen = {r.id for r in self.results}
+            current = self._current
+            if current is not None and current.id not in seen:
+                self.results.append(SubtaskResult(current.id, current.spec.type or "surgeon", "aborted", reason))
+                self.event("subtask_end", subtask=current.id, status="aborted", reason=reason)
+                seen.add(current.id)
+            self._skip([s for s in self.wf.subtasks() if s.id not in seen], "not run: the run was interrupted")
         except Exception as exc:  # noqa: BLE001 - the run record must survive any fault
             status, reason = "failed", f"internal error: {exc}"
             self.event("fault", reason=reason, traceback=traceback.format_exc())
@@ -191,6 +200,7 @@ class Engine:
 
     # ------------------------------------------------------------------ subtasks
     def _run_one(self, sub: ValidSubtask) -> SubtaskResult:
+        self._current = sub
         done = {r.id for r in self.results if r.status == "succeeded"}
         missing = [d for d in sub.spec.after if d not in done]
         if missing:

@@ -225,4 +225,6 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
     assert code == 130
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "aborted" and "interrupted" in summary["reason"]
+    statuses = {s["id"]: s["status"] for s in summary["subtasks"]}
+    assert statuses == {"look": "aborted", "hold_tissue": "skipped", "probe": "skipped", "check": "skipped", "later": "skipped"}
     assert events(out)[-1]["type"] == "run_end"
