@@ -14,7 +14,6 @@ is planned from the measured pose and checked against the arm's limits.
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -37,7 +36,6 @@ class BluntDissectionRun(SubtaskRun):
         self.calls = []
         self.target: dict | None = None
         self.before_depth: float | None = None
-        self.exposure_history: list[float] = []
 
     # ---------------------------------------------------------------- set-up
     def _prepare(self) -> None:
@@ -69,6 +67,7 @@ class BluntDissectionRun(SubtaskRun):
         self.located = located
         self.perceived_frame = self.frame
         r = located.result
+        doc = r.to_json()
         index = self.ctx.iterations
         overlay = self.ctx.save_image(f"iter_{index:03d}_overlay.jpg", r.draw(located.left_rectified))
         disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.jpg", _colour(located.disparity))
@@ -81,15 +80,14 @@ class BluntDissectionRun(SubtaskRun):
             exposed=r.exposed,
             exposure_fraction=round(r.exposure_fraction, 4),
             target=None if r.target is None else {"px": r.target["px"], "mm": r.target["mm"], "group": r.target["group"]},
-            profile_px=json.loads(json.dumps(r.to_json()["profile_px"])),
-            groove_depth_mm=r.to_json()["groove_depth_mm"],
+            profile_px=doc["profile_px"],
+            groove_depth_mm=doc["groove_depth_mm"],
             images={"left image: line, profile and target": overlay, "disparity": disparity},
-            series={"groove depth along the profile (mm)": r.to_json()["groove_depth_mm"]},
+            series={"groove depth along the profile (mm)": doc["groove_depth_mm"]},
             timings_ms={k: round(v, 2) for k, v in located.timings_ms.items()},
         )
         if r.status != "ok":
             raise Refusal(f"perception refused: {r.reason}")
-        self.exposure_history.append(r.exposure_fraction)
 
     # ---------------------------------------------------------------- states
     def do_capture(self) -> str:
