@@ -335,6 +335,21 @@ def _stats(values: list[float]) -> dict:
     return {"n": len(v), "mean": round(float(a.mean()), 3), "median": round(float(np.median(a)), 3), "p95": round(float(np.percentile(a, 95)), 3), "max": round(float(a.max()), 3), "min": round(float(a.min()), 3)}
 
 
+def _group_summary(sel: list[dict]) -> dict:
+    """Success, dissection accuracy and exposure of a group of scenarios."""
+    sd = [d for r in sel for d in r["dissections"]]
+    return {
+        "scenarios": len(sel),
+        "succeeded": sum(r["success"] for r in sel),
+        "dissections": len(sd),
+        "within_2mm": sum(d["line_mm"] <= GOAL_LINE_MM for d in sd),
+        "line_mm_max": max((d["line_mm"] for d in sd), default=None),
+        "duct_exposed": sum(r.get("duct_exposed", False) for r in sel),
+        "iterations_mean": _stats([r["iterations"] for r in sel]).get("mean"),
+        "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in sel]).get("mean"),
+    }
+
+
 def aggregate(rows: list[dict]) -> dict:
     dis = [d for r in rows for d in r["dissections"]]
     ok = [r for r in rows if r["success"]]
@@ -342,31 +357,10 @@ def aggregate(rows: list[dict]) -> dict:
     by = {}
     for key in ("texture",):
         for val in sorted({r[key] for r in rows}):
-            sel = [r for r in rows if r[key] == val]
-            sd = [d for r in sel for d in r["dissections"]]
-            by[f"{key}={val}"] = {
-                "scenarios": len(sel),
-                "succeeded": sum(r["success"] for r in sel),
-                "dissections": len(sd),
-                "within_2mm": sum(d["line_mm"] <= GOAL_LINE_MM for d in sd),
-                "line_mm_max": max((d["line_mm"] for d in sd), default=None),
-                "duct_exposed": sum(r.get("duct_exposed", False) for r in sel),
-                "iterations_mean": _stats([r["iterations"] for r in sel]).get("mean"),
-                "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in sel]).get("mean"),
-            }
+            by[f"{key}={val}"] = _group_summary([r for r in rows if r[key] == val])
     for lo, hi in ((300, 350), (350, 400), (400, 450)):
         sel = [r for r in rows if lo <= r["distance_mm"] < hi or (hi == DISTANCE_MM[1] and r["distance_mm"] == hi)]
-        sd = [d for r in sel for d in r["dissections"]]
-        by[f"distance={lo}-{hi}"] = {
-            "scenarios": len(sel),
-            "succeeded": sum(r["success"] for r in sel),
-            "dissections": len(sd),
-            "within_2mm": sum(d["line_mm"] <= GOAL_LINE_MM for d in sd),
-            "line_mm_max": max((d["line_mm"] for d in sd), default=None),
-            "duct_exposed": sum(r.get("duct_exposed", False) for r in sel),
-            "iterations_mean": _stats([r["iterations"] for r in sel]).get("mean"),
-            "depth_bias_last_mm": _stats([r.get("depth_bias_last_mm") for r in sel]).get("mean"),
-        }
+        by[f"distance={lo}-{hi}"] = _group_summary(sel)
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
