@@ -19,6 +19,7 @@ from spm.registry import Registry, RegistryError
 DEFAULT_PLUGINS = (
     "primitives.plugin",
     "backends.dryrun.plugin",
+    "backends.dvrk.plugin",
     "subtasks.retraction.plugin",
     "subtasks.sequence.plugin",
     "spm.perception.plugin",

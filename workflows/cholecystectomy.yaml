@@ -114,6 +114,20 @@ setup:
   backends:
     dry-run:
       tracking_noise_mm: 0.05
+    dvrk:                      # the robot over ROS 1; try it with: spm dvrk-sim --scene workflows/cholecystectomy.yaml
+      dvrk_version: "2.2"      # 2.2+: *_cp are PoseStamped (2.0/2.1: TransformStamped)
+      arms:
+        psm1: {namespace: /PSM1}
+        psm2: {namespace: /PSM2}
+      home: false              # the arms must already be ENABLED and homed (dVRK console)
+      watchdog_max_age_s: 0.05
+      nice: -10                # scheduling priority while connected (root / CAP_SYS_NICE; best effort)
+      cameras:
+        stereo:                # rectified images (stereo_image_proc) and their CameraInfo
+          left_topic: /stereo/left/image_rect_color
+          right_topic: /stereo/right/image_rect_color
+          left_info_topic: /stereo/left/camera_info
+          right_info_topic: /stereo/right/camera_info
   scene:                       # what the simulated camera sees, and where the arms stand
     phantom:
       texture: tissue

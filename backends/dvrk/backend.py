@@ -1,0 +1,175 @@
+"""The dVRK backend: the workflow's arms and cameras on a real (or simulated) dVRK.
+
+``create`` builds nothing that talks; :meth:`DvrkBackend.start` connects (ROS node, topics), checks
+that every arm of the setup publishes its state and listens to its commands, and, unless
+``home: true``, refuses to start when an arm is not ENABLED and homed. The clock is ROS time from
+the moment of connection. Calibration: a camera's comes from its CameraInfo topics when
+``setup.cameras.<camera>.calibration`` is not given. Hand-eye: from ``setup.hand_eye`` files on a
+real robot; ``spm dvrk-sim`` publishes its true transforms as parameters under ``simulator_ns``,
+which this backend reports as simulator truth (and only when they are there).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from spm.backend import BackendError
+
+from backends.dvrk.arm import DvrkArm
+from backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
+from backends.dvrk.clock import TransportClock
+
+log = logging.getLogger("spm.dvrk")
+BASE_CAPABILITIES = frozenset({"cartesian", "jaw", "stereo", "robot"})
+
+
+def set_nice(value: int) -> None:
+    """Set this thread's (and the threads it starts') nice value; best effort (a warning if not
+    permitted: a late state then trips the watchdog, which is safe)."""
+    import os
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, value)
+    except OSError as exc:
+        log.warning("setup.backends.dvrk.nice: %d: cannot set the scheduling priority (%s)", value, exc.strerror)
+
+
+def make_transport(options):
+    """The transport named by ``options.transport``."""
+    if options.transport == "ros1":
+        from backends.dvrk.ros1.transport import Ros1Transport
+
+        return Ros1Transport(options.node_name)
+    raise BackendError(f"setup.backends.dvrk.transport: unknown transport {options.transport!r}")
+
+
+class DvrkBackend:
+    name = "dvrk"
+
+    def __init__(self, setup, options, seed: int | None = None):
+        self.setup = setup
+        self.options = options
+        self.clock = TransportClock()
+        self.transport = None
+        self.arms: dict[str, DvrkArm] = {}
+        self.cameras: dict = {}
+        self.capabilities = BASE_CAPABILITIES
+        self.truth: dict = {}
+        """What the simulator published under ``simulator_ns`` (empty on a real robot)."""
+        self._calibrations: dict = {}
+
+    # -- connection -------------------------------------------------------------------------
+    def start(self) -> None:
+        opts = self.options
+        if opts.nice is not None:
+            set_nice(opts.nice)
+        self.transport = transport = make_transport(opts)
+        if transport.param("/use_sim_time", False) and not transport.uses_sim_time():
+            raise BackendError("/use_sim_time is set but this process's ROS node started before it was (start spm dvrk-sim first)")
+        if transport.uses_sim_time():
+            deadline = time.monotonic() + opts.connect_timeout_s
+            while transport.now() <= 0.0:
+                if time.monotonic() > deadline:
+                    raise BackendError(f"/use_sim_time is true but nothing published /clock within {opts.connect_timeout_s:g} s")
+                time.sleep(0.01)
+        self.clock.attach(transport)
+        cp = opts.cp_message()
+        for name in self.setup.arms:
+            arm_opts = opts.arms.get(name)
+            ns = opts.namespace(name)
+            jaw = arm_opts.jaw if arm_opts else True
+            self.arms[name] = DvrkArm(name, ns, transport.arm(ns, cp, jaw), transport, opts, self.clock, jaw)
+        for name, config in self.setup.cameras.items():
+            cam_opts = opts.camera(name)
+            if cam_opts.source == "ros":
+                link = transport.stereo(cam_opts.topics(name), cam_opts.sync_tolerance_s, cam_opts.use_camera_info)
+                self.cameras[name] = RosStereoCamera(name, link, config, cam_opts, self.clock)
+            else:
+                cam = OpenCvStereoCamera(name, config, cam_opts, self.clock)
+                cam.open()
+                self.cameras[name] = cam
+        self._wait_arms()
+        self._read_truth()
+        if transport.uses_sim_time():
+            self.capabilities = self.capabilities | {"simulated-time"}
+        for arm in self.arms.values():
+            arm.armed_seq = arm.feed.seq()
+        if not opts.home:
+            for arm in self.arms.values():
+                arm._require_ready()
+
+    def _wait_arms(self) -> None:
+        deadline = time.monotonic() + self.options.connect_timeout_s
+        for name, arm in self.arms.items():
+            topics = {"measured_cp": lambda a=arm: a.feed.measured_cp, "operating_state": lambda a=arm: a.feed.op_state}
+            if arm.jaw is not None:
+                topics["jaw/measured_js"] = lambda a=arm: a.feed.jaw_js
+            left = max(0.0, deadline - time.monotonic())
+            arm.feed.wait(lambda: all(get() is not None for get in topics.values()), left)
+            missing = [f"{arm.namespace}/{t}" for t, get in topics.items() if get() is None]
+            if missing:
+                raise BackendError(
+                    f"arm {name}: nothing received on {', '.join(missing)} within {self.options.connect_timeout_s:g} s: is the dVRK console "
+                    f"(or spm dvrk-sim) running with namespace {arm.namespace} on this ROS master? (setup.backends.dvrk.arms.{name}.namespace)"
+                )
+            unheard = arm.link.wait_connected(max(0.0, deadline - time.monotonic()))
+            if unheard:
+                raise BackendError(f"arm {name}: nobody subscribes to {', '.join(unheard)}: the arm would not hear its commands")
+
+    def _read_truth(self) -> None:
+        ns = self.options.simulator_ns
+        if not ns:
+            return
+        truth = self.transport.param(ns.rstrip("/"), None)
+        if isinstance(truth, dict) and truth:
+            self.truth = truth
+            self.capabilities = self.capabilities | {"simulator-truth"}
+            log.info("simulator truth found under %s: reporting its hand-eye and scene depth", ns)
+            self.scene_depth_mm = self._scene_depth_mm  # what spm calibrate collect-hand-eye asks a simulator
+
+    def stop(self) -> None:
+        for arm in self.arms.values():
+            arm.close()
+        for cam in self.cameras.values():
+            if hasattr(cam, "close"):
+                cam.close()
+        if self.transport is not None:
+            self.transport.close()
+
+    # -- what the backend knows -------------------------------------------------------------
+    def camera_calibration(self, camera: str):
+        """From the camera's two CameraInfo topics (waiting up to ``connect_timeout_s``), else None."""
+        if camera in self._calibrations:
+            return self._calibrations[camera]
+        cam = self.cameras.get(camera)
+        if not isinstance(cam, RosStereoCamera) or not cam.options.use_camera_info:
+            return None
+        infos = cam.info(self.options.connect_timeout_s)
+        if infos is None:
+            log.warning("camera %s: no CameraInfo on %s / %s", camera, cam.topics["left_info"], cam.topics["right_info"])
+            return None
+        from backends.dvrk.calibration import from_camera_info
+
+        try:
+            calib = from_camera_info(*infos, rectified=cam.options.rectified)
+        except ValueError as exc:
+            raise BackendError(f"camera {camera}: CameraInfo on {cam.topics['left_info']} / {cam.topics['right_info']}: {exc}") from None
+        self._calibrations[camera] = calib
+        return calib
+
+    def hand_eye(self, arm: str, camera: str):
+        """The simulator's true camera-to-arm transform ``(R, t_mm)``, p_base = R p_camera + t; None on
+        a real robot (use ``setup.hand_eye``, from ``spm calibrate hand-eye``)."""
+        entry = (self.truth.get("hand_eye") or {}).get(arm)
+        if not entry or camera not in (entry.get("cameras") or []):
+            return None
+        return np.array(entry["R"], float), np.array(entry["t_mm"], float)
+
+    def _scene_depth_mm(self, camera: str) -> float:
+        depth = (self.truth.get("scene_depth_mm") or {}).get(camera)
+        if depth is None:
+            raise BackendError(f"the simulator publishes no scene depth for camera {camera}")
+        return float(depth)

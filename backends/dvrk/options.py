@@ -1,0 +1,104 @@
+"""Options of the dVRK backend (``setup.backends.dvrk``).
+
+Two time bases: **communication** limits (watchdog, acknowledgement, camera frames, first contact)
+are wall-clock seconds, since they watch a link; **motion** timeouts follow ROS time (the
+simulator's ``/clock`` when ``/use_sim_time`` is set, else wall time), since they watch the arm.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, StringConstraints
+
+from spm.models import Id, PositiveFloat, StrictModel
+
+Topic = Annotated[str, StringConstraints(pattern=r"^/[A-Za-z0-9_/]*$")]
+"""An absolute ROS name."""
+
+
+class ArmOptions(StrictModel):
+    """One arm of ``setup.arms`` on the robot."""
+
+    namespace: Topic | None = None
+    """The arm's ROS namespace, e.g. ``/PSM1`` (default: ``/`` + the arm's name in capitals)."""
+    jaw: bool = True
+    """The tool has a jaw (``jaw/measured_js``, ``jaw/move_jp``)."""
+
+
+class CameraOptions(StrictModel):
+    """One camera of ``setup.cameras``: two ROS image topics, or two local OpenCV devices."""
+
+    source: Literal["ros", "opencv"] = "ros"
+    left_topic: Topic | None = None
+    """sensor_msgs/Image of the left view (default ``/<camera>/left/image_raw``)."""
+    right_topic: Topic | None = None
+    left_info_topic: Topic | None = None
+    """sensor_msgs/CameraInfo of the left view (default ``/<camera>/left/camera_info``)."""
+    right_info_topic: Topic | None = None
+    use_camera_info: bool = True
+    """Derive the camera's calibration from CameraInfo when ``setup.cameras.<camera>.calibration``
+    is not given."""
+    rectified: bool = True
+    """The images are already rectified (``image_rect``; the calibration is then the rectified
+    pinhole of the P matrices); false: raw images, calibrated from K, D, R, P."""
+    sync_tolerance_s: Annotated[float, Field(ge=0)] = 0.005
+    """Left and right images whose header stamps differ by at most this much form a pair."""
+    left_device: int | str | None = None
+    """OpenCV device index or path/URL of the left view (``source: opencv``)."""
+    right_device: int | str | None = None
+
+    def topics(self, camera: str) -> dict[str, str]:
+        base = f"/{camera}"
+        return {
+            "left": self.left_topic or f"{base}/left/image_raw",
+            "right": self.right_topic or f"{base}/right/image_raw",
+            "left_info": self.left_info_topic or f"{base}/left/camera_info",
+            "right_info": self.right_info_topic or f"{base}/right/camera_info",
+        }
+
+
+class DvrkOptions(StrictModel):
+    """``setup.backends.dvrk``: how to reach the arms and cameras, and the safety margins."""
+
+    transport: Literal["ros1"] = "ros1"
+    """The middleware (ROS 1 through rospy; a ROS 2 transport plugs in behind the same interface)."""
+    dvrk_version: Annotated[str, StringConstraints(pattern=r"^2\.\d+$")] = "2.2"
+    """2.2 and later publish ``*_cp`` as geometry_msgs/PoseStamped, 2.0 and 2.1 as TransformStamped."""
+    arms: dict[Id, ArmOptions] = {}
+    """Per arm of ``setup.arms``; arms not listed use the defaults."""
+    home: bool = False
+    """Enable and home the arms at start (the robot moves!). False: refuse to start unless every arm
+    is already ENABLED and homed (from the dVRK console)."""
+    watchdog_max_age_s: PositiveFloat = 0.05
+    """``measured_cp`` older than this (wall time since it arrived) is a fault."""
+    ack_timeout_s: PositiveFloat = 0.5
+    """A move command must be acknowledged by a busy state within this (wall) time."""
+    connect_timeout_s: PositiveFloat = 5.0
+    """Every arm must have published its state within this (wall) time of start."""
+    servo_rate_hz: PositiveFloat = 100.0
+    """Rate (wall) of the interpolated setpoints streamed on ``servo_cp`` / ``jaw/servo_jp``."""
+    goal_tolerance_mm: PositiveFloat = 1.0
+    """A completed move must end within this distance of its goal."""
+    jaw_tolerance_deg: PositiveFloat = 2.0
+    cameras: dict[Id, CameraOptions] = {}
+    """Per camera of ``setup.cameras``; cameras not listed read the default ROS topics."""
+    simulator_ns: Topic | None = "/dvrk_sim"
+    """Where ``spm dvrk-sim`` publishes its ground truth (hand-eye, scene depth) as parameters; the
+    backend reports it only as simulator truth, when present. null: never read it (a real robot)."""
+    nice: Annotated[int, Field(ge=-20, le=19)] | None = None
+    """Scheduling priority (Unix nice) of this process while connected, set before the ROS threads
+    start; e.g. -10 (needs root or CAP_SYS_NICE; best effort) keeps the 50 ms watchdog from tripping on a loaded
+    machine's scheduling delays. None: unchanged."""
+    node_name: Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]*$")] = "spm"
+
+    def cp_message(self) -> Literal["pose", "transform"]:
+        major, minor = (int(p) for p in self.dvrk_version.split("."))
+        return "pose" if (major, minor) >= (2, 2) else "transform"
+
+    def namespace(self, arm: str) -> str:
+        opts = self.arms.get(arm)
+        return (opts.namespace if opts and opts.namespace else f"/{arm.upper()}").rstrip("/")
+
+    def camera(self, name: str) -> CameraOptions:
+        return self.cameras.get(name) or CameraOptions()

@@ -1,0 +1,48 @@
+"""Registers the ``dvrk`` backend and the ``spm dvrk-sim`` command.
+
+Imports no ROS: rospy is imported when a backend starts or the simulator runs, so ``spm plugins``
+and ``spm validate`` work on a machine without ROS.
+"""
+
+from __future__ import annotations
+
+from spm.backend import BackendPlugin
+from spm.hookspecs import hookimpl
+
+from backends.dvrk.options import DvrkOptions
+from backends.phantom.scene import SceneSpec
+
+
+class Dvrk(BackendPlugin):
+    """The da Vinci Research Kit (dVRK 2.x) over ROS 1 with the CRTK conventions.
+
+    Arms: ``measured_cp``/``operating_state``/... under each arm's namespace (``/PSM1`` for psm1);
+    moves are streamed on ``servo_cp`` at the checked speed, then completed with ``move_cp`` and the
+    busy protocol. Cameras: two ``sensor_msgs/Image`` topics (or OpenCV devices). Safety: refuses to
+    start unless every arm is ENABLED and homed (or homes it with ``home: true``), a watchdog on
+    ``measured_cp`` (50 ms), and after any fault only the safe stop. ``setup.scene`` is accepted, as
+    ``spm dvrk-sim --scene`` serves it, and never used: the world is the robot's.
+    """
+
+    name = "dvrk"
+    summary = "da Vinci Research Kit arms and stereo camera over ROS 1 (CRTK topics); try it with spm dvrk-sim"
+    Options = DvrkOptions
+    Scene = SceneSpec
+    capabilities = frozenset({"cartesian", "jaw", "stereo", "robot"})
+
+    def create(self, setup, options: DvrkOptions, seed: int | None, scene=None):
+        from backends.dvrk.backend import DvrkBackend
+
+        return DvrkBackend(setup, options, seed)
+
+
+@hookimpl
+def spm_register_backends(register):
+    register(Dvrk())
+
+
+@hookimpl
+def spm_register_commands(register):
+    from backends.dvrk.sim.command import DvrkSim
+
+    register(DvrkSim())

@@ -1,0 +1,1 @@
+"""The ROS 1 transport (rospy): imported only when a dVRK backend or ``spm dvrk-sim`` starts."""

@@ -1,0 +1,204 @@
+"""The ROS 1 implementation of :class:`backends.dvrk.link.Transport` (rospy).
+
+Per arm namespace it subscribes to ``measured_cp``, ``setpoint_cp``, ``measured_js``,
+``jaw/measured_js``, ``operating_state``, ``goal_reached``, ``error``, ``warning`` and ``status``,
+and advertises ``move_cp``, ``servo_cp``, ``jaw/move_jp``, ``jaw/servo_jp``, ``hold`` and
+``state_command``. Subscriptions ask for TCP_NODELAY (small state messages at 100 Hz).
+"""
+
+from __future__ import annotations
+
+from spm.backend import State
+from spm.geometry import Pose
+
+from backends.dvrk.feed import ArmFeed, OpState, StereoFeed
+from backends.dvrk.ros1 import convert
+from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
+from backends.dvrk.ros1.node import ensure_node, import_ros
+
+
+def _state(text: str) -> State:
+    try:
+        return State(text.upper())
+    except ValueError:
+        return State.FAULT  # an unknown state is not one to move in
+
+
+class Ros1ArmLink:
+    def __init__(self, rospy, namespace: str, cp_message: str, jaw: bool):
+        from geometry_msgs.msg import PoseStamped, TransformStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Empty, String
+
+        self.rospy = rospy
+        self.ns = namespace
+        self.feed = ArmFeed()
+        self._cp_type = PoseStamped if cp_message == "pose" else TransformStamped
+        self._JointState = JointState
+        self._Empty = Empty
+        self._StringStamped = StringStamped()
+        t = self._topic
+        sub = rospy.Subscriber
+        self._subs = [
+            sub(t("measured_cp"), self._cp_type, self._on_measured_cp, tcp_nodelay=True, queue_size=1),
+            sub(t("setpoint_cp"), self._cp_type, self._on_setpoint_cp, tcp_nodelay=True, queue_size=1),
+            sub(t("measured_js"), JointState, self._on_measured_js, tcp_nodelay=True, queue_size=1),
+            sub(t("operating_state"), OperatingState(), self._on_op_state, tcp_nodelay=True),
+            sub(t("goal_reached"), Bool, self._on_goal_reached, tcp_nodelay=True),
+        ]
+        for kind in ("error", "warning", "status"):
+            self._subs.append(sub(t(kind), String, self._on_text, callback_args=kind, tcp_nodelay=True))
+        pub = rospy.Publisher
+        self._pubs = {
+            "move_cp": pub(t("move_cp"), self._cp_type, queue_size=10, tcp_nodelay=True),
+            "servo_cp": pub(t("servo_cp"), self._cp_type, queue_size=10, tcp_nodelay=True),
+            "hold": pub(t("hold"), Empty, queue_size=10, tcp_nodelay=True),
+            "state_command": pub(t("state_command"), self._StringStamped, queue_size=10, tcp_nodelay=True),
+        }
+        if jaw:
+            self._subs.append(sub(t("jaw/measured_js"), JointState, self._on_jaw_js, tcp_nodelay=True, queue_size=1))
+            self._pubs["jaw/move_jp"] = pub(t("jaw/move_jp"), JointState, queue_size=10, tcp_nodelay=True)
+            self._pubs["jaw/servo_jp"] = pub(t("jaw/servo_jp"), JointState, queue_size=10, tcp_nodelay=True)
+
+    def _topic(self, name: str) -> str:
+        return f"{self.ns}/{name}"
+
+    # -- state in -------------------------------------------------------------------------
+    def _on_measured_cp(self, msg) -> None:
+        self.feed.put_measured_cp(convert.pose_from_msg(msg), convert.stamp_s(msg.header))
+
+    def _on_setpoint_cp(self, msg) -> None:
+        self.feed.put_setpoint_cp(convert.pose_from_msg(msg), convert.stamp_s(msg.header))
+
+    def _on_measured_js(self, msg) -> None:
+        self.feed.put_measured_js(tuple(msg.position), convert.stamp_s(msg.header))
+
+    def _on_jaw_js(self, msg) -> None:
+        self.feed.put_jaw_js(tuple(msg.position), convert.stamp_s(msg.header))
+
+    def _on_op_state(self, msg) -> None:
+        self.feed.put_operating_state(OpState(_state(msg.state), bool(msg.is_homed), bool(msg.is_busy)), convert.stamp_s(msg.header))
+
+    def _on_goal_reached(self, msg) -> None:
+        self.feed.put_goal_reached(bool(msg.data), self.rospy.get_time())
+
+    def _on_text(self, msg, kind: str) -> None:
+        self.feed.put_message(kind, msg.data, self.rospy.get_time())
+
+    # -- commands out ---------------------------------------------------------------------
+    def _stamped(self, msg):
+        msg.header.stamp = self.rospy.Time.now()
+        return msg
+
+    def state_command(self, command: str) -> None:
+        msg = self._stamped(self._StringStamped())
+        msg.string = command
+        self._pubs["state_command"].publish(msg)
+
+    def move_cp(self, pose: Pose) -> float:
+        msg = convert.fill_pose(self._stamped(self._cp_type()), pose)
+        self._pubs["move_cp"].publish(msg)
+        return convert.stamp_s(msg.header)
+
+    def servo_cp(self, pose: Pose) -> None:
+        self._pubs["servo_cp"].publish(convert.fill_pose(self._stamped(self._cp_type()), pose))
+
+    def _jaw(self, topic: str, angle_rad: float) -> float:
+        msg = self._stamped(self._JointState())
+        msg.position = [float(angle_rad)]
+        self._pubs[topic].publish(msg)
+        return convert.stamp_s(msg.header)
+
+    def jaw_move_jp(self, angle_rad: float) -> float:
+        return self._jaw("jaw/move_jp", angle_rad)
+
+    def jaw_servo_jp(self, angle_rad: float) -> None:
+        self._jaw("jaw/servo_jp", angle_rad)
+
+    def hold(self) -> None:
+        self._pubs["hold"].publish(self._Empty())
+
+    def wait_connected(self, timeout_s: float) -> list[str]:
+        """Wait (wall) until every command topic has a subscriber; returns those still without one."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = [name for name, p in self._pubs.items() if p.get_num_connections() == 0]
+            if not missing or time.monotonic() > deadline:
+                return [self._topic(m) for m in missing]
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.unregister()
+        for p in self._pubs.values():
+            p.unregister()
+        self._subs, self._pubs = [], {}
+
+
+class Ros1StereoLink:
+    def __init__(self, rospy, topics: dict[str, str], tolerance_s: float, with_info: bool):
+        from sensor_msgs.msg import CameraInfo, Image
+
+        self.feed = StereoFeed(tolerance_s)
+        self.topics = topics
+        # a large receive buffer: one 640 x 480 BGR image is 0.9 MB
+        self._subs = [rospy.Subscriber(topics[side], Image, self._on_image, callback_args=side, queue_size=2, buff_size=2**24, tcp_nodelay=True) for side in ("left", "right")]
+        if with_info:
+            self._subs += [rospy.Subscriber(topics[f"{side}_info"], CameraInfo, self._on_info, callback_args=side, queue_size=1) for side in ("left", "right")]
+
+    def _on_image(self, msg, side: str) -> None:
+        try:
+            pixels = convert.image_to_bgr(msg)
+        except ValueError as exc:
+            self.feed.put_error(f"{self.topics[side]}: {exc}")
+            return
+        self.feed.put_image(side, pixels, convert.stamp_s(msg.header))
+
+    def _on_info(self, msg, side: str) -> None:
+        self.feed.put_info(side, convert.info_to_dict(msg))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.unregister()
+        self._subs = []
+
+
+class Ros1Transport:
+    """This process's rospy node, with the arms and cameras it was asked for."""
+
+    def __init__(self, node_name: str = "spm"):
+        self.rospy = import_ros()
+        self.master = ensure_node(node_name)
+        self._links: list = []
+
+    def arm(self, namespace: str, cp_message: str, jaw: bool) -> Ros1ArmLink:
+        link = Ros1ArmLink(self.rospy, namespace, cp_message, jaw)
+        self._links.append(link)
+        return link
+
+    def stereo(self, topics: dict[str, str], tolerance_s: float, with_info: bool) -> Ros1StereoLink:
+        link = Ros1StereoLink(self.rospy, topics, tolerance_s, with_info)
+        self._links.append(link)
+        return link
+
+    def now(self) -> float:
+        return self.rospy.get_time()
+
+    def sleep(self, duration_s: float) -> None:
+        if duration_s > 0:
+            self.rospy.sleep(duration_s)
+
+    def uses_sim_time(self) -> bool:
+        from rospy.rostime import is_wallclock
+
+        return not is_wallclock()
+
+    def param(self, name: str, default=None):
+        return self.rospy.get_param(name, default)
+
+    def close(self) -> None:
+        for link in self._links:
+            link.close()
+        self._links = []

@@ -1,0 +1,246 @@
+"""The ROS 1 node of ``spm dvrk-sim``: serves :class:`~backends.dvrk.sim.psm.SimPSM` arms (and a
+:class:`~backends.dvrk.sim.cameras.CameraProcess`) on the dVRK 2.x topics.
+
+Time: the node owns the simulated time. It sets ``/use_sim_time`` (its own node keeps wall time)
+and publishes ``/clock``; every tick (``state_rate_hz`` of wall time, 100 Hz by default) advances
+simulated time by ``rate / state_rate_hz`` s, then publishes each arm's state stamped with it. At
+``rate`` 1 that is the dVRK's 100 Hz; faster, the state still comes at 100 Hz of wall time.
+Cameras render in their own process (:mod:`backends.dvrk.sim.cameras`), stamped with the
+simulated time at which rendering started. Ground truth goes to the parameters under ``/dvrk_sim``.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+from backends.dvrk.ros1 import convert
+from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
+from backends.dvrk.sim.faults import parse_inject
+
+NS = "/dvrk_sim"
+
+
+class SimNode:
+    def __init__(self, psms: dict, *, rate: float, state_rate_hz: float, cp_message: str, cameras=None, truth: dict | None = None, triggers=(), truth_out=None, log=print):
+        """``psms``: name (setup arm name or namespace) -> (namespace, SimPSM); ``cameras``: a
+        started :class:`~backends.dvrk.sim.cameras.CameraProcess` (None: no cameras)."""
+        self.psms = psms
+        self.rate, self.period = rate, 1.0 / state_rate_hz
+        self.cp_message = cp_message
+        self.cameras = cameras
+        self.truth = truth or {}
+        self.triggers = list(triggers)
+        self.truth_out = truth_out
+        self.log = log
+        self.lock = threading.RLock()
+        """Guards every SimPSM: ROS callbacks and the tick run in different threads."""
+        self.sim_t = 0.0
+        self.ticks = 0
+        self._stop = threading.Event()
+        if cameras is not None:
+            for key, (_ns, psm) in psms.items():
+                if key in cameras.arms:
+                    psm.on_jaw_opened = lambda p, angle, arm=key: cameras.jaw_opened(arm, p.pose, angle)
+
+    # -- set-up -------------------------------------------------------------------------------
+    def start(self) -> None:
+        import rosgraph
+        import rospy
+
+        from backends.dvrk.ros1.node import check_master
+
+        uri = check_master()
+        master = rosgraph.Master("/dvrk_sim", master_uri=uri)
+        master.setParam("/use_sim_time", False)  # this node itself runs on wall time
+        rospy.init_node("dvrk_sim", disable_signals=True)
+        self.rospy = rospy
+        from geometry_msgs.msg import PoseStamped, TransformStamped
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, Empty, String
+
+        self.m = {"cp": PoseStamped if self.cp_message == "pose" else TransformStamped, "js": JointState, "Bool": Bool, "String": String}
+        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10, tcp_nodelay=True)
+        self.Clock = Clock
+        self.pubs: dict[str, dict] = {}
+        self.subs = []
+        for key, (ns, psm) in self.psms.items():
+            cp, js = self.m["cp"], JointState
+            P = rospy.Publisher
+            self.pubs[key] = {
+                "measured_cp": P(f"{ns}/measured_cp", cp, queue_size=1, tcp_nodelay=True),
+                "setpoint_cp": P(f"{ns}/setpoint_cp", cp, queue_size=1, tcp_nodelay=True),
+                "measured_js": P(f"{ns}/measured_js", js, queue_size=1, tcp_nodelay=True),
+                "setpoint_js": P(f"{ns}/setpoint_js", js, queue_size=1, tcp_nodelay=True),
+                "jaw/measured_js": P(f"{ns}/jaw/measured_js", js, queue_size=1, tcp_nodelay=True),
+                "jaw/setpoint_js": P(f"{ns}/jaw/setpoint_js", js, queue_size=1, tcp_nodelay=True),
+                "operating_state": P(f"{ns}/operating_state", OperatingState(), queue_size=10, latch=True, tcp_nodelay=True),
+                "goal_reached": P(f"{ns}/goal_reached", Bool, queue_size=10, tcp_nodelay=True),
+                "error": P(f"{ns}/error", String, queue_size=10, latch=True, tcp_nodelay=True),
+                "warning": P(f"{ns}/warning", String, queue_size=10, latch=True, tcp_nodelay=True),
+                "status": P(f"{ns}/status", String, queue_size=10, latch=True, tcp_nodelay=True),
+            }
+            S = rospy.Subscriber
+            self.subs += [
+                S(f"{ns}/move_cp", cp, self._cb, callback_args=(key, "move_cp"), tcp_nodelay=True),
+                S(f"{ns}/servo_cp", cp, self._cb, callback_args=(key, "servo_cp"), tcp_nodelay=True),
+                S(f"{ns}/jaw/move_jp", js, self._cb, callback_args=(key, "jaw/move_jp"), tcp_nodelay=True),
+                S(f"{ns}/jaw/servo_jp", js, self._cb, callback_args=(key, "jaw/servo_jp"), tcp_nodelay=True),
+                S(f"{ns}/hold", Empty, self._cb, callback_args=(key, "hold"), tcp_nodelay=True),
+                S(f"{ns}/state_command", StringStamped(), self._cb, callback_args=(key, "state_command"), tcp_nodelay=True),
+            ]
+            psm.on_move_command = self._on_move_command
+        self.subs.append(rospy.Subscriber(f"{NS}/inject", String, self._on_inject))
+        truth = dict(self.truth)
+        truth["arms"] = {key: ns for key, (ns, _psm) in self.psms.items()}
+        truth["rate"] = self.rate
+        rospy.set_param(NS, truth)
+        self._publish_clock()
+        rospy.set_param("/use_sim_time", True)
+
+    # -- callbacks (rospy threads) --------------------------------------------------------------
+    def _cb(self, msg, args) -> None:
+        key, what = args
+        _ns, psm = self.psms[key]
+        with self.lock:
+            now = self.sim_t
+            if what == "move_cp":
+                psm.move_cp(convert.pose_from_msg(msg), now)
+            elif what == "servo_cp":
+                psm.servo_cp(convert.pose_from_msg(msg), now)
+            elif what == "jaw/move_jp":
+                psm.jaw_move_jp(float(msg.position[0]) if msg.position else float("nan"), now)
+            elif what == "jaw/servo_jp":
+                psm.jaw_servo_jp(float(msg.position[0]) if msg.position else float("nan"), now)
+            elif what == "hold":
+                psm.hold(now)
+            elif what == "state_command":
+                psm.state_command(msg.string, now)
+            self._flush(key)
+
+    def _find(self, arm: str) -> str | None:
+        for key, (ns, _psm) in self.psms.items():
+            if arm in (key.lower(), ns.strip("/").lower()):
+                return key
+        return None
+
+    def _on_inject(self, msg) -> None:
+        try:
+            arm, kind = parse_inject(msg.data)
+        except ValueError as exc:
+            self.log(f"dvrk-sim: {exc}")
+            return
+        key = self._find(arm)
+        if key is None:
+            self.log(f"dvrk-sim: inject {msg.data!r}: no arm {arm!r} ({', '.join(self.psms)})")
+            return
+        with self.lock:
+            self.psms[key][1].inject(kind, self.sim_t)
+            self._flush(key)
+        self.log(f"dvrk-sim: injected {kind} on {key} at t = {self.sim_t:.3f} s")
+
+    def _on_move_command(self, psm) -> None:
+        """Fires ``ARM:KIND@N`` triggers (called with the lock held)."""
+        for trig in self.triggers:
+            key = self._find(trig.arm)
+            if not trig.fired and trig.at_command is not None and key is not None and self.psms[key][1] is psm and psm.move_commands == trig.at_command:
+                trig.fired = True
+                psm.inject(trig.kind, self.sim_t)
+                self.log(f"dvrk-sim: {trig.kind} on {key} at its move command {trig.at_command}")
+
+    # -- publishing ------------------------------------------------------------------------
+    def _stamp(self, msg, t: float | None = None):
+        msg.header.stamp = self.rospy.Time.from_sec(self.sim_t if t is None else t)
+        return msg
+
+    def _flush(self, key: str) -> None:
+        """Publish the events of one arm's outbox (lock held)."""
+        _ns, psm = self.psms[key]
+        pubs = self.pubs[key]
+        for topic, value in psm.outbox:
+            if topic == "operating_state":
+                msg = self._stamp(OperatingState()())
+                msg.state, msg.is_homed, msg.is_busy = psm.state.value, psm.is_homed, psm.is_busy
+                pubs["operating_state"].publish(msg)
+            elif topic == "goal_reached":
+                pubs["goal_reached"].publish(self.m["Bool"](data=bool(value)))
+            else:
+                pubs[topic].publish(self.m["String"](data=str(value)))
+        psm.outbox.clear()
+
+    def _publish_state(self, key: str) -> None:
+        _ns, psm = self.psms[key]
+        if not psm.publishing:
+            return
+        pubs, cp, js = self.pubs[key], self.m["cp"], self.m["js"]
+        pubs["measured_cp"].publish(convert.fill_pose(self._stamp(cp()), psm.pose))
+        pubs["setpoint_cp"].publish(convert.fill_pose(self._stamp(cp()), psm.setpoint))
+        pubs["measured_js"].publish(self._stamp(js(position=psm.joints())))
+        pubs["setpoint_js"].publish(self._stamp(js(position=psm.setpoint_joints())))
+        pubs["jaw/measured_js"].publish(self._stamp(js(position=[psm.jaw])))
+        pubs["jaw/setpoint_js"].publish(self._stamp(js(position=[psm.jaw_setpoint])))
+
+    def _publish_clock(self) -> None:
+        self.clock_pub.publish(self.Clock(clock=self.rospy.Time.from_sec(self.sim_t)))
+
+    # -- loops ---------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        with self.lock:
+            self.sim_t += self.rate * self.period
+            self.ticks += 1
+            for trig in self.triggers:
+                key = self._find(trig.arm)
+                if not trig.fired and trig.after_s is not None and key is not None and self.sim_t >= trig.after_s:
+                    trig.fired = True
+                    self.psms[key][1].inject(trig.kind, self.sim_t)
+                    self.log(f"dvrk-sim: {trig.kind} on {key} at t = {self.sim_t:.3f} s")
+            for key, (_ns, psm) in self.psms.items():
+                psm.tick(self.sim_t)
+                self._flush(key)
+                self._publish_state(key)
+            self._publish_clock()
+            if self.cameras is not None:
+                self.cameras.set_time(self.sim_t)
+                for key, (_ns, psm) in self.psms.items():
+                    if key in self.cameras.arms:
+                        self.cameras.set_tip(key, psm.pose)
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Tick until :meth:`stop` (or ``duration_s`` of wall time)."""
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        next_wall = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                self._tick()
+                next_wall += self.period
+                now = time.monotonic()
+                if t_end is not None and now > t_end:
+                    break
+                if next_wall > now:
+                    self._stop.wait(next_wall - now)
+                else:
+                    next_wall = now
+        finally:
+            self._stop.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def shutdown(self) -> None:
+        """Take the simulated time and truth off the master; write the truth file."""
+        try:
+            if self.rospy.has_param("/use_sim_time"):
+                self.rospy.delete_param("/use_sim_time")
+            if self.rospy.has_param(NS):
+                self.rospy.delete_param(NS)
+        except Exception:  # noqa: BLE001 - the master may be gone already
+            pass
+        if self.cameras is not None:
+            self.cameras.stop()  # writes its part of the truth file
+        if self.truth_out is not None:
+            doc = json.loads(self.truth_out.read_text()) if self.cameras is not None and self.truth_out.is_file() else {}
+            doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "arms": {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}})
+            self.truth_out.write_text(json.dumps(doc, indent=1))
+        self.rospy.signal_shutdown("dvrk-sim stopped")
