@@ -1,12 +1,13 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   creates .venv, installs, runs the Calot-triangle scenario on the dry-run backend
 #   make test   creates .venv, installs with the test extras, runs the tests
+#   make ros    installs ROS 1 from Debian (rospy, rosmaster, genpy, the msgs) for the dVRK backend
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench validate clean
+.PHONY: demo test bench validate clean ros
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +30,17 @@ bench: $(STAMP)
 	$(BIN)/python bench/perception.py
 	$(BIN)/python bench/accuracy.py
 	$(BIN)/python bench/scenario.py
+
+# ROS 1 from Debian's archive (bookworm: rospy 1.15), made importable in the venv by one .pth line
+# appended after the venv's site-packages, so pip's packages (numpy, ...) still win.
+ROS_PACKAGES := python3-rospy python3-rosmaster python3-std-msgs python3-geometry-msgs python3-sensor-msgs python3-genpy python3-genmsg ros-std-msgs
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+ros: $(STAMP)
+	dpkg -s $(ROS_PACKAGES) >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(ROS_PACKAGES); }
+	echo /usr/lib/python3/dist-packages > "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/ros-dist-packages.pth"
+	$(BIN)/python -c "import rospy, genpy, rosmaster; print('ROS 1: rospy', rospy.__file__)"
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info
