@@ -20,6 +20,7 @@ DEFAULT_PLUGINS = (
     "primitives.plugin",
     "backends.dryrun.plugin",
     "backends.dvrk.plugin",
+    "backends.pybullet.plugin",
     "subtasks.retraction.plugin",
     "subtasks.sequence.plugin",
     "spm.perception.plugin",

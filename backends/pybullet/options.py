@@ -1,0 +1,77 @@
+"""Options of the PyBullet backend (``setup.backends.pybullet``). Units in the names; SI inside."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from backends.phantom.params import Vec2
+from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel
+
+
+class PyBulletFault(StrictModel):
+    """One injected fault.
+
+    ``joint_limit``: during the ``at_command``-th command to ``arm``, the hardware limit of ``joint``
+    closes in to where the joint is (a mechanical stop): the joint stalls there mid-move, which the
+    arm detects from its measured joints. ``grip_loss``: at ``at_s`` (simulated s) the grip of
+    ``arm``'s jaws weakens to ``grip_force_n``, so the tissue's pull tears the grasp open.
+    ``camera_no_frame``: the ``at_command``-th capture of ``camera`` returns no frame.
+    """
+
+    kind: Literal["joint_limit", "grip_loss", "camera_no_frame"]
+    arm: Id | None = None
+    camera: Id | None = None
+    joint: Literal["outer_yaw", "outer_pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw"] = "outer_pitch"
+    at_command: int = Field(default=1, ge=1)
+    at_s: NonNegativeFloat = 0.0
+    grip_force_n: NonNegativeFloat = 0.05
+
+
+class TissueOptions(StrictModel):
+    """The physical phantom: the connective layer's elements and fibres, the top layer's pull."""
+
+    element_length_mm: float = Field(1.0, ge=0.5, le=5)
+    """Length of one connective element along the dissection line."""
+    layer_mm: float = Field(1.0, ge=0.25, le=4)
+    """Thickness of one connective layer (depth)."""
+    fibre_strength_n: PositiveFloat = 0.3
+    """Force a fibre (the constraint holding one element) resists before it yields."""
+    fibre_break_mm: PositiveFloat = 0.4
+    """Stretch of a fibre beyond which it breaks (the element is torn out)."""
+    groove_surface_width_mm: float = Field(10.0, gt=0, le=40)
+    groove_bottom_width_mm: float = Field(4.0, gt=0, le=40)
+    top_layer_uv_mm: Vec2 = [-10.0, -15.0]
+    """Where the top layer's flap lies on the phantom (plane mm): where ``lib/calot.yaml``'s
+    retraction grasps it with psm2 at its default mount."""
+    tension_n: PositiveFloat = 1.5
+    """The top layer's elastic pull back towards its rest place: the counter-traction the retractor holds."""
+    grip_force_n: PositiveFloat = 4.0
+    """Force the retractor's closed jaws hold the top layer with before it slips."""
+    grasp_reach_mm: PositiveFloat = 4.0
+    """Closing the jaws grasps the top layer when the tool tip is this close to its grasp point."""
+    slip_mm: PositiveFloat = 2.0
+    """The grasp is lost once the top layer has slipped this far from the jaws."""
+
+
+class PyBulletOptions(StrictModel):
+    gui: bool = False
+    """Open PyBullet's window (needs a display); ``spm run --gui`` sets it."""
+    physics_hz: float = Field(120.0, ge=60, le=1000)
+    """Physics and control rate (steps per simulated second)."""
+    joint_force_n: PositiveFloat = 20.0
+    """Force limit of the insertion joint's position controller."""
+    joint_torque_nm: PositiveFloat = 5.0
+    """Torque limit of the revolute joints' position controllers."""
+    jaw_torque_nm: PositiveFloat = 0.2
+    settle_tolerance_mm: PositiveFloat = 0.02
+    """A move is complete once the commanded trajectory has ended and the measured tip is this close."""
+    settle_max_s: PositiveFloat = 0.3
+    """...or this long after the trajectory ended (the remaining tracking error is in the record)."""
+    noise_sigma: NonNegativeFloat = 1.0
+    """Sensor noise of the rendered images (grey levels)."""
+    renderer: Literal["tiny", "opengl"] = "tiny"
+    """TinyRenderer (headless, default) or the OpenGL renderer of the GUI window."""
+    tissue: TissueOptions = Field(default_factory=TissueOptions)
+    faults: list[PyBulletFault] = []

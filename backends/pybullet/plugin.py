@@ -1,0 +1,134 @@
+"""Registers the ``pybullet`` backend: the scene (arms, phantom, camera) assembled in PyBullet."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from spm.backend import BackendError, BackendPlugin
+from spm.geometry import Pose
+from spm.hookspecs import hookimpl
+from spm.models import SetupSpec
+
+from backends.phantom.scene import SceneSpec
+from backends.pybullet.options import PyBulletOptions
+
+BACKDROP_RGBA = (0.1, 0.1, 0.11, 1.0)
+
+
+class PyBulletBackend:
+    """Two (or more) PSM-like arms, the physical phantom and a stereo camera in one PyBullet world.
+
+    Ground truth for tests and benchmarks: :attr:`tissue` (intact elements, broken fibres, true
+    groove depth), :attr:`top_layer` (the flap, its tension, grasp events).
+    """
+
+    name = "pybullet"
+    capabilities = frozenset({"cartesian", "jaw", "stereo", "physics", "fault-injection", "simulated-time", "grasp-sensing"})
+
+    def __init__(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None):
+        from backends.phantom import Phantom
+        from backends.pybullet.camera import StereoCamera
+        from backends.pybullet.psm import Gains, PSMBody, PyBulletArm
+        from backends.pybullet.tissue import Tissue
+        from backends.pybullet.top_layer import TopLayer
+        from backends.pybullet.world import World, WorldClock
+
+        scene = scene if scene is not None else SceneSpec()
+        if scene.phantom is None:
+            raise BackendError("setup.scene.phantom: the pybullet backend simulates the phantom; it cannot be null")
+        missing = [name for name in setup.arms if scene.mount(name) is None]
+        if missing:
+            raise BackendError(f"setup.scene.arms: no mount for arm(s) {', '.join(missing)} (only psm1 and psm2 have default mounts)")
+        self.setup, self.options, self.scene = setup, options, scene
+        gui = options.gui and bool(os.environ.get("DISPLAY"))
+        self.world = World(options.physics_hz, gui=gui)
+        self.clock = WorldClock(self.world)
+        self._folder = tempfile.TemporaryDirectory(prefix="spm-pybullet-")
+        folder = Path(self._folder.name)
+        self.phantom = Phantom(scene.phantom)
+        self.tissue = Tissue(self.world, self.phantom, options.tissue, folder)
+        self.top_layer = TopLayer(self.world, self.phantom, options.tissue.top_layer_uv_mm, options.tissue, self.tissue.orientation)
+        self._backdrop()
+        gains = Gains(options.joint_force_n, options.joint_torque_nm, options.jaw_torque_nm, options.settle_tolerance_mm / 1000.0, options.settle_max_s)
+        self.arms = {}
+        for name, cfg in setup.arms.items():
+            mount = scene.mount(name)
+            body = PSMBody(self.world, name, np.asarray(mount.position_mm, float), mount.rotation(), folder, gains)
+            home = Pose.from_position(np.asarray(cfg.safe_pose.position_mm, float) / 1000.0)
+            arm = PyBulletArm(name, body, home, [f for f in options.faults if f.arm in (None, name) and f.kind == "joint_limit"])
+            self.tissue.add_arm(name, body.id, body.jaw_links, body.arm_joints, body.tip_world_mm)
+            arm.jaw.listeners.append(self.top_layer.on_jaw_moved)
+            self.arms[name] = arm
+        self.world.on_step(self.tissue.after_step)
+        self.world.on_step(self.top_layer.after_step)
+        self._grip_faults = sorted((f for f in options.faults if f.kind == "grip_loss"), key=lambda f: f.at_s)
+        if self._grip_faults:
+            self.world.on_step(self._inject_grip_loss)
+        rng = np.random.default_rng(seed)
+        specular = self.phantom.texture.material.specular
+        self.cameras = {
+            name: StereoCamera(name, cfg, self.world, options.noise_sigma, int(rng.integers(2**31)), specular, options.renderer, [f for f in options.faults if f.kind == "camera_no_frame"])
+            for name, cfg in setup.cameras.items()
+        }
+
+    def _backdrop(self) -> None:
+        """A dark plane behind the phantom (the rest of the abdomen, out of focus)."""
+        c = self.world.client
+        z = self.phantom.params.distance_mm + 60.0
+        visual = c.createVisualShape(c.GEOM_BOX, halfExtents=[400.0, 400.0, 1.0], rgbaColor=list(BACKDROP_RGBA))
+        body = c.createMultiBody(0, -1, visual, [0.0, 0.0, z], useMaximalCoordinates=True)
+        c.changeVisualShape(body, -1, specularColor=[0, 0, 0])
+
+    def _inject_grip_loss(self) -> None:
+        while self._grip_faults and self.world.now() >= self._grip_faults[0].at_s:
+            self.top_layer.weaken_grip(self._grip_faults.pop(0).grip_force_n)
+
+    # -- what a simulator knows -----------------------------------------------------------------
+    def camera_calibration(self, camera: str):
+        """The rendered pair's exact calibration (a rectified pinhole pair)."""
+        from spm.perception.calibration import StereoCalibration
+
+        cfg = self.setup.cameras[camera]
+        return StereoCalibration.rectified_pinhole(tuple(cfg.image_size_px), cfg.focal_px, cfg.baseline_mm)
+
+    def hand_eye(self, arm: str, camera: str):
+        """The true camera-to-arm transform, (R, t_mm): p_base = R p_camera + t."""
+        mount = self.scene.mount(arm)
+        return None if mount is None else mount.hand_eye()
+
+    def scene_depth_mm(self, camera: str) -> float:
+        """Depth (camera z, mm) of the phantom's nearest corner."""
+        w, h = self.phantom.params.size_mm
+        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+        return float(self.phantom.pose.to_camera(corners)[:, 2].min())
+
+    def start(self) -> None:
+        """Everything was built in the constructor."""
+
+    def stop(self) -> None:
+        self.world.close()
+        self._folder.cleanup()
+
+
+class PyBullet(BackendPlugin):
+    """Physics simulation in PyBullet (headless by default): PSM-like arms with an RCM under joint
+    position control, a stereo camera rendered by TinyRenderer, and a phantom whose connective layer
+    breaks where the dissector's jaws push it apart. Needs the ``pybullet`` extra."""
+
+    name = "pybullet"
+    summary = "PyBullet physics: PSM-like arms, a rendered stereo camera and a phantom with breakable connective fibres"
+    Options = PyBulletOptions
+    Scene = SceneSpec
+    capabilities = PyBulletBackend.capabilities
+
+    def create(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None = None) -> PyBulletBackend:
+        return PyBulletBackend(setup, options, seed, scene)
+
+
+@hookimpl
+def spm_register_backends(register):
+    register(PyBullet())

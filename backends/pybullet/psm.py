@@ -1,0 +1,330 @@
+"""A PSM-like arm in PyBullet behind the backend protocol (:class:`spm.backend.Arm`).
+
+Joint position control at the physics rate follows a straight Cartesian line at the commanded
+speed; every control step solves the closed-form inverse kinematics
+(:class:`backends.psm_kinematics.PSM`) for the next point of the line. ``measured_cp`` is the
+forward kinematics of the *simulated* joints, so the tracking error is the physics' own.
+Protocol units are SI (m, rad, s) in the arm's base frame (origin at the RCM); the world is mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from spm.backend import ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State
+from spm.geometry import Pose
+
+from backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
+from backends.pybullet.rotations import interpolate, quaternion_from_matrix
+from backends.pybullet.units import FORCE_PER_N, MM_PER_M, TORQUE_PER_NM
+from backends.pybullet.urdf import JOINT_NAMES, psm_urdf
+from backends.pybullet.world import World
+
+_JOINT_LABEL = dict(zip(JOINTS, JOINT_NAMES))
+
+
+@dataclass
+class Gains:
+    """Force and torque limits of the joint position controllers (SI)."""
+
+    force_n: float = 20.0
+    torque_nm: float = 5.0
+    jaw_torque_nm: float = 0.2
+    settle_tolerance_m: float = 2e-5
+    settle_max_s: float = 0.3
+
+
+class PSMBody:
+    """One arm loaded from :func:`backends.pybullet.urdf.psm_urdf`, its base at ``mount`` (the RCM's
+    pose in the world, mm)."""
+
+    def __init__(self, world: World, name: str, position_mm: np.ndarray, rotation: np.ndarray, folder: Path, gains: Gains, psm: PSM = PSM()):
+        self.world = world
+        self.psm = psm
+        self.gains = gains
+        self.base_position_mm = np.asarray(position_mm, float)
+        self.base_rotation = np.asarray(rotation, float)
+        path = folder / f"{name}.urdf"
+        path.write_text(psm_urdf(name, psm))
+        c = world.client
+        self.id = c.loadURDF(str(path), self.base_position_mm.tolist(), quaternion_from_matrix(self.base_rotation), useFixedBase=True, flags=c.URDF_USE_INERTIA_FROM_FILE)
+        index = {c.getJointInfo(self.id, j)[1].decode(): j for j in range(c.getNumJoints(self.id))}
+        self.arm_joints = [index[n] for n in JOINT_NAMES[:6]]
+        self.jaw_joints = [index["jaw_1"], index["jaw_2"]]
+        self.jaw_links = list(self.jaw_joints)  # a link's index is its joint's
+        self.tip_link = index["wrist_yaw"]
+        """The link whose frame carries the tool tip (``tip_length`` along its z)."""
+        self.limits = {name: tuple(LIMITS[name]) for name in JOINTS}
+        """Hardware limits in force (SI); a ``joint_limit`` fault narrows one."""
+        for j in self.arm_joints + self.jaw_joints:
+            c.changeDynamics(self.id, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
+        self.targets = np.zeros(6)
+        self.jaw_target = 0.0
+        self.apply_targets()
+
+    # -- joints (SI: rad, and m for the insertion) -------------------------------------------------
+    def joints(self) -> np.ndarray:
+        states = self.world.client.getJointStates(self.id, self.arm_joints)
+        q = np.array([s[0] for s in states])
+        q[2] /= MM_PER_M
+        return q
+
+    def jaw_angle(self) -> float:
+        a, b = self.world.client.getJointStates(self.id, self.jaw_joints)
+        return float(a[0] - b[0])
+
+    def set_targets(self, q: np.ndarray) -> None:
+        self.targets = np.asarray(q, float).copy()
+        self.apply_targets()
+
+    def set_jaw_target(self, angle_rad: float) -> None:
+        self.jaw_target = float(angle_rad)
+        self.apply_targets()
+
+    def apply_targets(self) -> None:
+        g = self.gains
+        q = self.targets.copy()
+        q[2] *= MM_PER_M
+        forces = [g.torque_nm * TORQUE_PER_NM] * 6
+        forces[2] = g.force_n * FORCE_PER_N
+        c = self.world.client
+        c.setJointMotorControlArray(self.id, self.arm_joints, c.POSITION_CONTROL, targetPositions=q.tolist(), forces=forces)
+        half = self.jaw_target / 2
+        c.setJointMotorControlArray(self.id, self.jaw_joints, c.POSITION_CONTROL, targetPositions=[half, -half], forces=[g.jaw_torque_nm * TORQUE_PER_NM] * 2)
+
+    def reset(self, q: np.ndarray, jaw_rad: float = 0.0) -> None:
+        """Place the joints (no motion); used once, when the arm is built."""
+        c = self.world.client
+        for j, v in zip(self.arm_joints, q):
+            c.resetJointState(self.id, j, float(v) * (MM_PER_M if j == self.arm_joints[2] else 1.0))
+        for j, v in zip(self.jaw_joints, (jaw_rad / 2, -jaw_rad / 2)):
+            c.resetJointState(self.id, j, v)
+        self.set_targets(q)
+        self.set_jaw_target(jaw_rad)
+
+    # -- kinematics ---------------------------------------------------------------------------------
+    def tip_pose(self) -> Pose:
+        """Forward kinematics of the simulated joints: the tool tip in the base frame (m)."""
+        position, rotation, _ = self.psm.forward(self.joints())
+        return Pose(position, rotation)
+
+    def tip_world_mm(self) -> np.ndarray:
+        """The tool tip in the world (left camera) frame, mm."""
+        return self.base_to_world(self.tip_pose().position * MM_PER_M)
+
+    def base_to_world(self, p_base_mm: np.ndarray) -> np.ndarray:
+        return self.base_rotation @ np.asarray(p_base_mm, float) + self.base_position_mm
+
+    def inverse(self, pose: Pose, roll_hint: float) -> np.ndarray:
+        """Closed-form IK within the limits in force; raises :class:`Unreachable` naming the joint."""
+        q = self.psm.inverse(pose.position, pose.rotation, roll_hint)
+        for name, value in zip(JOINTS, q):
+            lo, hi = self.limits[name]
+            if not lo - 1e-9 <= value <= hi + 1e-9:
+                raise Unreachable(f"{name} {value:.4f} outside [{lo:.4f}, {hi:.4f}]")
+        return q
+
+    def at_limit(self) -> str | None:
+        """The joint (if any) held at a limit in force while its target lies beyond it."""
+        q = self.joints()
+        for i, name in enumerate(JOINTS):
+            lo, hi = self.limits[name]
+            tol = 1e-4 if name == "insertion" else 2e-3
+            if (q[i] <= lo + tol and self.targets[i] < lo) or (q[i] >= hi - tol and self.targets[i] > hi):
+                return f"{_JOINT_LABEL[name]} at its limit {q[i]:.4f} ({'lower' if q[i] <= lo + tol else 'upper'}; target {self.targets[i]:.4f})"
+        return None
+
+    def narrow_limit(self, joint: str) -> None:
+        """A mechanical stop: the limit of ``joint`` (a JOINT_NAMES label) closes in to where the joint is."""
+        name = dict(zip(JOINT_NAMES, JOINTS))[joint]
+        i = JOINTS.index(name)
+        value = float(self.joints()[i])
+        lo, hi = self.limits[name]
+        direction = np.sign(self.targets[i] - value) or 1.0
+        self.limits[name] = (lo, value) if direction > 0 else (value, hi)
+        scale = MM_PER_M if name == "insertion" else 1.0
+        new_lo, new_hi = self.limits[name]
+        self.world.client.changeDynamics(self.id, self.arm_joints[i], jointLowerLimit=new_lo * scale, jointUpperLimit=new_hi * scale)
+
+
+@dataclass
+class CartesianMotion:
+    """A straight-line move in progress; :meth:`wait` steps the world until it completes."""
+
+    arm: "PyBulletArm"
+    start: Pose
+    goal: Pose
+    speed_m_s: float
+    t0: float
+    on_command: Callable[[], None] = field(default=lambda: None)
+
+    def wait(self, timeout_s: float) -> None:
+        arm, world = self.arm, self.arm.world
+        length = self.start.distance_to(self.goal)
+        turn = self.start.angle_to(self.goal)
+        duration = max(length / self.speed_m_s, turn / arm.max_rotation_speed, world.dt)
+        roll = float(arm.body.targets[3])
+        self.on_command()
+        while True:
+            t = world.now() - self.t0
+            if t > timeout_s:
+                arm.hold()
+                raise MoveTimeout(f"{arm.name}: move did not complete within {timeout_s:.2f} s (tip {arm._error_mm(self.goal):.2f} mm from the goal)")
+            fraction = min(1.0, (t + world.dt) / duration)
+            point = Pose(self.start.position + (self.goal.position - self.start.position) * fraction, interpolate(self.start.rotation, self.goal.rotation, fraction))
+            try:
+                q = arm.body.inverse(point, roll)
+            except Unreachable as exc:
+                arm.fault(f"joint limit reached mid-move at {fraction:.0%} of the path: {exc}")
+            roll = float(q[3])
+            arm.body.set_targets(q)
+            world.step()
+            stalled = arm.body.at_limit()
+            if stalled is not None:
+                arm.fault(f"joint limit reached mid-move: {stalled}")
+            if fraction >= 1.0:
+                settled = arm._error_mm(self.goal) <= arm.body.gains.settle_tolerance_m * MM_PER_M
+                if settled or t - duration >= arm.body.gains.settle_max_s:
+                    return
+
+
+@dataclass
+class JawMotion:
+    jaw: "PyBulletJaw"
+    start: float
+    goal: float
+    speed_rad_s: float
+    t0: float
+
+    def wait(self, timeout_s: float) -> None:
+        jaw, world = self.jaw, self.jaw.arm.world
+        duration = max(abs(self.goal - self.start) / self.speed_rad_s, world.dt)
+        while True:
+            t = world.now() - self.t0
+            if t > timeout_s:
+                jaw.arm.hold()
+                raise MoveTimeout(f"{jaw.arm.name}: jaw did not reach {math.degrees(self.goal):.1f} deg within {timeout_s:.2f} s (at {math.degrees(jaw.arm.body.jaw_angle()):.1f} deg)")
+            fraction = min(1.0, (t + world.dt) / duration)
+            jaw.arm.body.set_jaw_target(self.start + (self.goal - self.start) * fraction)
+            world.step()
+            if fraction >= 1.0:
+                error = abs(jaw.arm.body.jaw_angle() - self.goal)
+                if error < math.radians(0.5) or t - duration >= jaw.arm.body.gains.settle_max_s:
+                    for listener in jaw.listeners:
+                        listener(jaw.arm, self.start, self.goal)
+                    return
+
+
+class PyBulletJaw:
+    def __init__(self, arm: "PyBulletArm"):
+        self.arm = arm
+        self.listeners: list[Callable[["PyBulletArm", float, float], None]] = []
+        """Called as ``listener(arm, from_rad, to_rad)`` when a jaw move completes (the grasp monitor)."""
+        self.lost: str | None = None
+        """Why the jaws lost what they held (set by the grasp monitor), until the next grasp."""
+
+    def measured_js(self) -> JointState:
+        return JointState((self.arm.body.jaw_angle(),), self.arm.world.now())
+
+    def move_jp(self, angle_rad: float, speed_rad_s: float) -> JawMotion:
+        self.arm.command_ready()
+        lo, hi = LIMITS["jaw"]
+        if not lo <= angle_rad <= hi:
+            raise ArmFault(f"{self.arm.name}: jaw goal {angle_rad:.3f} rad outside [{lo}, {hi}]")
+        return JawMotion(self, self.arm.body.jaw_target, float(angle_rad), float(speed_rad_s), self.arm.world.now())
+
+    def holding_lost(self) -> str | None:
+        """The reason the jaws lost their grasp (None: holding, or holding nothing)."""
+        return self.lost
+
+
+class PyBulletArm:
+    """The protocol's :class:`~spm.backend.Arm` over a :class:`PSMBody`."""
+
+    max_rotation_speed = 1.0
+    """rad/s: orientation changes are spread over at least angle / this."""
+
+    def __init__(self, name: str, body: PSMBody, home_pose: Pose, faults=()):
+        self.name = name
+        self.body = body
+        self.world = body.world
+        self.home_pose = home_pose
+        self.jaw = PyBulletJaw(self)
+        self._state = State.DISABLED
+        self._homed = False
+        self._busy = False
+        self._setpoint = home_pose
+        self.commands = 0
+        self.faults = list(faults)
+        self.fault_reason: str | None = None
+        body.reset(body.inverse(home_pose, 0.0))
+
+    # -- CRTK state ---------------------------------------------------------------------------
+    def operating_state(self) -> OperatingState:
+        return OperatingState(self._state, self._homed, self._busy)
+
+    def enable(self, timeout_s: float) -> None:
+        if self._state == State.FAULT:
+            raise ArmFault(f"{self.name} is in FAULT: {self.fault_reason}")
+        self.world.sleep(0.01)
+        self._state = State.ENABLED
+
+    def home(self, timeout_s: float) -> None:
+        """Move (joint space, in simulated time) to the home pose."""
+        if self._state != State.ENABLED:
+            raise ArmFault(f"{self.name} must be ENABLED to home")
+        self.body.set_targets(self.body.inverse(self.home_pose, 0.0))
+        self.world.sleep(0.2)
+        self._homed = True
+        self._setpoint = self.home_pose
+
+    # -- motion -------------------------------------------------------------------------------
+    def command_ready(self) -> None:
+        if self._state != State.ENABLED:
+            raise ArmFault(f"{self.name} is {self._state.value}" + (f": {self.fault_reason}" if self.fault_reason else ""))
+        self.commands += 1
+
+    def _error_mm(self, goal: Pose) -> float:
+        return self.body.tip_pose().distance_to(goal) * MM_PER_M
+
+    def measured_cp(self) -> MeasuredPose:
+        return MeasuredPose(self.body.tip_pose(), self.world.now())
+
+    def setpoint_cp(self) -> Pose:
+        return self._setpoint
+
+    def move_cp(self, goal: Pose, speed_m_s: float) -> CartesianMotion:
+        self.command_ready()
+        try:
+            self.body.inverse(goal, float(self.body.targets[3]))
+        except Unreachable as exc:
+            raise ArmFault(f"{self.name} refused the goal (inverse kinematics): {exc}") from None
+        self._setpoint = goal
+        index = self.commands
+        return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), self.world.now(), on_command=lambda: self._inject(index))
+
+    def _inject(self, index: int) -> None:
+        for fault in self.faults:
+            if fault.kind == "joint_limit" and fault.at_command == index:
+                self.world.step()  # let the move start, then the stop closes in where the joint is
+                self.body.narrow_limit(fault.joint)
+
+    def hold(self) -> None:
+        """Stop where the arm is: the targets become the measured joints."""
+        self.body.set_targets(self.body.joints())
+        self.body.set_jaw_target(self.body.jaw_angle())
+        self._setpoint = self.body.tip_pose()
+
+    def fault(self, reason: str, to_fault_state: bool = False) -> None:
+        """Stop (hold still) and raise :class:`ArmFault`. A joint limit leaves the arm ENABLED, so
+        the safe stop can still back away; ``to_fault_state`` puts it in FAULT (no further motion)."""
+        self.hold()
+        if to_fault_state:
+            self._state = State.FAULT
+            self.fault_reason = reason
+        raise ArmFault(f"{self.name}: {reason}")

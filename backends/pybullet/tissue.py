@@ -1,0 +1,213 @@
+"""The phantom's bodies in PyBullet: the bottom layer, the connective layer as an array of
+breakable fibre constraints, and the record of what broke.
+
+Each connective element (bin ``i`` along the line, layer ``k`` in depth; see
+:class:`~backends.pybullet.groove.GrooveGeometry`) is held in place by a fibre: a fixed constraint to
+the bottom layer whose force is limited to ``fibre_strength_n``. Elements the jaws touch are pushed
+by real contacts; a fibre stretched beyond ``fibre_break_mm`` breaks and its element is torn out
+(removed), which deepens the groove there. Nothing is scripted: an element breaks only if a jaw
+pushed it far enough.
+
+To keep the solver cheap, only elements near a tool tip are simulated ("live": dynamic bodies with
+their fibre, colliding with the jaws). Elsewhere each bin's intact layers are drawn as one static,
+collision-free box (its "column"); an element goes live when a tip comes within reach of its bin
+and back to its column, unbroken, when the tip leaves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from backends.phantom import Phantom
+from backends.pybullet.groove import GrooveGeometry
+from backends.pybullet.meshes import box_mesh, surface_mesh, write_textures
+from backends.pybullet.options import TissueOptions
+from backends.pybullet.rotations import quaternion_from_matrix
+from backends.pybullet.units import FORCE_PER_N
+from backends.pybullet.world import World
+
+GROUP_JAW, GROUP_ELEMENT = 1, 2
+"""Collision groups: jaws collide with live elements only; nothing else collides."""
+ELEMENT_MASS_KG = 0.002
+REACH_MM = 6.0
+"""A bin goes live when a tip is within this distance of it along the line (jaw span / 2 + margin)."""
+ABOVE_MM = 3.0
+"""...and at most this far above its top intact layer."""
+
+
+@dataclass
+class Live:
+    body: int
+    fibre: int
+    anchor_world: np.ndarray
+
+
+class Tissue:
+    def __init__(self, world: World, phantom: Phantom, options: TissueOptions, folder):
+        self.world = world
+        self.phantom = phantom
+        self.options = options
+        self.geometry = g = GrooveGeometry(phantom, options)
+        c = world.client
+        textures = write_textures(phantom, folder)
+        self.textures = {name: c.loadTexture(str(path)) for name, path in textures.items()}
+        material = phantom.texture.material
+        self.specular = [material.specular] * 3
+        surface = surface_mesh(g)
+        self.base = c.createMultiBody(0, -1, surface.visual_shape(c), useMaximalCoordinates=True)
+        c.changeVisualShape(self.base, -1, textureUniqueId=self.textures["surface"], rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
+        self.orientation = quaternion_from_matrix(g.rotation)
+        self.intact = g.initially_intact()
+        self.columns: dict[int, int] = {}
+        self.live: dict[tuple[int, int], Live] = {}
+        self.live_bins: set[int] = set()
+        self.breaks: list[dict] = []
+        """Every broken fibre: bin, layer, arc position and depth (mm), time (s), the arm that broke it."""
+        self.tips: dict[str, callable] = {}
+        """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
+        self.jaws: dict[str, tuple[int, list[int]]] = {}
+        self._steps = 0
+        for i in range(g.shape[0]):
+            self._build_column(i)
+
+    # -- the truth ----------------------------------------------------------------------------
+    def top_depth_mm(self) -> np.ndarray:
+        """(bins,) depth of each bin's first intact layer: the true groove depth along the line."""
+        g = self.geometry
+        first = np.where(self.intact.any(axis=1), self.intact.argmax(axis=1), g.shape[1])
+        return g.w_edges[first]
+
+    def depth_at(self, s_mm):
+        """True groove depth (mm) at arc positions ``s_mm`` (the bin containing each)."""
+        g = self.geometry
+        i = np.clip(np.searchsorted(g.s_edges, s_mm, side="right") - 1, 0, g.shape[0] - 1)
+        return self.top_depth_mm()[i]
+
+    def exposure_fraction(self, target_depth_mm: float) -> float:
+        """Fraction of the line (bins whose centre lies on it) dissected to ``target_depth_mm``."""
+        g = self.geometry
+        on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
+        return float(np.mean(self.top_depth_mm()[on_line] >= target_depth_mm - 1e-9))
+
+    # -- arms ---------------------------------------------------------------------------------
+    def add_arm(self, name: str, body_id: int, jaw_links: list[int], other_links: list[int], tip) -> None:
+        """Make ``jaw_links`` of ``body_id`` collide with live elements (and nothing else collide)."""
+        c = self.world.client
+        for link in jaw_links:
+            c.setCollisionFilterGroupMask(body_id, link, GROUP_JAW, GROUP_ELEMENT)
+        for link in [-1, *other_links]:
+            c.setCollisionFilterGroupMask(body_id, link, 0, 0)
+        self.tips[name] = tip
+        self.jaws[name] = (body_id, jaw_links)
+
+    # -- stepping -----------------------------------------------------------------------------
+    def after_step(self) -> None:
+        """Every step: check the live fibres; every 4th step, which bins should be live."""
+        self._steps += 1
+        if self._steps % 4 == 0 or self.live:
+            self._update_live()
+        if self.live:
+            self._check_fibres()
+
+    def _wanted_bins(self) -> dict[int, str]:
+        g = self.geometry
+        top = self.top_depth_mm()
+        wanted: dict[int, str] = {}
+        for arm, tip in self.tips.items():
+            s, r, w = g.to_line(tip())
+            if abs(r) > g.tissue.groove_surface_width_mm / 2 + REACH_MM:
+                continue
+            near = np.flatnonzero((np.abs(g.s_centres - s) <= REACH_MM) & (w >= top - ABOVE_MM))
+            for i in near:
+                wanted.setdefault(int(i), arm)
+        return wanted
+
+    def _update_live(self) -> None:
+        wanted = self._wanted_bins()
+        for i in list(self.live_bins - wanted.keys()):
+            self._deactivate(i)
+        for i in wanted.keys() - self.live_bins:
+            self._activate(i)
+        self._arm_near = wanted
+
+    def _check_fibres(self) -> None:
+        c = self.world.client
+        limit = self.options.fibre_break_mm
+        for key, live in list(self.live.items()):
+            position, _ = c.getBasePositionAndOrientation(live.body)
+            stretch = float(np.linalg.norm(np.asarray(position) - live.anchor_world))
+            if stretch > limit:
+                self._break(key, stretch)
+
+    def _break(self, key: tuple[int, int], stretch_mm: float) -> None:
+        c = self.world.client
+        live = self.live.pop(key)
+        c.removeConstraint(live.fibre)
+        c.removeBody(live.body)
+        i, k = key
+        self.intact[i, k] = False
+        g = self.geometry
+        self.breaks.append(
+            {
+                "bin": i,
+                "layer": k,
+                "s_mm": round(float(g.s_centres[i]), 3),
+                "depth_mm": round(float(g.w_edges[k]), 3),
+                "stretch_mm": round(stretch_mm, 3),
+                "t_s": round(self.world.now(), 4),
+                "arm": getattr(self, "_arm_near", {}).get(i),
+            }
+        )
+
+    # -- live elements and columns --------------------------------------------------------------
+    def _texture_for(self, k: int) -> int:
+        duct = self.phantom.params.duct
+        if duct is not None and self.geometry.w_edges[k] >= duct.depth_mm - 1e-9:
+            return self.textures["duct"]
+        return self.textures["connective"]
+
+    def _visual_body(self, centre_srw, half_srw, k: int, mass: float = 0.0, collision: bool = False) -> tuple[int, np.ndarray]:
+        c = self.world.client
+        mesh, centre_world = box_mesh(self.geometry, centre_srw, half_srw)
+        shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=half_srw.tolist()) if collision else -1
+        body = c.createMultiBody(mass, shape, mesh.visual_shape(c), centre_world.tolist(), self.orientation, useMaximalCoordinates=True)
+        c.changeVisualShape(body, -1, textureUniqueId=self._texture_for(k), rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
+        return body, centre_world
+
+    def _build_column(self, i: int) -> None:
+        c = self.world.client
+        if i in self.columns:
+            c.removeBody(self.columns.pop(i))
+        layers = np.flatnonzero(self.intact[i])
+        if layers.size == 0:
+            return
+        centre, half = self.geometry.column_box(i, int(layers[0]))
+        body, _ = self._visual_body(centre, half, int(layers[0]))
+        c.setCollisionFilterGroupMask(body, -1, 0, 0)
+        self.columns[i] = body
+
+    def _activate(self, i: int) -> None:
+        c = self.world.client
+        if i in self.columns:
+            c.removeBody(self.columns.pop(i))
+        strength = self.options.fibre_strength_n * FORCE_PER_N
+        for k in np.flatnonzero(self.intact[i]):
+            centre, half = self.geometry.element_box(i, int(k))
+            body, centre_world = self._visual_body(centre, half, int(k), mass=ELEMENT_MASS_KG, collision=True)
+            c.setCollisionFilterGroupMask(body, -1, GROUP_ELEMENT, GROUP_JAW)
+            c.changeDynamics(body, -1, linearDamping=0.9, angularDamping=0.9)
+            fibre = c.createConstraint(body, -1, self.base, -1, c.JOINT_FIXED, [0, 0, 0], [0, 0, 0], centre_world.tolist(), childFrameOrientation=self.orientation)
+            c.changeConstraint(fibre, maxForce=strength)
+            self.live[(i, int(k))] = Live(body, fibre, centre_world)
+        self.live_bins.add(i)
+
+    def _deactivate(self, i: int) -> None:
+        c = self.world.client
+        for key in [key for key in self.live if key[0] == i]:
+            live = self.live.pop(key)
+            c.removeConstraint(live.fibre)
+            c.removeBody(live.body)
+        self.live_bins.discard(i)
+        self._build_column(i)
