@@ -238,7 +238,7 @@ class SimPSM:
                 self.outbox.append(("status", f"{self.name}: no tool: Cartesian commands will be refused"))
                 self._set_busy(False)
             return
-        s = 1.0 if traj["duration"] <= 0 else min(1.0, t / traj["duration"])
+        s = 1.0 if t >= traj["duration"] - 1e-9 else t / traj["duration"]
         if kind == "cp":
             a, b = traj["a"], traj["b"]
             self.pose = Pose(a.position + (b.position - a.position) * s, quaternion.slerp(a.rotation, b.rotation, s))
