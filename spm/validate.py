@@ -358,13 +358,24 @@ def _all_ids(phases: Any) -> set[str]:
 
 @contextmanager
 def _no_gc_pauses():
-    """Validation allocates millions of small acyclic objects: the cyclic collector only slows it."""
+    """Validation allocates millions of small acyclic objects: the cyclic collector only slows it.
+
+    The collector is off while validating. Turned back on as it was, its first (youngest-generation)
+    pass would then walk every object the validation kept, the whole workflow: about a fifth of the
+    validation's time for 10,000 subtasks. So those objects are first moved to the oldest generation
+    (``gc.freeze()`` then ``gc.unfreeze()``, which is what the pair does), where the collector looks
+    as rarely as at any long-lived data. Nothing is kept from collection: it is only not walked now.
+    This is skipped if someone else has frozen objects (``gc.get_freeze_count()``), to leave theirs.
+    """
     was_enabled = gc.isenabled()
     gc.disable()
     try:
         yield
     finally:
         if was_enabled:
+            if gc.get_freeze_count() == 0:
+                gc.freeze()
+                gc.unfreeze()
             gc.enable()
 
 

@@ -84,10 +84,23 @@ else:  # pragma: no cover - PyYAML without libyaml
             _Resolver.__init__(self)
 
 
+COLUMN_BITS = 20
+"""A packed mark is ``line << COLUMN_BITS | column`` (both 1-based): a plain int, which costs the
+garbage collector nothing, unlike a tuple or an object per key."""
+
+
+def pack_mark(line: int, column: int) -> int:
+    """The packed form of a 1-based ``line`` and ``column`` (``column`` below ``2**COLUMN_BITS``)."""
+    return line << COLUMN_BITS | column
+
+
 def _as_mark(raw: Any, container: Mark) -> Mark:
-    """Marks are kept as PyYAML's own (0-based) until asked for: converting all of them is slow."""
+    """Marks are kept raw until asked for (converting all of them is slow): a packed int from
+    :mod:`spm.yamlblock`, PyYAML's own 0-based mark from libyaml, or already a :class:`Mark`."""
     if raw is None:
         return container
+    if type(raw) is int:
+        return Mark(container.file, raw >> COLUMN_BITS, raw & ((1 << COLUMN_BITS) - 1))
     if type(raw) is Mark:
         return raw
     return Mark(container.file, raw.line + 1, raw.column + 1)
@@ -174,6 +187,36 @@ def locate(root: Any, path: tuple[str | int, ...]) -> Mark:
 
 _STR, _INT, _FLT = "tag:yaml.org,2002:str", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
 _BOOL, _NUL = "tag:yaml.org,2002:bool", "tag:yaml.org,2002:null"
+_CORE_TAGS = frozenset((_STR, _INT, _FLT, _BOOL, _NUL))
+
+
+def construct_core(tag: str, value: str) -> Any:
+    """The value of a scalar whose tag is one of the core schema's (str, int, float, bool, null)."""
+    if tag == _STR:
+        return value
+    if tag == _INT:
+        return int(value.replace("_", ""), 0)
+    if tag == _FLT:
+        low = value.lower()
+        if low in (".inf", "+.inf"):
+            return float("inf")
+        if low == "-.inf":
+            return float("-inf")
+        if low == ".nan":
+            return float("nan")
+        return float(value.replace("_", ""))
+    if tag == _BOOL:
+        return value == "true"
+    return None
+
+
+def resolve_plain(value: str) -> Any:
+    """The value of a plain (unquoted) scalar under this loader's rules, e.g. ``3``, ``true``,
+    ``~``; ``on`` and ``yes`` stay strings. The same as libyaml's path through :class:`_Resolver`."""
+    for tag, regexp in _Resolver.yaml_implicit_resolvers.get(value[:1], ()):
+        if regexp.match(value):
+            return construct_core(tag, value)
+    return value
 
 
 def _mark(file: str, node: yaml.Node) -> Mark:
@@ -204,23 +247,8 @@ class _Converter:
     def _scalar(self, node: yaml.ScalarNode) -> Any:
         """The core-schema scalars directly (fast); any other tag through PyYAML's constructor."""
         tag, value = node.tag, node.value
-        if tag == _STR:
-            return value
-        if tag == _INT:
-            return int(value.replace("_", ""), 0)
-        if tag == _FLT:
-            low = value.lower()
-            if low in (".inf", "+.inf"):
-                return float("inf")
-            if low == "-.inf":
-                return float("-inf")
-            if low == ".nan":
-                return float("nan")
-            return float(value.replace("_", ""))
-        if tag == _BOOL:
-            return value == "true"
-        if tag == _NUL:
-            return None
+        if tag in _CORE_TAGS:
+            return construct_core(tag, value)
         return self.loader.construct_object(node, deep=True)
 
     def _mapping(self, node: yaml.MappingNode, path: tuple) -> MarkedDict:
@@ -255,7 +283,21 @@ class _Converter:
 
 
 def parse_yaml(text: str, file: str) -> tuple[Any, list[Diagnostic]]:
-    """Parse one YAML document. Returns ``(value, diagnostics)``; value is None on a syntax error."""
+    """Parse one YAML document. Returns ``(value, diagnostics)``; value is None on a syntax error.
+
+    Block-style YAML as workflows are written is read by :mod:`spm.yamlblock` (same values and
+    marks, several times faster); whatever it declines, errors included, is read here by libyaml.
+    """
+    from spm.yamlblock import parse_block
+
+    value = parse_block(text, file)
+    if value is not None:
+        return value, []
+    return _parse_with_libyaml(text, file)
+
+
+def _parse_with_libyaml(text: str, file: str) -> tuple[Any, list[Diagnostic]]:
+    """:func:`parse_yaml` through libyaml's node tree: any YAML, every error reported."""
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
