@@ -103,7 +103,8 @@ class Sim:
             time.sleep(0.05)
 
     def log(self) -> str:
-        self.err.flush()
+        if not self.err.closed:
+            self.err.flush()
         return self.err_path.read_text()
 
     def stop(self) -> int:
