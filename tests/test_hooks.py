@@ -37,7 +37,7 @@ def test_every_hook_is_exercised_by_some_test():
 def test_builtins_register_through_the_hooks():
     registry = build_registry(new_plugin_manager(load_entry_points=False))
     assert registry.names("subtask") == ["retraction", "sequence"]
-    assert registry.names("backend") == ["dry-run"]
+    assert {"dry-run", "dvrk"} <= set(registry.names("backend"))
     assert {"move_to", "move_relative", "penetrate", "pull_out", "open_jaw", "close_jaw", "grasp", "release", "retreat", "hold"} <= set(
         registry.names("primitive")
     )
