@@ -23,6 +23,9 @@ class MoveToParams(StrictModel):
     speed_mm_s: PositiveFloat = 10.0
     tool_axis: Vec3 | None = None
     """Direction the tool points, base frame (normalised); default: along the shaft from the RCM."""
+    jaw_direction: Vec3 | None = None
+    """Direction the jaws open along, base frame (the tool x axis, made perpendicular to the tool
+    axis); default: as close to the base x axis as possible."""
 
 
 class MoveTo(PrimitivePlugin):
@@ -36,7 +39,7 @@ class MoveTo(PrimitivePlugin):
         axis = np.array(params.tool_axis) if params.tool_axis is not None else None
         if axis is not None and np.linalg.norm(axis) < 1e-9:
             axis = None
-        target = Pose.from_position(np.array(params.position_mm) / 1000.0, axis)
+        target = Pose.from_position(np.array(params.position_mm) / 1000.0, axis, params.jaw_direction)
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_to")], _end(given, target))
 
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from spm.backend import Backend, LimitViolation, NoFrame, StereoFrame
+from spm.backend import ArmFault, Backend, LimitViolation, NoFrame, StereoFrame
 from spm.guarded_arm import GuardedArm
 from spm.planning import ArmState, apply_step
 from spm.primitive import PlanInput
@@ -83,6 +83,10 @@ class RunContext:
         for step in plan.steps:
             arm.run_step(step, call.name)
             state = apply_step(step, state)
+            if state.holding is not None:  # a grasp the backend senses must still hold after each step
+                arm.holding = state.holding
+                if arm.holding is None:
+                    raise ArmFault(f"{arm.name} lost its grasp during {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")
         if plan.end is not None:
             arm.holding = plan.end.holding
         return arm.state()

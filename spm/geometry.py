@@ -27,11 +27,20 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def rotation_aligning_z(direction: np.ndarray) -> np.ndarray:
-    """A rotation whose z axis is ``direction`` (normalised), x axis as close to base x as possible."""
+def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
+    """A rotation whose z axis is ``direction`` (normalised) and whose x axis is ``x_hint`` made
+    perpendicular to it; without a hint (or a hint along z), x as close to base x as possible."""
     zx, zy, zz = (float(v) for v in direction)  # scalar maths: this runs for every planned move
     n = math.sqrt(zx * zx + zy * zy + zz * zz)
     zx, zy, zz = zx / n, zy / n, zz / n
+    if x_hint is not None:
+        hx, hy, hz = (float(v) for v in x_hint)
+        yx, yy, yz = zy * hz - zz * hy, zz * hx - zx * hz, zx * hy - zy * hx  # y = z x hint
+        m = math.sqrt(yx * yx + yy * yy + yz * yz)
+        if m > 1e-6 * math.sqrt(hx * hx + hy * hy + hz * hz) and m > 1e-12:
+            yx, yy, yz = yx / m, yy / m, yz / m
+            xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+            return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
     if abs(zx) < 0.9:  # y = z x (1, 0, 0)
         yx, yy, yz = 0.0, zz, -zy
     else:  # y = z x (0, 1, 0)
@@ -50,12 +59,14 @@ class Pose:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     @classmethod
-    def from_position(cls, position_m, tool_axis=None) -> "Pose":
-        """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from the RCM)."""
+    def from_position(cls, position_m, tool_axis=None, jaw_direction=None) -> "Pose":
+        """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from
+        the RCM) and whose jaws open along ``jaw_direction`` (the tool x axis; made perpendicular to
+        the tool axis; default: as close to base x as possible)."""
         p = np.asarray(position_m, dtype=float)
         if tool_axis is None:
             tool_axis = p if abs(p[0]) + abs(p[1]) + abs(p[2]) > 1e-9 else (0.0, 0.0, -1.0)
-        return cls(p, rotation_aligning_z(tool_axis))
+        return cls(p, rotation_aligning_z(tool_axis, jaw_direction))
 
     @property
     def tool_axis(self) -> np.ndarray:

@@ -28,13 +28,34 @@ class GuardedArm:
         self.limits = limits
         self.record = record
         self.clock = clock
-        self.holding: str | None = None
+        self._holding: str | None = None
+        self.lost: tuple[str, str] | None = None
+        """(what was held, why the grasp was lost) once a backend reported a lost grasp."""
         self.subtask: str | None = None
         """The subtask commanding the arm, recorded with each command."""
 
     @property
     def name(self) -> str:
         return self.limits.name
+
+    @property
+    def holding(self) -> str | None:
+        """The subtask whose tissue the jaws hold (None: nothing). A backend that senses the grasp
+        (its jaw has ``holding_lost()``) can end it: the loss is recorded and kept in :attr:`lost`."""
+        if self._holding is not None:
+            sensed = getattr(self.arm.jaw, "holding_lost", None)
+            reason = sensed() if sensed is not None else None
+            if reason:
+                self.lost = (self._holding, reason)
+                self._record("grasp_lost", arm=self.name, holding=self._holding, reason=reason)
+                self._holding = None
+        return self._holding
+
+    @holding.setter
+    def holding(self, value: str | None) -> None:
+        self._holding = value
+        if value is not None:
+            self.lost = None
 
     def state(self) -> ArmState:
         """The measured state (pose and jaw) of the arm."""

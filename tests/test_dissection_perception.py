@@ -239,7 +239,11 @@ def test_target_is_the_shallowest_group_and_skips_recent_picks(angle_deg):
     t = r.target
     assert t["group"] == order[0] == 3
     a, b = r.group_bounds[t["group"]]
-    assert t["index"] == (a + b) // 2
+    assert a <= t["index"] < b  # its shallowest point (smoothed over 5 samples)
+    smooth = np.convolve(true_depth[a:b], np.ones(5) / 5, mode="same")[2:-2]
+    assert true_depth[t["index"]] <= smooth.min() + 0.3
+    centre = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=DissectionPerceptionParams(target_in_group="centre"))
+    assert centre.target["group"] == t["group"] and centre.target["index"] == (a + b) // 2
     np.testing.assert_allclose(t["px"], r.profile_px[t["index"]], atol=1e-3)
     np.testing.assert_allclose(t["mm"], r.profile_mm[t["index"]], atol=1e-3)
     approach = np.array(t["approach"])

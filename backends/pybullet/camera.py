@@ -84,7 +84,7 @@ class StereoCamera:
     def _noisy(self, image: np.ndarray) -> np.ndarray:
         if self.noise_sigma <= 0:
             return image
-        noise = self.rng.normal(0.0, self.noise_sigma, image.shape)
+        noise = self.rng.standard_normal(image.shape, dtype=np.float32) * np.float32(self.noise_sigma)
         return np.clip(image + noise, 0, 255).astype(np.uint8)
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:

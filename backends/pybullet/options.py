@@ -40,6 +40,11 @@ class TissueOptions(StrictModel):
     """Force a fibre (the constraint holding one element) resists before it yields."""
     fibre_break_mm: PositiveFloat = 0.4
     """Stretch of a fibre beyond which it breaks (the element is torn out)."""
+    cohesion_strength_n: PositiveFloat = 0.6
+    """Force the fibres joining neighbouring elements along the line transmit before they yield:
+    an element pushed out drags its neighbours, so the tear spreads a little beyond the jaw tips."""
+    cohesion_break_mm: PositiveFloat = 0.6
+    """Relative displacement of two neighbours beyond which the fibre joining them breaks."""
     groove_surface_width_mm: float = Field(10.0, gt=0, le=40)
     groove_bottom_width_mm: float = Field(4.0, gt=0, le=40)
     top_layer_uv_mm: Vec2 = [-10.0, -15.0]

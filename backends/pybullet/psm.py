@@ -37,6 +37,8 @@ class Gains:
     jaw_torque_nm: float = 0.2
     settle_tolerance_m: float = 2e-5
     settle_max_s: float = 0.3
+    position_gain: float = 0.5
+    """PyBullet's position-control gain (the fraction of the position error corrected per step)."""
 
 
 class PSMBody:
@@ -93,7 +95,7 @@ class PSMBody:
         forces = [g.torque_nm * TORQUE_PER_NM] * 6
         forces[2] = g.force_n * FORCE_PER_N
         c = self.world.client
-        c.setJointMotorControlArray(self.id, self.arm_joints, c.POSITION_CONTROL, targetPositions=q.tolist(), forces=forces)
+        c.setJointMotorControlArray(self.id, self.arm_joints, c.POSITION_CONTROL, targetPositions=q.tolist(), forces=forces, positionGains=[g.position_gain] * 6)
         half = self.jaw_target / 2
         c.setJointMotorControlArray(self.id, self.jaw_joints, c.POSITION_CONTROL, targetPositions=[half, -half], forces=[g.jaw_torque_nm * TORQUE_PER_NM] * 2)
 
@@ -114,8 +116,12 @@ class PSMBody:
         return Pose(position, rotation)
 
     def tip_world_mm(self) -> np.ndarray:
-        """The tool tip in the world (left camera) frame, mm."""
-        return self.base_to_world(self.tip_pose().position * MM_PER_M)
+        """The tool tip in the world (left camera) frame, mm: PyBullet's own forward kinematics of the
+        simulated joints (the tip link's frame), cheaper than :meth:`tip_pose` for the monitors."""
+        c = self.world.client
+        state = c.getLinkState(self.id, self.tip_link, computeForwardKinematics=True)
+        z = c.getMatrixFromQuaternion(state[5])[2::3]
+        return np.asarray(state[4]) + np.asarray(z) * (self.psm.tip_length_m * MM_PER_M)
 
     def base_to_world(self, p_base_mm: np.ndarray) -> np.ndarray:
         return self.base_rotation @ np.asarray(p_base_mm, float) + self.base_position_mm

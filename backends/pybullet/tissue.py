@@ -31,7 +31,7 @@ from backends.pybullet.world import World
 GROUP_JAW, GROUP_ELEMENT = 1, 2
 """Collision groups: jaws collide with live elements only; nothing else collides."""
 ELEMENT_MASS_KG = 0.002
-REACH_MM = 6.0
+REACH_MM = 7.0
 """A bin goes live when a tip is within this distance of it along the line (jaw span / 2 + margin)."""
 ABOVE_MM = 3.0
 """...and at most this far above its top intact layer."""
@@ -63,6 +63,8 @@ class Tissue:
         self.columns: dict[int, int] = {}
         self.live: dict[tuple[int, int], Live] = {}
         self.live_bins: set[int] = set()
+        self.cohesion: dict[tuple[tuple[int, int], tuple[int, int]], tuple[int, np.ndarray]] = {}
+        """(element, its next neighbour along the line) -> (constraint, rest offset in the world, mm)."""
         self.breaks: list[dict] = []
         """Every broken fibre: bin, layer, arc position and depth (mm), time (s), the arm that broke it."""
         self.tips: dict[str, callable] = {}
@@ -106,7 +108,7 @@ class Tissue:
     def after_step(self) -> None:
         """Every step: check the live fibres; every 4th step, which bins should be live."""
         self._steps += 1
-        if self._steps % 4 == 0 or self.live:
+        if self._steps % 4 == 0:
             self._update_live()
         if self.live:
             self._check_fibres()
@@ -117,6 +119,8 @@ class Tissue:
         wanted: dict[int, str] = {}
         for arm, tip in self.tips.items():
             s, r, w = g.to_line(tip())
+            if w < -(ABOVE_MM + g.max_depth_mm + REACH_MM):  # far above the phantom
+                continue
             if abs(r) > g.tissue.groove_surface_width_mm / 2 + REACH_MM:
                 continue
             near = np.flatnonzero((np.abs(g.s_centres - s) <= REACH_MM) & (w >= top - ABOVE_MM))
@@ -128,21 +132,33 @@ class Tissue:
         wanted = self._wanted_bins()
         for i in list(self.live_bins - wanted.keys()):
             self._deactivate(i)
-        for i in wanted.keys() - self.live_bins:
+        new = wanted.keys() - self.live_bins
+        for i in new:
             self._activate(i)
+        for i in new:
+            self._join_neighbours(i)
         self._arm_near = wanted
 
     def _check_fibres(self) -> None:
         c = self.world.client
-        limit = self.options.fibre_break_mm
-        for key, live in list(self.live.items()):
-            position, _ = c.getBasePositionAndOrientation(live.body)
-            stretch = float(np.linalg.norm(np.asarray(position) - live.anchor_world))
-            if stretch > limit:
-                self._break(key, stretch)
+        keys = list(self.live)
+        index = {key: n for n, key in enumerate(keys)}
+        positions = np.array([c.getBasePositionAndOrientation(self.live[key].body)[0] for key in keys])
+        if self.cohesion:
+            pairs = list(self.cohesion)
+            a = positions[[index[p[0]] for p in pairs]]
+            b = positions[[index[p[1]] for p in pairs]]
+            rest = np.array([self.cohesion[p][1] for p in pairs])
+            for n in np.flatnonzero(np.linalg.norm(b - a - rest, axis=1) > self.options.cohesion_break_mm):
+                c.removeConstraint(self.cohesion.pop(pairs[n])[0])
+        anchors = np.array([self.live[key].anchor_world for key in keys])
+        stretch = np.linalg.norm(positions - anchors, axis=1)
+        for n in np.flatnonzero(stretch > self.options.fibre_break_mm):
+            self._break(keys[n], float(stretch[n]))
 
     def _break(self, key: tuple[int, int], stretch_mm: float) -> None:
         c = self.world.client
+        self._unjoin(lambda pair: key in pair)
         live = self.live.pop(key)
         c.removeConstraint(live.fibre)
         c.removeBody(live.body)
@@ -203,8 +219,28 @@ class Tissue:
             self.live[(i, int(k))] = Live(body, fibre, centre_world)
         self.live_bins.add(i)
 
+    def _join_neighbours(self, i: int) -> None:
+        """Cohesion fibres between the live elements of bin ``i`` and those of its neighbours."""
+        c = self.world.client
+        strength = self.options.cohesion_strength_n * FORCE_PER_N
+        ds = self.geometry.tissue.element_length_mm
+        for j in (i - 1, i + 1):
+            for k in range(self.geometry.shape[1]):
+                a, b = ((j, k), (i, k)) if j < i else ((i, k), (j, k))
+                if a not in self.live or b not in self.live or (a, b) in self.cohesion:
+                    continue
+                la, lb = self.live[a], self.live[b]
+                cid = c.createConstraint(la.body, -1, lb.body, -1, c.JOINT_FIXED, [0, 0, 0], [ds, 0.0, 0.0], [0, 0, 0])
+                c.changeConstraint(cid, maxForce=strength)
+                self.cohesion[(a, b)] = (cid, lb.anchor_world - la.anchor_world)
+
+    def _unjoin(self, which) -> None:
+        for pair in [pair for pair in self.cohesion if which(pair)]:
+            self.world.client.removeConstraint(self.cohesion.pop(pair)[0])
+
     def _deactivate(self, i: int) -> None:
         c = self.world.client
+        self._unjoin(lambda pair: pair[0][0] == i or pair[1][0] == i)
         for key in [key for key in self.live if key[0] == i]:
             live = self.live.pop(key)
             c.removeConstraint(live.fibre)

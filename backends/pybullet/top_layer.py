@@ -1,8 +1,9 @@
 """The top tissue layer's flap and the retractor's grasp on it.
 
 The flap is a small body lying on the phantom where the retractor grasps (``top_layer_uv_mm``),
-pulled back to its rest place by a force-limited constraint: whenever it is displaced, the tissue
-pulls it back with ``tension_n`` (the constant counter-traction of the paper). Closing a jaw with
+pulled back towards its rest place by the tissue: a force along the displacement of magnitude
+``min(tension_n, tension_n * displacement / 3 mm)``, damped, so that once it is pulled more than
+3 mm the pull is the constant ``tension_n`` (the paper's constant counter-traction). Closing a jaw with
 the tool tip within ``grasp_reach_mm`` of the flap's grasp point attaches the flap to the jaw with
 a force-limited constraint (``grip_force_n``); opening the jaw lets go. Each step the monitor
 checks that the flap stays in the jaws: once it has slipped ``slip_mm`` the grasp is lost, the
@@ -18,7 +19,12 @@ from backends.pybullet.units import FORCE_PER_N, MM_PER_M, newtons
 from backends.pybullet.world import World
 
 FLAP_HALF_MM = (6.0, 6.0, 0.75)
-FLAP_MASS_KG = 0.01
+FLAP_MASS_KG = 0.05
+"""Light, as the arm's links are (the solver converges badly across large mass ratios), yet heavy
+enough for the explicit spring and damper of the pull to stay stable at the physics rate
+(omega dt ~ 0.8 at 120 Hz)."""
+FULL_PULL_MM = 3.0
+"""Displacement from which the tissue's pull is the full ``tension_n``."""
 FLAP_RGBA = (0.78, 0.45, 0.42, 1.0)
 
 
@@ -32,23 +38,39 @@ class TopLayer:
         """Where a tip closing on the flap grasps it (its underside, on the phantom's surface)."""
         visual = c.createVisualShape(c.GEOM_BOX, halfExtents=list(FLAP_HALF_MM), rgbaColor=list(FLAP_RGBA))
         # a multibody (not a maximal-coordinates rigid body): PyBullet attaches those to an arm's link
-        self.body = c.createMultiBody(FLAP_MASS_KG, -1, visual, self.rest_world.tolist(), orientation)
-        c.changeDynamics(self.body, -1, linearDamping=0.9, angularDamping=0.9)
+        shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(FLAP_HALF_MM))  # for its inertia; it collides with nothing
+        self.body = c.createMultiBody(FLAP_MASS_KG, shape, visual, self.rest_world.tolist(), orientation)
+        c.changeDynamics(self.body, -1, linearDamping=0.0, angularDamping=0.9, maxJointVelocity=1e4, activationState=c.ACTIVATION_STATE_DISABLE_SLEEPING)
         c.setCollisionFilterGroupMask(self.body, -1, 0, 0)
-        self.pull = c.createConstraint(self.body, -1, -1, -1, c.JOINT_POINT2POINT, [0, 0, 0], [0, 0, 0], self.rest_world.tolist())
-        c.changeConstraint(self.pull, maxForce=options.tension_n * FORCE_PER_N)
+        self.stiffness = options.tension_n * FORCE_PER_N / FULL_PULL_MM
+        self.damping = 1.2 * np.sqrt(self.stiffness * FLAP_MASS_KG)  # 0.6 x critical
+        self.pull_world = np.zeros(3)
+        """The tissue's pull on the flap at the last step (world force units)."""
+        world.before_step(self.apply_pull)
         self.grasp: dict | None = None
         self.grip_force_n = options.grip_force_n
         self.events: list[dict] = []
+        self._steps = 0
 
     def displacement_mm(self) -> float:
         position, _ = self.world.client.getBasePositionAndOrientation(self.body)
         return float(np.linalg.norm(np.asarray(position) - self.rest_world))
 
     def tension_n(self) -> float:
-        """Force (N) the tissue pulls the flap back with, from the constraint's applied force."""
-        forces = self.world.client.getConstraintState(self.pull)
-        return newtons(float(np.linalg.norm(forces[:3])))
+        """Force (N) the tissue pulled the flap back with at the last step (damping excluded)."""
+        return newtons(float(np.linalg.norm(self.pull_world)))
+
+    def apply_pull(self) -> None:
+        """The tissue's pull, applied before every step (PyBullet clears external forces after it)."""
+        c = self.world.client
+        position, _ = c.getBasePositionAndOrientation(self.body)
+        velocity, _ = c.getBaseVelocity(self.body)
+        offset = np.asarray(position) - self.rest_world
+        distance = float(np.linalg.norm(offset))
+        magnitude = min(self.options.tension_n * FORCE_PER_N, self.stiffness * distance)
+        self.pull_world = -offset / distance * magnitude if distance > 1e-9 else np.zeros(3)
+        force = self.pull_world - self.damping * np.asarray(velocity)
+        c.applyExternalForce(self.body, -1, force.tolist(), list(position), c.WORLD_FRAME)
 
     # -- grasping -------------------------------------------------------------------------------
     def on_jaw_moved(self, arm, from_rad: float, to_rad: float) -> None:
@@ -67,7 +89,7 @@ class TopLayer:
         local, _ = c.multiplyTransforms(inv_pos, inv_orn, tip_world.tolist(), [0, 0, 0, 1])
         tip_local = [0.0, 0.0, arm.body.psm.tip_length_m * MM_PER_M]
         cid = c.createConstraint(arm.body.id, arm.body.tip_link, self.body, -1, c.JOINT_POINT2POINT, [0, 0, 0], tip_local, list(local))
-        c.changeConstraint(cid, maxForce=self.grip_force_n * FORCE_PER_N)
+        c.changeConstraint(cid, maxForce=self.grip_force_n * FORCE_PER_N, erp=0.9)
         self.grasp = {"arm": arm, "constraint": cid, "local": np.asarray(local)}
         arm.jaw.lost = None
         self.events.append({"event": "grasped", "arm": arm.name, "t_s": round(self.world.now(), 4)})
@@ -83,14 +105,22 @@ class TopLayer:
         if self.grasp is not None:
             self.world.client.changeConstraint(self.grasp["constraint"], maxForce=grip_force_n * FORCE_PER_N)
 
-    def after_step(self) -> None:
+    def held_point(self) -> np.ndarray | None:
+        """Where on the flap the jaws hold it, in the world (mm); None when not grasped."""
         if self.grasp is None:
-            return
+            return None
         c = self.world.client
-        arm = self.grasp["arm"]
         position, orientation = c.getBasePositionAndOrientation(self.body)
         held, _ = c.multiplyTransforms(position, orientation, self.grasp["local"].tolist(), [0, 0, 0, 1])
-        slip = float(np.linalg.norm(np.asarray(held) - arm.body.tip_world_mm()))
+        return np.asarray(held)
+
+    def after_step(self) -> None:
+        """Every 4th step (30 Hz at 120 Hz physics): has the flap slipped out of the jaws?"""
+        self._steps += 1
+        if self.grasp is None or self._steps % 4:
+            return
+        arm = self.grasp["arm"]
+        slip = float(np.linalg.norm(self.held_point() - arm.body.tip_world_mm()))
         if slip > self.options.slip_mm:
             tension = self.tension_n()
             arm.jaw.lost = f"the top layer slipped {slip:.1f} mm out of {arm.name}'s jaws (tissue pull {tension:.2f} N against a grip of {self.grip_force_n:.2f} N)"

@@ -22,6 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--yes", action="store_true", help="confirm surgeon hand-overs without asking")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--gui", action="store_true", help="open the backend's window (a simulator with a GUI, e.g. pybullet; needs a display)")
     p.set_defaults(func=run)
 
 
@@ -79,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
         wf = validate_file(args.workflow, backend=args.backend)
     except WorkflowError as exc:
         return report_workflow_error(exc, args.json)
+    if args.gui:
+        if "gui" not in type(wf.backend_options).model_fields:
+            print(f"spm: error: --gui: backend '{wf.backend}' has no window", file=sys.stderr)
+            return 2
+        wf.backend_options = wf.backend_options.model_copy(update={"gui": True})
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{wf.procedure.id}"
     if out.exists() and any(out.iterdir()):
         print(f"spm: error: {out} already holds files; choose another --out", file=sys.stderr)

@@ -24,7 +24,7 @@ Steps (:func:`locate_dissection`):
    ``groove_depth_mm`` = profile Z - surface Z (positive: deeper than the surface).
 5. Target: the profile is cut into groups of ``group_size`` points; the group of least mean groove
    depth that is not among the last ``recent_excluded`` picks (so the dissection advances evenly);
-   its centre point, and the approach direction: the unit normal of a plane fitted to the surface
+   its shallowest point (or its centre: ``target_in_group``), and the approach direction: the unit normal of a plane fitted to the surface
    points at the ends of the group's cross windows, pointing away from the camera (into the tissue).
 6. Exposure: ``groove_depth_mm >= target_depth_mm`` along ``exposed_fraction`` of the profile.
 7. Confidence: the weakest of the components (each in [0, 1]) — the ROI band's valid fraction,
@@ -93,6 +93,11 @@ class DissectionPerceptionParams(StrictModel):
     """Profile points per target group (the authors' ``groupN``)."""
     recent_excluded: int = Field(3, ge=0)
     """The last picks skipped when choosing the next group (the authors' ``memN``)."""
+    target_in_group: Literal["shallowest", "centre"] = "shallowest"
+    """Where in the chosen group to aim: its shallowest point (of the groove depth smoothed over
+    ``target_smooth`` samples), so that a ridge left between two earlier dissections is taken next;
+    or the group's centre (the authors' code)."""
+    target_smooth: int = Field(5, ge=1)
     target_depth_mm: PositiveFloat = 5.0
     """Groove depth at which the layer counts as exposed there."""
     exposed_fraction: float = Field(0.9, gt=0, le=1)
@@ -378,7 +383,7 @@ def locate_dissection(
 
     target = None
     if not failing:
-        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm)
+        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm, groove if p.target_in_group == "shallowest" else None, p.target_smooth)
         target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
     return DissectionResult(
         status="refused" if failing else "ok",
@@ -552,9 +557,10 @@ def _group_bounds(n: int, size: int) -> np.ndarray:
     return np.array(list(zip(starts, stops)), dtype=np.int64).reshape(-1, 2)
 
 
-def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm) -> dict[str, Any]:
+def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm, groove=None, smooth: int = 5) -> dict[str, Any]:
     """The group of least mean groove depth not among the last ``excluded`` picks (fewer if every
-    measured group was picked that recently); its centre point."""
+    measured group was picked that recently); its shallowest point of ``groove`` (moving average of
+    ``smooth`` samples, NaN-aware), or its centre point without ``groove``."""
     order = [int(g) for g in np.argsort(np.where(np.isfinite(group_depth), group_depth, np.inf)) if np.isfinite(group_depth[g])]
     for k in range(min(excluded, len(recent)), -1, -1):
         skip = set(recent[len(recent) - k :]) if k else set()
@@ -563,8 +569,24 @@ def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm
             break
     a, b = bounds[choice]
     i = int(a + (b - a) // 2)
+    if groove is not None:
+        shallowest = _shallowest(np.asarray(groove[a:b], float), smooth)
+        i = i if shallowest is None else int(a + shallowest)
     return {"px": [round(float(c), 3) for c in profile_px[i]], "mm": [round(float(c), 4) for c in profile_mm[i]],
             "index": i, "group": int(choice), "depth_mm": round(float(group_depth[choice]), 4)}
+
+
+def _shallowest(depth: np.ndarray, smooth: int) -> int | None:
+    """Index of the least (NaN-aware) moving average of ``depth`` over ``smooth`` samples; None if none is finite."""
+    finite = np.isfinite(depth)
+    if not finite.any():
+        return None
+    kernel = np.ones(max(1, min(smooth, len(depth))))
+    total = np.convolve(np.where(finite, depth, 0.0), kernel, mode="same")
+    count = np.convolve(finite.astype(float), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, total / count, np.inf)
+    return int(np.argmin(mean))
 
 
 def _approach(Q, raw, grid_u, grid_v, bound, k, target_mm) -> tuple[list[float], str]:

@@ -56,10 +56,17 @@ class BluntDissectionRun(SubtaskRun):
         perception.profile = perception.profile.model_copy(update={"target_depth_mm": p.target_depth_mm, "exposed_fraction": p.exposed_fraction})
         self.pipeline = DissectionPipeline(calib, perception)
 
-    def _check_retractor(self) -> None:
-        holder = next((a for a in self.ctx.arms.values() if a.holding == self.p.retractor), None)
-        if holder is None:
-            raise Refusal(f"retraction '{self.p.retractor}' is not holding the tissue: no dissection without counter-traction")
+    def _check_retractor(self, moving: bool = False) -> None:
+        """No dissection without counter-traction: the retraction must still hold the tissue. Before
+        a dissection starts that is a refusal; once the arm is moving, an abort (to the safe state)."""
+        arms = self.ctx.arms.values()
+        if any(a.holding == self.p.retractor for a in arms):
+            return
+        lost = next((a.lost[1] for a in arms if a.lost is not None and a.lost[0] == self.p.retractor), None)
+        why = f"retraction '{self.p.retractor}' is not holding the tissue" + (f": {lost}" if lost else "")
+        if moving:
+            raise SubtaskAbort(f"{why}: counter-traction lost during the dissection")
+        raise Refusal(f"{why}: no dissection without counter-traction")
 
     # ---------------------------------------------------------------- perception
     def _perceive(self) -> None:
@@ -123,11 +130,13 @@ class BluntDissectionRun(SubtaskRun):
             axis = shaft  # the wrist cannot align with the surface normal: go in along the shaft
         axis = axis / np.linalg.norm(axis)
         approach = base_mm - axis * self.p.approach_offset_mm
+        jaws = _line_direction(r.profile_mm)
+        jaws = None if jaws is None else (R @ jaws).tolist()  # the jaws open along the line, spreading the layers along it
         ctx, p = self.ctx.plan_ctx, self.p
         self.calls = [
             ctx.call("close_jaw", "close_jaw"),
-            ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s, tool_axis=axis.tolist()),
-            ctx.call("move_to", "contact", position_mm=base_mm.tolist(), speed_mm_s=p.contact_speed_mm_s, tool_axis=axis.tolist()),
+            ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s, tool_axis=axis.tolist(), jaw_direction=jaws),
+            ctx.call("move_to", "contact", position_mm=base_mm.tolist(), speed_mm_s=p.contact_speed_mm_s, tool_axis=axis.tolist(), jaw_direction=jaws),
             ctx.call("penetrate", "penetrate", depth_mm=p.penetration_depth_mm, speed_mm_s=p.penetration_speed_mm_s),
             ctx.call("open_jaw", "open_jaw", angle_deg=p.jaw_open_deg),
             ctx.call("pull_out", "pull_out", distance_mm=p.pull_out_mm, speed_mm_s=p.pull_out_speed_mm_s),
@@ -140,22 +149,25 @@ class BluntDissectionRun(SubtaskRun):
             raise LimitViolation(f"target {np.round(base_mm, 1).tolist()} mm (arm base) rejected before motion: {exc}") from None
         depth = r.groove_depth_mm[target["index"]]
         self.before_depth = None if not np.isfinite(depth) else float(depth)
-        self.target = {"px": target["px"], "camera_mm": target["mm"], "base_mm": base_mm.round(3).tolist(), "tool_axis": axis.round(5).tolist(), "group": target["group"], "index": target["index"]}
+        self.target = {"px": target["px"], "camera_mm": target["mm"], "base_mm": base_mm.round(3).tolist(), "tool_axis": axis.round(5).tolist(), "jaw_direction": None if jaws is None else np.round(jaws, 5).tolist(), "group": target["group"], "index": target["index"]}
         self.recent_groups.append(int(target["group"]))
         self.ctx.record("target", iteration=self.ctx.iterations, **self.target, groove_depth_before_mm=self.before_depth)
         return "target_found"
 
     def do_approach(self) -> str:
+        self._check_retractor(moving=True)
         self.ctx.execute(self.calls[0])
         self.ctx.execute(self.calls[1])
         self.ctx.execute(self.calls[2])
         return "at_tissue"
 
     def do_penetrate(self) -> str:
+        self._check_retractor(moving=True)
         self.ctx.execute(self.calls[3])
         return "penetrated"
 
     def do_open_jaws(self) -> str:
+        self._check_retractor(moving=True)
         self.ctx.execute(self.calls[4])
         return "opened"
 
@@ -185,6 +197,18 @@ class BluntDissectionRun(SubtaskRun):
             groove_depth_after_mm=None if not np.isfinite(after) else round(float(after), 4),
             exposure_fraction=round(r.exposure_fraction, 4),
         )
+
+
+def _line_direction(profile_mm: np.ndarray) -> np.ndarray | None:
+    """Unit direction (camera frame) of the dissection line: the principal axis of the profile's
+    valid 3-D points, oriented from start to end; None if fewer than two are valid."""
+    pts = np.asarray(profile_mm, float)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) < 2:
+        return None
+    centred = pts - pts.mean(axis=0)
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    return direction if np.dot(direction, pts[-1] - pts[0]) >= 0 else -direction
 
 
 def _colour(disparity: np.ndarray) -> np.ndarray:
