@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 from spm.models import PositiveFloat, StrictModel
-from spm.planning import JawMove, MotionPlan
+from spm.planning import ArmState, JawMove, MotionPlan
 from spm.primitive import PlanInput, PrimitivePlugin
 
 
@@ -34,7 +33,7 @@ class ReleaseParams(StrictModel):
 def _jaw(given: PlanInput, angle_deg: float, speed_deg_s: float, label: str, grasp=False, release=False) -> MotionPlan:
     step = JawMove(math.radians(angle_deg), math.radians(speed_deg_s), grasp=grasp, release=release, label=label)
     holding = given.subtask_id if grasp else (None if release else given.state.holding)
-    return MotionPlan([step], replace(given.state, jaw_rad=step.angle_rad, holding=holding))
+    return MotionPlan([step], ArmState(given.state.pose, step.angle_rad, holding))
 
 
 class OpenJaw(PrimitivePlugin):

@@ -140,8 +140,9 @@ class SubtaskSpec(StrictModel):
     performed_by: Literal["surgeon", "robot"] = "robot"
     type: str | None = None
     arm: Id | None = None
-    after: list[Id] = []
-    params: dict[str, Any] = {}
+    after: list[Id] = Field(default_factory=list)
+    params: dict[str, Any] = Field(default_factory=dict)
+    """(Empty defaults as factories: pydantic deep-copies a mutable default for every subtask.)"""
     primitives: list[dict[str, Any]] | None = None
 
     @model_validator(mode="after")

@@ -193,13 +193,13 @@ class ArmLimits:
 
     def orientation_violations(self, pose: Pose) -> list[str]:
         """The wrist can bend the tool axis at most ``wrist`` rad away from the shaft."""
-        p = pose.position
-        norm = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+        px, py, pz = pose.position.tolist()  # Python floats: the same maths, without numpy scalars
+        norm = math.sqrt(px * px + py * py + pz * pz)
         if norm < 1e-9:
             return []
-        a = pose.rotation
-        cos = (p[0] * a[0, 2] + p[1] * a[1, 2] + p[2] * a[2, 2]) / norm
-        angle = math.acos(max(-1.0, min(1.0, float(cos))))
+        ax, ay, az = pose.rotation[:, 2].tolist()
+        cos = (px * ax + py * ay + pz * az) / norm
+        angle = math.acos(max(-1.0, min(1.0, cos)))
         if angle > self.wrist + 1e-9:
             return [f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg"]
         return []
@@ -246,6 +246,43 @@ class ArmLimits:
             return ["a hold cannot last a negative time"]
         return []
 
+    def move_candidates(self, starts: np.ndarray, ends: np.ndarray, axes: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """Indices of the moves (from (N, 3) ``starts`` to ``ends``, tool axes ``axes`` at the
+        ends, ``speeds``) that may break a speed, wrist or time limit: every move for which
+        :meth:`_scalar_violations` reports something is among them (NaNs included), with a margin
+        far above rounding, so that a caller checks only these exactly."""
+        suspect = ~(np.isfinite(starts).all(axis=1) & np.isfinite(ends).all(axis=1) & np.isfinite(axes).all(axis=1))
+        suspect |= ~((speeds > 0) & (speeds <= self.max_speed + 1e-12))
+        x, y, z = ends[:, 0], ends[:, 1], ends[:, 2]
+        norm = np.sqrt(x * x + y * y + z * z)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos = (x * axes[:, 0] + y * axes[:, 1] + z * axes[:, 2]) / norm
+            nominal = np.sqrt(((ends - starts) ** 2).sum(axis=1)) / speeds
+        wrist_cos = math.cos(min(self.wrist + 1e-9, math.pi))  # the angle is above the limit iff its cosine is below this
+        suspect |= (norm >= 1e-9) & ~(cos > wrist_cos + 1e-6)
+        suspect |= (speeds > 0) & ~(nominal <= self.move_timeout_s * (1.0 - 1e-9))
+        return np.flatnonzero(suspect)
+
+    def scalar_candidates(self, steps: list[Step]) -> list[int]:
+        """Indices of the steps other than moves that may break a jaw or hold limit, as
+        :meth:`move_candidates` does for moves (here with the exact comparisons). A step of
+        any other kind is always a candidate."""
+        if not steps:
+            return []
+        is_jaw = np.array([isinstance(step, JawMove) for step in steps], dtype=bool)
+        is_hold = np.array([isinstance(step, Dwell) for step in steps], dtype=bool)
+        angles = np.array([getattr(step, "angle_rad", 0.0) for step in steps], dtype=float)
+        speeds = np.array([getattr(step, "speed_rad_s", 1.0) for step in steps], dtype=float)
+        durations = np.array([getattr(step, "duration_s", 0.0) for step in steps], dtype=float)
+        if self.jaw is None:
+            suspect = is_jaw.copy()
+        else:
+            lo, hi = self.jaw[0] - 1e-9, self.jaw[1] + 1e-9
+            suspect = is_jaw & ~((angles >= lo) & (angles <= hi) & (speeds > 0) & (speeds <= self.max_jaw_speed + 1e-12))
+        suspect |= is_hold & ~(durations >= 0)
+        suspect |= ~is_jaw & ~is_hold
+        return np.flatnonzero(suspect).tolist()
+
     def step_violations(self, step: Step, state: ArmState) -> list[str]:
         """Every limit ``step`` would break when started from ``state``."""
         out = self._scalar_violations(step, state)
@@ -261,42 +298,56 @@ class ArmLimits:
 
 
 class PlanBatch:
-    """Checks many plans of one arm, the path samples of all of them in one vectorised pass.
+    """Checks many plans of one arm at once, with vectorised passes over all their steps.
 
-    ``add`` checks speeds, jaw, wrist and durations at once and queues the straight paths;
-    ``problems`` samples every queued path and returns ``[(tag, step index, violation)]`` in the
-    order the plans were added.
+    ``add`` only queues the steps of a plan (with the state each starts from) and returns the
+    plan's end state; ``problems`` samples every queued straight path in one pass, finds in one
+    pass the steps that may break a speed, jaw, wrist, time or hold limit (a superset: see
+    :meth:`ArmLimits.scalar_candidates`) and checks those exactly, one by one, with the same code
+    as a single step (:meth:`ArmLimits.step_violations`). It returns ``[(tag, step index,
+    violation)]`` in the order the plans were added; within a step, its path first.
     """
 
     def __init__(self, limits: ArmLimits):
         self.limits = limits
-        self._scalar: list[tuple[int, object, int, str]] = []
-        self._segments: list[tuple[int, object, int]] = []
-        self._starts: list[np.ndarray] = []
-        self._ends: list[np.ndarray] = []
+        self._moves: list[tuple[int, object, int, Move, ArmState]] = []
+        """``(plan order, tag, step index, step, state before it)`` of every straight move."""
+        self._others: list[tuple[int, object, int, Step, ArmState]] = []
+        """The same for jaw moves and holds."""
         self._order = 0
 
     def add(self, plan: MotionPlan, start: ArmState, tag: object) -> ArmState:
         state = start
         order = self._order
         self._order += 1
-        for i, step in enumerate(plan.steps):
-            for msg in self.limits._scalar_violations(step, state):
-                self._scalar.append((order, tag, i, msg))
-            if isinstance(step, Move):
-                self._segments.append((order, tag, i))
-                self._starts.append(state.pose.position)
-                self._ends.append(step.target.position)
-            state = apply_step(step, state)
+        steps = plan.steps
+        last = len(steps) - 1
+        for i, step in enumerate(steps):
+            (self._moves if isinstance(step, Move) else self._others).append((order, tag, i, step, state))
+            if i < last or plan.end is None:  # the state after the last step is the plan's end
+                state = apply_step(step, state)
         return plan.end or state
 
     def problems(self) -> list[tuple[object, int, str]]:
-        found = []
-        if self._segments:
-            bad = self.limits.segments_violations(np.array(self._starts), np.array(self._ends))
-            found = [(*self._segments[k], msg) for k, msg in bad.items()]
-        merged = sorted(found + self._scalar, key=lambda r: (r[0], r[2]))
-        return [(tag, step, msg) for _order, tag, step, msg in merged]
+        limits = self.limits
+        found: list[tuple[int, object, int, str]] = []
+        moves = self._moves
+        if moves:
+            steps = [move[3] for move in moves]
+            starts = np.array([move[4].pose.position for move in moves], dtype=float)
+            ends = np.array([step.target.position for step in steps], dtype=float)
+            bad = limits.segments_violations(starts, ends)
+            found = [(*moves[k][:3], msg) for k, msg in bad.items()]
+            axes = np.array([step.target.rotation for step in steps], dtype=float)[:, :, 2]
+            speeds = np.array([step.speed_m_s for step in steps], dtype=float)
+            candidates = [moves[k] for k in limits.move_candidates(starts, ends, axes, speeds)]
+        else:
+            candidates = []
+        candidates += [self._others[k] for k in limits.scalar_candidates([other[3] for other in self._others])]
+        for order, tag, i, step, state in candidates:
+            found.extend((order, tag, i, msg) for msg in limits._scalar_violations(step, state))
+        found.sort(key=lambda r: (r[0], r[2]))  # stable: a step's path problem stays first
+        return [(tag, step, msg) for _order, tag, step, msg in found]
 
 
 def apply_step(step: Step, state: ArmState) -> ArmState:

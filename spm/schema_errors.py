@@ -83,9 +83,12 @@ def diagnostics_from(exc: ValidationError, model: type[BaseModel], node: Any, ba
 
 
 def validate_model(model: type[BaseModel], node: Any, base_loc: tuple, errors: list[Diagnostic]) -> Any | None:
-    """``model.model_validate(node)``, or None with the diagnostics appended to ``errors``."""
+    """``model.model_validate(node)``, or None with the diagnostics appended to ``errors``.
+
+    The model's validator is called directly: ``model_validate`` adds nothing here but a Python call,
+    and this runs for every node of a workflow."""
     try:
-        return model.model_validate(node)
+        return model.__pydantic_validator__.validate_python(node)
     except ValidationError as exc:
         errors.extend(diagnostics_from(exc, model, node, base_loc))
         return None

@@ -185,27 +185,27 @@ class Validator:
         calls: list[PrimitiveCall] = []
         if not isinstance(items, MarkedList):
             return calls
-        known = self.registry.names("primitive")
+        lookup = self.registry.primitive
         for i, item in enumerate(items):
-            iloc = loc + ("primitives", i)
-            mark = items.mark_of(i)
             if not isinstance(item, MarkedDict) or len(item) != 1:
-                self.error(mark, iloc, "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')")
+                self.error(items.mark_of(i), loc + ("primitives", i), "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')")
                 continue
             (name, params), = item.items()
-            primitive = self.registry.primitive(name)
+            primitive = lookup(name)
             if primitive is None:
-                self.error(item.key_mark_of(name), iloc, f"unknown primitive '{name}'{did_you_mean(str(name), known)}")
+                known = self.registry.names("primitive")
+                self.error(item.key_mark_of(name), loc + ("primitives", i), f"unknown primitive '{name}'{did_you_mean(str(name), known)}")
                 continue
             if params is None:
                 params = MarkedDict(mark=item.mark_of(name))
-            validated = validate_model(primitive.Params, params, iloc + (name,), self.errors)
+            call_loc = loc + ("primitives", i, name)
+            validated = validate_model(primitive.Params, params, call_loc, self.errors)
             if validated is None:
                 continue
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
-                self.error(item.key_mark_of(name), iloc, f"primitive '{name}' needs a jaw, and arm '{spec.arm}' has none")
+                self.error(item.key_mark_of(name), loc + ("primitives", i), f"primitive '{name}' needs a jaw, and arm '{spec.arm}' has none")
                 continue
-            calls.append(PrimitiveCall(name, primitive, validated, Loc(iloc + (name,)), item.key_mark_of(name)))
+            calls.append(PrimitiveCall(name, primitive, validated, Loc(call_loc), item.key_mark_of(name)))
         return calls
 
     def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: "_WalkState") -> ValidSubtask | None:
@@ -218,11 +218,11 @@ class Validator:
         if spec.id in ctx.seen:
             self.error(node.mark_of("id"), loc + ("id",), f"duplicate subtask id '{spec.id}' (first defined at line {ctx.seen[spec.id].line})")
         for j, dep in enumerate(spec.after):
+            if dep in ctx.seen and dep != spec.id:
+                continue
             dmark = node["after"].mark_of(j) if isinstance(node.get("after"), MarkedList) else node.mark_of("after")
             if dep == spec.id:
                 self.error(dmark, loc + ("after", j), f"subtask '{spec.id}' cannot come after itself")
-            elif dep in ctx.seen:
-                continue
             elif dep in ctx.all_ids:
                 self.error(dmark, loc + ("after", j), f"'{dep}' comes later in the procedure; 'after' may only name earlier subtasks")
             else:
@@ -255,7 +255,7 @@ class Validator:
         elif not plugin.accepts_primitives and spec.primitives is not None:
             self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
             ok = False
-        params_node = node.get("params", MarkedDict(mark=mark))
+        params_node = node["params"] if "params" in node else MarkedDict(mark=mark)
         params = validate_model(plugin.Params, params_node, loc + ("params",), self.errors)
         calls = self.primitive_calls(node, spec, loc, limits)
         if params is None or not ok:
@@ -319,7 +319,9 @@ class Validator:
 
     def check_calls(self, calls: list[PrimitiveCall], state: ArmState, limits: ArmLimits, subtask_id: str) -> ArmState:
         """Plan ``calls`` in turn from ``state``; their checks are queued in the arm's batch."""
-        batch = self.batches.setdefault(limits.name, PlanBatch(limits))
+        batch = self.batches.get(limits.name)
+        if batch is None:
+            batch = self.batches[limits.name] = PlanBatch(limits)
         for call in calls:
             plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
             state = batch.add(plan, state, (call, plan))

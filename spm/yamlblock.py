@@ -64,6 +64,11 @@ _new_mark = tuple.__new__
 """``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
 
 
+_COLUMN_MASK = (1 << COLUMN_BITS) - 1
+_PENDING = object()
+"""The value of a key with nothing after it on its line (yet)."""
+
+
 class _Decline(Exception):
     """The text uses YAML that this reader leaves to libyaml."""
 
@@ -80,12 +85,9 @@ class _Frame:
         self.indentless = indentless
         """A sequence at its parent key's own indentation (``key:`` then ``- item`` below it)."""
         self.pending = False
-        """The last key (or ``-``) had nothing after it on its line: its value may follow below."""
-        self.pending_key: Any = None
-        self.pending_key_mark = 0
-        self.pending_mark = 0
-        """Where libyaml puts the null that a pending key or item gets if nothing follows:
-        right after its ``:`` or ``-``."""
+        """The last key (or ``-``) had nothing after it on its line: its value may follow below.
+        Then ``pending_key`` (in a mapping), ``pending_key_mark`` and ``pending_mark`` are set, the
+        last being where libyaml puts the null the value is if nothing follows: after the indicator."""
 
 
 def _plain_may_start(text: str) -> bool:
@@ -100,7 +102,18 @@ def _plain_may_start(text: str) -> bool:
 
 def _flow_plain_may_start(text: str) -> bool:
     """:func:`_plain_may_start` inside a flow collection, where ``?`` always starts a complex key."""
-    return text[0] != "?" and _plain_may_start(text)
+    first = text[0]
+    if first in _NOT_PLAIN_START or first == "?" or first == ":":
+        return False
+    return first != "-" or (len(text) > 1 and text[1] not in " :#,[]{}")
+
+
+class _Resolved(dict):
+    """The plain scalars of one text, resolved once each (workflows repeat many): ``resolved[text]``."""
+
+    def __missing__(self, text: str) -> Any:
+        value = self[text] = resolve_plain(text)
+        return value
 
 
 def parse_block(text: str, file: str) -> Any | None:
@@ -137,8 +150,9 @@ class _BlockReader:
         self.file = file
         self.stack: list[_Frame] = []
         self.root: Any = None
-        self.plain: dict[str, Any] = {}
-        """Plain scalars already resolved in this text (workflows repeat many values)."""
+        self.resolved = _Resolved()
+        self.shapes: dict[str, tuple] = {}
+        """Key lines already read, by their text (see :meth:`_entry_shape`)."""
 
     # ------------------------------------------------------------------ lines
     def read(self, text: str) -> Any:
@@ -205,13 +219,13 @@ class _BlockReader:
             self.stack.append(frame)
             self._item(frame, s, base, col)
             return
-        found = self._key(s, col)
-        if found is not None:
+        shape = self._entry_shape(s, base, col)
+        if shape is not None:
             mapping = _new_dict(self.file, base, col)
             self._attach(parent, mapping, base | (col + 1))
             frame = _Frame(col, mapping, True)
             self.stack.append(frame)
-            self._entry(frame, s, base, col, found)
+            self._entry(frame, s, base, col, shape)
             return
         if parent is None:
             raise _Decline  # a scalar or flow collection at the top: left to libyaml
@@ -248,29 +262,64 @@ class _BlockReader:
             return
         self._start(s, base, p, s[p] == "-" and (p + 1 == n or s[p + 1] == " "), frame)
 
-    def _entry(self, frame: _Frame, s: str, base: int, col: int, found: tuple[Any, int] | None) -> None:
-        """``key: ...`` at ``col`` in the mapping of ``frame`` (``found``: the key, if already read)."""
-        if found is None:
-            found = self._key(s, col)
-            if found is None:
+    def _entry(self, frame: _Frame, s: str, base: int, col: int, shape: tuple | None) -> None:
+        """``key: ...`` at ``col`` in the mapping of ``frame`` (``shape``: the line's, if already read)."""
+        if shape is None:
+            shape = self._entry_shape(s, base, col)
+            if shape is None:
                 raise _Decline  # a scalar where a key belongs
-        key, colon = found
+        _col, key, value_col, value, read_at = shape
         node = frame.node
         if key in node:
             raise _Decline  # a duplicate key: libyaml's path reports it
+        if value is _PENDING:
+            frame.pending = True
+            frame.pending_key = key
+            frame.pending_key_mark = base | (col + 1)
+            frame.pending_mark = base | value_col
+            return
+        if read_at != base and (type(value) is MarkedDict or type(value) is MarkedList):
+            value = self._relocated(value, base)
+        node[key] = value
+        node.key_marks[key] = base | (col + 1)
+        node.value_marks[key] = base | value_col
+
+    def _entry_shape(self, s: str, base: int, col: int) -> tuple | None:
+        """What a ``key: ...`` line at ``col`` holds, or None if it holds no key: ``(col, key,
+        value column (1-based; for a pending key, where its null would be), value or _PENDING,
+        base of the line it was read on)``. Read once per distinct line text: workflows repeat
+        many lines word for word, whose values are then shared (scalars) or copied (collections)."""
+        shape = self.shapes.get(s)
+        if shape is not None and shape[0] == col:
+            return shape
+        found = self._key(s, col)
+        if found is None:
+            return None
+        key, colon = found
         n = len(s)
         p = colon + 1
         while p < n and s[p] == " ":
             p += 1
         if p == n or s[p] == "#":
-            frame.pending = True
-            frame.pending_key = key
-            frame.pending_key_mark = base | (col + 1)
-            frame.pending_mark = base | (colon + 2)
-            return
-        node[key] = self._inline(s, base, p)
-        node.key_marks[key] = base | (col + 1)
-        node.value_marks[key] = base | (p + 1)
+            shape = (col, key, colon + 2, _PENDING, base)
+        else:
+            shape = (col, key, p + 1, self._inline(s, base, p), base)
+        self.shapes[s] = shape
+        return shape
+
+    def _relocated(self, value: MarkedDict | MarkedList, base: int) -> MarkedDict | MarkedList:
+        """A copy of the flow collection ``value``, read on another line of the same text, for the line ``base``."""
+        if type(value) is MarkedList:
+            seq = _new_list(self.file, base, value.mark.column - 1)
+            seq.extend(self._relocated(v, base) if type(v) is MarkedDict or type(v) is MarkedList else v for v in value)
+            seq.item_marks = [mark & _COLUMN_MASK | base for mark in value.item_marks]
+            return seq
+        mapping = _new_dict(self.file, base, value.mark.column - 1)
+        for k, v in value.items():
+            mapping[k] = self._relocated(v, base) if type(v) is MarkedDict or type(v) is MarkedList else v
+        mapping.key_marks = {k: mark & _COLUMN_MASK | base for k, mark in value.key_marks.items()}
+        mapping.value_marks = {k: mark & _COLUMN_MASK | base for k, mark in value.value_marks.items()}
+        return mapping
 
     def _key(self, s: str, col: int) -> tuple[Any, int] | None:
         """If the line holds ``key:`` at ``col``, the key and the index of its colon; else None."""
@@ -293,17 +342,9 @@ class _BlockReader:
         text = s[col:colon].rstrip(" ")
         if not text or " #" in text or len(text) > _MAX_KEY or not _plain_may_start(text):
             raise _Decline
-        return self._resolve(text), colon
+        return self.resolved[text], colon
 
     # ------------------------------------------------------------------ scalars and flow
-    def _resolve(self, text: str) -> Any:
-        """The value of the plain scalar ``text`` (without surrounding spaces)."""
-        try:
-            return self.plain[text]
-        except KeyError:
-            value = self.plain[text] = resolve_plain(text)
-            return value
-
     def _quoted(self, s: str, p: int) -> tuple[str, int]:
         """The one-line quoted scalar at ``s[p]`` and the index after its closing quote."""
         if s[p] == "'":
@@ -328,7 +369,7 @@ class _BlockReader:
             text = (s[p:] if comment == -1 else s[p:comment]).rstrip(" ")
             if ": " in text or text[-1] == ":" or not _plain_may_start(text):
                 raise _Decline
-            return self._resolve(text)
+            return self.resolved[text]
         if end < len(s):
             rest = s[end:].lstrip(" ")
             if rest and (rest[0] != "#" or s[end] != " "):
@@ -349,7 +390,8 @@ class _BlockReader:
         """The flow sequence ``[inner]`` opening at ``s[p]``, ``inner`` holding plain scalars only."""
         seq = _new_list(self.file, base, p)
         marks = seq.item_marks
-        at = p + 1  # where the current item's text starts
+        resolved = self.resolved
+        at = base | (p + 2)  # the packed mark of the current item's first character
         parts = inner.split(",")
         last = len(parts) - 1
         for i, part in enumerate(parts):
@@ -357,8 +399,8 @@ class _BlockReader:
             if text:
                 if not _flow_plain_may_start(text):
                     raise _Decline
-                seq.append(self._resolve(text))
-                marks.append(base | (at + len(part) - len(part.lstrip(" ")) + 1))
+                seq.append(resolved[text])
+                marks.append(at + part.find(text[0]))  # after the leading spaces
             elif i != last or (i and not parts[i - 1].strip(" ")) or (last and i == 0):
                 raise _Decline  # an empty entry: '[a,,b]', '[,]'; only '[]' or 'a,]' may end empty
             at += len(part) + 1
@@ -374,10 +416,7 @@ class _BlockReader:
             m = match(s, pos)
             if m is None:
                 return None  # '{}', a trailing comma, quotes, nesting...: the general case
-            key_text = m.group(1).rstrip(" ")
-            if not _flow_plain_may_start(key_text):
-                raise _Decline
-            key = self._resolve(key_text)
+            key = self.resolved[m.group(1).rstrip(" ")]  # the pattern only matches a valid plain key
             if key in mapping:
                 raise _Decline  # a duplicate key
             key_marks[key] = base | (m.start(1) + 1)
@@ -387,10 +426,7 @@ class _BlockReader:
                 mapping[key] = self._flat_seq(seq[1:-1], base, start)
             else:
                 start = m.start(3)
-                text = m.group(3).rstrip(" ")
-                if not _flow_plain_may_start(text):
-                    raise _Decline
-                mapping[key] = self._resolve(text)
+                mapping[key] = self.resolved[m.group(3).rstrip(" ")]
             value_marks[key] = base | (start + 1)
             if m.group(4) == "}":
                 return mapping, m.end()
@@ -463,7 +499,7 @@ class _BlockReader:
         kind = m.lastindex
         start = m.start(kind)
         if kind == 5:
-            return self._resolve(m.group(5).rstrip(" ")), base | (start + 1), m.end()
+            return self.resolved[m.group(5).rstrip(" ")], base | (start + 1), m.end()
         if kind == 3:  # the mark is the opening quote's
             return m.group(3).replace("''", "'"), base | start, m.end()
         if kind == 4:

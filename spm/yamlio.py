@@ -89,6 +89,11 @@ COLUMN_BITS = 20
 garbage collector nothing, unlike a tuple or an object per key."""
 
 
+_COLUMN_MASK = (1 << COLUMN_BITS) - 1
+_new_mark = tuple.__new__
+"""``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
+
+
 def pack_mark(line: int, column: int) -> int:
     """The packed form of a 1-based ``line`` and ``column`` (``column`` below ``2**COLUMN_BITS``)."""
     return line << COLUMN_BITS | column
@@ -100,7 +105,7 @@ def _as_mark(raw: Any, container: Mark) -> Mark:
     if raw is None:
         return container
     if type(raw) is int:
-        return Mark(container.file, raw >> COLUMN_BITS, raw & ((1 << COLUMN_BITS) - 1))
+        return _new_mark(Mark, (container.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
     if type(raw) is Mark:
         return raw
     return Mark(container.file, raw.line + 1, raw.column + 1)
@@ -121,10 +126,16 @@ class MarkedDict(dict):
         self.value_marks = {}
 
     def mark_of(self, key: Any) -> Mark:
-        return _as_mark(self.value_marks.get(key), self.mark)
+        raw = self.value_marks.get(key)
+        if type(raw) is int:  # the usual case, inline: validation asks for many marks
+            return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+        return _as_mark(raw, self.mark)
 
     def key_mark_of(self, key: Any) -> Mark:
-        return _as_mark(self.key_marks.get(key), self.mark)
+        raw = self.key_marks.get(key)
+        if type(raw) is int:
+            return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+        return _as_mark(raw, self.mark)
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
         new = MarkedDict(mark=self.mark)
@@ -149,7 +160,10 @@ class MarkedList(list):
 
     def mark_of(self, index: int) -> Mark:
         if 0 <= index < len(self.item_marks):
-            return _as_mark(self.item_marks[index], self.mark)
+            raw = self.item_marks[index]
+            if type(raw) is int:
+                return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+            return _as_mark(raw, self.mark)
         return self.mark
 
     def __deepcopy__(self, memo: dict) -> "MarkedList":

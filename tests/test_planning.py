@@ -98,3 +98,53 @@ def test_plan_check_reports_the_step_index():
     plan = Penetrate().plan(Penetrate.Params(depth_mm=150, speed_mm_s=10), PlanInput(start, lim, "s"))
     problems, _ = lim.check_plan(plan, start)
     assert problems and problems[0][0] == 0 and "insertion" in problems[0][1]
+
+
+def test_a_batch_reports_what_each_step_checked_alone_reports():
+    """PlanBatch filters the steps with vectorised checks first: it must miss nothing, near every
+    limit, with NaNs and with a jawless arm, and keep the order (plan, step, path first)."""
+    from spm.models import JawConfig, SpeedLimits
+    from spm.planning import Dwell, JawMove, MotionPlan, PlanBatch
+
+    rng = np.random.default_rng(7)
+    for jaw in (JawConfig(), None):
+        config = ArmConfig(workspace=WorkspaceLimits(yaw_deg=[-40, 40], pitch_deg=[-30, 30], insertion_mm=[25, 150], wrist_deg=30),
+                           speed_limits=SpeedLimits(linear_mm_s=20, jaw_deg_s=60), jaw=jaw, move_timeout_s=30)
+        lim = ArmLimits("psm1", config)
+        wrist = math.radians(30)
+
+        def random_step(start):
+            kind = rng.integers(3)
+            if kind == 0:
+                position = rng.uniform([-0.08, -0.08, -0.17], [0.08, 0.08, -0.01])
+                axis = position / np.linalg.norm(position)
+                if rng.random() < 0.5:  # tilt the tool axis near the wrist limit
+                    tilt = wrist + rng.choice([-1e-7, -2e-9, 2e-9, 1e-7, 0.3, -0.3])
+                    ortho = np.cross(axis, [1.0, 0, 0])
+                    ortho /= np.linalg.norm(ortho)
+                    axis = np.cos(tilt) * axis + np.sin(tilt) * ortho
+                speed = rng.choice([0.02, 0.02 + 1e-13, 0.02 + 1e-11, 0.01, 0.001, 0.0, -0.01, float("nan")])
+                if rng.random() < 0.3:  # a move that takes about move_timeout_s
+                    speed = np.linalg.norm(position - start.pose.position) / 30 * rng.choice([1 - 1e-10, 1 + 1e-10])
+                return Move(Pose.from_position(position, axis), speed)
+            if kind == 1:
+                angle = rng.choice([math.radians(80) + 1e-10, math.radians(80) + 2e-9, 0.5, -0.8, float("nan")])
+                return JawMove(angle, rng.choice([math.radians(60), math.radians(60) + 1e-11, 1.0, 0.0]))
+            return Dwell(rng.choice([1.0, 0.0, -1.0]))
+
+        batch = PlanBatch(lim)
+        expected = []
+        for order in range(40):
+            state = ArmState(Pose.from_position(rng.uniform([-0.05, -0.05, -0.15], [0.05, 0.05, -0.05])), 0.0)
+            steps = []
+            for _ in range(rng.integers(1, 5)):
+                steps.append(random_step(ArmState(steps[-1].target, 0.0) if steps and isinstance(steps[-1], Move) else state))
+            plan = MotionPlan(steps)
+            batch.add(plan, state, order)
+            for i, step in enumerate(plan.steps):
+                if isinstance(step, Move):
+                    expected += [(order, i, msg) for msg in lim.path_violations(state.pose.position, step.target.position)]
+                expected += [(order, i, msg) for msg in lim._scalar_violations(step, state)]
+                state = ArmState(step.target, state.jaw_rad) if isinstance(step, Move) else state
+        assert batch.problems() == expected
+        assert len(expected) > 40
