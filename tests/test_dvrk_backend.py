@@ -134,7 +134,9 @@ def test_move_cp_and_jaw_complete_by_the_busy_protocol_at_the_commanded_speed(ho
     assert _busy_sequence(arm, seq0) == [True, False]
     busy = arm.feed.since(seq0, "operating_state")[0][1]
     assert busy.stamp_s >= homed.clock.absolute(t0)
-    assert [item.value for _k, item in arm.feed.since(seq0, "goal_reached")] == [True]
+    # goal_reached comes on its own topic: it may arrive just after the not-busy state
+    reached = arm.feed.wait(lambda: [item.value for _k, item in arm.feed.since(seq0, "goal_reached")], 1.0)
+    assert reached == [True]
     seq1 = arm.feed.seq()
     arm.jaw.move_jp(np.radians(40), np.radians(80)).wait(5.0)
     assert abs(arm.jaw.measured_js().position[0] - np.radians(40)) < 1e-6
