@@ -53,37 +53,49 @@ def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5) -> Mesh:
     return Mesh(world, indices, geometry.texture_uv(world), normals)
 
 
-_BOX_FACES = (
-    # (normal axis, sign, the two in-face axes); the w = +1 face (the bottom) is never seen
-    (2, -1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0),
-)
+_BOX_SIDES = ((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))
+"""The side faces (normal axis, sign); the top (w = -half) is creased, the bottom is never seen."""
 
 
-def box_mesh(geometry: GrooveGeometry, centre_srw: np.ndarray, half_srw: np.ndarray) -> tuple[Mesh, np.ndarray]:
+def _quad(corners: list[np.ndarray], normal: np.ndarray, verts: list, normals: list, idx: list) -> None:
+    """Append a planar quad, wound so that (v1 - v0) x (v2 - v0) points along ``normal``
+    (TinyRenderer culls back faces)."""
+    base = len(verts)
+    verts.extend(corners)
+    normals.extend([normal] * 4)
+    if np.dot(np.cross(corners[1] - corners[0], corners[2] - corners[0]), normal) > 0:
+        idx.extend([base, base + 1, base + 2, base, base + 2, base + 3])
+    else:
+        idx.extend([base, base + 2, base + 1, base, base + 3, base + 2])
+
+
+def box_mesh(geometry: GrooveGeometry, centre_srw: np.ndarray, half_srw: np.ndarray, crease_mm: float = 0.0) -> tuple[Mesh, np.ndarray]:
     """A box in line coordinates as a mesh in its own frame (axes s, r, w; origin its centre), with
-    texture coordinates from where each vertex lies in the world. Returns (mesh, centre in world)."""
-    centre_world = geometry.to_world(centre_srw)
-    verts, normals, idx = [], [], []
-    for axis, sign in _BOX_FACES:
+    texture coordinates from where each vertex lies in the world. Its top face is creased
+    ``crease_mm`` deep along the line (a shallow V across it, as the bottom of a real groove), so
+    that the groove's deepest point across the line is on the line. Returns (mesh, centre in world)."""
+    hs, hr, hw = (float(v) for v in half_srw)
+    verts: list = []
+    normals: list = []
+    idx: list = []
+    for axis, sign in _BOX_SIDES:
         a, b = [x for x in range(3) if x != axis]
         corners = []
         for ca, cb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
             v = np.zeros(3)
             v[axis], v[a], v[b] = sign * half_srw[axis], ca * half_srw[a], cb * half_srw[b]
             corners.append(v)
-        n = np.zeros(3)
-        n[axis] = sign
-        base = len(verts)
-        verts.extend(corners)
-        normals.extend([n] * 4)
-        # TinyRenderer culls back faces: wind each triangle so that (v1 - v0) x (v2 - v0) points out
-        if np.dot(np.cross(corners[1] - corners[0], corners[2] - corners[0]), n) > 0:
-            idx.extend([base, base + 1, base + 2, base, base + 2, base + 3])
-        else:
-            idx.extend([base, base + 2, base + 1, base, base + 3, base + 2])
+        normal = np.zeros(3)
+        normal[axis] = sign
+        _quad(corners, normal, verts, normals, idx)
+    for side in (-1.0, 1.0):  # the two halves of the creased top
+        edge, middle = side * hr, -hw + crease_mm
+        corners = [np.array([-hs, edge, -hw]), np.array([hs, edge, -hw]), np.array([hs, 0.0, middle]), np.array([-hs, 0.0, middle])]
+        normal = np.array([0.0, side * crease_mm, -hr])
+        _quad(corners, normal / np.linalg.norm(normal), verts, normals, idx)
     local = np.array(verts)
     world = geometry.to_world(centre_srw + local)
-    return Mesh(local, np.array(idx), geometry.texture_uv(world), np.array(normals)), centre_world
+    return Mesh(local, np.array(idx), geometry.texture_uv(world), np.array(normals)), geometry.to_world(centre_srw)
 
 
 def write_textures(phantom: Phantom, folder: Path, texel_mm: float = 0.4) -> dict[str, Path]:

@@ -45,8 +45,8 @@ class TissueOptions(StrictModel):
     an element pushed out drags its neighbours, so the tear spreads a little beyond the jaw tips."""
     cohesion_break_mm: PositiveFloat = 0.6
     """Relative displacement of two neighbours beyond which the fibre joining them breaks."""
-    groove_surface_width_mm: float = Field(10.0, gt=0, le=40)
-    groove_bottom_width_mm: float = Field(4.0, gt=0, le=40)
+    groove_surface_width_mm: float = Field(6.0, gt=0, le=40)
+    groove_bottom_width_mm: float = Field(2.0, gt=0, le=40)
     top_layer_uv_mm: Vec2 = [-10.0, -15.0]
     """Where the top layer's flap lies on the phantom (plane mm): where ``lib/calot.yaml``'s
     retraction grasps it with psm2 at its default mount."""

@@ -62,7 +62,8 @@ class PSMBody:
         self.tip_link = index["wrist_yaw"]
         """The link whose frame carries the tool tip (``tip_length`` along its z)."""
         self.limits = {name: tuple(LIMITS[name]) for name in JOINTS}
-        """Hardware limits in force (SI); a ``joint_limit`` fault narrows one."""
+        """Hardware limits in force (SI); a ``joint_limit`` fault narrows one (a mechanical stop the
+        controller does not know of: only the physics enforces it)."""
         for j in self.arm_joints + self.jaw_joints:
             c.changeDynamics(self.id, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
         self.targets = np.zeros(6)
@@ -127,35 +128,38 @@ class PSMBody:
         return self.base_rotation @ np.asarray(p_base_mm, float) + self.base_position_mm
 
     def inverse(self, pose: Pose, roll_hint: float) -> np.ndarray:
-        """Closed-form IK within the limits in force; raises :class:`Unreachable` naming the joint."""
-        q = self.psm.inverse(pose.position, pose.rotation, roll_hint)
-        for name, value in zip(JOINTS, q):
-            lo, hi = self.limits[name]
-            if not lo - 1e-9 <= value <= hi + 1e-9:
-                raise Unreachable(f"{name} {value:.4f} outside [{lo:.4f}, {hi:.4f}]")
-        return q
+        """Closed-form IK within the PSM's nominal limits; raises :class:`Unreachable` naming the joint."""
+        return self.psm.inverse(pose.position, pose.rotation, roll_hint)
 
-    def at_limit(self) -> str | None:
-        """The joint (if any) held at a limit in force while its target lies beyond it."""
+    def stalled(self) -> str | None:
+        """A joint more than :data:`STALL` behind its target (the controller's tracking-error check),
+        and why: at a limit in force, or obstructed. None while every joint follows."""
         q = self.joints()
         for i, name in enumerate(JOINTS):
+            behind = abs(self.targets[i] - q[i])
+            if behind <= STALL[name]:
+                continue
             lo, hi = self.limits[name]
-            tol = 1e-4 if name == "insertion" else 2e-3
-            if (q[i] <= lo + tol and self.targets[i] < lo) or (q[i] >= hi - tol and self.targets[i] > hi):
-                return f"{_JOINT_LABEL[name]} at its limit {q[i]:.4f} ({'lower' if q[i] <= lo + tol else 'upper'}; target {self.targets[i]:.4f})"
+            unit = "m" if name == "insertion" else "rad"
+            where = f"held at {q[i]:.4f} {unit} by its limit" if min(q[i] - lo, hi - q[i]) < STALL[name] / 4 else f"stopped at {q[i]:.4f} {unit}"
+            return f"{_JOINT_LABEL[name]} {where}, {behind:.4f} {unit} behind its target"
         return None
 
-    def narrow_limit(self, joint: str) -> None:
-        """A mechanical stop: the limit of ``joint`` (a JOINT_NAMES label) closes in to where the joint is."""
+    def place_stop(self, joint: str, at: float) -> None:
+        """An injected mechanical stop: ``joint`` (a JOINT_NAMES label) cannot pass ``at`` (SI) in the
+        direction it is commanded to move; PyBullet enforces it, the controller is not told."""
         name = dict(zip(JOINT_NAMES, JOINTS))[joint]
         i = JOINTS.index(name)
-        value = float(self.joints()[i])
         lo, hi = self.limits[name]
-        direction = np.sign(self.targets[i] - value) or 1.0
-        self.limits[name] = (lo, value) if direction > 0 else (value, hi)
+        self.limits[name] = (lo, min(hi, at)) if at >= self.joints()[i] else (max(lo, at), hi)
         scale = MM_PER_M if name == "insertion" else 1.0
         new_lo, new_hi = self.limits[name]
         self.world.client.changeDynamics(self.id, self.arm_joints[i], jointLowerLimit=new_lo * scale, jointUpperLimit=new_hi * scale)
+
+
+STALL = {"yaw": 0.03, "pitch": 0.03, "insertion": 0.003, "roll": 0.1, "wrist_pitch": 0.05, "wrist_yaw": 0.05}
+"""Tracking error (rad, m) past which a joint counts as stalled: about ten times the lag of a move
+at the workspace's top speed."""
 
 
 @dataclass
@@ -190,9 +194,9 @@ class CartesianMotion:
             roll = float(q[3])
             arm.body.set_targets(q)
             world.step()
-            stalled = arm.body.at_limit()
+            stalled = arm.body.stalled()
             if stalled is not None:
-                arm.fault(f"joint limit reached mid-move: {stalled}")
+                arm.fault(("joint limit reached mid-move: " if "limit" in stalled else "joint stalled mid-move: ") + stalled)
             if fraction >= 1.0:
                 settled = arm._error_mm(self.goal) <= arm.body.gains.settle_tolerance_m * MM_PER_M
                 if settled or t - duration >= arm.body.gains.settle_max_s:
@@ -312,13 +316,16 @@ class PyBulletArm:
             raise ArmFault(f"{self.name} refused the goal (inverse kinematics): {exc}") from None
         self._setpoint = goal
         index = self.commands
-        return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), self.world.now(), on_command=lambda: self._inject(index))
+        return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), self.world.now(), on_command=lambda: self._inject(index, goal))
 
-    def _inject(self, index: int) -> None:
+    def _inject(self, index: int, goal: Pose) -> None:
+        """A ``joint_limit`` fault on this command: a stop half-way along the joint's travel."""
         for fault in self.faults:
             if fault.kind == "joint_limit" and fault.at_command == index:
-                self.world.step()  # let the move start, then the stop closes in where the joint is
-                self.body.narrow_limit(fault.joint)
+                i = JOINT_NAMES.index(fault.joint)
+                start = float(self.body.joints()[i])
+                end = float(self.body.inverse(goal, float(self.body.targets[3]))[i])
+                self.body.place_stop(fault.joint, start + 0.5 * (end - start))
 
     def hold(self) -> None:
         """Stop where the arm is: the targets become the measured joints."""

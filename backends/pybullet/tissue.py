@@ -35,6 +35,8 @@ REACH_MM = 7.0
 """A bin goes live when a tip is within this distance of it along the line (jaw span / 2 + margin)."""
 ABOVE_MM = 3.0
 """...and at most this far above its top intact layer."""
+CREASE_MM = 0.5
+"""How much deeper the connective layer's visible top is on the line than at the groove's walls."""
 
 
 @dataclass
@@ -76,22 +78,26 @@ class Tissue:
 
     # -- the truth ----------------------------------------------------------------------------
     def top_depth_mm(self) -> np.ndarray:
-        """(bins,) depth of each bin's first intact layer: the true groove depth along the line."""
+        """(bins,) depth of each bin's first intact layer (the groove's bottom where nothing is left)."""
         g = self.geometry
         first = np.where(self.intact.any(axis=1), self.intact.argmax(axis=1), g.shape[1])
         return g.w_edges[first]
 
+    def groove_depth_mm(self) -> np.ndarray:
+        """(bins,) the true groove depth on the line: the first intact layer's creased top there."""
+        return self.top_depth_mm() + np.where(self.intact.any(axis=1), CREASE_MM, 0.0)
+
     def depth_at(self, s_mm):
-        """True groove depth (mm) at arc positions ``s_mm`` (the bin containing each)."""
+        """True groove depth on the line (mm) at arc positions ``s_mm`` (the bin containing each)."""
         g = self.geometry
         i = np.clip(np.searchsorted(g.s_edges, s_mm, side="right") - 1, 0, g.shape[0] - 1)
-        return self.top_depth_mm()[i]
+        return self.groove_depth_mm()[i]
 
     def exposure_fraction(self, target_depth_mm: float) -> float:
         """Fraction of the line (bins whose centre lies on it) dissected to ``target_depth_mm``."""
         g = self.geometry
         on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
-        return float(np.mean(self.top_depth_mm()[on_line] >= target_depth_mm - 1e-9))
+        return float(np.mean(self.groove_depth_mm()[on_line] >= target_depth_mm - 1e-9))
 
     # -- arms ---------------------------------------------------------------------------------
     def add_arm(self, name: str, body_id: int, jaw_links: list[int], other_links: list[int], tip) -> None:
@@ -186,7 +192,7 @@ class Tissue:
 
     def _visual_body(self, centre_srw, half_srw, k: int, mass: float = 0.0, collision: bool = False) -> tuple[int, np.ndarray]:
         c = self.world.client
-        mesh, centre_world = box_mesh(self.geometry, centre_srw, half_srw)
+        mesh, centre_world = box_mesh(self.geometry, centre_srw, half_srw, CREASE_MM)
         shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=half_srw.tolist()) if collision else -1
         body = c.createMultiBody(mass, shape, mesh.visual_shape(c), centre_world.tolist(), self.orientation, useMaximalCoordinates=True)
         c.changeVisualShape(body, -1, textureUniqueId=self._texture_for(k), rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
