@@ -18,6 +18,14 @@ def _end(given: PlanInput, pose: Pose) -> ArmState:
     return ArmState(pose, given.state.jaw_rad, given.state.holding)
 
 
+def _along_tool_axis(pose: Pose, length_mm: float) -> Pose:
+    """``pose`` moved ``length_mm`` along its tool axis (back if negative): the arithmetic of
+    ``pose.translated(pose.tool_axis * length_mm / 1000.0)``, in Python floats (faster for three)."""
+    (px, py, pz), (ax, ay, az) = pose.position.tolist(), pose.rotation[:, 2].tolist()
+    moved = [px + ax * length_mm / 1000.0, py + ay * length_mm / 1000.0, pz + az * length_mm / 1000.0]
+    return Pose(np.array(moved), pose.rotation)
+
+
 class MoveToParams(StrictModel):
     position_mm: Vec3
     speed_mm_s: PositiveFloat = 10.0
@@ -39,7 +47,7 @@ class MoveTo(PrimitivePlugin):
         axis = np.array(params.tool_axis) if params.tool_axis is not None else None
         if axis is not None and np.linalg.norm(axis) < 1e-9:
             axis = None
-        target = Pose.from_position(np.array(params.position_mm) / 1000.0, axis, params.jaw_direction)
+        target = Pose.from_position(np.array([v / 1000.0 for v in params.position_mm]), axis, params.jaw_direction)
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_to")], _end(given, target))
 
 
@@ -78,8 +86,7 @@ class Penetrate(PrimitivePlugin):
     Params = PenetrateParams
 
     def plan(self, params: PenetrateParams, given: PlanInput) -> MotionPlan:
-        pose = given.state.pose
-        target = pose.translated(pose.tool_axis * params.depth_mm / 1000.0)
+        target = _along_tool_axis(given.state.pose, params.depth_mm)
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "penetrate")], _end(given, target))
 
 
@@ -96,8 +103,7 @@ class PullOut(PrimitivePlugin):
     Params = PullOutParams
 
     def plan(self, params: PullOutParams, given: PlanInput) -> MotionPlan:
-        pose = given.state.pose
-        target = pose.translated(-pose.tool_axis * params.distance_mm / 1000.0)
+        target = _along_tool_axis(given.state.pose, -params.distance_mm)
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "pull_out")], _end(given, target))
 
 
@@ -119,7 +125,7 @@ class Retreat(PrimitivePlugin):
         steps = []
         pose = given.state.pose
         if params.withdraw_mm > 0:
-            pose = pose.translated(-pose.tool_axis * params.withdraw_mm / 1000.0)
+            pose = _along_tool_axis(pose, -params.withdraw_mm)
             steps.append(Move(pose, speed, "withdraw"))
         safe = given.limits.safe_state().pose
         steps.append(Move(safe, speed, "retreat"))

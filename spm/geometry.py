@@ -30,17 +30,17 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
     """A rotation whose z axis is ``direction`` (normalised) and whose x axis is ``x_hint`` made
     perpendicular to it; without a hint (or a hint along z), x as close to base x as possible."""
-    zx, zy, zz = (float(v) for v in direction)  # scalar maths: this runs for every planned move
+    zx, zy, zz = _floats(direction)  # scalar maths: this runs for every planned move
     n = math.sqrt(zx * zx + zy * zy + zz * zz)
     zx, zy, zz = zx / n, zy / n, zz / n
     if x_hint is not None:
-        hx, hy, hz = (float(v) for v in x_hint)
+        hx, hy, hz = _floats(x_hint)
         yx, yy, yz = zy * hz - zz * hy, zz * hx - zx * hz, zx * hy - zy * hx  # y = z x hint
         m = math.sqrt(yx * yx + yy * yy + yz * yz)
         if m > 1e-6 * math.sqrt(hx * hx + hy * hy + hz * hz) and m > 1e-12:
             yx, yy, yz = yx / m, yy / m, yz / m
             xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
-            return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+            return _matrix(xx, yx, zx, xy, yy, zy, xz, yz, zz)
     if abs(zx) < 0.9:  # y = z x (1, 0, 0)
         yx, yy, yz = 0.0, zz, -zy
     else:  # y = z x (0, 1, 0)
@@ -48,7 +48,17 @@ def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None)
     m = math.sqrt(yx * yx + yy * yy + yz * yz)
     yx, yy, yz = yx / m, yy / m, yz / m
     xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # x = y x z
-    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+    return _matrix(xx, yx, zx, xy, yy, zy, xz, yz, zz)
+
+
+def _floats(vector) -> map:
+    """The components of ``vector`` (an array or a sequence) as Python floats."""
+    return map(float, vector.tolist() if isinstance(vector, np.ndarray) else vector)
+
+
+def _matrix(*rows: float) -> np.ndarray:
+    """The 3x3 matrix of nine numbers given row by row (faster than from nested lists)."""
+    return np.array(rows).reshape(3, 3)
 
 
 @dataclass(frozen=True)
@@ -65,7 +75,8 @@ class Pose:
         the tool axis; default: as close to base x as possible)."""
         p = np.asarray(position_m, dtype=float)
         if tool_axis is None:
-            tool_axis = p if abs(p[0]) + abs(p[1]) + abs(p[2]) > 1e-9 else (0.0, 0.0, -1.0)
+            x, y, z = p.tolist()
+            tool_axis = p if abs(x) + abs(y) + abs(z) > 1e-9 else (0.0, 0.0, -1.0)
         return cls(p, rotation_aligning_z(tool_axis, jaw_direction))
 
     @property
