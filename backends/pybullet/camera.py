@@ -18,6 +18,9 @@ from spm.models import CameraConfig
 from backends.pybullet.world import World
 
 NEAR_MM, FAR_MM = 50.0, 2000.0
+BACKGROUND_BGR = (26, 26, 28)
+"""Where the views see nothing (the rest of the abdomen, dark): painted after rendering, which
+costs nothing, where a backdrop body would cost a full-frame fill in TinyRenderer."""
 
 
 def projection_matrix(width: int, height: int, focal_px: float) -> list[float]:
@@ -78,8 +81,10 @@ class StereoCamera:
             lightAmbientCoeff=0.55, lightDiffuseCoeff=0.45, lightSpecularCoeff=self.specular,
             flags=c.ER_NO_SEGMENTATION_MASK,
         )
-        rgb = np.reshape(np.asarray(rgba, np.uint8), (h, w, 4))[:, :, 2::-1]
-        return np.ascontiguousarray(rgb), linear_depth(np.reshape(np.asarray(depth, np.float32), (h, w)))
+        bgr = np.ascontiguousarray(np.reshape(np.asarray(rgba, np.uint8), (h, w, 4))[:, :, 2::-1])
+        z = linear_depth(np.reshape(np.asarray(depth, np.float32), (h, w)))
+        bgr[np.isnan(z)] = BACKGROUND_BGR
+        return bgr, z
 
     def _noisy(self, image: np.ndarray) -> np.ndarray:
         if self.noise_sigma <= 0:

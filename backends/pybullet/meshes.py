@@ -23,6 +23,17 @@ class Mesh:
     uvs: np.ndarray
     normals: np.ndarray
 
+    @staticmethod
+    def merge(meshes: list["Mesh"]) -> "Mesh":
+        """One mesh of several (in the same frame)."""
+        offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+        return Mesh(
+            np.concatenate([m.vertices for m in meshes]),
+            np.concatenate([m.indices + o for m, o in zip(meshes, offsets)]),
+            np.concatenate([m.uvs for m in meshes]),
+            np.concatenate([m.normals for m in meshes]),
+        )
+
     def visual_shape(self, client) -> int:
         return client.createVisualShape(
             client.GEOM_MESH,
@@ -33,12 +44,27 @@ class Mesh:
         )
 
 
-def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5) -> Mesh:
-    """The bottom layer's top surface in the world frame: the plane with the empty groove cut in it."""
+def _axis(half_mm: float, fine_lo: float, fine_hi: float, fine_mm: float, coarse_mm: float) -> np.ndarray:
+    """Grid coordinates on [-half, half]: every ``coarse_mm``, and every ``fine_mm`` within [fine_lo, fine_hi]."""
+    coarse = np.linspace(-half_mm, half_mm, int(np.ceil(2 * half_mm / coarse_mm)) + 1)
+    lo, hi = max(fine_lo, -half_mm), min(fine_hi, half_mm)
+    fine = np.linspace(lo, hi, int(np.ceil((hi - lo) / fine_mm)) + 1) if hi > lo else np.array([])
+    return np.unique(np.round(np.concatenate([coarse, fine]), 6))
+
+
+def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5, coarse_mm: float = 5.0) -> Mesh:
+    """The bottom layer's top surface in the world frame: the plane with the empty groove cut in it.
+
+    A tensor grid: ``spacing_mm`` apart around the groove (its bounding box in the plane, plus a
+    margin), ``coarse_mm`` elsewhere, where the surface is flat (TinyRenderer's time grows with the
+    triangles, and texture coordinates interpolate exactly on a plane)."""
     phantom = geometry.phantom
     w, h = phantom.params.size_mm
-    us = np.linspace(-w / 2, w / 2, int(round(w / spacing_mm)) + 1)
-    vs = np.linspace(-h / 2, h / 2, int(round(h / spacing_mm)) + 1)
+    margin = geometry.tissue.groove_surface_width_mm + 2 * spacing_mm
+    ends = phantom.segment.point(np.array([geometry.s_edges[0], geometry.s_edges[-1]]))
+    lo, hi = ends.min(axis=0) - margin, ends.max(axis=0) + margin
+    us = _axis(w / 2, lo[0], hi[0], spacing_mm, coarse_mm)
+    vs = _axis(h / 2, lo[1], hi[1], spacing_mm, coarse_mm)
     uu, vv = np.meshgrid(us, vs)
     depth = geometry.base_depth(uu, vv)
     world = phantom.pose.to_camera(np.stack([uu, vv, depth], -1)).reshape(-1, 3)
@@ -46,7 +72,7 @@ def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5) -> Mesh:
     a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
     b, c, d = a + 1, a + nu, a + nu + 1
     indices = np.column_stack([a, c, b, b, c, d]).ravel()
-    d_v, d_u = np.gradient(depth, spacing_mm)
+    d_v, d_u = np.gradient(depth, vs, us)
     n_plane = np.stack([d_u, d_v, -np.ones_like(d_u)], -1)
     n_plane /= np.linalg.norm(n_plane, axis=-1, keepdims=True)
     normals = (n_plane.reshape(-1, 3) @ phantom.pose.rotation.T)
@@ -96,6 +122,15 @@ def box_mesh(geometry: GrooveGeometry, centre_srw: np.ndarray, half_srw: np.ndar
     local = np.array(verts)
     world = geometry.to_world(centre_srw + local)
     return Mesh(local, np.array(idx), geometry.texture_uv(world), np.array(normals)), geometry.to_world(centre_srw)
+
+
+def boxes_mesh(geometry: GrooveGeometry, boxes: list[tuple[np.ndarray, np.ndarray]], crease_mm: float = 0.0) -> Mesh:
+    """Several :func:`box_mesh` boxes ``(centre, half extents)`` merged into one mesh in the world frame."""
+    parts = []
+    for centre, half in boxes:
+        mesh, centre_world = box_mesh(geometry, centre, half, crease_mm)
+        parts.append(Mesh(mesh.vertices @ geometry.rotation.T + centre_world, mesh.indices, mesh.uvs, mesh.normals @ geometry.rotation.T))
+    return Mesh.merge(parts)
 
 
 def write_textures(phantom: Phantom, folder: Path, texel_mm: float = 0.4) -> dict[str, Path]:

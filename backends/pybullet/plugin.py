@@ -16,9 +16,6 @@ from spm.models import SetupSpec
 from backends.phantom.scene import SceneSpec
 from backends.pybullet.options import PyBulletOptions
 
-BACKDROP_RGBA = (0.1, 0.1, 0.11, 1.0)
-
-
 class PyBulletBackend:
     """Two (or more) PSM-like arms, the physical phantom and a stereo camera in one PyBullet world.
 
@@ -52,7 +49,6 @@ class PyBulletBackend:
         self.phantom = Phantom(scene.phantom)
         self.tissue = Tissue(self.world, self.phantom, options.tissue, folder)
         self.top_layer = TopLayer(self.world, self.phantom, options.tissue.top_layer_uv_mm, options.tissue, self.tissue.orientation)
-        self._backdrop()
         gains = Gains(options.joint_force_n, options.joint_torque_nm, options.jaw_torque_nm, options.settle_tolerance_mm / 1000.0, options.settle_max_s)
         self.arms = {}
         for name, cfg in setup.arms.items():
@@ -74,14 +70,6 @@ class PyBulletBackend:
             name: StereoCamera(name, cfg, self.world, options.noise_sigma, int(rng.integers(2**31)), specular, options.renderer, [f for f in options.faults if f.kind == "camera_no_frame"])
             for name, cfg in setup.cameras.items()
         }
-
-    def _backdrop(self) -> None:
-        """A dark plane behind the phantom (the rest of the abdomen, out of focus)."""
-        c = self.world.client
-        z = self.phantom.params.distance_mm + 60.0
-        visual = c.createVisualShape(c.GEOM_BOX, halfExtents=[400.0, 400.0, 1.0], rgbaColor=list(BACKDROP_RGBA))
-        body = c.createMultiBody(0, -1, visual, [0.0, 0.0, z], useMaximalCoordinates=True)
-        c.changeVisualShape(body, -1, specularColor=[0, 0, 0])
 
     def _inject_grip_loss(self) -> None:
         while self._grip_faults and self.world.now() >= self._grip_faults[0].at_s:

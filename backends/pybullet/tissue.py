@@ -8,10 +8,12 @@ by real contacts; a fibre stretched beyond ``fibre_break_mm`` breaks and its ele
 (removed), which deepens the groove there. Nothing is scripted: an element breaks only if a jaw
 pushed it far enough.
 
-To keep the solver cheap, only elements near a tool tip are simulated ("live": dynamic bodies with
-their fibre, colliding with the jaws). Elsewhere each bin's intact layers are drawn as one static,
-collision-free box (its "column"); an element goes live when a tip comes within reach of its bin
-and back to its column, unbroken, when the tip leaves.
+To keep the solver cheap, only elements a tool tip can reach are simulated ("live": dynamic bodies
+with their fibre, colliding with the jaws): those of the bins within :data:`REACH_MM` of the tip
+along the line, from the top down to :data:`BELOW_TIP_MM` below the tip. The other intact
+elements are drawn, static and collision-free, as one mesh of one box per bin (its intact stack
+below the live elements), rebuilt whenever elements go live or back; an element returns to it,
+unbroken, when the tip leaves its bin.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 
 from backends.phantom import Phantom
 from backends.pybullet.groove import GrooveGeometry
-from backends.pybullet.meshes import box_mesh, surface_mesh, write_textures
+from backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
 from backends.pybullet.options import TissueOptions
 from backends.pybullet.rotations import quaternion_from_matrix
 from backends.pybullet.units import FORCE_PER_N
@@ -31,10 +33,12 @@ from backends.pybullet.world import World
 GROUP_JAW, GROUP_ELEMENT = 1, 2
 """Collision groups: jaws collide with live elements only; nothing else collides."""
 ELEMENT_MASS_KG = 0.002
-REACH_MM = 7.0
+REACH_MM = 5.5
 """A bin goes live when a tip is within this distance of it along the line (jaw span / 2 + margin)."""
 ABOVE_MM = 3.0
 """...and at most this far above its top intact layer."""
+BELOW_TIP_MM = 1.0
+"""Layers whose top lies more than this below the tool tip stay static (the jaws cannot reach them)."""
 CREASE_MM = 0.5
 """How much deeper the connective layer's visible top is on the line than at the groove's walls."""
 
@@ -62,7 +66,8 @@ class Tissue:
         c.changeVisualShape(self.base, -1, textureUniqueId=self.textures["surface"], rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
         self.orientation = quaternion_from_matrix(g.rotation)
         self.intact = g.initially_intact()
-        self.columns: dict[int, int] = {}
+        self.dormant_bodies: list[int] = []
+        """The intact elements that are not live, drawn as one static mesh per texture."""
         self.live: dict[tuple[int, int], Live] = {}
         self.live_bins: set[int] = set()
         self.cohesion: dict[tuple[tuple[int, int], tuple[int, int]], tuple[int, np.ndarray]] = {}
@@ -73,8 +78,10 @@ class Tissue:
         """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
         self.jaws: dict[str, tuple[int, list[int]]] = {}
         self._steps = 0
-        for i in range(g.shape[0]):
-            self._build_column(i)
+        self._arm_near: dict[int, str] = {}
+        self._stack_meshes: dict[tuple[int, int], Mesh] = {}
+        """(bin, its first static layer) -> that stack's mesh in the world frame (built once)."""
+        self._rebuild_dormant()
 
     # -- the truth ----------------------------------------------------------------------------
     def top_depth_mm(self) -> np.ndarray:
@@ -119,31 +126,34 @@ class Tissue:
         if self.live:
             self._check_fibres()
 
-    def _wanted_bins(self) -> dict[int, str]:
+    def _wanted(self) -> dict[int, tuple[str, int]]:
+        """Bins a tip can reach: bin -> (the nearest arm, the deepest layer index its tip can touch)."""
         g = self.geometry
         top = self.top_depth_mm()
-        wanted: dict[int, str] = {}
+        wanted: dict[int, tuple[str, int]] = {}
         for arm, tip in self.tips.items():
             s, r, w = g.to_line(tip())
-            if w < -(ABOVE_MM + g.max_depth_mm + REACH_MM):  # far above the phantom
+            if w < -(ABOVE_MM + REACH_MM) or abs(r) > g.tissue.groove_surface_width_mm / 2 + REACH_MM:
                 continue
-            if abs(r) > g.tissue.groove_surface_width_mm / 2 + REACH_MM:
-                continue
-            near = np.flatnonzero((np.abs(g.s_centres - s) <= REACH_MM) & (w >= top - ABOVE_MM))
-            for i in near:
-                wanted.setdefault(int(i), arm)
+            deepest = int(np.searchsorted(g.w_edges[:-1], w + BELOW_TIP_MM, side="right")) - 1
+            for i in np.flatnonzero((np.abs(g.s_centres - s) <= REACH_MM) & (w >= top - ABOVE_MM)):
+                arm_now, k_now = wanted.get(int(i), (arm, -1))
+                wanted[int(i)] = (arm_now, max(k_now, deepest))
         return wanted
 
     def _update_live(self) -> None:
-        wanted = self._wanted_bins()
+        wanted = self._wanted()
+        changed = False
         for i in list(self.live_bins - wanted.keys()):
             self._deactivate(i)
-        new = wanted.keys() - self.live_bins
-        for i in new:
-            self._activate(i)
-        for i in new:
-            self._join_neighbours(i)
-        self._arm_near = wanted
+            changed = True
+        new_keys: list[tuple[int, int]] = []
+        for i, (_, deepest) in wanted.items():
+            new_keys += self._activate(i, deepest)
+        self._join_neighbours(new_keys)
+        if changed or new_keys:
+            self._rebuild_dormant()
+        self._arm_near = {i: arm for i, (arm, _) in wanted.items()}
 
     def _check_fibres(self) -> None:
         c = self.world.client
@@ -179,7 +189,7 @@ class Tissue:
                 "depth_mm": round(float(g.w_edges[k]), 3),
                 "stretch_mm": round(stretch_mm, 3),
                 "t_s": round(self.world.now(), 4),
-                "arm": getattr(self, "_arm_near", {}).get(i),
+                "arm": self._arm_near.get(i),
             }
         )
 
@@ -198,40 +208,55 @@ class Tissue:
         c.changeVisualShape(body, -1, textureUniqueId=self._texture_for(k), rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
         return body, centre_world
 
-    def _build_column(self, i: int) -> None:
+    def _rebuild_dormant(self) -> None:
+        """Redraw the static intact elements: per bin, the stack below its live elements."""
         c = self.world.client
-        if i in self.columns:
-            c.removeBody(self.columns.pop(i))
-        layers = np.flatnonzero(self.intact[i])
-        if layers.size == 0:
-            return
-        centre, half = self.geometry.column_box(i, int(layers[0]))
-        body, _ = self._visual_body(centre, half, int(layers[0]))
-        c.setCollisionFilterGroupMask(body, -1, 0, 0)
-        self.columns[i] = body
+        for body in self.dormant_bodies:
+            c.removeBody(body)
+        self.dormant_bodies = []
+        stacks: dict[int, list[Mesh]] = {}
+        for i in range(self.geometry.shape[0]):
+            layers = [k for k in np.flatnonzero(self.intact[i]) if (i, int(k)) not in self.live]
+            if layers:
+                k0 = int(layers[0])
+                if (i, k0) not in self._stack_meshes:
+                    self._stack_meshes[(i, k0)] = boxes_mesh(self.geometry, [self.geometry.column_box(i, k0)], CREASE_MM)
+                stacks.setdefault(self._texture_for(k0), []).append(self._stack_meshes[(i, k0)])
+        for texture, meshes in stacks.items():
+            mesh = Mesh.merge(meshes)
+            body = c.createMultiBody(0, -1, mesh.visual_shape(c), [0, 0, 0], useMaximalCoordinates=True)
+            c.setCollisionFilterGroupMask(body, -1, 0, 0)
+            c.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
+            self.dormant_bodies.append(body)
 
-    def _activate(self, i: int) -> None:
+    def _activate(self, i: int, deepest: int) -> list[tuple[int, int]]:
+        """Make the intact elements of bin ``i`` down to layer ``deepest`` live; returns the new ones."""
         c = self.world.client
-        if i in self.columns:
-            c.removeBody(self.columns.pop(i))
         strength = self.options.fibre_strength_n * FORCE_PER_N
-        for k in np.flatnonzero(self.intact[i]):
+        new = []
+        for k in np.flatnonzero(self.intact[i][: max(deepest, -1) + 1]):
+            key = (i, int(k))
+            if key in self.live:
+                continue
             centre, half = self.geometry.element_box(i, int(k))
             body, centre_world = self._visual_body(centre, half, int(k), mass=ELEMENT_MASS_KG, collision=True)
             c.setCollisionFilterGroupMask(body, -1, GROUP_ELEMENT, GROUP_JAW)
             c.changeDynamics(body, -1, linearDamping=0.9, angularDamping=0.9)
             fibre = c.createConstraint(body, -1, self.base, -1, c.JOINT_FIXED, [0, 0, 0], [0, 0, 0], centre_world.tolist(), childFrameOrientation=self.orientation)
             c.changeConstraint(fibre, maxForce=strength)
-            self.live[(i, int(k))] = Live(body, fibre, centre_world)
-        self.live_bins.add(i)
+            self.live[key] = Live(body, fibre, centre_world)
+            new.append(key)
+        if new:
+            self.live_bins.add(i)
+        return new
 
-    def _join_neighbours(self, i: int) -> None:
-        """Cohesion fibres between the live elements of bin ``i`` and those of its neighbours."""
+    def _join_neighbours(self, keys: list[tuple[int, int]]) -> None:
+        """Cohesion fibres between the new live elements ``keys`` and their live neighbours along the line."""
         c = self.world.client
         strength = self.options.cohesion_strength_n * FORCE_PER_N
         ds = self.geometry.tissue.element_length_mm
-        for j in (i - 1, i + 1):
-            for k in range(self.geometry.shape[1]):
+        for i, k in keys:
+            for j in (i - 1, i + 1):
                 a, b = ((j, k), (i, k)) if j < i else ((i, k), (j, k))
                 if a not in self.live or b not in self.live or (a, b) in self.cohesion:
                     continue
@@ -245,6 +270,7 @@ class Tissue:
             self.world.client.removeConstraint(self.cohesion.pop(pair)[0])
 
     def _deactivate(self, i: int) -> None:
+        """Bin ``i``'s live elements back to the static mesh (unbroken, at their anchors)."""
         c = self.world.client
         self._unjoin(lambda pair: pair[0][0] == i or pair[1][0] == i)
         for key in [key for key in self.live if key[0] == i]:
@@ -252,4 +278,3 @@ class Tissue:
             c.removeConstraint(live.fibre)
             c.removeBody(live.body)
         self.live_bins.discard(i)
-        self._build_column(i)

@@ -383,7 +383,9 @@ def locate_dissection(
 
     target = None
     if not failing:
-        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm, groove if p.target_in_group == "shallowest" else None, p.target_smooth)
+        trusted = found & ~outlier  # the shallowest point is looked for among real, consistent minima only
+        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
+                                np.where(trusted, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth, offset)
         target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
     return DissectionResult(
         status="refused" if failing else "ok",
@@ -557,10 +559,12 @@ def _group_bounds(n: int, size: int) -> np.ndarray:
     return np.array(list(zip(starts, stops)), dtype=np.int64).reshape(-1, 2)
 
 
-def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm, groove=None, smooth: int = 5) -> dict[str, Any]:
+def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm, groove=None, smooth: int = 5, offset=None) -> dict[str, Any]:
     """The group of least mean groove depth not among the last ``excluded`` picks (fewer if every
     measured group was picked that recently); its shallowest point of ``groove`` (moving average of
-    ``smooth`` samples, NaN-aware), or its centre point without ``groove``."""
+    ``smooth`` samples, NaN-aware; NaN marks untrusted points), or its centre point without
+    ``groove``. Points whose across-line ``offset`` strays more than :data:`TARGET_OFFSET_PX` from
+    the group's median offset are not candidates (a minimum found on the surface beside the groove)."""
     order = [int(g) for g in np.argsort(np.where(np.isfinite(group_depth), group_depth, np.inf)) if np.isfinite(group_depth[g])]
     for k in range(min(excluded, len(recent)), -1, -1):
         skip = set(recent[len(recent) - k :]) if k else set()
@@ -570,10 +574,17 @@ def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm
     a, b = bounds[choice]
     i = int(a + (b - a) // 2)
     if groove is not None:
-        shallowest = _shallowest(np.asarray(groove[a:b], float), smooth)
+        depth = np.asarray(groove[a:b], float)
+        if offset is not None:
+            off = np.asarray(offset[a:b], float)
+            depth = np.where(np.abs(off - np.median(off)) <= TARGET_OFFSET_PX, depth, np.nan)
+        shallowest = _shallowest(depth, smooth)
         i = i if shallowest is None else int(a + shallowest)
     return {"px": [round(float(c), 3) for c in profile_px[i]], "mm": [round(float(c), 4) for c in profile_mm[i]],
             "index": i, "group": int(choice), "depth_mm": round(float(group_depth[choice]), 4)}
+
+
+TARGET_OFFSET_PX = 3.0
 
 
 def _shallowest(depth: np.ndarray, smooth: int) -> int | None:
