@@ -100,8 +100,9 @@ def test_a_grip_weaker_than_the_tissue_pull_slips_and_says_why(backend):
     assert backend.top_layer.grasp is None
 
 
-def test_closing_the_jaws_away_from_the_flap_grasps_nothing(backend):
+def test_closing_the_jaws_away_from_the_flap_grasps_nothing_and_says_so(backend):
     arm = backend.arms["psm2"]
     arm.jaw.move_jp(math.radians(45), math.radians(90)).wait(5)
     arm.jaw.move_jp(0.0, math.radians(90)).wait(5)
     assert backend.top_layer.grasp is None
+    assert "hold nothing" in arm.jaw.holding_lost()

@@ -58,6 +58,7 @@ class PyBulletBackend:
             arm = PyBulletArm(name, body, home, [f for f in options.faults if f.arm in (None, name) and f.kind == "joint_limit"])
             self.tissue.add_arm(name, body.id, body.jaw_links, body.arm_joints, body.tip_world_mm)
             arm.jaw.listeners.append(self.top_layer.on_jaw_moved)
+            arm.jaw.empty = self.top_layer.why_empty
             self.arms[name] = arm
         self.world.on_step(self.tissue.after_step)
         self.world.on_step(self.top_layer.after_step)

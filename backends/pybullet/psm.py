@@ -237,6 +237,8 @@ class PyBulletJaw:
         """Called as ``listener(arm, from_rad, to_rad)`` when a jaw move completes (the grasp monitor)."""
         self.lost: str | None = None
         """Why the jaws lost what they held (set by the grasp monitor), until the next grasp."""
+        self.empty: Callable[["PyBulletArm"], str | None] = lambda arm: None
+        """Why the closed jaws hold nothing, if they do (set by the backend: the grasp monitor)."""
 
     def measured_js(self) -> JointState:
         return JointState((self.arm.body.jaw_angle(),), self.arm.world.now())
@@ -249,8 +251,9 @@ class PyBulletJaw:
         return JawMotion(self, self.arm.body.jaw_target, float(angle_rad), float(speed_rad_s), self.arm.world.now())
 
     def holding_lost(self) -> str | None:
-        """The reason the jaws lost their grasp (None: holding, or holding nothing)."""
-        return self.lost
+        """Why the jaws do not hold what the arm believes they hold: the grasp slipped, or they
+        closed on nothing. Asked only while the arm believes it holds something."""
+        return self.lost or self.empty(self.arm)
 
 
 class PyBulletArm:

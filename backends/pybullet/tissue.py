@@ -76,7 +76,6 @@ class Tissue:
         """Every broken fibre: bin, layer, arc position and depth (mm), time (s), the arm that broke it."""
         self.tips: dict[str, callable] = {}
         """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
-        self.jaws: dict[str, tuple[int, list[int]]] = {}
         self._steps = 0
         self._arm_near: dict[int, str] = {}
         self._stack_meshes: dict[tuple[int, int], Mesh] = {}
@@ -115,7 +114,6 @@ class Tissue:
         for link in [-1, *other_links]:
             c.setCollisionFilterGroupMask(body_id, link, 0, 0)
         self.tips[name] = tip
-        self.jaws[name] = (body_id, jaw_links)
 
     # -- stepping -----------------------------------------------------------------------------
     def after_step(self) -> None:

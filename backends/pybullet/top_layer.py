@@ -99,6 +99,13 @@ class TopLayer:
         self.events.append({"event": why, "arm": self.grasp["arm"].name, "t_s": round(self.world.now(), 4)})
         self.grasp = None
 
+    def why_empty(self, arm) -> str | None:
+        """Why ``arm``'s jaws hold nothing, or None if they hold the flap."""
+        if self.grasp is not None and self.grasp["arm"] is arm:
+            return None
+        gap = float(np.linalg.norm(arm.body.tip_world_mm() - self.grasp_point_world))
+        return f"{arm.name}'s jaws hold nothing: they closed {gap:.1f} mm from the top layer's grasp point (reach {self.options.grasp_reach_mm:g} mm)"
+
     def weaken_grip(self, grip_force_n: float) -> None:
         """An injected fault: the jaws' grip drops to ``grip_force_n``."""
         self.grip_force_n = grip_force_n
