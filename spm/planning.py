@@ -120,20 +120,47 @@ class ArmLimits:
     # -- checks ---------------------------------------------------------------------------
     def _bad(self, pts: np.ndarray) -> np.ndarray:
         """Boolean mask of the points of (N, 3) ``pts`` outside the workspace."""
-        j = rcm_joints_many(pts)
+        return self._bad_xyz(pts[:, 0], pts[:, 1], pts[:, 2])
+
+    def _bad_xyz(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`_bad` of the points with coordinates ``x``, ``y``, ``z``.
+
+        The joints are those of :func:`~spm.geometry.rcm_joints_many`, computed the same way, but
+        the two angles (their arcsin and arctan2 cost most) only for the points that
+        :meth:`_angles_surely_inside` cannot clear: the mask is the same, point for point.
+        """
         eps = 1e-9
-        bad = (
-            (j[:, 0] < self.yaw[0] - eps)
-            | (j[:, 0] > self.yaw[1] + eps)
-            | (j[:, 1] < self.pitch[0] - eps)
-            | (j[:, 1] > self.pitch[1] + eps)
-            | (j[:, 2] < self.insertion[0] - eps)
-            | (j[:, 2] > self.insertion[1] + eps)
-        )
+        ins = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm of the rows, bit for bit
+        bad = (ins < self.insertion[0] - eps) | (ins > self.insertion[1] + eps)
+        safe = np.where(ins < 1e-12, 1.0, ins)
+        dx, dy, dz = x / safe, y / safe, z / safe
+        unsure = np.flatnonzero(~self._angles_surely_inside(dx, dy, dz))
+        if unsure.size:
+            pitch = np.arcsin(np.clip(-dy[unsure], -1.0, 1.0))
+            yaw = np.arctan2(dx[unsure], -dz[unsure])
+            bad[unsure] |= (yaw < self.yaw[0] - eps) | (yaw > self.yaw[1] + eps) | (pitch < self.pitch[0] - eps) | (pitch > self.pitch[1] + eps)
         if self.box is not None:
             lo, hi = self.box
-            bad |= np.any(pts < lo - eps, axis=1) | np.any(pts > hi + eps, axis=1)
+            bad |= (x < lo[0] - eps) | (y < lo[1] - eps) | (z < lo[2] - eps) | (x > hi[0] + eps) | (y > hi[1] + eps) | (z > hi[2] + eps)
         return bad
+
+    def _angles_surely_inside(self, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray) -> np.ndarray:
+        """For unit directions, True where yaw and pitch are inside their limits by a margin far
+        above rounding, decided without arcsin and arctan2: pitch = asin(-dy) and, in front of the
+        RCM (-dz > 0), yaw = atan(dx / -dz) are monotonic, so the limits' sines and tangents
+        bound them. False means "not sure" (the angles are then computed), never "outside"."""
+        half = math.pi / 2
+        lo, hi = self.pitch
+        s_lo = -math.inf if lo <= -half else (math.sin(lo) + 1e-12 if lo < half - 1e-6 else math.inf)
+        s_hi = math.inf if hi >= half else (math.sin(hi) - 1e-12 if hi > -half + 1e-6 else -math.inf)
+        lo, hi = self.yaw
+        t_lo = -math.inf if lo <= -half else (math.tan(lo) + 1e-12 * (1 + abs(math.tan(lo))) if lo < half - 1e-6 else math.inf)
+        t_hi = math.inf if hi >= half else (math.tan(hi) - 1e-12 * (1 + abs(math.tan(hi))) if hi > -half + 1e-6 else -math.inf)
+        front = -dz
+        sure = (front > 1e-9) & (-dy > s_lo) & (-dy < s_hi)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = dx / front
+        return sure & (ratio > t_lo) & (ratio < t_hi)
 
     def _explain(self, point: np.ndarray) -> str:
         yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
@@ -175,15 +202,17 @@ class ArmLimits:
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
         seg = np.repeat(np.arange(len(starts)), counts)
         t = (np.arange(int(counts.sum())) - offsets[seg]) / (counts[seg] - 1)
-        pts = starts[seg] + (ends - starts)[seg] * t[:, None]
-        bad_idx = np.flatnonzero(self._bad(pts))
+        delta = ends - starts
+        # sample i of segment k is starts[k] + delta[k] * t[i], one coordinate at a time
+        x, y, z = (np.repeat(starts[:, k], counts) + np.repeat(delta[:, k], counts) * t for k in range(3))
+        bad_idx = np.flatnonzero(self._bad_xyz(x, y, z))
         if bad_idx.size == 0:
             return {}
         out: dict[int, str] = {}
         for i in bad_idx:
             s_i = int(seg[i])
             if s_i not in out:
-                out[s_i] = self._explain(pts[i])
+                out[s_i] = self._explain(np.array([x[i], y[i], z[i]]))
         return out
 
     def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[str]:

@@ -148,3 +148,53 @@ def test_a_batch_reports_what_each_step_checked_alone_reports():
                 state = ArmState(step.target, state.jaw_rad) if isinstance(step, Move) else state
         assert batch.problems() == expected
         assert len(expected) > 40
+
+
+def _reference_bad(lim: ArmLimits, pts: np.ndarray) -> np.ndarray:
+    """The workspace mask computed the plain way: every point's joints, then the limits."""
+    j = rcm_joints_many(pts)
+    eps = 1e-9
+    bad = (j[:, 0] < lim.yaw[0] - eps) | (j[:, 0] > lim.yaw[1] + eps) | (j[:, 1] < lim.pitch[0] - eps)
+    bad |= (j[:, 1] > lim.pitch[1] + eps) | (j[:, 2] < lim.insertion[0] - eps) | (j[:, 2] > lim.insertion[1] + eps)
+    if lim.box is not None:
+        bad |= np.any(pts < lim.box[0] - eps, axis=1) | np.any(pts > lim.box[1] + eps, axis=1)
+    return bad
+
+
+@pytest.mark.parametrize(
+    "ws",
+    [
+        {},  # the defaults: yaw beyond +-90 deg
+        {"yaw_deg": [-60, 60], "pitch_deg": [-45, 45], "insertion_mm": [25, 200]},
+        {"yaw_deg": [10, 30], "pitch_deg": [-90, -20], "insertion_mm": [0, 240]},
+        {"yaw_deg": [-179, 179], "pitch_deg": [-95, 95], "box_min_mm": [-40, -40, -150], "box_max_mm": [40, 40, -20]},
+        {"yaw_deg": [95, 120], "pitch_deg": [80, 100]},
+        {"pitch_deg": [91, 100]},  # limits no point in front of the RCM can meet
+        {"pitch_deg": [-100, -91]},
+        {"yaw_deg": [91, 120]},
+        {"yaw_deg": [-120, -91]},
+    ],
+)
+def test_the_workspace_mask_skips_no_point(ws):
+    """The angles are computed only where sines and tangents cannot clear a point: the mask must be
+    the plain one exactly, near every limit, behind the RCM, at the RCM and with NaNs."""
+    lim = limits(**ws)
+    rng = np.random.default_rng(3)
+    pts = [rng.uniform(-0.25, 0.25, (20000, 3)), np.zeros((1, 3)), np.array([[np.nan, 0, -0.1], [0, 0, 0.1], [0, 0.1, 0]])]
+    steep = (math.pi / 2 - 1e-3, math.pi / 2 - 1e-7, -math.pi / 2 + 1e-3, -math.pi / 2 + 1e-7)
+    for yaw in (*lim.yaw, 0.0, math.pi / 2, -math.pi / 2, *steep):  # on and around each angle limit
+        for pitch in (*lim.pitch, 0.0, *steep):
+            for delta in (-2e-9, -1e-9, -1e-12, 0.0, 1e-12, 1e-9, 2e-9):
+                for ins in (0.01, 0.1, 0.2):
+                    pts.append(rcm_position(yaw + delta, pitch, ins)[None, :])
+                    pts.append(rcm_position(yaw, pitch + delta, ins)[None, :])
+    pts = np.vstack(pts)
+    assert np.array_equal(lim._bad(pts), _reference_bad(lim, pts))
+    starts, ends = pts[:-1:2][:800], pts[1::2][:800]
+    found = lim.segments_violations(starts, ends)
+    lengths = np.linalg.norm(ends - starts, axis=1)
+    for k in range(len(starts)):  # and each sampled segment reports the same first bad sample
+        n = max(2, int(np.ceil(lengths[k] / lim.PATH_SAMPLE_M)) + 1)
+        samples = starts[k] + (ends[k] - starts[k]) * (np.arange(n) / (n - 1))[:, None]
+        bad = _reference_bad(lim, samples)
+        assert found.get(k) == (lim._explain(samples[int(np.argmax(bad))]) if bad.any() else None)
