@@ -116,3 +116,11 @@ def test_the_retractor_losing_its_grasp_aborts_the_dissection_safely(tmp_path):
     assert lost and lost[0]["arm"] == "psm2"
     assert _safe_stopped(events, "psm1")
     assert backend.top_layer.grasp is None
+
+
+def test_gui_needs_a_backend_with_a_window(tmp_path):
+    from conftest import run_spm
+
+    r = run_spm("run", str(write_workflow(tmp_path)), "--gui", "--out", str(tmp_path / "run"))
+    assert r.code == 2 and "--gui: backend 'dry-run' has no window" in r.err
+    assert not (tmp_path / "run").exists()

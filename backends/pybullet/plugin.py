@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -42,6 +43,8 @@ class PyBulletBackend:
             raise BackendError(f"setup.scene.arms: no mount for arm(s) {', '.join(missing)} (only psm1 and psm2 have default mounts)")
         self.setup, self.options, self.scene = setup, options, scene
         gui = options.gui and bool(os.environ.get("DISPLAY"))
+        if options.gui and not gui:
+            print("spm: warning: pybullet: no display (DISPLAY is not set): running headless", file=sys.stderr)
         self.world = World(options.physics_hz, gui=gui)
         self.clock = WorldClock(self.world)
         self._folder = tempfile.TemporaryDirectory(prefix="spm-pybullet-")
