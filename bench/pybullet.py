@@ -14,6 +14,11 @@ What it measures (all in one run, so the machine's load is shared by backend and
       (seed 1): wall time, simulated time, dissection iterations, fibres broken, the true exposure
       of the duct (groove at least 5 mm deep along the line) and the run's status; the same
       workflow on the dry-run backend as the baseline. Goal: under 60 s here.
+    - ``variants`` (``--variants N``): the first N of ``bench/scenario.py``'s randomised scenarios
+      (texture, rotation 0-60 deg, distance 300-450 mm, the surgeon's clicks with noise; the same
+      draw) on the pybullet backend, each also on the dry run; the top layer's flap is placed where
+      the workflow's retraction grasps. Reported per scenario: status, iterations, wall time, the
+      true exposure at the end.
 
 How to run
     make bench
@@ -27,6 +32,7 @@ import importlib.util
 import json
 import math
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -164,12 +170,62 @@ def bench_scenario() -> dict:
     return out
 
 
+def _scenario_module():
+    spec = importlib.util.spec_from_file_location("bench_scenario", HERE / "scenario.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _flap_where_retraction_grasps(doc: dict) -> list[float]:
+    """The phantom-plane (u, v) mm of the retraction's grasp point (psm2's mount, camera frame)."""
+    from backends.phantom import Phantom, PhantomParams
+    from backends.phantom.scene import SceneSpec
+
+    scene = SceneSpec.model_validate(doc["setup"]["scene"])
+    retraction = next(s for p in doc["procedure"]["phases"] for s in p["subtasks"] if s.get("use", "").endswith("#retract_gallbladder") or s.get("type") == "retraction")
+    grasp_mm = (retraction.get("with") or {}).get("grasp_point_mm") or [45.0, -15.0, -110.0]  # lib/calot.yaml's
+    mount = scene.mount("psm2")
+    u, v, _ = Phantom(PhantomParams.model_validate(doc["setup"]["scene"]["phantom"])).pose.to_plane(mount.base_to_camera(np.asarray(grasp_mm, float)))
+    return [round(float(u), 3), round(float(v), 3)]
+
+
+def bench_variants(n: int) -> list[dict]:
+    import yaml
+
+    from spm.engine import Engine
+    from spm.validate import validate_file
+
+    sc_mod = _scenario_module()
+    base = yaml.safe_load((ROOT / "workflows" / "cholecystectomy.yaml").read_text())
+    rows = []
+    for sc in sc_mod.draw_scenarios(24, 2017)[:n]:
+        doc, setting = sc_mod.make_variant(base, sc, fixed_mounts=False)
+        doc["setup"]["backends"]["pybullet"] = {"tissue": {"top_layer_uv_mm": _flap_where_retraction_grasps(doc)}}
+        row = {k: sc[k] for k in ("index", "texture", "rotation_deg", "distance_mm")}
+        for backend in ("pybullet", "dry-run"):
+            with tempfile.TemporaryDirectory() as tmp:
+                folder = Path(tmp)
+                shutil.copytree(ROOT / "workflows" / "lib", folder / "lib")
+                path = folder / "workflow.yaml"
+                path.write_text(yaml.safe_dump(doc, sort_keys=False))
+                t0 = time.perf_counter()
+                engine = Engine(validate_file(path, backend=backend), folder / "run", seed=sc["engine_seed"])
+                result = engine.run()
+                sub = next(r for r in result.results if r.id == "dissect_calot_triangle")
+                truth = engine.backend.tissue if backend == "pybullet" else engine.backend.phantom
+                row[backend] = {"status": sub.status, "reason": (sub.reason or "")[:160] or None, "iterations": sub.iterations, "wall_s": time.perf_counter() - t0, "true_exposure_5mm": truth.exposure_fraction(5.0)}
+        rows.append(row)
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json-only", action="store_true")
     ap.add_argument("--no-scenario", action="store_true", help="skip the (about a minute long) scenario")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--renders", type=int, default=10)
+    ap.add_argument("--variants", type=int, default=6, help="randomised scenarios of bench/scenario.py to run on pybullet (0: none)")
     args = ap.parse_args()
     import pybullet
 
@@ -179,6 +235,8 @@ def main() -> int:
     summary["tracking"] = bench_tracking()
     if not args.no_scenario:
         summary["scenario"] = bench_scenario()
+        if args.variants:
+            summary["variants"] = bench_variants(args.variants)
     summary = rounded(summary, 3)
     if not args.json_only:
         ph = summary["physics"]
@@ -195,6 +253,14 @@ def main() -> int:
             s = summary["scenario"]
             table("Calot-triangle scenario (workflows/cholecystectomy.yaml, seed 1)", ["backend", "status", "wall s", "sim s", "iterations", "true exposure"], [[k, v["status"], v["wall_s"], v["sim_s"], v["iterations"], v["true_exposure_5mm"]] for k, v in s.items() if isinstance(v, dict)])
             print(f"\ngoal: the scenario on pybullet in under 60 s: {'met' if s['goal_under_60s'] else 'NOT met'}", file=sys.stderr)
+        if "variants" in summary:
+            table("randomised scenarios (bench/scenario.py's draw): pybullet, dry run", ["#", "texture", "rot deg", "dist mm", "pybullet", "iter", "wall s", "true exp", "dry run", "iter", "true exp"], [
+                [v["index"], v["texture"], v["rotation_deg"], v["distance_mm"], v["pybullet"]["status"], v["pybullet"]["iterations"], v["pybullet"]["wall_s"], v["pybullet"]["true_exposure_5mm"], v["dry-run"]["status"], v["dry-run"]["iterations"], v["dry-run"]["true_exposure_5mm"]]
+                for v in summary["variants"]
+            ])
+            for v in summary["variants"]:
+                if v["pybullet"]["status"] != "succeeded":
+                    print(f"  #{v['index']} pybullet {v['pybullet']['status']}: {v['pybullet']['reason']}", file=sys.stderr)
     print(json.dumps(summary, indent=2))
     return 0
 
