@@ -31,6 +31,17 @@ import numpy as np
 from spm.geometry import Pose
 
 
+DEFAULT_ANGULAR_SPEED_RAD_S = 1.0
+"""The rate a backend turns the tool at when the caller gives none (the guarded arm always does:
+``setup.arms.<arm>.speed_limits.angular_deg_s``)."""
+
+
+def move_duration(start: Pose, goal: Pose, speed_m_s: float, angular_speed_rad_s: float) -> float:
+    """Seconds a straight move from ``start`` to ``goal`` takes: the longer of its distance at
+    ``speed_m_s`` and its rotation at ``angular_speed_rad_s`` (every backend interpolates so)."""
+    return max(start.distance_to(goal) / speed_m_s, start.angle_to(goal) / angular_speed_rad_s)
+
+
 class BackendError(Exception):
     """A backend could not do what it was asked; the subtask goes to its fault path."""
 
@@ -119,9 +130,15 @@ class Arm(Protocol):
 
     def setpoint_cp(self) -> Pose: ...
 
-    def move_cp(self, goal: Pose, speed_m_s: float) -> Motion: ...
+    def move_cp(self, goal: Pose, speed_m_s: float, angular_speed_rad_s: float = DEFAULT_ANGULAR_SPEED_RAD_S) -> Motion:
+        """Move the tip along the straight line to ``goal`` at ``speed_m_s``, turning its orientation
+        (about the common axis, slerp) at most at ``angular_speed_rad_s``: the move lasts
+        ``max(distance / speed, angle / angular speed)``."""
 
     def hold(self) -> None: ...
+
+    # optional: ``begin_safe_stop()`` / ``end_safe_stop()`` bracket the guarded arm's safe stop, for
+    # an arm that latches faults (see :meth:`spm.guarded_arm.GuardedArm.safe_stop`)
 
 
 @runtime_checkable

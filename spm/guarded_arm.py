@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from spm.backend import Arm, ArmFault, LimitViolation, State
+from spm.backend import Arm, ArmFault, LimitViolation, State, move_duration
 from spm.geometry import Pose
 from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, Step
 
@@ -86,7 +86,8 @@ class GuardedArm:
         state = self.state()
         self.check(step, state)
         if isinstance(step, Move):
-            nominal = state.pose.distance_to(step.target) / step.speed_m_s
+            turn = math.radians(self.limits.config.speed_limits.angular_deg_s)
+            nominal = move_duration(state.pose, step.target, step.speed_m_s, turn)
             self._record(
                 "command",
                 arm=self.name,
@@ -95,9 +96,10 @@ class GuardedArm:
                 command="move_cp",
                 target=step.target.to_json(),
                 speed_mm_s=round(step.speed_m_s * 1000, 4),
+                angular_deg_s=round(math.degrees(turn), 4),
                 nominal_s=round(nominal, 4),
             )
-            self.arm.move_cp(step.target, step.speed_m_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
+            self.arm.move_cp(step.target, step.speed_m_s, turn).wait(move_timeout(nominal, self.limits.move_timeout_s))
             measured = self.arm.measured_cp()
             self._record(
                 "measured",
@@ -131,8 +133,21 @@ class GuardedArm:
     def safe_stop(self, reason: str) -> list[str]:
         """Stop, set the jaw as configured, retreat to the safe pose. Returns what could not be done.
 
-        Each action is tried even if an earlier one failed; all are still limit-checked.
+        Each action is tried even if an earlier one failed; all are still limit-checked. A backend
+        arm that latches faults (refusing every command after one) may offer ``begin_safe_stop()``
+        and ``end_safe_stop()``: the commands between them are the safe stop's, and only those.
         """
+        begin = getattr(self.arm, "begin_safe_stop", None)
+        if begin is not None:
+            begin()
+        try:
+            return self._safe_stop(reason)
+        finally:
+            end = getattr(self.arm, "end_safe_stop", None)
+            if end is not None:
+                end()
+
+    def _safe_stop(self, reason: str) -> list[str]:
         cfg = self.limits.config.safe_stop
         problems: list[str] = []
         if self._already_safe():

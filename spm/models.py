@@ -60,6 +60,9 @@ class SpeedLimits(StrictModel):
 
     linear_mm_s: PositiveFloat = 50.0
     jaw_deg_s: PositiveFloat = 120.0
+    angular_deg_s: PositiveFloat = 45.0
+    """How fast the tool's orientation may turn: a move lasts the longer of its distance at its
+    speed and its rotation at this rate (so a move that mostly turns the wrist is never a jump)."""
 
 
 class JawConfig(StrictModel):

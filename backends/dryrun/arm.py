@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spm.backend import ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State
+from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose, rcm_joints
 
 from backends.dryrun.clock import SimClock
@@ -138,14 +138,14 @@ class DryRunArm:
     def setpoint_cp(self) -> Pose:
         return self._setpoint
 
-    def move_cp(self, goal: Pose, speed_m_s: float) -> _Motion:
+    def move_cp(self, goal: Pose, speed_m_s: float, angular_speed_rad_s: float = DEFAULT_ANGULAR_SPEED_RAD_S) -> _Motion:
         fault = self._command()
         yaw, pitch, ins = rcm_joints(goal.position)
         if not (YAW[0] <= yaw <= YAW[1] and PITCH[0] <= pitch <= PITCH[1] and INSERTION[0] <= ins <= INSERTION[1]):
             raise ArmFault(f"{self.name}: goal outside the PSM's joint limits (yaw {yaw:.3f}, pitch {pitch:.3f}, insertion {ins:.3f} m)")
         start = self._pose
         self._setpoint = goal
-        duration = start.distance_to(goal) / speed_m_s + self.control_period_s
+        duration = move_duration(start, goal, speed_m_s, angular_speed_rad_s) + self.control_period_s
 
         def finish() -> None:
             self._pose = goal

@@ -78,14 +78,12 @@ class DryRunBackend:
 
     def _jaw_opened(self, arm: DryRunArm, angle_rad: float) -> None:
         """Opening the jaws at (or inside) the groove surface dissects the phantom there."""
-        mount = self.scene.mount(arm.name)
-        tip_cam = mount.base_to_camera(arm._pose.position * 1000.0)
-        u, v, w = self.phantom.pose.to_plane(tip_cam)
-        surface_w = -self.phantom.height_at(u, v)
-        if w < surface_w - self.scene.dissection_reach_mm:
+        tip_cam = self.scene.mount(arm.name).base_to_camera(arm._pose.position * 1000.0)
+        done = self.phantom.dissect_if_touching(tip_cam, math.degrees(angle_rad), self.scene.dissection_reach_mm)
+        if done is None:
             return  # opened in the air above the tissue
-        step = self.phantom.dissect(tip_cam, math.degrees(angle_rad))
-        self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "below_surface_mm": float(w - surface_w), "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
+        step, below = done
+        self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "below_surface_mm": below, "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
 
     def camera_calibration(self, camera: str):
         """The simulated camera's exact (rectified pinhole) calibration."""
@@ -105,9 +103,7 @@ class DryRunBackend:
         corner, or the textured plane's distance. Where a calibration target may safely go."""
         if self.phantom is None:
             return float(self.scene_distance_mm)
-        w, h = self.phantom.params.size_mm
-        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
-        return float(self.phantom.pose.to_camera(corners)[:, 2].min())
+        return self.phantom.nearest_depth_mm()
 
     def start(self) -> None:
         """Nothing to connect to."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import time
 
-from spm.backend import ArmFault, BackendError, JointState, MeasuredPose, MoveTimeout, OperatingState, State
+from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, BackendError, JointState, MeasuredPose, MoveTimeout, OperatingState, State
 from spm.geometry import Pose
 
 from backends.dvrk.motion import CartesianMotion, JawMotion, Motion
@@ -187,12 +187,12 @@ class DvrkArm:
         return sp.value if sp is not None else self.measured_cp().pose
 
     # -- motion -------------------------------------------------------------------------------
-    def move_cp(self, goal: Pose, speed_m_s: float) -> Motion:
+    def move_cp(self, goal: Pose, speed_m_s: float, angular_speed_rad_s: float = DEFAULT_ANGULAR_SPEED_RAD_S) -> Motion:
         self.check_command("move_cp")
-        if not speed_m_s > 0:
-            raise ArmFault(f"{self.name}: move_cp speed must be positive, got {speed_m_s}")
+        if not (speed_m_s > 0 and angular_speed_rad_s > 0):
+            raise ArmFault(f"{self.name}: move_cp speeds must be positive, got {speed_m_s} m/s, {angular_speed_rad_s} rad/s")
         start = self.fresh_measured().value
-        return self.begin(CartesianMotion(self, start, goal, float(speed_m_s)))
+        return self.begin(CartesianMotion(self, start, goal, float(speed_m_s), float(angular_speed_rad_s)))
 
     def hold(self) -> None:
         """Stop any move where it is (always allowed); after a fault, opens the safe stop."""

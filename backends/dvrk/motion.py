@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from spm.backend import ArmFault, BackendError, MoveTimeout, State
+from spm.backend import ArmFault, BackendError, MoveTimeout, State, move_duration
 from spm.geometry import Pose
 
 from backends.dvrk import quaternion
@@ -153,13 +153,13 @@ class Motion:
 class CartesianMotion(Motion):
     kind = "move_cp"
 
-    def __init__(self, arm, start: Pose, goal: Pose, speed_m_s: float):
+    def __init__(self, arm, start: Pose, goal: Pose, speed_m_s: float, angular_speed_rad_s: float):
         super().__init__(arm)
-        self.start_pose, self.goal, self.speed = start, goal, speed_m_s
+        self.start_pose, self.goal, self.speed, self.turn = start, goal, speed_m_s, angular_speed_rad_s
 
     def run(self) -> None:
         arm, a, b = self.arm, self.start_pose, self.goal
-        duration = a.distance_to(b) / self.speed
+        duration = move_duration(a, b, self.speed, self.turn)  # a turn of the wrist is streamed too, never a jump
 
         def send(s: float) -> None:
             arm.link.servo_cp(Pose(a.position + (b.position - a.position) * s, quaternion.slerp(a.rotation, b.rotation, s)))

@@ -84,6 +84,24 @@ class Phantom:
         s, r = self.line_position(at)
         return self.groove.dissect(s, r, jaw_open_deg, jaw_length_mm)
 
+    def nearest_depth_mm(self) -> float:
+        """Depth (camera z, mm) of the phantom's nearest corner: where a calibration target may go."""
+        w, h = self.params.size_mm
+        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+        return float(self.pose.to_camera(corners)[:, 2].min())
+
+    def dissect_if_touching(self, tip_camera_mm: Sequence[float], jaw_open_deg: float, reach_mm: float) -> tuple[DissectionStep, float] | None:
+        """A jaw opened to ``jaw_open_deg`` with the tool tip at ``tip_camera_mm`` (left camera frame):
+        a dissection there if the tip is at most ``reach_mm`` above the groove surface (touching it or
+        inside the tissue). Returns (the step, how far below the surface the tip was, mm), or None
+        for an opening in the air. The rule every kinematic simulator of this phantom uses."""
+        tip = np.asarray(tip_camera_mm, float)
+        u, v, w = self.pose.to_plane(tip)
+        surface_w = -self.height_at(u, v)
+        if w < surface_w - reach_mm:
+            return None
+        return self.dissect(tip, jaw_open_deg), float(w - surface_w)
+
     def height_at(self, u_mm, v_mm):
         """The height field h(u, v) = -D(u, v) <= 0 (mm; negative = away from the camera) at plane
         points, evaluated from the profile itself rather than the texel grid."""

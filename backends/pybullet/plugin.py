@@ -94,9 +94,7 @@ class PyBulletBackend:
 
     def scene_depth_mm(self, camera: str) -> float:
         """Depth (camera z, mm) of the phantom's nearest corner."""
-        w, h = self.phantom.params.size_mm
-        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
-        return float(self.phantom.pose.to_camera(corners)[:, 2].min())
+        return self.phantom.nearest_depth_mm()
 
     def start(self) -> None:
         """Everything was built in the constructor."""

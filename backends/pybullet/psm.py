@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from spm.backend import ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State
+from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose
 
 from backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
@@ -170,14 +170,13 @@ class CartesianMotion:
     start: Pose
     goal: Pose
     speed_m_s: float
+    angular_speed_rad_s: float
     t0: float
     on_command: Callable[[], None] = field(default=lambda: None)
 
     def wait(self, timeout_s: float) -> None:
         arm, world = self.arm, self.arm.world
-        length = self.start.distance_to(self.goal)
-        turn = self.start.angle_to(self.goal)
-        duration = max(length / self.speed_m_s, turn / arm.max_rotation_speed, world.dt)
+        duration = max(move_duration(self.start, self.goal, self.speed_m_s, self.angular_speed_rad_s), world.dt)
         roll = float(arm.body.targets[3])
         self.on_command()
         while True:
@@ -259,9 +258,6 @@ class PyBulletJaw:
 class PyBulletArm:
     """The protocol's :class:`~spm.backend.Arm` over a :class:`PSMBody`."""
 
-    max_rotation_speed = 1.0
-    """rad/s: orientation changes are spread over at least angle / this."""
-
     def __init__(self, name: str, body: PSMBody, home_pose: Pose, faults=()):
         self.name = name
         self.body = body
@@ -311,7 +307,7 @@ class PyBulletArm:
     def setpoint_cp(self) -> Pose:
         return self._setpoint
 
-    def move_cp(self, goal: Pose, speed_m_s: float) -> CartesianMotion:
+    def move_cp(self, goal: Pose, speed_m_s: float, angular_speed_rad_s: float = DEFAULT_ANGULAR_SPEED_RAD_S) -> CartesianMotion:
         self.command_ready()
         try:
             self.body.inverse(goal, float(self.body.targets[3]))
@@ -319,7 +315,7 @@ class PyBulletArm:
             raise ArmFault(f"{self.name} refused the goal (inverse kinematics): {exc}") from None
         self._setpoint = goal
         index = self.commands
-        return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), self.world.now(), on_command=lambda: self._inject(index, goal))
+        return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), float(angular_speed_rad_s), self.world.now(), on_command=lambda: self._inject(index, goal))
 
     def _inject(self, index: int, goal: Pose) -> None:
         """A ``joint_limit`` fault on this command: a stop half-way along the joint's travel."""
