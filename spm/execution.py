@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from spm.backend import ArmFault, Backend, LimitViolation, NoFrame, StereoFrame
 from spm.guarded_arm import GuardedArm
@@ -69,11 +69,19 @@ class RunContext:
             if problems:
                 raise LimitViolation(f"{call.loc}: step {problems[0][0] + 1}: {problems[0][1]}")
 
-    def execute(self, call: PrimitiveCall) -> ArmState:
-        """Plan ``call`` from the measured state, check the whole plan, then execute it step by step."""
+    def execute(self, call: PrimitiveCall, guard: Callable[[], None] | None = None) -> ArmState:
+        """Plan ``call`` from the measured state, check the whole plan, then execute it step by step.
+
+        ``guard()`` runs before the first step and after every step (a subtask's condition that
+        must keep holding while it moves, e.g. the retractor's grasp); it raises to stop."""
         arm = self._require_arm()
         arm.subtask = self.spec.id
+        believed = arm._holding
         start = arm.state()
+        if believed is not None and start.holding is None:  # the backend sensed the loss since the last step
+            raise ArmFault(f"{arm.name} lost its grasp before {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")
+        if guard is not None:
+            guard()
         plan = self._plan_from(call, start)
         problems, _ = arm.limits.check_plan(plan, start)
         if problems:
@@ -87,6 +95,8 @@ class RunContext:
                 arm.holding = state.holding
                 if arm.holding is None:
                     raise ArmFault(f"{arm.name} lost its grasp during {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")
+            if guard is not None:
+                guard()
         if plan.end is not None:
             arm.holding = plan.end.holding
         return arm.state()

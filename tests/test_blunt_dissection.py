@@ -301,7 +301,10 @@ def test_ctrl_c_during_the_loop_stops_safely(scenario, tmp_path):
     ev = events(out)
     stops = [e for e in ev if e["type"] == "safe_stop" and e["arm"] == "psm1"]
     assert stops and "interrupted" in stops[0]["reason"]
-    assert np.allclose(last_pose(ev, "psm1"), SAFE_MM, atol=0.5)
+    if any(e["type"] == "measured" and e["arm"] == "psm1" and "pose" in e for e in ev):
+        assert np.allclose(last_pose(ev, "psm1"), SAFE_MM, atol=0.5)
+    else:  # SIGINT landed between the target and psm1's first move: it never left its safe pose
+        assert not [e for e in psm1_commands(ev) if e["command"] == "move_cp"]
     assert ev[-1]["type"] == "run_end"
 
 

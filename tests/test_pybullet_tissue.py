@@ -17,12 +17,12 @@ S_MM = 20.0
 """Where along the line (from its start) the test dissects."""
 
 
-def _dissect(be, s_mm: float, above_mm: float = 0.0):
-    """Approach the groove at arc position ``s_mm`` (its current bottom, or ``above_mm`` above the
-    surface), push 3 mm, open 50 deg along the line, pull out 6 mm, close: the paper's motion."""
+def _dissect(be, s_mm: float):
+    """Approach the groove at arc position ``s_mm`` (its current bottom), push 3 mm, open 50 deg
+    along the line, pull out 6 mm, close: the paper's motion."""
     arm = be.arms["psm1"]
     g = be.tissue.geometry
-    depth = float(be.tissue.depth_at(s_mm)) if above_mm == 0 else -above_mm
+    depth = float(be.tissue.depth_at(s_mm))
     target = to_base(be, "psm1", g.to_world(np.array([s_mm, 0.0, depth])))
     axis = to_base(be, "psm1", g.to_world(np.array([s_mm, 0.0, depth + 1.0]))) - target
     along = to_base(be, "psm1", g.to_world(np.array([s_mm + 1.0, 0.0, depth]))) - target
@@ -61,10 +61,24 @@ def test_fibres_break_only_where_the_jaws_opened(backend):
     assert not tissue.live, "elements stayed live after the tool left"
 
 
-def test_opening_the_jaws_above_the_tissue_breaks_nothing(backend):
-    _dissect(backend, S_MM, above_mm=8.0)
-    assert backend.tissue.breaks == []
-    assert backend.tissue.exposure_fraction(2.0) == pytest.approx(1.0)
+def test_opening_the_jaws_just_above_the_tissue_breaks_nothing(backend):
+    """The tip hovers 0.5 mm above the connective layer's top (close enough for its elements to be
+    simulated, live) while the jaws open: no contact, no fibre breaks."""
+    tissue, arm = backend.tissue, backend.arms["psm1"]
+    g = tissue.geometry
+    top = float(tissue.top_depth_mm()[np.searchsorted(g.s_edges, S_MM) - 1])
+    target = to_base(backend, "psm1", g.to_world(np.array([S_MM, 0.0, top - 0.5])))
+    axis = to_base(backend, "psm1", g.to_world(np.array([S_MM, 0.0, top + 0.5]))) - target
+    along = to_base(backend, "psm1", g.to_world(np.array([S_MM + 1.0, 0.0, top - 0.5]))) - target
+    hover = Pose.from_position(target, axis / np.linalg.norm(axis), along)
+    arm.move_cp(hover.translated(-hover.tool_axis * 0.02), 0.02).wait(20)
+    arm.move_cp(hover, 0.005).wait(20)
+    live = []
+    backend.world.on_step(lambda: live.append(len(tissue.live)))
+    arm.jaw.move_jp(math.radians(50), math.radians(90)).wait(5)
+    assert max(live) > 0, "no element was live: the test would pass whatever the jaws did"
+    assert tissue.breaks == []
+    assert tissue.exposure_fraction(2.0) == pytest.approx(1.0)
 
 
 def _grasp_and_pull(be, pull_mm=(0.0, 8.0, 8.0)):

@@ -28,12 +28,7 @@ class PyBulletBackend:
     capabilities = frozenset({"cartesian", "jaw", "stereo", "physics", "fault-injection", "simulated-time", "grasp-sensing"})
 
     def __init__(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None):
-        from backends.phantom import Phantom
-        from backends.pybullet.camera import StereoCamera
-        from backends.pybullet.psm import Gains, PSMBody, PyBulletArm
-        from backends.pybullet.tissue import Tissue
-        from backends.pybullet.top_layer import TopLayer
-        from backends.pybullet.world import World, WorldClock
+        from backends.pybullet.world import World
 
         scene = scene if scene is not None else SceneSpec()
         if scene.phantom is None:
@@ -46,8 +41,23 @@ class PyBulletBackend:
         if options.gui and not gui:
             print("spm: warning: pybullet: no display (DISPLAY is not set): running headless", file=sys.stderr)
         self.world = World(options.physics_hz, gui=gui)
-        self.clock = WorldClock(self.world)
         self._folder = tempfile.TemporaryDirectory(prefix="spm-pybullet-")
+        try:
+            self._build(setup, options, seed, scene)
+        except Exception:
+            self.stop()  # never leak a physics client or the temporary folder
+            raise
+
+    def _build(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec) -> None:
+        from backends.phantom import Phantom
+        from backends.psm_kinematics import Unreachable
+        from backends.pybullet.camera import StereoCamera
+        from backends.pybullet.psm import Gains, PSMBody, PyBulletArm
+        from backends.pybullet.tissue import Tissue
+        from backends.pybullet.top_layer import TopLayer
+        from backends.pybullet.world import WorldClock
+
+        self.clock = WorldClock(self.world)
         folder = Path(self._folder.name)
         self.phantom = Phantom(scene.phantom)
         self.tissue = Tissue(self.world, self.phantom, options.tissue, folder)
@@ -58,7 +68,10 @@ class PyBulletBackend:
             mount = scene.mount(name)
             body = PSMBody(self.world, name, np.asarray(mount.position_mm, float), mount.rotation(), folder, gains)
             home = Pose.from_position(np.asarray(cfg.safe_pose.position_mm, float) / 1000.0)
-            arm = PyBulletArm(name, body, home, [f for f in options.faults if f.arm in (None, name) and f.kind == "joint_limit"])
+            try:
+                arm = PyBulletArm(name, body, home, [f for f in options.faults if f.arm in (None, name) and f.kind == "joint_limit"])
+            except Unreachable as exc:
+                raise BackendError(f"setup.arms.{name}.safe_pose: {cfg.safe_pose.position_mm} mm is out of the PSM's reach ({exc})") from None
             self.tissue.add_arm(name, body.id, body.jaw_links, body.arm_joints, body.tip_world_mm)
             arm.jaw.listeners.append(self.top_layer.on_jaw_moved)
             arm.jaw.empty = self.top_layer.why_empty
@@ -66,6 +79,7 @@ class PyBulletBackend:
         self.world.on_step(self.tissue.after_step)
         self.world.on_step(self.top_layer.after_step)
         self._grip_faults = sorted((f for f in options.faults if f.kind == "grip_loss"), key=lambda f: f.at_s)
+        """Each weakens the grip of its ``arm`` (any arm's when None) at its simulated time."""
         if self._grip_faults:
             self.world.on_step(self._inject_grip_loss)
         rng = np.random.default_rng(seed)
@@ -77,7 +91,8 @@ class PyBulletBackend:
 
     def _inject_grip_loss(self) -> None:
         while self._grip_faults and self.world.now() >= self._grip_faults[0].at_s:
-            self.top_layer.weaken_grip(self._grip_faults.pop(0).grip_force_n)
+            fault = self._grip_faults.pop(0)
+            self.top_layer.weaken_grip(fault.grip_force_n, arm=fault.arm)
 
     # -- what a simulator knows -----------------------------------------------------------------
     def camera_calibration(self, camera: str):
@@ -100,6 +115,7 @@ class PyBulletBackend:
         """Everything was built in the constructor."""
 
     def stop(self) -> None:
+        """Disconnect and delete the temporary folder (safe more than once, and half-built)."""
         self.world.close()
         self._folder.cleanup()
 

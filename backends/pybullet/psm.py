@@ -318,9 +318,11 @@ class PyBulletArm:
         return CartesianMotion(self, self.body.tip_pose(), goal, float(speed_m_s), float(angular_speed_rad_s), self.world.now(), on_command=lambda: self._inject(index, goal))
 
     def _inject(self, index: int, goal: Pose) -> None:
-        """A ``joint_limit`` fault on this command: a stop half-way along the joint's travel."""
-        for fault in self.faults:
-            if fault.kind == "joint_limit" and fault.at_command == index:
+        """A ``joint_limit`` fault due by this command (commands count jaw moves too; a fault due on
+        a jaw move fires on the next Cartesian move): a stop half-way along the joint's travel."""
+        for fault in list(self.faults):
+            if fault.kind == "joint_limit" and fault.at_command <= index:
+                self.faults.remove(fault)
                 i = JOINT_NAMES.index(fault.joint)
                 start = float(self.body.joints()[i])
                 end = float(self.body.inverse(goal, float(self.body.targets[3]))[i])

@@ -106,8 +106,10 @@ class TopLayer:
         gap = float(np.linalg.norm(arm.body.tip_world_mm() - self.grasp_point_world))
         return f"{arm.name}'s jaws hold nothing: they closed {gap:.1f} mm from the top layer's grasp point (reach {self.options.grasp_reach_mm:g} mm)"
 
-    def weaken_grip(self, grip_force_n: float) -> None:
-        """An injected fault: the jaws' grip drops to ``grip_force_n``."""
+    def weaken_grip(self, grip_force_n: float, arm: str | None = None) -> None:
+        """An injected fault: the grip of ``arm``'s jaws (any arm's when None) drops to ``grip_force_n``."""
+        if arm is not None and self.grasp is not None and self.grasp["arm"].name != arm:
+            return
         self.grip_force_n = grip_force_n
         if self.grasp is not None:
             self.world.client.changeConstraint(self.grasp["constraint"], maxForce=grip_force_n * FORCE_PER_N)

@@ -154,25 +154,26 @@ class BluntDissectionRun(SubtaskRun):
         self.ctx.record("target", iteration=self.ctx.iterations, **self.target, groove_depth_before_mm=self.before_depth)
         return "target_found"
 
+    def _moving(self, index: int) -> None:
+        """Execute the ``index``-th planned call with the retractor's grasp checked before and
+        after each of its steps: counter-traction lost mid-motion aborts to the safe state."""
+        self.ctx.execute(self.calls[index], guard=lambda: self._check_retractor(moving=True))
+
     def do_approach(self) -> str:
-        self._check_retractor(moving=True)
-        self.ctx.execute(self.calls[0])
-        self.ctx.execute(self.calls[1])
-        self.ctx.execute(self.calls[2])
+        for index in (0, 1, 2):
+            self._moving(index)
         return "at_tissue"
 
     def do_penetrate(self) -> str:
-        self._check_retractor(moving=True)
-        self.ctx.execute(self.calls[3])
+        self._moving(3)
         return "penetrated"
 
     def do_open_jaws(self) -> str:
-        self._check_retractor(moving=True)
-        self.ctx.execute(self.calls[4])
+        self._moving(4)
         return "opened"
 
     def do_pull_out(self) -> str:
-        self.ctx.execute(self.calls[5])
+        self._moving(5)
         return "pulled_out"
 
     def do_close_jaws(self) -> str:
