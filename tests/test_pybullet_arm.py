@@ -113,3 +113,17 @@ def test_the_jaws_open_and_close(backend):
     assert jaw.measured_js().position[0] == pytest.approx(0.0, abs=math.radians(1))
     with pytest.raises(ArmFault, match="jaw goal"):
         jaw.move_jp(2.0, 1.0)
+
+
+def test_a_turn_of_the_wrist_lasts_angle_over_angular_speed(backend):
+    """A move that only rolls the tool (same tip position) is interpolated at the angular speed,
+    not jumped: 90 deg at 45 deg/s takes 2 s of simulated time and ends on the goal's orientation."""
+    arm = backend.arms["psm1"]
+    start = arm.measured_cp().pose
+    roll = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about the tool axis
+    goal = Pose(start.position.copy(), start.rotation @ roll)
+    t0 = backend.world.now()
+    arm.move_cp(goal, 0.01, math.radians(45)).wait(10.0)
+    assert backend.world.now() - t0 == pytest.approx(2.0, abs=0.35)
+    assert arm.measured_cp().pose.angle_to(goal) < math.radians(0.5)
+    assert arm.measured_cp().pose.distance_to(goal) < 2e-4
