@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from pybullet_support import dissection, enabled, line_px, make_backend, write_workflow  # noqa: I001
 
