@@ -350,6 +350,10 @@ class PlanBatch:
         order = self._order
         self._order += 1
         steps = plan.steps
+        if len(steps) == 1 and plan.end is not None:  # most primitives: one step
+            step = steps[0]
+            (self._moves if isinstance(step, Move) else self._others).append((order, tag, 0, step, state))
+            return plan.end
         last = len(steps) - 1
         for i, step in enumerate(steps):
             (self._moves if isinstance(step, Move) else self._others).append((order, tag, i, step, state))

@@ -43,6 +43,10 @@ class Registry:
         entry = self.entries[kind].get(name)
         return entry.component if entry else None
 
+    def components(self, kind: str) -> dict[str, Any]:
+        """Every component of ``kind`` by name (a snapshot: for many look-ups in a row)."""
+        return {name: entry.component for name, entry in self.entries[kind].items()}
+
     def names(self, kind: str) -> list[str]:
         return sorted(self.entries[kind])
 

@@ -114,6 +114,7 @@ class Validator:
         self.backend_override = backend_override
         self.errors: list[Diagnostic] = []
         self.batches: dict[str, PlanBatch] = {}
+        self.primitives = registry.components("primitive")
         self.scene: BaseModel | None = None
         self.base_dir: Path | None = None
 
@@ -185,7 +186,7 @@ class Validator:
         calls: list[PrimitiveCall] = []
         if not isinstance(items, MarkedList):
             return calls
-        lookup = self.registry.primitive
+        lookup = self.primitives.get
         for i, item in enumerate(items):
             if not isinstance(item, MarkedDict) or len(item) != 1:
                 self.error(items.mark_of(i), loc + ("primitives", i), "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')")
