@@ -1,9 +1,11 @@
-"""Real ROS for the dVRK tests: a ``rosmaster`` on a free loopback port and ``spm dvrk-sim``
-subprocesses, both stopped by their PID (SIGTERM). Without ROS the tests skip, naming what is
-missing, except under ``CI=true``, where a missing ROS fails them."""
+"""Real ROS for the dVRK tests: a ``rosmaster`` on a free loopback port, ``spm dvrk-sim``
+subprocesses and topic listeners (real rospy subscribers in a process of their own: ROS 1 allows
+one master per process), all stopped by their PID (SIGTERM). Without ROS the tests skip, naming
+what is missing, except under ``CI=true``, where a missing ROS fails them."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -120,3 +122,68 @@ def run_spm(master: Master, *args, timeout: float = 300):
     env = dict(os.environ, **master.env())
     proc = subprocess.run([sys.executable, "-m", "spm.cli.main", *map(str, args)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
     return Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+LISTEN_TYPES = {"pose": "geometry_msgs.msg:PoseStamped", "joints": "sensor_msgs.msg:JointState", "empty": "std_msgs.msg:Empty"}
+
+
+class Listener:
+    """Real rospy subscribers in a process of their own, recording every message on ``topics``
+    (topic -> ``pose``, ``joints`` or ``empty``) as a JSON line: topic, header stamp (None for
+    Empty) and arrival (monotonic, this machine)."""
+
+    def __init__(self, master: Master, topics: dict[str, str], log_dir: Path):
+        self.out = log_dir / f"heard-{time.monotonic_ns()}.jsonl"
+        env = dict(os.environ, **master.env())
+        specs = [f"{t}={kind}" for t, kind in topics.items()]
+        self.proc = subprocess.Popen([sys.executable, __file__, "listen", str(self.out), *specs], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def wait_ready(self) -> "Listener":
+        """Block until it has subscribed (start it early: a rospy process takes about a second)."""
+        line = self.proc.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"the listener did not start: {line}{self.proc.stdout.read() if self.proc.poll() is not None else ''}")
+        return self
+
+    def stop(self) -> list[dict]:
+        """Stop it (after what is on its way arrived) and return what it heard, in arrival order."""
+        time.sleep(0.2)
+        _stop(self.proc)
+        self.proc.stdout.close()
+        return [json.loads(line) for line in self.out.read_text().splitlines()] if self.out.exists() else []
+
+
+def _listen(out: str, specs: list[str]) -> None:
+    """The listener process: subscribe, say ``ready``, record until SIGTERM."""
+    import importlib
+    import threading
+
+    import rospy
+
+    rospy.init_node("test_listener", anonymous=True, disable_signals=True)
+    lock = threading.Lock()
+    sink = open(out, "a")
+
+    def heard(msg, topic: str) -> None:
+        stamp = msg.header.stamp.to_sec() if hasattr(msg, "header") else None
+        with lock:
+            sink.write(json.dumps({"topic": topic, "stamp": stamp, "wall": time.monotonic()}) + "\n")
+            sink.flush()
+
+    subs = []
+    for spec in specs:
+        topic, kind = spec.split("=")
+        module, name = LISTEN_TYPES[kind].split(":")
+        subs.append(rospy.Subscriber(topic, getattr(importlib.import_module(module), name), heard, callback_args=topic, tcp_nodelay=True))
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    print("ready", flush=True)
+    done.wait()
+    for sub in subs:
+        sub.unregister()
+    sink.close()
+    rospy.signal_shutdown("listener stopped")
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["listen"]:
+    _listen(sys.argv[2], sys.argv[3:])

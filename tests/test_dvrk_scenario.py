@@ -13,7 +13,7 @@ import re
 import pytest
 
 from conftest import ROOT, SETUP, events, workflow
-from dvrk_support import Master, Sim, free_port, require_ros, run_spm
+from dvrk_support import Listener, Master, Sim, free_port, require_ros, run_spm
 
 RATE = "5"
 """Simulated seconds per wall second. The guarded arm's move timeout leaves 1 s of slack (backend
@@ -104,9 +104,15 @@ def two_arm(tmp_path, options: str) -> str:
 
 def test_fault_mid_run_takes_the_fault_path(master, tmp_path):
     path = two_arm(tmp_path, "home: false")
-    sim = Sim(master, "--arms", "PSM1,PSM2", "--rate", RATE, "--fault", "psm1:fault@2", "--nice", "0", log_dir=tmp_path)
+    commands = ("/PSM1/servo_cp", "/PSM1/move_cp", "/PSM1/jaw/servo_jp", "/PSM1/jaw/move_jp")
+    listener = Listener(master, dict(zip(commands, ("pose", "pose", "joints", "joints")), **{"/PSM1/hold": "empty"}), tmp_path)
     out = tmp_path / "run"
-    res = run_spm(master, "run", path, "--out", out)
+    try:
+        sim = Sim(master, "--arms", "PSM1,PSM2", "--rate", RATE, "--fault", "psm1:fault@2", "--nice", "0", log_dir=tmp_path)
+        listener.wait_ready()
+        res = run_spm(master, "run", path, "--out", out)
+    finally:
+        heard = listener.stop()
     assert sim.stop() == 0
     assert res.code == 1, res.out + res.err
     assert "Traceback" not in res.out + res.err
@@ -119,7 +125,16 @@ def test_fault_mid_run_takes_the_fault_path(master, tmp_path):
     psm2 = [e for e in ev if e["type"] == "command" and e["arm"] == "psm2" and e.get("primitive") == "safe_stop"]
     assert any(c["step"] == "retreat" for c in psm2)  # psm2 released the tissue and retreated
     psm1_after = [e for e in ev if e["type"] == "command" and e["arm"] == "psm1" and e.get("primitive") == "safe_stop"]
-    assert psm1_after == []  # nothing was sent to the faulted arm
+    assert psm1_after == []  # nothing was commanded to the faulted arm
+    # ... and nothing reached its topics: the FAULT came with its 2nd move command (penetrate's
+    # move_cp); the safe stop may only hold an arm in FAULT. Stamps: the run's ROS time.
+    moves = [h for h in heard if h["topic"] == "/PSM1/move_cp"]
+    assert len(moves) == 2, [h["topic"] for h in heard]
+    fault = moves[1]
+    assert len([h for h in heard if h["topic"] == "/PSM1/servo_cp"]) > 10  # the listener heard the streams before it
+    sent_after = [h for h in heard if h["topic"] in commands and h["stamp"] > fault["stamp"]]
+    assert sent_after == []
+    assert any(h["topic"] == "/PSM1/hold" and h["wall"] > fault["wall"] for h in heard)  # the safe stop held it
 
 
 def test_dvrk_2_1_transform_stamped(master, tmp_path):

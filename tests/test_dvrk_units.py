@@ -1,6 +1,7 @@
 """The dVRK backend's parts that need no ROS master: generated crtk_msgs, conversions, options,
-calibration from CameraInfo, the simulated PSM's semantics, fault specs, OpenCV cameras, and the
-clear errors without ROS."""
+calibration from CameraInfo, the simulated PSM's semantics, fault specs, the feeds' clock rules
+(busy states and images judged on the publisher's own clock), OpenCV cameras, and the clear errors
+without ROS."""
 
 from __future__ import annotations
 
@@ -9,6 +10,9 @@ import math
 import os
 import subprocess
 import sys
+import threading
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,6 +24,8 @@ from spm.geometry import Pose, rotation_rpy
 
 from backends.dvrk import quaternion
 from backends.dvrk.calibration import from_camera_info, rectified_info
+from backends.dvrk.feed import ArmFeed, OpState, StereoFeed
+from backends.dvrk.motion import busy_ack
 from backends.dvrk.options import DvrkOptions
 from backends.dvrk.sim import faults
 from backends.dvrk.sim.psm import SimPSM, home_pose
@@ -171,6 +177,19 @@ def test_sim_psm_moves_at_its_speed_with_busy_and_goal_reached():
     assert len(p.joints()) == 6 and abs(p.joints()[2] - (0.05 - 0.0091)) < 1e-9
 
 
+def test_sim_psm_turns_in_place_at_its_angular_speed():
+    p = _psm(angular_speed_rad_s=math.radians(30))
+    _drain(p)
+    start = p.pose
+    goal = Pose(start.position.copy(), start.rotation @ rotation_rpy(0, 0, math.radians(60)))  # a wrist roll, same position
+    p.move_cp(goal, 0.0)
+    p.tick(1.0)
+    assert p.is_busy and abs(math.degrees(start.angle_to(p.pose)) - 30.0) < 1e-6 and p.pose.distance_to(start) < 1e-12
+    p.tick(2.0)
+    assert not p.is_busy and p.pose.angle_to(goal) < 1e-9
+    assert _drain(p) == [("operating_state", None), ("operating_state", None), ("goal_reached", True)]
+
+
 def test_sim_psm_refuses_unreachable_goals_and_jaw_limits():
     p = _psm()
     _drain(p)
@@ -215,6 +234,14 @@ def test_sim_psm_faults():
     assert not p.is_busy and _drain(p) == []  # dropped: no answer at all
     p.move_cp(home_pose([0.0, 0.0, -0.05]), 5.0)
     assert p.is_busy
+    p.inject("replay", 5.5)
+    assert p.frozen["t"] == 5.5 and p.frozen["pose"] is p.pose
+    p.inject("unstamped", 5.5)
+    assert p.unstamped
+    p.inject("fresh", 5.6)
+    assert p.frozen is None and p.unstamped  # until reset
+    p.inject("reset", 5.7)
+    assert not p.unstamped
 
 
 def test_fault_specs():
@@ -231,10 +258,94 @@ def test_fault_specs():
         faults.parse_inject("psm1")
 
 
+# -- the feeds: each publisher's stamps against its own --------------------------------------------
+def _op(busy: bool) -> OpState:
+    return OpState(State.ENABLED, True, busy)
+
+
+def test_a_busy_state_answers_a_command_on_the_arms_own_clock():
+    feed = ArmFeed()  # the robot PC's clock is 1000 s behind ours: its stamps are never compared with ours
+    feed.put_operating_state(_op(False), 5.0)
+    mark = feed.mark()
+    assert busy_ack(feed, mark) is None
+    feed.put_operating_state(_op(True), 4.0)  # older than the state before the command: not its answer
+    assert busy_ack(feed, mark) is None
+    feed.put_operating_state(_op(True), 5.0)  # the same tick of a simulator
+    assert busy_ack(feed, mark).seq == feed.seq()
+    unstamped = ArmFeed()  # a console that leaves every stamp at 0: arrival order decides
+    unstamped.put_operating_state(_op(True), 0.0)
+    unstamped.put_operating_state(_op(False), 0.0)
+    mark = unstamped.mark()
+    assert busy_ack(unstamped, mark) is None  # the busy state before the command does not count
+    unstamped.put_operating_state(_op(True), 0.0)
+    assert busy_ack(unstamped, mark) is not None
+
+
+def test_a_measured_cp_whose_stamp_does_not_advance_is_not_kept():
+    feed = ArmFeed()
+    pose = Pose.from_position([0.0, 0.0, -0.04])
+    feed.put_measured_cp(pose, 1.0)
+    first = feed.measured_cp
+    feed.put_measured_cp(pose, 1.0)
+    feed.put_measured_cp(pose, 0.5)
+    assert feed.measured_cp is first and feed.cp_repeats == 2  # the watchdog ages ``first``
+    feed.put_measured_cp(pose, 1.01)
+    assert feed.measured_cp.seq > first.seq and feed.cp_repeats == 0
+
+
+def _ros_camera(feed: StereoFeed):
+    from spm.models import CameraConfig
+
+    from backends.dvrk.camera import RosStereoCamera
+    from backends.dvrk.clock import TransportClock
+    from backends.dvrk.options import CameraOptions
+
+    return RosStereoCamera("stereo", SimpleNamespace(feed=feed), CameraConfig(image_size_px=[4, 3]), CameraOptions(), TransportClock())
+
+
+def _put_pair(feed: StereoFeed, value: int, stamp_s: float, delay_s: float = 0.0) -> None:
+    time.sleep(delay_s)
+    for side in ("left", "right"):
+        feed.put_image(side, np.full((3, 4, 3), value, np.uint8), stamp_s)
+
+
+@pytest.mark.parametrize("stamps", [(50.0, 50.0, 50.1), (0.0, 0.0, 0.0)], ids=["camera-clock-behind-ours", "unstamped"])
+def test_a_ros_camera_returns_the_first_pair_after_the_call(stamps):
+    # our clock reads 0 here (an unattached clock) or far ahead; only the camera's stamps are compared
+    before, resent, after = stamps
+    feed = StereoFeed(0.005)
+    cam = _ros_camera(feed)
+    _put_pair(feed, 1, before)  # buffered before the call: taken before the arm stopped
+
+    def send() -> None:
+        if before:  # a camera that stamps: a copy of the old pair re-sent after the call does not count
+            _put_pair(feed, 2, resent, 0.05)
+        _put_pair(feed, 3, after, 0.05)
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    frame = cam.get_stereo(2.0)
+    sender.join()
+    assert frame.left[0, 0, 0] == 3 and frame.right[0, 0, 0] == 3  # not the old pair, nor its re-sent copy
+
+
 # -- OpenCV cameras --------------------------------------------------------------------------------
-def test_opencv_stereo_camera_reads_two_devices(tmp_path):
+def _videos(tmp_path, values=(60, 180)) -> list[str]:
+    """Two 2-frame 64 x 48 MJPG files, uniform grey ``values`` (left, right)."""
     import cv2
 
+    paths = []
+    for side, value in zip(("left", "right"), values):
+        path = tmp_path / f"{side}.avi"
+        out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+        for _ in range(2):
+            out.write(np.full((48, 64, 3), value, np.uint8))
+        out.release()
+        paths.append(str(path))
+    return paths
+
+
+def test_opencv_stereo_camera_reads_two_devices(tmp_path):
     from spm.backend import NoFrame
     from spm.models import CameraConfig
 
@@ -242,14 +353,7 @@ def test_opencv_stereo_camera_reads_two_devices(tmp_path):
     from backends.dvrk.clock import TransportClock
     from backends.dvrk.options import CameraOptions
 
-    paths = []
-    for side, value in (("left", 60), ("right", 180)):
-        path = tmp_path / f"{side}.avi"
-        out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
-        for _ in range(2):
-            out.write(np.full((48, 64, 3), value, np.uint8))
-        out.release()
-        paths.append(str(path))
+    paths = _videos(tmp_path)
     cam = OpenCvStereoCamera("stereo", CameraConfig(image_size_px=[64, 48]), CameraOptions(source="opencv", left_device=paths[0], right_device=paths[1]), TransportClock())
     cam.open()
     frame = cam.get_stereo(1.0)
@@ -262,6 +366,26 @@ def test_opencv_stereo_camera_reads_two_devices(tmp_path):
     wrong.open()
     with pytest.raises(NoFrame, match="image_size_px"):
         wrong.get_stereo(1.0)
+
+
+def test_opencv_camera_releases_the_left_device_when_the_right_fails(tmp_path, monkeypatch):
+    import cv2
+
+    from spm.backend import BackendError
+    from spm.models import CameraConfig
+
+    from backends.dvrk.camera import OpenCvStereoCamera
+    from backends.dvrk.clock import TransportClock
+    from backends.dvrk.options import CameraOptions
+
+    opened = []
+    real = cv2.VideoCapture
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *a: opened.append(real(*a)) or opened[-1])  # the real captures, recorded
+    left, _right = _videos(tmp_path)
+    cam = OpenCvStereoCamera("stereo", CameraConfig(image_size_px=[64, 48]), CameraOptions(source="opencv", left_device=left, right_device=str(tmp_path / "none.avi")), TransportClock())
+    with pytest.raises(BackendError, match="cannot open the right device"):
+        cam.open()
+    assert cam.caps == [] and len(opened) == 2 and not any(cap.isOpened() for cap in opened)
 
 
 # -- without ROS ---------------------------------------------------------------------------------

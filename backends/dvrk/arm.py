@@ -1,12 +1,18 @@
 """A dVRK arm (and its jaw) over a :class:`~backends.dvrk.link.ArmLink`, implementing the backend
 protocol's :class:`~spm.backend.Arm` with the safety the real arm needs.
 
-- The **watchdog**: ``measured_cp`` older than ``watchdog_max_age_s`` (wall time since it arrived)
-  is a fault; every read of the pose and every step of a move checks it. One 5 ms grace re-check
-  lets the receive thread deliver a message that is already queued.
+- The **watchdog**: ``measured_cp`` older than ``watchdog_max_age_s`` (wall time since the last
+  message whose stamp advanced arrived: a bridge re-sending an old pose goes stale) is a fault;
+  every read of the pose and every step of a move checks it. One 5 ms grace re-check lets the
+  receive thread deliver a message that is already queued.
 - The **fault latch**: any fault (FAULT state, an ``error`` message, ``goal_reached`` false, a
   move not completed in time, a stale pose) is latched; from then on the arm refuses every command
-  except the safe stop, which :meth:`DvrkArm.hold` opens (the engine's safe stop starts with it).
+  except the guarded arm's safe stop, between :meth:`DvrkArm.begin_safe_stop` and
+  :meth:`DvrkArm.end_safe_stop`. :meth:`DvrkArm.hold` is always allowed and opens nothing (a
+  Dwell step and a hand-over hold too).
+- The **grasp**: :meth:`DvrkJaw.holding_lost` tells the guarded arm that jaws which held tissue
+  can no longer be trusted to (a fault, not ENABLED, a stale pose), e.g. the retractor during a
+  dissection by the other arm.
 - **Start-up**: with ``home: false`` the arm must already be ENABLED and homed (the dVRK console
   does it); with ``home: true`` :meth:`enable` and :meth:`home` run the CRTK sequence: enable, wait
   for ENABLED; home, wait for ``is_homed`` and not busy.
@@ -43,6 +49,17 @@ class DvrkJaw:
         start = self.measured_js().position[0]
         return arm.begin(JawMotion(arm, start, float(angle_rad), float(speed_rad_s)))
 
+    def holding_lost(self) -> str | None:
+        """Why jaws that hold tissue can no longer be trusted to: the arm has a latched fault (or
+        reports an error or FAULT now), is not ENABLED, or its ``measured_cp`` is stale (the
+        watchdog's rule); None while none of these. A fault found here is latched."""
+        arm = self.arm
+        if arm.fault is None:
+            reason = arm.fault_now()
+            if reason is not None:
+                arm.latch(ArmFault(reason))
+        return arm.fault
+
 
 class DvrkArm:
     def __init__(self, name: str, namespace: str, link, transport, options, clock, jaw: bool):
@@ -56,8 +73,9 @@ class DvrkArm:
         self.jaw = DvrkJaw(self) if jaw else None
         self.fault: str | None = None
         """The first fault, latched (None: none)."""
-        self.safe_stop_only = False
-        """After a fault, :meth:`hold` opened the safe stop: its commands are let through."""
+        self._safe_stops = 0
+        """How many safe stops are open (:meth:`begin_safe_stop`): after a fault only their commands pass."""
+        self.closed = False
         self._motion: Motion | None = None
         self.armed_seq = 0
         """Errors received before this (latched ones from before we connected) are logged, not faults."""
@@ -78,9 +96,37 @@ class DvrkArm:
         texts = [item.value for _k, item in self.feed.since(seq, "warning")]
         return f"; warnings: {' | '.join(texts)}" if texts else ""
 
+    def begin_safe_stop(self) -> None:
+        """The guarded arm's safe stop begins: after a fault, its commands (and only those) are
+        accepted until :meth:`end_safe_stop`; an arm in FAULT still refuses them."""
+        self._safe_stops += 1
+
+    def end_safe_stop(self) -> None:
+        """The safe stop ended: after a fault, every command is refused again."""
+        self._safe_stops = max(0, self._safe_stops - 1)
+
+    @property
+    def in_safe_stop(self) -> bool:
+        return self._safe_stops > 0
+
+    def fault_now(self) -> str | None:
+        """A fault visible now, without commanding: an ``error`` message since start, a state other
+        than ENABLED, or a stale ``measured_cp``; None if there is none (latches nothing)."""
+        errors = self.feed.since(self.armed_seq, "error")
+        if errors:
+            return f"{self.name} reported an error: {errors[-1][1].value}"
+        op = self.feed.op_state
+        if op is None:
+            return f"{self.name}: nothing received on {self.namespace}/operating_state"
+        if op.value.state != State.ENABLED:
+            return f"{self.name} is {op.value.state.value}, not ENABLED"
+        return self.watchdog_problem()
+
     def check_command(self, what: str) -> None:
         """Refuse a command after a fault (unless in the safe stop) or when not ENABLED and homed."""
-        if self.fault is not None and not self.safe_stop_only:
+        if self.closed:
+            raise ArmFault(f"{self.name}: {what} refused: the backend stopped")
+        if self.fault is not None and not self.in_safe_stop:
             raise ArmFault(f"{self.name}: {what} refused: the arm faulted ({self.fault}); only the safe stop may command it now")
         errors = self.feed.since(self.armed_seq, "error")
         if errors and self.fault is None:
@@ -159,19 +205,30 @@ class DvrkArm:
         self._wait_state("home", homed, seq, timeout_s)
 
     # -- poses --------------------------------------------------------------------------------
-    def fresh_measured(self):
-        """The last ``measured_cp`` (a :class:`~backends.dvrk.feed.Stamped`), or a latched fault if stale."""
+    def watchdog_problem(self) -> str | None:
+        """The watchdog's rule: why the last ``measured_cp`` cannot be trusted (none received, or
+        older than ``watchdog_max_age_s`` since the last message whose stamp advanced arrived),
+        after one 5 ms grace re-check; None when it is fresh."""
         limit = self.options.watchdog_max_age_s
         for attempt in (0, 1):
             m = self.feed.measured_cp
             if m is None:
-                raise self.latch(ArmFault(f"{self.name}: nothing received on {self.namespace}/measured_cp"))
+                return f"{self.name}: nothing received on {self.namespace}/measured_cp"
             age = time.monotonic() - m.wall_s
             if age <= limit:
-                return m
+                return None
             if attempt == 0:
                 time.sleep(0.005)
-        raise self.latch(ArmFault(f"{self.name}: watchdog: {self.namespace}/measured_cp is {age * 1000:.0f} ms old (limit {limit * 1000:.0f} ms)"))
+        repeats = self.feed.cp_repeats
+        why = f"; {repeats} later messages carried no newer stamp than {m.stamp_s:.3f} s (an old pose re-sent?)" if repeats else ""
+        return f"{self.name}: watchdog: {self.namespace}/measured_cp is {age * 1000:.0f} ms old (limit {limit * 1000:.0f} ms){why}"
+
+    def fresh_measured(self):
+        """The last ``measured_cp`` (a :class:`~backends.dvrk.feed.Stamped`), or a latched fault if stale."""
+        problem = self.watchdog_problem()
+        if problem is not None:
+            raise self.latch(ArmFault(problem))
+        return self.feed.measured_cp
 
     def measured_after(self, seq: int, timeout_s: float = 0.2):
         """The first ``measured_cp`` received after ``seq`` (wall timeout), watchdog-checked."""
@@ -195,15 +252,24 @@ class DvrkArm:
         return self.begin(CartesianMotion(self, start, goal, float(speed_m_s), float(angular_speed_rad_s)))
 
     def hold(self) -> None:
-        """Stop any move where it is (always allowed); after a fault, opens the safe stop."""
+        """Stop any move where it is. Always allowed, even after a fault; it lets nothing else through."""
         if self._motion is not None:
             self._motion.stop()
             self._motion = None
         self.link.hold()
-        if self.fault is not None:
-            self.safe_stop_only = True
 
     def close(self) -> None:
+        """Stop for good: ``hold`` (the arm stops where it is), end the streaming thread, ``hold``
+        again (over any setpoint the thread sent meanwhile); later commands are refused."""
+        self.closed = True
+        self._hold_quietly()
         if self._motion is not None:
             self._motion.stop()
             self._motion = None
+            self._hold_quietly()
+
+    def _hold_quietly(self) -> None:
+        try:
+            self.link.hold()
+        except Exception as exc:  # noqa: BLE001 - closing goes on; the transport may be gone already
+            log.warning("%s: hold at close failed: %s", self.name, exc)

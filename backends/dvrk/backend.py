@@ -6,7 +6,9 @@ that every arm of the setup publishes its state and listens to its commands, and
 the moment of connection. Calibration: a camera's comes from its CameraInfo topics when
 ``setup.cameras.<camera>.calibration`` is not given. Hand-eye: from ``setup.hand_eye`` files on a
 real robot; ``spm dvrk-sim`` publishes its true transforms as parameters under ``simulator_ns``,
-which this backend reports as simulator truth (and only when they are there).
+which this backend reports as simulator truth only when they are there, the master uses
+simulated time, and a live node of that name (the simulator's) is registered: parameters left
+on the master by a simulator that was killed are never taken for a real robot's calibration.
 """
 
 from __future__ import annotations
@@ -21,20 +23,14 @@ from spm.backend import BackendError
 from backends.dvrk.arm import DvrkArm
 from backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
 from backends.dvrk.clock import TransportClock
+from backends.dvrk.priority import restore_nice, set_nice
 
 log = logging.getLogger("spm.dvrk")
 BASE_CAPABILITIES = frozenset({"cartesian", "jaw", "stereo", "robot"})
 
 
-def set_nice(value: int) -> None:
-    """Set this thread's (and the threads it starts') nice value; best effort (a warning if not
-    permitted: a late state then trips the watchdog, which is safe)."""
-    import os
-
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, value)
-    except OSError as exc:
-        log.warning("setup.backends.dvrk.nice: %d: cannot set the scheduling priority (%s)", value, exc.strerror)
+def _warn_nice(text: str) -> None:
+    log.warning("setup.backends.dvrk.nice: %s", text)
 
 
 def make_transport(options):
@@ -60,12 +56,14 @@ class DvrkBackend:
         self.truth: dict = {}
         """What the simulator published under ``simulator_ns`` (empty on a real robot)."""
         self._calibrations: dict = {}
+        self._nice = None
+        """The priority change made at start (:func:`~backends.dvrk.priority.set_nice`), undone at stop."""
 
     # -- connection -------------------------------------------------------------------------
     def start(self) -> None:
         opts = self.options
-        if opts.nice is not None:
-            set_nice(opts.nice)
+        if opts.nice is not None and self._nice is None:
+            self._nice = set_nice(opts.nice, _warn_nice)
         self.transport = transport = make_transport(opts)
         if transport.param("/use_sim_time", False) and not transport.uses_sim_time():
             raise BackendError("/use_sim_time is set but this process's ROS node started before it was (start spm dvrk-sim first)")
@@ -120,17 +118,27 @@ class DvrkBackend:
                 raise BackendError(f"arm {name}: nobody subscribes to {', '.join(unheard)}: the arm would not hear its commands")
 
     def _read_truth(self) -> None:
+        """Take the simulator's parameters as truth, only from a live simulator (see the module doc)."""
         ns = self.options.simulator_ns
         if not ns:
             return
-        truth = self.transport.param(ns.rstrip("/"), None)
-        if isinstance(truth, dict) and truth:
-            self.truth = truth
-            self.capabilities = self.capabilities | {"simulator-truth"}
-            log.info("simulator truth found under %s: reporting its hand-eye and scene depth", ns)
-            self.scene_depth_mm = self._scene_depth_mm  # what spm calibrate collect-hand-eye asks a simulator
+        name = ns.rstrip("/")
+        truth = self.transport.param(name, None)
+        if not (isinstance(truth, dict) and truth):
+            return
+        if self.transport.param("/use_sim_time", False) is not True:
+            log.warning("parameters under %s ignored: the master does not use simulated time (left there by a simulator that stopped?)", name)
+            return
+        if not self.transport.node_alive(name):
+            log.warning("parameters under %s ignored: no live node %s on the master (left there by a simulator that was killed?)", name, name)
+            return
+        self.truth = truth
+        self.capabilities = self.capabilities | {"simulator-truth"}
+        log.info("simulator truth found under %s: reporting its hand-eye and scene depth", ns)
+        self.scene_depth_mm = self._scene_depth_mm  # what spm calibrate collect-hand-eye asks a simulator
 
     def stop(self) -> None:
+        """Hold and close every arm, close the cameras and the transport, restore the priority."""
         for arm in self.arms.values():
             arm.close()
         for cam in self.cameras.values():
@@ -138,6 +146,8 @@ class DvrkBackend:
                 cam.close()
         if self.transport is not None:
             self.transport.close()
+        restore_nice(self._nice, _warn_nice)
+        self._nice = None
 
     # -- what the backend knows -------------------------------------------------------------
     def camera_calibration(self, camera: str):

@@ -1,8 +1,11 @@
 """Stereo cameras of the dVRK backend: two ROS image topics, or two local OpenCV devices.
 
 ROS: left and right sensor_msgs/Image are paired by header stamp (within ``sync_tolerance_s``);
-:meth:`RosStereoCamera.get_stereo` returns the newest pair stamped no earlier than the call, so
-the picture is taken after the arm stopped. OpenCV: both devices are grabbed, then decoded
+:meth:`RosStereoCamera.get_stereo` returns the newest pair whose two images arrived after the call
+and are stamped later than the newest image of their view then, so the picture is taken after the
+arm stopped. Stamps are only compared with stamps of the same camera: its clock may lag this
+computer's or stay at 0 (then arrival order alone decides; a frame already in transit at the call
+counts). OpenCV: both devices are grabbed, then decoded
 (``grab`` both first keeps the two exposures close), and stamped with the backend clock.
 Frame timeouts are wall time (they watch a link). Images are H x W x 3 uint8 BGR.
 """
@@ -31,8 +34,7 @@ class RosStereoCamera:
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:
         feed = self.link.feed
-        not_before = self.clock.absolute(self.clock.now())
-        pair = feed.wait_pair(not_before, timeout_s)
+        pair = feed.wait_pair(feed.mark(), timeout_s)
         if pair is None:
             why = f"; last problem: {feed.errors[-1]}" if feed.errors else ""
             seen = f"{len(feed.left)} left and {len(feed.right)} right images buffered"
@@ -66,17 +68,23 @@ class OpenCvStereoCamera:
         self.caps = []
 
     def open(self) -> None:
+        """Open both devices; if either cannot be opened, release the one that was and raise."""
         import cv2
 
         from spm.backend import BackendError
 
-        for side, device in (("left", self.options.left_device), ("right", self.options.right_device)):
-            if device is None:
-                raise BackendError(f"setup.backends.dvrk.cameras.{self.name}.{side}_device: needed with source: opencv")
-            cap = cv2.VideoCapture(device)
-            if not cap.isOpened():
-                raise BackendError(f"camera {self.name}: OpenCV cannot open the {side} device {device!r}")
-            self.caps.append(cap)
+        try:
+            for side, device in (("left", self.options.left_device), ("right", self.options.right_device)):
+                if device is None:
+                    raise BackendError(f"setup.backends.dvrk.cameras.{self.name}.{side}_device: needed with source: opencv")
+                cap = cv2.VideoCapture(device)
+                if not cap.isOpened():
+                    cap.release()
+                    raise BackendError(f"camera {self.name}: OpenCV cannot open the {side} device {device!r}")
+                self.caps.append(cap)
+        except BaseException:
+            self.close()
+            raise
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:
         if len(self.caps) != 2:

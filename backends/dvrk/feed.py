@@ -3,7 +3,13 @@
 A transport's receive threads call the ``put_*`` methods; the backend reads and waits. Every
 message gets a sequence number on arrival, so that a waiter can ask for "a busy state received
 after my command" without trusting clocks across processes. Times: ``stamp_s`` is the message's
-header stamp (ROS time), ``wall_s`` the local ``time.monotonic()`` at arrival (for the watchdog).
+header stamp (the publisher's clock: the robot PC's, which may lag ours or leave stamps at 0, so
+a stamp is only ever compared with another stamp of the same topic), ``wall_s`` the local
+``time.monotonic()`` at arrival (for the watchdog).
+
+``measured_cp`` is kept only when its stamp advances: a copy of an older pose (a bridge re-sending
+its last message) is counted in :attr:`ArmFeed.cp_repeats` and otherwise ignored, so the watchdog,
+which ages the kept pose by its arrival, sees it go stale.
 """
 
 from __future__ import annotations
@@ -44,6 +50,9 @@ class ArmFeed:
         self.cond = threading.Condition()
         self._seq = 0
         self.measured_cp: Stamped | None = None
+        """The last ``measured_cp`` whose stamp advanced past the one kept before it."""
+        self.cp_repeats = 0
+        """``measured_cp`` messages received since then whose stamp did not advance."""
         self.setpoint_cp: Stamped | None = None
         self.measured_js: Stamped | None = None
         self.jaw_js: Stamped | None = None
@@ -63,8 +72,13 @@ class ArmFeed:
 
     # -- from the transport ---------------------------------------------------------------
     def put_measured_cp(self, pose: Pose, stamp_s: float) -> None:
+        """Keep the pose if its stamp is newer than the kept one's, else count a repeat."""
         with self.cond:
+            if self.measured_cp is not None and stamp_s <= self.measured_cp.stamp_s:
+                self.cp_repeats += 1
+                return
             self.measured_cp = self._stamp(pose, stamp_s)
+            self.cp_repeats = 0
             self.cond.notify_all()
 
     def put_setpoint_cp(self, pose: Pose, stamp_s: float) -> None:
@@ -100,6 +114,12 @@ class ArmFeed:
             self.on_message(kind, text)
 
     # -- for the backend ------------------------------------------------------------------
+    def mark(self) -> tuple[int, float | None]:
+        """(sequence number, stamp of the last ``operating_state``) now, read together: a state
+        that acknowledges a command sent after this is received later and stamped no earlier."""
+        with self.cond:
+            return self._seq, (self.op_state.stamp_s if self.op_state is not None else None)
+
     def since(self, seq: int, kind: str | None = None) -> list[tuple[str, Stamped]]:
         """Events received after ``seq`` (of ``kind``, if given). Call with ``cond`` held or not."""
         with self.cond:
@@ -121,11 +141,28 @@ class ArmFeed:
 
 @dataclass(frozen=True)
 class Image:
-    """One view: H x W x 3 uint8 BGR, its header stamp (ROS time) and arrival (monotonic)."""
+    """One view: H x W x 3 uint8 BGR, its header stamp (the camera's clock), arrival (monotonic)
+    and arrival order (``seq``, counted over both views)."""
 
     pixels: object
     stamp_s: float
     wall_s: float
+    seq: int = 0
+
+
+@dataclass(frozen=True)
+class StereoMark:
+    """What a pair must be newer than: the arrivals so far and the newest stamp of each view."""
+
+    seq: int
+    left_s: float | None
+    right_s: float | None
+
+
+def newer(stamp_s: float, before_s: float | None) -> bool:
+    """``stamp_s`` is a later exposure than ``before_s`` on the same camera's clock; a camera that
+    leaves its stamps at 0 is judged by arrival alone."""
+    return before_s is None or stamp_s > before_s or stamp_s == before_s == 0.0
 
 
 class StereoFeed:
@@ -133,6 +170,7 @@ class StereoFeed:
 
     def __init__(self, tolerance_s: float, depth: int = 8) -> None:
         self.cond = threading.Condition()
+        self._seq = 0
         self.tolerance_s = tolerance_s
         self.left: deque[Image] = deque(maxlen=depth)
         self.right: deque[Image] = deque(maxlen=depth)
@@ -143,7 +181,8 @@ class StereoFeed:
 
     def put_image(self, side: str, pixels, stamp_s: float) -> None:
         with self.cond:
-            (self.left if side == "left" else self.right).append(Image(pixels, stamp_s, time.monotonic()))
+            self._seq += 1
+            (self.left if side == "left" else self.right).append(Image(pixels, stamp_s, time.monotonic(), self._seq))
             self.cond.notify_all()
 
     def put_error(self, text: str) -> None:
@@ -156,22 +195,32 @@ class StereoFeed:
             self.info[side] = info
             self.cond.notify_all()
 
-    def latest_pair(self, not_before_s: float) -> tuple[Image, Image] | None:
-        """The newest left/right pair within the tolerance whose stamp is at least ``not_before_s``."""
+    def mark(self) -> StereoMark:
+        """Now, for :meth:`latest_pair`: a pair newer than this was exposed after the call."""
+        with self.cond:
+            return StereoMark(self._seq, self.left[-1].stamp_s if self.left else None, self.right[-1].stamp_s if self.right else None)
+
+    def latest_pair(self, mark: StereoMark) -> tuple[Image, Image] | None:
+        """The newest left/right pair within the tolerance whose two images both arrived after
+        ``mark`` and are stamped later than the newest of their view then (the camera's clock
+        against itself: a re-sent image does not count, a camera clock behind ours does not matter)."""
         with self.cond:
             for left in reversed(self.left):
-                if left.stamp_s < not_before_s:
+                if left.seq <= mark.seq or not newer(left.stamp_s, mark.left_s):
                     break
                 for right in reversed(self.right):
+                    if right.seq <= mark.seq or not newer(right.stamp_s, mark.right_s):
+                        break
                     if abs(right.stamp_s - left.stamp_s) <= self.tolerance_s:
                         return left, right
             return None
 
-    def wait_pair(self, not_before_s: float, timeout_s: float) -> tuple[Image, Image] | None:
+    def wait_pair(self, mark: StereoMark, timeout_s: float) -> tuple[Image, Image] | None:
+        """:meth:`latest_pair`, waiting up to ``timeout_s`` (wall) for one."""
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while True:
-                pair = self.latest_pair(not_before_s)
+                pair = self.latest_pair(mark)
                 if pair is not None:
                     return pair
                 left = deadline - time.monotonic()

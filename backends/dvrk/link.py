@@ -63,5 +63,8 @@ class Transport(Protocol):
     def param(self, name: str, default=None):
         """A parameter of the middleware's parameter server (``default`` when unset)."""
 
+    def node_alive(self, name: str) -> bool:
+        """A node named ``name`` is registered and answers (a killed node may stay registered)."""
+
     def close(self) -> None:
         """Unadvertise and unsubscribe everything this transport created."""

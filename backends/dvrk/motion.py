@@ -5,8 +5,10 @@ streams setpoints along the straight line (orientation by slerp) at the commande
 ``servo_cp`` (``jaw/servo_jp`` for the jaw) at ``servo_rate_hz`` of wall time, positions following
 ROS time; then it sends the goal on ``move_cp`` (``jaw/move_jp``) and waits for completion:
 
-1. an ``operating_state`` received after the command, stamped no earlier than it, with ``is_busy``
-   (within ``ack_timeout_s`` wall: else the command was lost);
+1. an ``operating_state`` received after the command was sent, stamped no earlier than the last
+   one received before it, with ``is_busy`` (within ``ack_timeout_s`` wall: else the command was
+   lost). The arm's stamps are compared only with the arm's own (its PC's clock may lag ours or
+   leave the stamps at 0), never with the command's;
 2. a later ``operating_state`` with ``is_busy`` false;
 3. no ``goal_reached`` false since the command (the arm refused the goal: an IK failure), and the
    measured position within ``goal_tolerance_mm`` of the goal.
@@ -28,12 +30,20 @@ from spm.geometry import Pose
 
 from backends.dvrk import quaternion
 
-STAMP_SLACK_S = 1e-3
-"""Stamps are compared with this slack (the command's and the arm's clocks are read in different places)."""
-
-
 class Stop(Exception):
     """The move was stopped by ``hold``."""
+
+
+def busy_ack(feed, mark: tuple[int, float | None]):
+    """The first busy ``operating_state`` acknowledging a command sent after ``mark``
+    (:meth:`~backends.dvrk.feed.ArmFeed.mark`): received after it, and stamped no earlier than the
+    state received before it (the arm's clock against itself; equal stamps count: a simulator
+    stamps by its tick, a console may leave every stamp at 0). None if there is none yet."""
+    seq, before_s = mark
+    for _kind, item in feed.since(seq, "operating_state"):
+        if item.value.is_busy and (before_s is None or item.stamp_s >= before_s):
+            return item
+    return None
 
 
 class Motion:
@@ -115,21 +125,19 @@ class Motion:
                 next_wall = time.monotonic()
 
     def complete(self, command) -> int:
-        """Send the goal with ``command()`` (returns its stamp) and wait for the busy protocol;
-        returns the sequence number of the not-busy state that completed it."""
+        """Send the goal with ``command()`` and wait for the busy protocol; returns the sequence
+        number of the not-busy state that completed it."""
         arm, feed = self.arm, self.arm.feed
-        seq = feed.seq()
-        stamp = command()
+        mark = feed.mark()
+        seq = mark[0]
+        command()
         busy = None
         ack_deadline = time.monotonic() + arm.options.ack_timeout_s
         while busy is None:
             self.check()
-            for kind, item in feed.since(seq):
-                if kind == "goal_reached" and not item.value:
-                    raise ArmFault(f"{arm.name} refused the {self.kind} goal (goal_reached false: inverse kinematics failed or the arm is not ready){arm.recent_warnings(seq)}")
-                if kind == "operating_state" and item.value.is_busy and item.stamp_s >= stamp - STAMP_SLACK_S:
-                    busy = item
-                    break
+            if any(not item.value for _k, item in feed.since(seq, "goal_reached")):
+                raise ArmFault(f"{arm.name} refused the {self.kind} goal (goal_reached false: inverse kinematics failed or the arm is not ready){arm.recent_warnings(seq)}")
+            busy = busy_ack(feed, mark)
             if busy is None:
                 if time.monotonic() > ack_deadline:
                     raise MoveTimeout(f"{arm.name}: no busy state within {arm.options.ack_timeout_s:g} s of the {self.kind} command (command lost?)")

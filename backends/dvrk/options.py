@@ -84,10 +84,12 @@ class DvrkOptions(StrictModel):
     cameras: dict[Id, CameraOptions] = {}
     """Per camera of ``setup.cameras``; cameras not listed read the default ROS topics."""
     simulator_ns: Topic | None = "/dvrk_sim"
-    """Where ``spm dvrk-sim`` publishes its ground truth (hand-eye, scene depth) as parameters; the
-    backend reports it only as simulator truth, when present. null: never read it (a real robot)."""
+    """Where ``spm dvrk-sim`` publishes its ground truth (hand-eye, scene depth) as parameters, and
+    the name of its node; the backend reports them as simulator truth only while the master uses
+    simulated time and that node is registered and answers (a killed simulator's leftovers are
+    ignored). null: never read them (a real robot)."""
     nice: Annotated[int, Field(ge=-20, le=19)] | None = None
-    """Scheduling priority (Unix nice) of this process while connected, set before the ROS threads
+    """Scheduling priority (Unix nice) of this process while connected (restored at stop), set before the ROS threads
     start; e.g. -10 (needs root or CAP_SYS_NICE; best effort) keeps the 50 ms watchdog from tripping on a loaded
     machine's scheduling delays. None: unchanged."""
     node_name: Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]*$")] = "spm"

@@ -8,6 +8,9 @@ and advertises ``move_cp``, ``servo_cp``, ``jaw/move_jp``, ``jaw/servo_jp``, ``h
 
 from __future__ import annotations
 
+import time
+import xmlrpc.client
+
 from spm.backend import State
 from spm.geometry import Pose
 
@@ -120,8 +123,6 @@ class Ros1ArmLink:
 
     def wait_connected(self, timeout_s: float) -> list[str]:
         """Wait (wall) until every command topic has a subscriber; returns those still without one."""
-        import time
-
         deadline = time.monotonic() + timeout_s
         while True:
             missing = [name for name, p in self._pubs.items() if p.get_num_connections() == 0]
@@ -129,12 +130,36 @@ class Ros1ArmLink:
                 return [self._topic(m) for m in missing]
             time.sleep(0.01)
 
+    def drain(self, timeout_s: float = 0.25) -> None:
+        """Wait (wall, at most ``timeout_s``) until the messages published so far (the last
+        ``hold``) have left rospy's send queues: unregistering drops what is still queued."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            queued = [c for p in self._pubs.values() for c in getattr(p.impl, "connections", []) if getattr(c, "_queue", None)]
+            if not queued:
+                return
+            time.sleep(0.002)
+
     def close(self) -> None:
+        self.drain()
         for s in self._subs:
             s.unregister()
         for p in self._pubs.values():
             p.unregister()
         self._subs, self._pubs = [], {}
+
+
+class _TimeoutTransport(xmlrpc.client.Transport):
+    """XML-RPC over HTTP with a connect and read timeout (a dead node's port may not answer)."""
+
+    def __init__(self, timeout_s: float):
+        super().__init__()
+        self.timeout_s = timeout_s
+
+    def make_connection(self, host):
+        conn = super().make_connection(host)
+        conn.timeout = self.timeout_s
+        return conn
 
 
 class Ros1StereoLink:
@@ -197,6 +222,18 @@ class Ros1Transport:
 
     def param(self, name: str, default=None):
         return self.rospy.get_param(name, default)
+
+    def node_alive(self, name: str, timeout_s: float = 1.0) -> bool:
+        """``name`` is registered with the master and its node answers ``getPid`` (as ``rosnode ping``)."""
+        import rosgraph
+
+        caller = self.rospy.get_name()
+        try:
+            uri = rosgraph.Master(caller, master_uri=self.master).lookupNode(name)
+            code, _status, _pid = xmlrpc.client.ServerProxy(uri, transport=_TimeoutTransport(timeout_s)).getPid(caller)
+        except Exception:  # noqa: BLE001 - unknown to the master, refused, timed out: not alive
+            return False
+        return code == 1
 
     def close(self) -> None:
         for link in self._links:

@@ -6,6 +6,7 @@ Exit codes: 0 stopped (Ctrl-C, SIGTERM or ``--duration-s``), 2 bad input or no R
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from pathlib import Path
@@ -24,15 +25,6 @@ def _vec3(text: str) -> list[float]:
     return v
 
 
-def _set_nice(value: int, log) -> None:
-    import os
-
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, value)
-    except OSError as exc:
-        log(f"dvrk-sim: warning: --nice {value}: {exc.strerror}; the state may be late on a loaded machine")
-
-
 class DvrkSim(Command):
     name = "dvrk-sim"
     summary = "serve simulated dVRK PSMs (and a workflow's phantom and cameras) on ROS 1 topics"
@@ -42,7 +34,7 @@ class DvrkSim(Command):
             "A ROS 1 node serving simulated PSMs with the dVRK 2.x CRTK topics (measured_cp, operating_state, move_cp, ...) at "
             "100 Hz. It owns simulated time: it sets /use_sim_time and publishes /clock, --rate times faster than real time; "
             "start it before spm run. ROS_MASTER_URI names the master. Faults: --fault ARM:KIND@N (on the N-th move command) or "
-            "ARM:KIND+S (after S simulated seconds), or publish 'ARM KIND' on /dvrk_sim/inject; KIND: fault, stale, fresh, drop, reset."
+            "ARM:KIND+S (after S simulated seconds), or publish 'ARM KIND' on /dvrk_sim/inject; KIND: fault, stale, replay, fresh, unstamped, drop, reset."
         )
         p.add_argument("--scene", type=Path, metavar="WORKFLOW", help="serve this workflow's arms, setup.scene and cameras (phantom images)")
         p.add_argument("--arms", default="PSM1", help="comma-separated arm namespaces without --scene (default PSM1)")
@@ -56,6 +48,7 @@ class DvrkSim(Command):
         p.add_argument("--homing-s", type=float, default=1.0, help="simulated time to home (default 1)")
         p.add_argument("--engage-s", type=float, default=0.5, help="simulated time to engage the tool after homing (default 0.5)")
         p.add_argument("--move-speed-mm-s", type=float, default=50.0, help="speed of move_cp trajectories (default 50)")
+        p.add_argument("--angular-speed-deg-s", type=float, default=90.0, help="rotation rate of move_cp trajectories (default 90): a move lasts the longer of distance/speed and angle/rate")
         p.add_argument("--fault", action="append", default=[], metavar="ARM:KIND@N|ARM:KIND+S", help="inject a fault (repeatable)")
         p.add_argument("--marker", metavar="ARM", help="draw the hand-eye tool-tip checkerboard at this arm's tip (with --scene)")
         p.add_argument("--seed", type=int, default=1, help="seed of the camera noise")
@@ -69,7 +62,7 @@ class DvrkSim(Command):
         from backends.dvrk.sim import faults
         from backends.dvrk.sim.psm import SimPSM, home_pose
 
-        for name, value in (("--rate", args.rate), ("--state-rate-hz", args.state_rate_hz), ("--fps", args.fps), ("--move-speed-mm-s", args.move_speed_mm_s)):
+        for name, value in (("--rate", args.rate), ("--state-rate-hz", args.state_rate_hz), ("--fps", args.fps), ("--move-speed-mm-s", args.move_speed_mm_s), ("--angular-speed-deg-s", args.angular_speed_deg_s)):
             if not value > 0:
                 raise UsageError(f"{name} must be positive, got {value:g}")
         try:
@@ -77,7 +70,7 @@ class DvrkSim(Command):
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         cameras, truth, camera_topics, version = None, {}, {}, args.dvrk_version
-        common = dict(move_speed_m_s=args.move_speed_mm_s / 1000.0, homing_s=args.homing_s, engage_s=args.engage_s, ready=not args.disabled)
+        common = dict(move_speed_m_s=args.move_speed_mm_s / 1000.0, angular_speed_rad_s=math.radians(args.angular_speed_deg_s), homing_s=args.homing_s, engage_s=args.engage_s, ready=not args.disabled)
         no_tool = {a.lower() for a in args.no_tool}
         psms = {}
         if args.scene is not None:
@@ -130,7 +123,10 @@ class DvrkSim(Command):
                     cameras.start()
                 except RuntimeError as exc:
                     raise UsageError(str(exc)) from None
-            _set_nice(args.nice, log)  # after the camera process started: rendering keeps the normal priority
+            from backends.dvrk.priority import set_nice
+
+            # after the camera process started: rendering keeps the normal priority
+            set_nice(args.nice, lambda why: log(f"dvrk-sim: warning: --nice {args.nice}: {why}; the state may be late on a loaded machine"))
             node = SimNode(psms, rate=args.rate, state_rate_hz=args.state_rate_hz, cp_message=cp_message, cameras=cameras, truth=truth, triggers=triggers, truth_out=args.truth_out, log=log)
             node.start()
         except BackendError as exc:

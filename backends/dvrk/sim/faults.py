@@ -4,6 +4,9 @@
 
 - ``fault``: the arm goes to FAULT (motion stops, an ``error`` is published);
 - ``stale``: the arm stops publishing its state (``measured_cp`` ... go stale); ``fresh`` resumes;
+- ``replay``: the arm keeps publishing, but the state as it was, with its old stamp (a bridge
+  re-sending its last message); ``fresh`` resumes;
+- ``unstamped``: ``operating_state`` goes out with header stamp 0 (a console that leaves it unset);
 - ``drop``: the next move command (``move_cp``, ``jaw/move_jp``) is ignored;
 - ``reset``: clears everything: DISABLED, not homed, publishing, no pending drops.
 
@@ -18,7 +21,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-KINDS = ("fault", "stale", "fresh", "drop", "reset")
+KINDS = ("fault", "stale", "replay", "fresh", "unstamped", "drop", "reset")
 
 
 @dataclass

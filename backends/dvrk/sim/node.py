@@ -161,7 +161,7 @@ class SimNode:
         pubs = self.pubs[key]
         for topic, value in psm.outbox:
             if topic == "operating_state":
-                msg = self._stamp(OperatingState()())
+                msg = self._stamp(OperatingState()(), 0.0 if psm.unstamped else None)
                 msg.state, msg.is_homed, msg.is_busy = psm.state.value, psm.is_homed, psm.is_busy
                 pubs["operating_state"].publish(msg)
             elif topic == "goal_reached":
@@ -171,16 +171,18 @@ class SimNode:
         psm.outbox.clear()
 
     def _publish_state(self, key: str) -> None:
+        """One arm's state topics: live, or the snapshot a ``replay`` froze (with its old stamp)."""
         _ns, psm = self.psms[key]
         if not psm.publishing:
             return
-        pubs, cp, js = self.pubs[key], self.m["cp"], self.m["js"]
-        pubs["measured_cp"].publish(convert.fill_pose(self._stamp(cp()), psm.pose))
-        pubs["setpoint_cp"].publish(convert.fill_pose(self._stamp(cp()), psm.setpoint))
-        pubs["measured_js"].publish(self._stamp(js(position=psm.joints())))
-        pubs["setpoint_js"].publish(self._stamp(js(position=psm.setpoint_joints())))
-        pubs["jaw/measured_js"].publish(self._stamp(js(position=[psm.jaw])))
-        pubs["jaw/setpoint_js"].publish(self._stamp(js(position=[psm.jaw_setpoint])))
+        st = psm.frozen or psm.snapshot(self.sim_t)
+        pubs, cp, js, t = self.pubs[key], self.m["cp"], self.m["js"], st["t"]
+        pubs["measured_cp"].publish(convert.fill_pose(self._stamp(cp(), t), st["pose"]))
+        pubs["setpoint_cp"].publish(convert.fill_pose(self._stamp(cp(), t), st["setpoint"]))
+        pubs["measured_js"].publish(self._stamp(js(position=st["q"]), t))
+        pubs["setpoint_js"].publish(self._stamp(js(position=st["q_setpoint"]), t))
+        pubs["jaw/measured_js"].publish(self._stamp(js(position=[st["jaw"]]), t))
+        pubs["jaw/setpoint_js"].publish(self._stamp(js(position=[st["jaw_setpoint"]]), t))
 
     def _publish_clock(self) -> None:
         self.clock_pub.publish(self.Clock(clock=self.rospy.Time.from_sec(self.sim_t)))

@@ -4,7 +4,9 @@
   DISABLED and not homed. ``enable`` -> ENABLED; ``home`` (ENABLED only) -> busy while the joints go
   to the home pose (``homing_s``) and the tool engages (``engage_s``); ``is_homed`` is set when the
   joints are homed, busy clears when the tool is engaged (never without a tool).
-- ``move_cp`` / ``jaw/move_jp``: a straight-line trajectory at ``move_speed_m_s`` / ``jaw_speed_rad_s``;
+- ``move_cp`` / ``jaw/move_jp``: a straight-line trajectory (orientation by slerp) lasting the
+  longer of its distance at ``move_speed_m_s`` and its rotation at ``angular_speed_rad_s``
+  (:func:`spm.backend.move_duration`: a wrist turn in place takes time too) / at ``jaw_speed_rad_s``;
   busy from the command to the end, then ``goal_reached`` true. Refused with a warning and
   ``goal_reached`` false when not ENABLED and homed, the tool is not engaged, or the goal is outside
   the joint limits (closed-form IK of :mod:`backends.psm_kinematics`).
@@ -22,7 +24,7 @@ import math
 
 import numpy as np
 
-from spm.backend import State
+from spm.backend import State, move_duration
 from spm.geometry import Pose
 
 from backends.dvrk import quaternion
@@ -32,11 +34,24 @@ KIN = PSM()
 
 
 class SimPSM:
-    def __init__(self, name: str, home: Pose, *, move_speed_m_s: float = 0.05, jaw_speed_rad_s: float = 2.0, homing_s: float = 1.0, engage_s: float = 0.5, tool: bool = True, ready: bool = True):
+    def __init__(
+        self,
+        name: str,
+        home: Pose,
+        *,
+        move_speed_m_s: float = 0.05,
+        angular_speed_rad_s: float = math.radians(90.0),
+        jaw_speed_rad_s: float = 2.0,
+        homing_s: float = 1.0,
+        engage_s: float = 0.5,
+        tool: bool = True,
+        ready: bool = True,
+    ):
         self.name = name
         """The namespace without the slash (``PSM1``)."""
         self.home_pose = home
         self.move_speed = move_speed_m_s
+        self.angular_speed = angular_speed_rad_s
         self.jaw_speed = jaw_speed_rad_s
         self.homing_s, self.engage_s, self.tool = homing_s, engage_s, tool
         self.state = State.ENABLED if ready else State.DISABLED
@@ -52,6 +67,10 @@ class SimPSM:
         """The lowest jaw angle since the last jaw move completed (an opening starts there)."""
         self.traj: dict | None = None
         self.publishing = True
+        self.frozen: dict | None = None
+        """``replay``: the state (and its stamp) re-published unchanged instead of the live one."""
+        self.unstamped = False
+        """``unstamped``: operating_state goes out with a zero header stamp."""
         self.drops = 0
         self.move_commands = 0
         self.outbox: list[tuple[str, object]] = [("operating_state", None)]
@@ -128,12 +147,17 @@ class SimPSM:
             self.outbox.append(("error", f"{self.name}: simulated fault (injected)"))
         elif kind == "stale":
             self.publishing = False
+        elif kind == "replay":
+            self.frozen = self.snapshot(now)
         elif kind == "fresh":
-            self.publishing = True
+            self.publishing, self.frozen = True, None
+        elif kind == "unstamped":
+            self.unstamped = True
+            self._op_changed()
         elif kind == "drop":
             self.drops += 1
         elif kind == "reset":
-            self.traj, self.drops, self.publishing = None, 0, True
+            self.traj, self.drops, self.publishing, self.frozen, self.unstamped = None, 0, True, None, False
             self.state, self.is_homed, self.engaged, self.is_busy = State.DISABLED, False, False, False
             self._op_changed()
 
@@ -165,8 +189,8 @@ class SimPSM:
         except Unreachable as exc:
             self._refuse(f"unable to solve inverse kinematics in move_cp: {exc}", now)
             return
-        dist = self.pose.distance_to(goal)
-        self.traj = {"kind": "cp", "t0": now, "a": self.pose, "b": goal, "duration": dist / self.move_speed}
+        duration = move_duration(self.pose, goal, self.move_speed, self.angular_speed)
+        self.traj = {"kind": "cp", "t0": now, "a": self.pose, "b": goal, "duration": duration}
         self.setpoint = goal
         self._set_busy(True)
 
@@ -238,7 +262,7 @@ class SimPSM:
                 self.outbox.append(("status", f"{self.name}: no tool: Cartesian commands will be refused"))
                 self._set_busy(False)
             return
-        s = 1.0 if t >= traj["duration"] - 1e-9 else t / traj["duration"]
+        s = 1.0 if t >= traj["duration"] - 1e-9 else t / traj["duration"]  # a zero duration ends at once
         if kind == "cp":
             a, b = traj["a"], traj["b"]
             self.pose = Pose(a.position + (b.position - a.position) * s, quaternion.slerp(a.rotation, b.rotation, s))
@@ -260,6 +284,10 @@ class SimPSM:
 
     def joints(self) -> list[float]:
         return [float(v) for v in self.q]
+
+    def snapshot(self, now: float) -> dict:
+        """The published state as of ``now``: its stamp, poses, joints and jaw."""
+        return {"t": now, "pose": self.pose, "setpoint": self.setpoint, "q": self.joints(), "q_setpoint": self.setpoint_joints(), "jaw": self.jaw, "jaw_setpoint": self.jaw_setpoint}
 
     def setpoint_joints(self) -> list[float]:
         try:

@@ -54,19 +54,19 @@ class SimWorld:
 
     def jaw_opened(self, arm: str, tip_m, angle_rad: float) -> None:
         """A jaw of ``arm`` finished opening to ``angle_rad`` with the tip at ``tip_m`` (base frame):
-        as the dry run's ``_jaw_opened``, a dissection if the tip touches or is in the tissue."""
+        a dissection if the tip touches or is in the tissue (:meth:`Phantom.dissect_if_touching`,
+        the dry run's rule)."""
         mount = self.scene.mount(arm)
         if mount is None or self.phantom is None:
             return
         tip_cam = mount.base_to_camera(np.asarray(tip_m, float) * 1000.0)
         with self.lock:
-            u, v, w = self.phantom.pose.to_plane(tip_cam)
-            surface_w = -self.phantom.height_at(u, v)
-            if w < surface_w - self.scene.dissection_reach_mm:
+            done = self.phantom.dissect_if_touching(tip_cam, math.degrees(angle_rad), self.scene.dissection_reach_mm)
+            if done is None:
                 return
-            step = self.phantom.dissect(tip_cam, math.degrees(angle_rad))
+            step, below_mm = done
             exposure = self.exposure()
-        self.dissections.append({"arm": arm, "tip_camera_mm": [round(float(x), 3) for x in tip_cam], "below_surface_mm": round(float(w - surface_w), 3), "jaw_deg": round(math.degrees(angle_rad), 2), "step": _jsonable(step), "exposure": exposure})
+        self.dissections.append({"arm": arm, "tip_camera_mm": [round(float(x), 3) for x in tip_cam], "below_surface_mm": round(below_mm, 3), "jaw_deg": round(math.degrees(angle_rad), 2), "step": _jsonable(step), "exposure": exposure})
 
     def exposure(self) -> dict:
         """Fraction of the line exposed to 3, 4 and 5 mm depth (keys in mm)."""
@@ -108,10 +108,7 @@ def scene_truth(setup, scene) -> dict:
     if scene.phantom is not None:
         from backends.phantom import Phantom
 
-        phantom = Phantom(scene.phantom)
-        w, h = phantom.params.size_mm
-        corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
-        nearest = float(phantom.pose.to_camera(corners)[:, 2].min())
+        nearest = Phantom(scene.phantom).nearest_depth_mm()
         depth = {cam: nearest for cam in setup.cameras}
     return {"hand_eye": hand_eye, "scene_depth_mm": depth}
 
