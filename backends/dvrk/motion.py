@@ -28,7 +28,7 @@ import numpy as np
 from spm.backend import ArmFault, BackendError, MoveTimeout, State, move_duration
 from spm.geometry import Pose
 
-from backends.dvrk import quaternion
+from backends import quaternion
 
 class Stop(Exception):
     """The move was stopped by ``hold``."""

@@ -20,7 +20,7 @@ from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, Measu
 from spm.geometry import Pose
 
 from backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
-from backends.pybullet.rotations import interpolate, quaternion_from_matrix
+from backends import quaternion
 from backends.pybullet.units import FORCE_PER_N, MM_PER_M, TORQUE_PER_NM
 from backends.pybullet.urdf import JOINT_NAMES, psm_urdf
 from backends.pybullet.world import World
@@ -54,7 +54,7 @@ class PSMBody:
         path = folder / f"{name}.urdf"
         path.write_text(psm_urdf(name, psm))
         c = world.client
-        self.id = c.loadURDF(str(path), self.base_position_mm.tolist(), quaternion_from_matrix(self.base_rotation), useFixedBase=True, flags=c.URDF_USE_INERTIA_FROM_FILE)
+        self.id = c.loadURDF(str(path), self.base_position_mm.tolist(), quaternion.from_matrix(self.base_rotation), useFixedBase=True, flags=c.URDF_USE_INERTIA_FROM_FILE)
         index = {c.getJointInfo(self.id, j)[1].decode(): j for j in range(c.getNumJoints(self.id))}
         self.arm_joints = [index[n] for n in JOINT_NAMES[:6]]
         self.jaw_joints = [index["jaw_1"], index["jaw_2"]]
@@ -185,7 +185,7 @@ class CartesianMotion:
                 arm.hold()
                 raise MoveTimeout(f"{arm.name}: move did not complete within {timeout_s:.2f} s (tip {arm._error_mm(self.goal):.2f} mm from the goal)")
             fraction = min(1.0, (t + world.dt) / duration)
-            point = Pose(self.start.position + (self.goal.position - self.start.position) * fraction, interpolate(self.start.rotation, self.goal.rotation, fraction))
+            point = Pose(self.start.position + (self.goal.position - self.start.position) * fraction, quaternion.slerp(self.start.rotation, self.goal.rotation, fraction))
             try:
                 q = arm.body.inverse(point, roll)
             except Unreachable as exc:

@@ -26,7 +26,7 @@ from backends.phantom import Phantom
 from backends.pybullet.groove import GrooveGeometry
 from backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
 from backends.pybullet.options import TissueOptions
-from backends.pybullet.rotations import quaternion_from_matrix
+from backends import quaternion
 from backends.pybullet.units import FORCE_PER_N
 from backends.pybullet.world import World
 
@@ -64,7 +64,7 @@ class Tissue:
         surface = surface_mesh(g)
         self.base = c.createMultiBody(0, -1, surface.visual_shape(c), useMaximalCoordinates=True)
         c.changeVisualShape(self.base, -1, textureUniqueId=self.textures["surface"], rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
-        self.orientation = quaternion_from_matrix(g.rotation)
+        self.orientation = quaternion.from_matrix(g.rotation)
         self.intact = g.initially_intact()
         self.dormant_bodies: list[int] = []
         """The intact elements that are not live, drawn as one static mesh per texture."""

@@ -10,7 +10,7 @@ import numpy as np
 
 from spm.geometry import Pose
 
-from backends.dvrk import quaternion
+from backends import quaternion
 
 ENCODINGS = ("bgr8", "rgb8", "mono8", "bgra8", "rgba8")
 

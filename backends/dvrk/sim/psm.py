@@ -27,7 +27,7 @@ import numpy as np
 from spm.backend import State, move_duration
 from spm.geometry import Pose
 
-from backends.dvrk import quaternion
+from backends import quaternion
 from backends.psm_kinematics import LIMITS, PSM, Unreachable
 
 KIN = PSM()

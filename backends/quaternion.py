@@ -1,4 +1,5 @@
-"""Rotation matrices <-> unit quaternions (x, y, z, w), as geometry_msgs carries them."""
+"""Rotation matrices <-> unit quaternions (x, y, z, w), as geometry_msgs and PyBullet carry them, and
+slerp between rotations: shared by the backends that talk quaternions (dVRK, PyBullet)."""
 
 from __future__ import annotations
 
