@@ -22,7 +22,7 @@ from dvrk_support import require_ros
 from spm.backend import State
 from spm.geometry import Pose, rotation_rpy
 
-from backends.dvrk import quaternion
+from backends import quaternion
 from backends.dvrk.calibration import from_camera_info, rectified_info
 from backends.dvrk.feed import ArmFeed, OpState, StereoFeed
 from backends.dvrk.motion import busy_ack
