@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spm.frozen import fast_init
+
 
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Rotation matrix R = Rz(yaw) @ Ry(pitch) @ Rx(roll); angles in rad."""
@@ -61,6 +63,7 @@ def _matrix(*rows: float) -> np.ndarray:
     return np.array(rows).reshape(3, 3)
 
 
+@fast_init
 @dataclass(frozen=True)
 class Pose:
     """Position (m) and rotation (3x3) of a frame; the tool axis is the rotation's z column."""

@@ -18,10 +18,12 @@ from typing import Union
 
 import numpy as np
 
+from spm.frozen import fast_init
 from spm.geometry import Pose, rcm_joints_many
 from spm.models import ArmConfig, deg, mm
 
 
+@fast_init
 @dataclass(frozen=True)
 class ArmState:
     """What an arm is doing between steps: pose, jaw angle (rad), and which subtask it holds tissue for."""
@@ -31,6 +33,7 @@ class ArmState:
     holding: str | None = None
 
 
+@fast_init
 @dataclass(frozen=True)
 class Move:
     """Straight-line Cartesian move of the tool tip to ``target`` at ``speed_m_s``."""
@@ -40,6 +43,7 @@ class Move:
     label: str = "move"
 
 
+@fast_init
 @dataclass(frozen=True)
 class JawMove:
     """Jaw to ``angle_rad`` at ``speed_rad_s``; ``grasp`` closes on tissue, ``release`` lets it go."""
@@ -51,6 +55,7 @@ class JawMove:
     label: str = "jaw"
 
 
+@fast_init
 @dataclass(frozen=True)
 class Dwell:
     """Keep still for ``duration_s`` (holding the current pose and jaw)."""

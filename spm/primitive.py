@@ -11,9 +11,11 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel
 
+from spm.frozen import fast_init
 from spm.planning import ArmLimits, ArmState, MotionPlan
 
 
+@fast_init
 @dataclass(frozen=True)
 class PlanInput:
     """What a primitive may use to plan: the arm's state and limits, and which subtask runs it."""

@@ -311,14 +311,18 @@ class _BlockReader:
         """A copy of the flow collection ``value``, read on another line of the same text, for the line ``base``."""
         if type(value) is MarkedList:
             seq = _new_list(self.file, base, value.mark.column - 1)
-            seq.extend(self._relocated(v, base) if type(v) is MarkedDict or type(v) is MarkedList else v for v in value)
-            seq.item_marks = [mark & _COLUMN_MASK | base for mark in value.item_marks]
+            marks = seq.item_marks
+            for item, mark in zip(value, value.item_marks):
+                seq.append(self._relocated(item, base) if type(item) is MarkedDict or type(item) is MarkedList else item)
+                marks.append(mark & _COLUMN_MASK | base)
             return seq
         mapping = _new_dict(self.file, base, value.mark.column - 1)
-        for k, v in value.items():
-            mapping[k] = self._relocated(v, base) if type(v) is MarkedDict or type(v) is MarkedList else v
-        mapping.key_marks = {k: mark & _COLUMN_MASK | base for k, mark in value.key_marks.items()}
-        mapping.value_marks = {k: mark & _COLUMN_MASK | base for k, mark in value.value_marks.items()}
+        key_marks, value_marks = mapping.key_marks, mapping.value_marks
+        old_key_marks, old_value_marks = value.key_marks, value.value_marks
+        for key, item in value.items():  # a loop, not comprehensions: these hold a key or two
+            mapping[key] = self._relocated(item, base) if type(item) is MarkedDict or type(item) is MarkedList else item
+            key_marks[key] = old_key_marks[key] & _COLUMN_MASK | base
+            value_marks[key] = old_value_marks[key] & _COLUMN_MASK | base
         return mapping
 
     def _key(self, s: str, col: int) -> tuple[Any, int] | None:
