@@ -16,8 +16,8 @@ What it measures (all in one run, so the machine's load is shared by backend and
       workflow on the dry-run backend as the baseline. Goal: under 60 s here.
     - ``variants`` (``--variants N``): the first N of ``bench/scenario.py``'s randomised scenarios
       (texture, rotation 0-60 deg, distance 300-450 mm, the surgeon's clicks with noise; the same
-      draw) on the pybullet backend, each also on the dry run; the top layer's flap is placed where
-      the workflow's retraction grasps. Reported per scenario: status, iterations, wall time, the
+      draw) on the pybullet backend, each also on the dry run; the retraction grasps the top layer's
+      flap where it lies on the turned phantom (off the dissection line, as a surgeon would). Reported per scenario: status, iterations, wall time, the
       true exposure at the end.
 
 How to run
@@ -177,17 +177,21 @@ def _scenario_module():
     return module
 
 
-def _flap_where_retraction_grasps(doc: dict) -> list[float]:
-    """The phantom-plane (u, v) mm of the retraction's grasp point (psm2's mount, camera frame)."""
+def _retract_at_the_flap(doc: dict) -> None:
+    """Make the workflow's retraction grasp the top layer's flap where it lies on this variant's
+    phantom: the flap is part of the tissue (plane (u, v), so it turns with the phantom), and the
+    surgeon has the retractor grasp it there (in psm2's base frame)."""
     from backends.phantom import Phantom, PhantomParams
     from backends.phantom.scene import SceneSpec
+    from backends.pybullet.options import TissueOptions
 
     scene = SceneSpec.model_validate(doc["setup"]["scene"])
-    retraction = next(s for p in doc["procedure"]["phases"] for s in p["subtasks"] if s.get("use", "").endswith("#retract_gallbladder") or s.get("type") == "retraction")
-    grasp_mm = (retraction.get("with") or {}).get("grasp_point_mm") or [45.0, -15.0, -110.0]  # lib/calot.yaml's
-    mount = scene.mount("psm2")
-    u, v, _ = Phantom(PhantomParams.model_validate(doc["setup"]["scene"]["phantom"])).pose.to_plane(mount.base_to_camera(np.asarray(grasp_mm, float)))
-    return [round(float(u), 3), round(float(v), 3)]
+    u, v = TissueOptions().top_layer_uv_mm
+    flap = Phantom(PhantomParams.model_validate(doc["setup"]["scene"]["phantom"])).pose.to_camera(np.array([u, v, 0.0]))
+    rot, t = scene.mount("psm2").hand_eye()
+    grasp = (rot @ flap + t).round(3).tolist()
+    retraction = next(s for p in doc["procedure"]["phases"] for s in p["subtasks"] if s.get("use", "").endswith("#retract_gallbladder"))
+    retraction.setdefault("with", {})["grasp_point_mm"] = grasp
 
 
 def bench_variants(n: int) -> list[dict]:
@@ -201,7 +205,7 @@ def bench_variants(n: int) -> list[dict]:
     rows = []
     for sc in sc_mod.draw_scenarios(24, 2017)[:n]:
         doc, setting = sc_mod.make_variant(base, sc, fixed_mounts=False)
-        doc["setup"]["backends"]["pybullet"] = {"tissue": {"top_layer_uv_mm": _flap_where_retraction_grasps(doc)}}
+        _retract_at_the_flap(doc)
         row = {k: sc[k] for k in ("index", "texture", "rotation_deg", "distance_mm")}
         for backend in ("pybullet", "dry-run"):
             with tempfile.TemporaryDirectory() as tmp:
@@ -214,7 +218,7 @@ def bench_variants(n: int) -> list[dict]:
                 result = engine.run()
                 sub = next(r for r in result.results if r.id == "dissect_calot_triangle")
                 truth = engine.backend.tissue if backend == "pybullet" else engine.backend.phantom
-                row[backend] = {"status": sub.status, "reason": (sub.reason or "")[:160] or None, "iterations": sub.iterations, "wall_s": time.perf_counter() - t0, "true_exposure_5mm": truth.exposure_fraction(5.0)}
+                row[backend] = {"status": sub.status, "reason": sub.reason, "iterations": sub.iterations, "wall_s": time.perf_counter() - t0, "true_exposure_5mm": truth.exposure_fraction(5.0)}
         rows.append(row)
     return rows
 
