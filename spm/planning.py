@@ -262,7 +262,11 @@ class ArmLimits:
         return out
 
     def _scalar_violations(self, step: Step, state: ArmState) -> list[str]:
-        """Every limit ``step`` breaks from ``state``, except the path (checked in batches)."""
+        """Every limit ``step`` breaks from ``state``, except the path (checked in batches).
+
+        :class:`PlanBatch` calls this only for the steps that :meth:`move_candidates` and
+        :meth:`scalar_candidates` select: a limit added here needs its condition there too
+        (``tests/test_planning.py`` compares a batch with this, step by step)."""
         if isinstance(step, Move):
             out = self.speed_violations(step.speed_m_s)
             out += self.orientation_violations(step.target)
