@@ -28,18 +28,12 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from spm.geometry import Pose
+from spm.geometry import Pose, move_duration  # noqa: F401 - move_duration is part of the protocol
 
 
 DEFAULT_ANGULAR_SPEED_RAD_S = 1.0
 """The rate a backend turns the tool at when the caller gives none (the guarded arm always does:
 ``setup.arms.<arm>.speed_limits.angular_deg_s``)."""
-
-
-def move_duration(start: Pose, goal: Pose, speed_m_s: float, angular_speed_rad_s: float) -> float:
-    """Seconds a straight move from ``start`` to ``goal`` takes: the longer of its distance at
-    ``speed_m_s`` and its rotation at ``angular_speed_rad_s`` (every backend interpolates so)."""
-    return max(start.distance_to(goal) / speed_m_s, start.angle_to(goal) / angular_speed_rad_s)
 
 
 class BackendError(Exception):

@@ -136,3 +136,10 @@ def rcm_joints_many(points_m: np.ndarray) -> np.ndarray:
     pitch = np.arcsin(np.clip(-d[:, 1], -1.0, 1.0))
     yaw = np.arctan2(d[:, 0], -d[:, 2])
     return np.column_stack([yaw, pitch, ins])
+
+
+def move_duration(start: Pose, goal: Pose, speed_m_s: float, angular_speed_rad_s: float) -> float:
+    """Seconds a straight move from ``start`` to ``goal`` takes: the longer of its distance at
+    ``speed_m_s`` and its rotation at ``angular_speed_rad_s`` (every backend interpolates so, and
+    the guarded arm and the static checks time moves so)."""
+    return max(start.distance_to(goal) / speed_m_s, start.angle_to(goal) / angular_speed_rad_s)

@@ -19,7 +19,7 @@ from typing import Union
 import numpy as np
 
 from spm.frozen import fast_init
-from spm.geometry import Pose, rcm_joints_many
+from spm.geometry import Pose, move_duration, rcm_joints_many
 from spm.models import ArmConfig, deg, mm
 
 
@@ -74,12 +74,13 @@ class MotionPlan:
     steps: list[Step] = field(default_factory=list)
     end: ArmState | None = None
 
-    def duration_s(self, start: ArmState) -> float:
-        """Nominal duration: distance over speed for moves, angle over speed for the jaw."""
+    def duration_s(self, start: ArmState, angular_speed_rad_s: float = math.inf) -> float:
+        """Nominal duration: for moves the longer of distance over speed and rotation over
+        ``angular_speed_rad_s``; angle over speed for the jaw."""
         total, pose, jaw = 0.0, start.pose, start.jaw_rad
         for step in self.steps:
             if isinstance(step, Move):
-                total += pose.distance_to(step.target) / step.speed_m_s
+                total += move_duration(pose, step.target, step.speed_m_s, angular_speed_rad_s)
                 pose = step.target
             elif isinstance(step, JawMove):
                 total += abs(step.angle_rad - jaw) / step.speed_rad_s
@@ -110,6 +111,7 @@ class ArmLimits:
         self.wrist = deg(ws.wrist_deg)
         self.max_speed = mm(config.speed_limits.linear_mm_s)
         self.max_jaw_speed = deg(config.speed_limits.jaw_deg_s)
+        self.max_angular_speed = deg(config.speed_limits.angular_deg_s)
         self.jaw = (deg(config.jaw.min_deg), deg(config.jaw.max_deg)) if config.jaw else None
         self.grasp_jaw = deg(config.jaw.grasp_deg) if config.jaw else 0.0
         self.move_timeout_s = config.move_timeout_s
@@ -271,11 +273,11 @@ class ArmLimits:
             out = self.speed_violations(step.speed_m_s)
             out += self.orientation_violations(step.target)
             if step.speed_m_s > 0:
-                nominal = state.pose.distance_to(step.target) / step.speed_m_s
+                nominal = move_duration(state.pose, step.target, step.speed_m_s, self.max_angular_speed)
                 if nominal > self.move_timeout_s:
                     out.append(
-                        f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s, "
-                        f"longer than move_timeout_s {self.move_timeout_s:.1f} s"
+                        f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s and "
+                        f"{math.degrees(self.max_angular_speed):.0f} deg/s, longer than move_timeout_s {self.move_timeout_s:.1f} s"
                     )
             return out
         if isinstance(step, JawMove):
@@ -298,6 +300,8 @@ class ArmLimits:
             nominal = np.sqrt(((ends - starts) ** 2).sum(axis=1)) / speeds
         wrist_cos = math.cos(min(self.wrist + 1e-9, math.pi))  # the angle is above the limit iff its cosine is below this
         suspect |= (norm >= 1e-9) & ~(cos > wrist_cos + 1e-6)
+        # the rotation's share, at most half a turn at the angular speed, bounds the duration too
+        nominal = np.maximum(nominal, math.pi / self.max_angular_speed)
         suspect |= (speeds > 0) & ~(nominal <= self.move_timeout_s * (1.0 - 1e-9))
         return np.flatnonzero(suspect)
 
