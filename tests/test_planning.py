@@ -198,3 +198,21 @@ def test_the_workspace_mask_skips_no_point(ws):
         samples = starts[k] + (ends[k] - starts[k]) * (np.arange(n) / (n - 1))[:, None]
         bad = _reference_bad(lim, samples)
         assert found.get(k) == (lim._explain(samples[int(np.argmax(bad))]) if bad.any() else None)
+
+
+def test_a_move_that_mostly_turns_the_wrist_is_timed_by_its_rotation():
+    """The static check times a move as the backends run it: the longer of distance at speed and
+    rotation at the angular speed limit; a 90 deg turn at 2 deg/s (45 s) outlasts move_timeout_s."""
+    from spm.models import SpeedLimits
+    from spm.planning import MotionPlan, PlanBatch
+
+    lim = ArmLimits("psm1", ArmConfig(speed_limits=SpeedLimits(angular_deg_s=2.0), move_timeout_s=30))
+    start = ArmState(Pose.from_position([0.0, 0.0, -0.1]), 0.0)
+    turned = Pose(start.pose.position, start.pose.rotation @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]))
+    step = Move(turned, 0.01)
+    problems = lim._scalar_violations(step, start)
+    assert problems and "45.0 s" in problems[0] and "2 deg/s" in problems[0]
+    batch = PlanBatch(lim)
+    batch.add(MotionPlan([step]), start, 0)
+    assert [msg for *_, msg in batch.problems()] == problems
+    assert ArmLimits("psm1", ArmConfig(move_timeout_s=30))._scalar_violations(step, start) == []  # 2 s at 45 deg/s
