@@ -76,7 +76,7 @@ class RunContext:
         must keep holding while it moves, e.g. the retractor's grasp); it raises to stop."""
         arm = self._require_arm()
         arm.subtask = self.spec.id
-        believed = arm._holding
+        believed = arm.believed_holding
         start = arm.state()
         if believed is not None and start.holding is None:  # the backend sensed the loss since the last step
             raise ArmFault(f"{arm.name} lost its grasp before {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")

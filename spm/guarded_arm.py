@@ -51,6 +51,11 @@ class GuardedArm:
                 self._holding = None
         return self._holding
 
+    @property
+    def believed_holding(self) -> str | None:
+        """What the arm was last told it holds, without asking the backend."""
+        return self._holding
+
     @holding.setter
     def holding(self, value: str | None) -> None:
         self._holding = value
