@@ -69,7 +69,6 @@ class Tissue:
         self.dormant_bodies: list[int] = []
         """The intact elements that are not live, drawn as one static mesh per texture."""
         self.live: dict[tuple[int, int], Live] = {}
-        self.live_bins: set[int] = set()
         self.cohesion: dict[tuple[tuple[int, int], tuple[int, int]], tuple[int, np.ndarray]] = {}
         """(element, its next neighbour along the line) -> (constraint, rest offset in the world, mm)."""
         self.breaks: list[dict] = []
@@ -78,6 +77,8 @@ class Tissue:
         """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
         self._steps = 0
         self._arm_near: dict[int, str] = {}
+        self._layout: tuple | None = None
+        """The live set as arrays for the per-step fibre check (:meth:`_live_layout`); None: stale."""
         self._stack_meshes: dict[tuple[int, int], Mesh] = {}
         """(bin, its first static layer) -> that stack's mesh in the world frame (built once)."""
         self._rebuild_dormant()
@@ -142,7 +143,7 @@ class Tissue:
     def _update_live(self) -> None:
         wanted = self._wanted()
         changed = False
-        for i in list(self.live_bins - wanted.keys()):
+        for i in list(self.live_bins() - wanted.keys()):
             self._deactivate(i)
             changed = True
         new_keys: list[tuple[int, int]] = []
@@ -153,25 +154,43 @@ class Tissue:
             self._rebuild_dormant()
         self._arm_near = {i: arm for i, (arm, _) in wanted.items()}
 
+    def live_bins(self) -> set[int]:
+        """Bins with live elements."""
+        return {i for i, _ in self.live}
+
+    def _live_layout(self) -> tuple:
+        """The live elements and cohesion fibres as arrays, rebuilt only when either set changes:
+        (keys, bodies, anchors (N, 3), cohesion pairs, their two element indices, rest offsets)."""
+        if self._layout is None:
+            keys = list(self.live)
+            index = {key: n for n, key in enumerate(keys)}
+            pairs = list(self.cohesion)
+            self._layout = (
+                keys,
+                [self.live[key].body for key in keys],
+                np.array([self.live[key].anchor_world for key in keys]).reshape(-1, 3),
+                pairs,
+                np.array([index[p[0]] for p in pairs], int),
+                np.array([index[p[1]] for p in pairs], int),
+                np.array([self.cohesion[p][1] for p in pairs]).reshape(-1, 3),
+            )
+        return self._layout
+
     def _check_fibres(self) -> None:
         c = self.world.client
-        keys = list(self.live)
-        index = {key: n for n, key in enumerate(keys)}
-        positions = np.array([c.getBasePositionAndOrientation(self.live[key].body)[0] for key in keys])
-        if self.cohesion:
-            pairs = list(self.cohesion)
-            a = positions[[index[p[0]] for p in pairs]]
-            b = positions[[index[p[1]] for p in pairs]]
-            rest = np.array([self.cohesion[p][1] for p in pairs])
-            for n in np.flatnonzero(np.linalg.norm(b - a - rest, axis=1) > self.options.cohesion_break_mm):
+        keys, bodies, anchors, pairs, ia, ib, rest = self._live_layout()
+        positions = np.array([c.getBasePositionAndOrientation(body)[0] for body in bodies])
+        if pairs:
+            for n in np.flatnonzero(np.linalg.norm(positions[ib] - positions[ia] - rest, axis=1) > self.options.cohesion_break_mm):
                 c.removeConstraint(self.cohesion.pop(pairs[n])[0])
-        anchors = np.array([self.live[key].anchor_world for key in keys])
+                self._layout = None
         stretch = np.linalg.norm(positions - anchors, axis=1)
         for n in np.flatnonzero(stretch > self.options.fibre_break_mm):
             self._break(keys[n], float(stretch[n]))
 
     def _break(self, key: tuple[int, int], stretch_mm: float) -> None:
         c = self.world.client
+        self._layout = None
         self._unjoin(lambda pair: key in pair)
         live = self.live.pop(key)
         c.removeConstraint(live.fibre)
@@ -245,7 +264,7 @@ class Tissue:
             self.live[key] = Live(body, fibre, centre_world)
             new.append(key)
         if new:
-            self.live_bins.add(i)
+            self._layout = None
         return new
 
     def _join_neighbours(self, keys: list[tuple[int, int]]) -> None:
@@ -262,10 +281,12 @@ class Tissue:
                 cid = c.createConstraint(la.body, -1, lb.body, -1, c.JOINT_FIXED, [0, 0, 0], [ds, 0.0, 0.0], [0, 0, 0])
                 c.changeConstraint(cid, maxForce=strength)
                 self.cohesion[(a, b)] = (cid, lb.anchor_world - la.anchor_world)
+                self._layout = None
 
     def _unjoin(self, which) -> None:
         for pair in [pair for pair in self.cohesion if which(pair)]:
             self.world.client.removeConstraint(self.cohesion.pop(pair)[0])
+            self._layout = None
 
     def _deactivate(self, i: int) -> None:
         """Bin ``i``'s live elements back to the static mesh (unbroken, at their anchors)."""
@@ -275,4 +296,4 @@ class Tissue:
             live = self.live.pop(key)
             c.removeConstraint(live.fibre)
             c.removeBody(live.body)
-        self.live_bins.discard(i)
+        self._layout = None
