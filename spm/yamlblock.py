@@ -24,7 +24,6 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from spm.diagnostics import Mark
 from spm.yamlio import COLUMN_BITS, MarkedDict, MarkedList, resolve_plain
 
 _MAX_KEY = 1024
@@ -60,13 +59,14 @@ _FLAT_ENTRY = re.compile(r" *(" + _PLAIN + r"): +(?:(\[[^\[\]{}'\"#:]*\])|(" + _
 _SINGLE_QUOTED = re.compile(r"'((?:[^']|'')*)'")
 _DOUBLE_QUOTED = re.compile(r'"([^"\\]*)"')
 
-_new_mark = tuple.__new__
-"""``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
 
 
 _COLUMN_MASK = (1 << COLUMN_BITS) - 1
 _PENDING = object()
 """The value of a key with nothing after it on its line (yet)."""
+
+_SKIP, _ENTRY, _ITEM_ENTRY, _ITEM_VALUE, _ITEM_PENDING, _SCALAR, _OTHER = (object() for _ in range(7))
+"""The kinds of line :meth:`_BlockReader._classify` tells apart."""
 
 
 class _Decline(Exception):
@@ -129,7 +129,8 @@ def parse_block(text: str, file: str) -> Any | None:
 def _new_list(file: str, base: int, col: int) -> MarkedList:
     """An empty :class:`MarkedList` marked at column ``col`` of the line ``base``."""
     seq = MarkedList.__new__(MarkedList)
-    seq.mark = _new_mark(Mark, (file, base >> COLUMN_BITS, col + 1))
+    seq._file = file
+    seq._at = base | (col + 1)
     seq.item_marks = []
     return seq
 
@@ -137,7 +138,8 @@ def _new_list(file: str, base: int, col: int) -> MarkedList:
 def _new_dict(file: str, base: int, col: int) -> MarkedDict:
     """An empty :class:`MarkedDict` marked at column ``col`` of the line ``base``."""
     mapping = MarkedDict.__new__(MarkedDict)
-    mapping.mark = _new_mark(Mark, (file, base >> COLUMN_BITS, col + 1))
+    mapping._file = file
+    mapping._at = base | (col + 1)
     mapping.key_marks = {}
     mapping.value_marks = {}
     return mapping
@@ -156,24 +158,127 @@ class _BlockReader:
 
     # ------------------------------------------------------------------ lines
     def read(self, text: str) -> Any:
+        """The value of ``text``. Each distinct line text is classified once (:meth:`_classify`);
+        the usual lines (a ``key: ...`` entry, a ``- ...`` item) are then placed right here, and
+        the rest through :meth:`_line`, on the same stack."""
         lines = text.split("\n")
         if len(text) >> COLUMN_BITS and max(map(len, lines)) >> COLUMN_BITS:
             raise _Decline  # a column would not fit in a packed mark
         step = 1 << COLUMN_BITS
+        stack = self.stack
+        kinds: dict[str, tuple] = {}
+        classify = self._classify
+        relocated = self._relocated
+        file = self.file
         for base, line in zip(range(step, (len(lines) + 1) * step, step), lines):
-            content = line.lstrip(" ")
-            if not content or content[0] == "#":
+            kind = kinds.get(line)
+            if kind is None:
+                kind = kinds[line] = classify(line, base)
+            what = kind[0]
+            if what is _SKIP:
                 continue
-            col = len(line) - len(content)
-            if col == 0 and (content[0] == "%" or content.startswith("---") or content.startswith("...")):
-                raise _Decline  # directives and document markers
-            self._line(line, base, col, content[0] == "-" and (len(content) == 1 or content[1] == " "))
-        if not self.stack:
+            col = kind[1]
+            if what is _OTHER or not stack:
+                self._line(line, base, col, kind[2])
+                continue
+            top = stack[-1]
+            if top.pending:
+                if col > top.indent or (col == top.indent and what is not _ENTRY and what is not _SCALAR and top.is_map):
+                    top.pending = False
+                    self._start(line, base, col, what is not _ENTRY and what is not _SCALAR, top)  # its value starts
+                    continue
+                self._fill_null(top)
+            while col < top.indent:
+                stack.pop()
+                if not stack:
+                    raise _Decline  # less indented than the top-level collection
+                top = stack[-1]
+            if col > top.indent:
+                raise _Decline  # a scalar continued on this line, or bad indentation
+            if what is _ENTRY:
+                if not top.is_map:
+                    self._line(line, base, col, False)  # ends an indentless sequence, or declines
+                    continue
+                node = top.node
+            elif what is _SCALAR or top.is_map:
+                raise _Decline  # a scalar where a key or item belongs, or '- ' where a key belongs
+            elif what is _ITEM_ENTRY:  # '- key: ...': a mapping starts at column p as the item
+                p = kind[2]
+                node = _new_dict(file, base, p)
+                seq = top.node
+                seq.append(node)
+                seq.item_marks.append(base | (p + 1))
+                top = _Frame(p, node, True)
+                stack.append(top)
+                col = p
+            elif what is _ITEM_VALUE:
+                value = kind[3]
+                if kind[4] != base and (type(value) is MarkedDict or type(value) is MarkedList):
+                    value = relocated(value, base)
+                seq = top.node
+                seq.append(value)
+                seq.item_marks.append(base | (kind[2] + 1))
+                continue
+            else:  # _ITEM_PENDING: '-' alone, its value below (or null)
+                top.pending = True
+                top.pending_mark = base | (col + 2)
+                continue
+            # a 'key: ...' entry of the mapping ``node`` (``top``) at column ``col``
+            _w, _c, _d, key, value_col, value, read_at = kind
+            if key in node:
+                raise _Decline  # a duplicate key: libyaml's path reports it
+            if value is _PENDING:
+                top.pending = True
+                top.pending_key = key
+                top.pending_key_mark = base | (col + 1)
+                top.pending_mark = base | value_col
+                continue
+            if read_at != base and (type(value) is MarkedDict or type(value) is MarkedList):
+                value = relocated(value, base)
+            node[key] = value
+            node.key_marks[key] = base | (col + 1)
+            node.value_marks[key] = base | value_col
+        if not stack:
             raise _Decline  # nothing but comments: libyaml's path reports the empty file
-        top = self.stack[-1]
+        top = stack[-1]
         if top.pending:
             self._fill_null(top)
         return self.root
+
+    def _classify(self, line: str, base: int) -> tuple:
+        """What the line ``line`` (first read on the line ``base``) is, whatever its place:
+        ``(_SKIP,)`` for a blank or comment line; ``(_ENTRY, col, dash, key, value column,
+        value or _PENDING, base)`` for ``key: ...`` at ``col``; ``(_ITEM_ENTRY, col, p, key,
+        value column, value or _PENDING, base)`` for ``- key: ...`` (the key at ``p``);
+        ``(_ITEM_VALUE, col, p, value, base)`` for ``- value``; ``(_ITEM_PENDING, col, True)``
+        for ``-`` alone; ``(_SCALAR, col, False)`` for a value alone; ``(_OTHER, col, dash)``
+        for the rest (``- - x``), placed by :meth:`_line`. Raises :class:`_Decline` for what
+        this reader never reads, wherever it stands."""
+        content = line.lstrip(" ")
+        if not content or content[0] == "#":
+            return (_SKIP,)
+        col = len(line) - len(content)
+        if col == 0 and (content[0] == "%" or content.startswith("---") or content.startswith("...")):
+            raise _Decline  # directives and document markers
+        n = len(line)
+        if not (content[0] == "-" and (len(content) == 1 or content[1] == " ")):
+            shape = self._entry_shape(line, base, col)
+            if shape is None:
+                return (_SCALAR, col, False)
+            _c, key, value_col, value, read_at = shape
+            return (_ENTRY, col, False, key, value_col, value, read_at)
+        p = col + 1
+        while p < n and line[p] == " ":
+            p += 1
+        if p == n or line[p] == "#":
+            return (_ITEM_PENDING, col, True)
+        if line[p] == "-" and (p + 1 == n or line[p + 1] == " "):
+            return (_OTHER, col, True)
+        shape = self._entry_shape(line, base, p)
+        if shape is None:
+            return (_ITEM_VALUE, col, p, self._inline(line, base, p), base)
+        _c, key, value_col, value, read_at = shape
+        return (_ITEM_ENTRY, col, p, key, value_col, value, read_at)
 
     def _line(self, s: str, base: int, col: int, dash: bool) -> None:
         """Place the line ``s`` (content from column ``col``; ``dash``: it starts with ``- ``)."""
@@ -310,13 +415,13 @@ class _BlockReader:
     def _relocated(self, value: MarkedDict | MarkedList, base: int) -> MarkedDict | MarkedList:
         """A copy of the flow collection ``value``, read on another line of the same text, for the line ``base``."""
         if type(value) is MarkedList:
-            seq = _new_list(self.file, base, value.mark.column - 1)
+            seq = _new_list(self.file, base, (value._at & _COLUMN_MASK) - 1)
             marks = seq.item_marks
             for item, mark in zip(value, value.item_marks):
                 seq.append(self._relocated(item, base) if type(item) is MarkedDict or type(item) is MarkedList else item)
                 marks.append(mark & _COLUMN_MASK | base)
             return seq
-        mapping = _new_dict(self.file, base, value.mark.column - 1)
+        mapping = _new_dict(self.file, base, (value._at & _COLUMN_MASK) - 1)
         key_marks, value_marks = mapping.key_marks, mapping.value_marks
         old_key_marks, old_value_marks = value.key_marks, value.value_marks
         for key, item in value.items():  # a loop, not comprehensions: these hold a key or two

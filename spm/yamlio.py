@@ -94,6 +94,10 @@ _new_mark = tuple.__new__
 """``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
 
 
+GENERATED = Mark("<generated>", 0, 0)
+"""The mark of a container built in code, not read from a file."""
+
+
 def pack_mark(line: int, column: int) -> int:
     """The packed form of a 1-based ``line`` and ``column`` (``column`` below ``2**COLUMN_BITS``)."""
     return line << COLUMN_BITS | column
@@ -112,29 +116,42 @@ def _as_mark(raw: Any, container: Mark) -> Mark:
 
 
 class MarkedDict(dict):
-    """A dict that knows the :class:`Mark` of itself, of each key and of each value."""
+    """A dict that knows the :class:`Mark` of itself, of each key and of each value.
 
-    __slots__ = ("mark", "key_marks", "value_marks")
-    mark: Mark
+    Its own mark is kept packed (``_file`` and ``_at``, see :func:`pack_mark`) and made a
+    :class:`Mark` only when asked for: a workflow has tens of thousands of containers, and
+    validation asks for few of their marks."""
+
+    __slots__ = ("_file", "_at", "key_marks", "value_marks")
     key_marks: dict[str, Mark]
     value_marks: dict[str, Mark]
 
     def __init__(self, mark: Mark | None = None):
         super().__init__()
-        self.mark = mark or Mark("<generated>", 0, 0)
+        self.mark = mark or GENERATED
         self.key_marks = {}
         self.value_marks = {}
+
+    @property
+    def mark(self) -> Mark:
+        at = self._at
+        return _new_mark(Mark, (self._file, at >> COLUMN_BITS, at & _COLUMN_MASK))
+
+    @mark.setter
+    def mark(self, mark: Mark) -> None:
+        self._file = mark.file
+        self._at = mark.line << COLUMN_BITS | min(mark.column, _COLUMN_MASK)  # columns past 2**20 - 1 read as that
 
     def mark_of(self, key: Any) -> Mark:
         raw = self.value_marks.get(key)
         if type(raw) is int:  # the usual case, inline: validation asks for many marks
-            return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+            return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
         return _as_mark(raw, self.mark)
 
     def key_mark_of(self, key: Any) -> Mark:
         raw = self.key_marks.get(key)
         if type(raw) is int:
-            return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+            return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
         return _as_mark(raw, self.mark)
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
@@ -147,22 +164,24 @@ class MarkedDict(dict):
 
 
 class MarkedList(list):
-    """A list that knows the :class:`Mark` of itself and of each item."""
+    """A list that knows the :class:`Mark` of itself and of each item (its own kept packed, as
+    :class:`MarkedDict` keeps its own)."""
 
-    __slots__ = ("mark", "item_marks")
-    mark: Mark
+    __slots__ = ("_file", "_at", "item_marks")
     item_marks: list[Mark]
 
     def __init__(self, *args: Any, mark: Mark | None = None):
         super().__init__(*args)
-        self.mark = mark or Mark("<generated>", 0, 0)
+        self.mark = mark or GENERATED
         self.item_marks = []
+
+    mark = MarkedDict.mark
 
     def mark_of(self, index: int) -> Mark:
         if 0 <= index < len(self.item_marks):
             raw = self.item_marks[index]
             if type(raw) is int:
-                return _new_mark(Mark, (self.mark.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+                return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
             return _as_mark(raw, self.mark)
         return self.mark
 
