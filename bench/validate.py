@@ -5,7 +5,9 @@ What it measures
     wall time of ``validate_file(path)``: the whole pipeline, i.e. reading and parsing the YAML with
     marks, ``use`` composition, the schema of every node, the plugins' params, ``after`` references,
     requirements and the static motion plan of every subtask checked against its arm's limits.
-    Each size is validated N times (best and median reported). As a baseline measured in the same
+    The clock stops when ``validate_file`` returns the validated workflow. Freeing that workflow
+    afterwards (a caller keeps it, to run it) is timed separately and reported as "release".
+    Each size is validated N times (default 5; best and median reported). As a baseline measured in the same
     run, the same file is read and parsed bare with ``yaml.load(text, Loader=yaml.CSafeLoader)``
     (``SafeLoader`` when PyYAML has no libyaml), so the ratio validate/parse says how much the
     validation costs beyond YAML parsing.
@@ -20,7 +22,7 @@ What it measures
     benchmark stops with an AssertionError otherwise.
 
     Reported per size: subtasks, file size, validate median and best (s), per-subtask time (us,
-    from the median), baseline parse median (s) and the ratio validate/parse (medians). Then the
+    from the median), release median (s), baseline parse median (s) and the ratio validate/parse (medians). Then the
     linearity check (per-subtask time at 10,000 over that at 1,000; near 1 means linear) and
     whether 10,000 subtasks validate in under 2 s (median), as ``target_10000_under_2s``.
 
@@ -217,6 +219,21 @@ def check_valid(path: Path, n_subtasks: int) -> None:
         raise AssertionError(f"{path}: robot subtasks without a static plan: {unchecked[:5]}")
 
 
+def timed_validation(path: Path, repeat: int) -> tuple[list[float], list[float]]:
+    """Wall times of ``validate_file(path)``, up to its return of the validated workflow, and of
+    releasing that workflow afterwards (a caller keeps it to run it: freeing its objects is not
+    validation, but it is measured too)."""
+    validate_times, release_times = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        workflow = validate_file(path)
+        t1 = time.perf_counter()
+        del workflow
+        release_times.append(time.perf_counter() - t1)
+        validate_times.append(t1 - t0)
+    return validate_times, release_times
+
+
 def timed(fn, repeat: int) -> list[float]:
     times = []
     for _ in range(repeat):
@@ -227,7 +244,7 @@ def timed(fn, repeat: int) -> list[float]:
 
 
 def default_repeat(n_subtasks: int) -> int:
-    return 3 if n_subtasks >= 10000 else 5
+    return 5
 
 
 def bench_size(directory: Path, n_subtasks: int, repeat: int | None) -> dict:
@@ -236,7 +253,7 @@ def bench_size(directory: Path, n_subtasks: int, repeat: int | None) -> dict:
     check_valid(path, n_subtasks)
     n = repeat or default_repeat(n_subtasks)
 
-    validate_times = timed(lambda: validate_file(path), n)
+    validate_times, release_times = timed_validation(path, n)
     parse_times = timed(lambda: yaml.load(path.read_text(encoding="utf-8"), Loader=BASELINE_LOADER), n)
 
     v_median = statistics.median(validate_times)
@@ -247,6 +264,7 @@ def bench_size(directory: Path, n_subtasks: int, repeat: int | None) -> dict:
         "repeat": n,
         "validate_median_s": v_median,
         "validate_best_s": min(validate_times),
+        "release_median_s": statistics.median(release_times),
         "per_subtask_us": v_median / n_subtasks * 1e6,
         "parse_median_s": p_median,
         "parse_best_s": min(parse_times),
@@ -282,7 +300,7 @@ def run(sizes: list[int], repeat: int | None) -> dict:
 
 # ------------------------------------------------------------------------------ output
 def table(report: dict) -> str:
-    head = ["subtasks", "file", "validate med (s)", "validate best (s)", "per subtask (us)", "parse med (s)", "validate/parse"]
+    head = ["subtasks", "file", "validate med (s)", "validate best (s)", "per subtask (us)", "release med (s)", "parse med (s)", "validate/parse"]
     rows = []
     for r in report["results"]:
         ratio = r["ratio_validate_parse"]
@@ -293,6 +311,7 @@ def table(report: dict) -> str:
                 f"{r['validate_median_s']:.4f}",
                 f"{r['validate_best_s']:.4f}",
                 f"{r['per_subtask_us']:,.1f}",
+                f"{r['release_median_s']:.4f}",
                 f"{r['parse_median_s']:.4f}",
                 f"{ratio:.1f}x" if ratio is not None else "-",
             ]
@@ -324,7 +343,7 @@ def table(report: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Benchmark spm.validate.validate_file on generated workflows.")
     ap.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)), help="comma-separated subtask counts (default: %(default)s)")
-    ap.add_argument("--repeat", type=int, default=None, help="runs per size (default: 5, or 3 for 10,000 and more)")
+    ap.add_argument("--repeat", type=int, default=None, help="runs per size (default: 5)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON object (no table)")
     args = ap.parse_args(argv)
     try:

@@ -4,28 +4,28 @@ from __future__ import annotations
 
 import math
 
-from spm.models import PositiveFloat, StrictModel
+from spm.models import PositiveFloat
 from spm.planning import ArmState, JawMove, MotionPlan
-from spm.primitive import PlanInput, PrimitivePlugin
+from spm.primitive import PlanInput, PrimitiveParams, PrimitivePlugin
 
 
-class JawParams(StrictModel):
+class JawParams(PrimitiveParams):
     angle_deg: float = 40.0
     speed_deg_s: PositiveFloat = 60.0
 
 
-class CloseParams(StrictModel):
+class CloseParams(PrimitiveParams):
     angle_deg: float = 0.0
     speed_deg_s: PositiveFloat = 60.0
 
 
-class GraspParams(StrictModel):
+class GraspParams(PrimitiveParams):
     angle_deg: float | None = None
     """Jaw angle when closed on tissue; default: the arm's ``jaw.grasp_deg``."""
     speed_deg_s: PositiveFloat = 30.0
 
 
-class ReleaseParams(StrictModel):
+class ReleaseParams(PrimitiveParams):
     angle_deg: float = 30.0
     speed_deg_s: PositiveFloat = 60.0
 

@@ -3,15 +3,16 @@ axis is the direction the instrument points (from the RCM towards the tip for a 
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
 from spm.geometry import Pose
-from spm.models import NonNegativeFloat, PositiveFloat, StrictModel, Vec3
+from spm.models import NonNegativeFloat, PositiveFloat, Vec3
 from spm.planning import ArmState, Dwell, MotionPlan, Move
-from spm.primitive import PlanInput, PrimitivePlugin
+from spm.primitive import PlanInput, PrimitiveParams, PrimitivePlugin
 
 
 def _end(given: PlanInput, pose: Pose) -> ArmState:
@@ -21,12 +22,13 @@ def _end(given: PlanInput, pose: Pose) -> ArmState:
 def _along_tool_axis(pose: Pose, length_mm: float) -> Pose:
     """``pose`` moved ``length_mm`` along its tool axis (back if negative): the arithmetic of
     ``pose.translated(pose.tool_axis * length_mm / 1000.0)``, in Python floats (faster for three)."""
-    (px, py, pz), (ax, ay, az) = pose.position.tolist(), pose.rotation[:, 2].tolist()
-    moved = [px + ax * length_mm / 1000.0, py + ay * length_mm / 1000.0, pz + az * length_mm / 1000.0]
-    return Pose(np.array(moved), pose.rotation)
+    (px, py, pz), rotation = pose.position.tolist(), pose.rotation
+    _, _, ax, _, _, ay, _, _, az = rotation.ravel().tolist()  # the tool axis, the rotation's z column
+    length_m = length_mm / 1000.0
+    return Pose(np.array((px + ax * length_m, py + ay * length_m, pz + az * length_m)), rotation)
 
 
-class MoveToParams(StrictModel):
+class MoveToParams(PrimitiveParams):
     position_mm: Vec3
     speed_mm_s: PositiveFloat = 10.0
     tool_axis: Vec3 | None = None
@@ -44,14 +46,15 @@ class MoveTo(PrimitivePlugin):
     Params = MoveToParams
 
     def plan(self, params: MoveToParams, given: PlanInput) -> MotionPlan:
-        axis = np.array(params.tool_axis) if params.tool_axis is not None else None
-        if axis is not None and np.linalg.norm(axis) < 1e-9:
+        axis = params.tool_axis
+        if axis is not None and math.hypot(*axis) < 1e-9:
             axis = None
-        target = Pose.from_position(np.array([v / 1000.0 for v in params.position_mm]), axis, params.jaw_direction)
+        x, y, z = params.position_mm
+        target = Pose.from_position(np.array((x / 1000.0, y / 1000.0, z / 1000.0)), axis, params.jaw_direction)
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_to")], _end(given, target))
 
 
-class MoveRelativeParams(StrictModel):
+class MoveRelativeParams(PrimitiveParams):
     offset_mm: Vec3
     frame: Literal["base", "tool"] = "base"
     speed_mm_s: PositiveFloat = 10.0
@@ -73,7 +76,7 @@ class MoveRelative(PrimitivePlugin):
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "move_relative")], _end(given, target))
 
 
-class PenetrateParams(StrictModel):
+class PenetrateParams(PrimitiveParams):
     depth_mm: PositiveFloat = 3.0
     speed_mm_s: PositiveFloat = 2.0
 
@@ -90,7 +93,7 @@ class Penetrate(PrimitivePlugin):
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "penetrate")], _end(given, target))
 
 
-class PullOutParams(StrictModel):
+class PullOutParams(PrimitiveParams):
     distance_mm: PositiveFloat = 6.0
     speed_mm_s: PositiveFloat = 5.0
 
@@ -107,7 +110,7 @@ class PullOut(PrimitivePlugin):
         return MotionPlan([Move(target, params.speed_mm_s / 1000.0, "pull_out")], _end(given, target))
 
 
-class RetreatParams(StrictModel):
+class RetreatParams(PrimitiveParams):
     speed_mm_s: PositiveFloat = 10.0
     withdraw_mm: NonNegativeFloat = 0.0
     """First pull back this far along the tool axis, then go to the safe pose."""
@@ -132,7 +135,7 @@ class Retreat(PrimitivePlugin):
         return MotionPlan(steps, _end(given, safe))
 
 
-class HoldParams(StrictModel):
+class HoldParams(PrimitiveParams):
     duration_s: NonNegativeFloat = Field(default=1.0)
 
 

@@ -76,20 +76,28 @@ class Composer:
         return self._files[path]
 
     def expand(self, items: Any, kind: str, file: Path, loc: tuple, stack: tuple = ()) -> Any:
-        """Return ``items`` (a list of phases or subtasks) with every ``use`` resolved."""
+        """Return ``items`` (a list of phases or subtasks) with every ``use`` resolved: ``items``
+        itself if it has none, else a new list (the parsed document is never changed)."""
         if not isinstance(items, MarkedList):
             return items
-        out = MarkedList(mark=items.mark)
+        out: MarkedList | None = None
         for i, item in enumerate(items):
-            item_loc = loc + (i,)
-            if isinstance(item, MarkedDict) and "use" in item:
-                item = self._resolve(item, kind, file, item_loc, stack)
-            elif kind == "phase" and isinstance(item, MarkedDict) and "subtasks" in item:
-                item = copy.copy(item)
-                item["subtasks"] = self.expand(item["subtasks"], "subtask", file, item_loc + ("subtasks",), stack)
-            out.append(item)
-            out.item_marks.append(items.mark_of(i))
-        return out
+            expanded = item
+            if isinstance(item, MarkedDict):
+                if "use" in item:
+                    expanded = self._resolve(item, kind, file, loc + (i,), stack)
+                elif kind == "phase" and "subtasks" in item:
+                    subtasks = self.expand(item["subtasks"], "subtask", file, loc + (i, "subtasks"), stack)
+                    if subtasks is not item["subtasks"]:
+                        expanded = copy.copy(item)
+                        expanded["subtasks"] = subtasks
+            if expanded is not item and out is None:  # the first change: copy what came before
+                out = MarkedList(items[:i], mark=items.mark)
+                out.item_marks = [items.mark_of(j) for j in range(i)]
+            if out is not None:
+                out.append(expanded)
+                out.item_marks.append(items.mark_of(i))
+        return items if out is None else out
 
     def _resolve(self, item: MarkedDict, kind: str, file: Path, loc: tuple, stack: tuple) -> Any:
         ref = item["use"]

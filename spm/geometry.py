@@ -53,8 +53,10 @@ def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None)
     return _matrix(xx, yx, zx, xy, yy, zy, xz, yz, zz)
 
 
-def _floats(vector) -> map:
+def _floats(vector) -> list[float] | map:
     """The components of ``vector`` (an array or a sequence) as Python floats."""
+    if type(vector) is np.ndarray and vector.dtype == np.float64:
+        return vector.tolist()  # floats already
     return map(float, vector.tolist() if isinstance(vector, np.ndarray) else vector)
 
 
@@ -76,10 +78,10 @@ class Pose:
         """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from
         the RCM) and whose jaws open along ``jaw_direction`` (the tool x axis; made perpendicular to
         the tool axis; default: as close to base x as possible)."""
-        p = np.asarray(position_m, dtype=float)
+        p = position_m if type(position_m) is np.ndarray and position_m.dtype == np.float64 else np.asarray(position_m, dtype=float)
         if tool_axis is None:
-            x, y, z = p.tolist()
-            tool_axis = p if abs(x) + abs(y) + abs(z) > 1e-9 else (0.0, 0.0, -1.0)
+            x, y, z = xyz = p.tolist()
+            tool_axis = xyz if abs(x) + abs(y) + abs(z) > 1e-9 else (0.0, 0.0, -1.0)
         return cls(p, rotation_aligning_z(tool_axis, jaw_direction))
 
     @property

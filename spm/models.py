@@ -146,7 +146,9 @@ class SubtaskSpec(StrictModel):
     after: list[Id] = Field(default_factory=list)
     params: dict[str, Any] = Field(default_factory=dict)
     """(Empty defaults as factories: pydantic deep-copies a mutable default for every subtask.)"""
-    primitives: list[dict[str, Any]] | None = None
+    primitives: list[Any] | None = None
+    """Each item a one-key mapping ``{primitive name: params}``, checked item by item by the
+    validator (which names the primitive), not here."""
 
     @model_validator(mode="after")
     def _roles(self) -> "SubtaskSpec":
@@ -163,14 +165,16 @@ class PhaseSpec(StrictModel):
     id: Id
     name: str | None = None
     description: str | None = None
-    subtasks: list[dict[str, Any]] = Field(min_length=1)
+    subtasks: list[Any] = Field(min_length=1)
+    """Each item a :class:`SubtaskSpec` (or a ``use``), validated one by one with its own marks."""
 
 
 class ProcedureSpec(StrictModel):
     id: Id
     name: str | None = None
     description: str | None = None
-    phases: list[dict[str, Any]] = Field(min_length=1)
+    phases: list[Any] = Field(min_length=1)
+    """Each item a :class:`PhaseSpec` (or a ``use``), validated one by one with its own marks."""
 
 
 class DocumentSpec(StrictModel):

@@ -9,10 +9,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict
 
 from spm.frozen import fast_init
+from spm.models import StrictModel
 from spm.planning import ArmLimits, ArmState, MotionPlan
+
+
+class PrimitiveParams(StrictModel):
+    """A base for primitives' params: a :class:`~spm.models.StrictModel` that is frozen.
+
+    A frozen params object can be shared: validation then checks each distinct set of plain
+    params once per workflow (``close_jaw: {}`` or ``open_jaw: {angle_deg: 40}`` written a
+    thousand times is validated once) and gives every call the same object."""
+
+    model_config = ConfigDict(frozen=True)
 
 
 @fast_init

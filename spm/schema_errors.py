@@ -7,8 +7,8 @@ from typing import Annotated, Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError
 
-from spm.diagnostics import Diagnostic, did_you_mean, format_loc
-from spm.yamlio import locate
+from spm.diagnostics import Diagnostic, Mark, did_you_mean, format_loc
+from spm.yamlio import locate, mark_of_node
 
 
 def _strip(tp: Any) -> Any:
@@ -63,6 +63,8 @@ def _message(err: dict, model: type[BaseModel]) -> str:
     if kind == "string_pattern_mismatch":
         return f"{value!r} is not a valid id: use lowercase letters, digits and '_', starting with a letter"
     msg = err["msg"]
+    if kind == "model_type":  # "... or instance of SubtaskSpec": the class is no concern of the YAML's
+        msg = "Input should be a valid dictionary"
     if msg.startswith("Value error, "):
         return msg[len("Value error, ") :]
     if kind.endswith("_type") or kind in ("literal_error", "enum", "too_short", "too_long", "greater_than", "less_than", "greater_than_equal", "less_than_equal"):
@@ -73,22 +75,25 @@ def _message(err: dict, model: type[BaseModel]) -> str:
     return msg
 
 
-def diagnostics_from(exc: ValidationError, model: type[BaseModel], node: Any, base_loc: tuple) -> list[Diagnostic]:
-    """One diagnostic per pydantic error; ``node`` is the YAML value that was validated."""
+def diagnostics_from(exc: ValidationError, model: type[BaseModel], node: Any, base_loc: tuple, where: Mark | None = None) -> list[Diagnostic]:
+    """One diagnostic per pydantic error; ``node`` is the YAML value that was validated, and
+    ``where`` its mark if it carries none itself (a scalar where a mapping belongs)."""
     out = []
     for err in exc.errors(include_url=False):
         loc = tuple(err["loc"])
-        out.append(Diagnostic.at(locate(node, loc), format_loc(base_loc + loc), _message(err, model)))
+        mark = locate(node, loc) if where is None or mark_of_node(node) is not None else where
+        out.append(Diagnostic.at(mark, format_loc(base_loc + loc), _message(err, model)))
     return out
 
 
-def validate_model(model: type[BaseModel], node: Any, base_loc: tuple, errors: list[Diagnostic]) -> Any | None:
-    """``model.model_validate(node)``, or None with the diagnostics appended to ``errors``.
+def validate_model(model: type[BaseModel], node: Any, base_loc: tuple, errors: list[Diagnostic], where: Mark | None = None) -> Any | None:
+    """``model.model_validate(node)``, or None with the diagnostics appended to ``errors``
+    (``where``: the node's mark if it is a scalar, which carries none).
 
     The model's validator is called directly: ``model_validate`` adds nothing here but a Python call,
     and this runs for every node of a workflow."""
     try:
         return model.__pydantic_validator__.validate_python(node)
     except ValidationError as exc:
-        errors.extend(diagnostics_from(exc, model, node, base_loc))
+        errors.extend(diagnostics_from(exc, model, node, base_loc, where))
         return None

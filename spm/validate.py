@@ -115,6 +115,8 @@ class Validator:
         self.errors: list[Diagnostic] = []
         self.batches: dict[str, PlanBatch] = {}
         self.primitives = registry.components("primitive")
+        self.params_seen: dict[tuple, BaseModel] = {}
+        """Primitive params already validated, by model and value (see :meth:`primitive_params`)."""
         self.scene: BaseModel | None = None
         self.base_dir: Path | None = None
 
@@ -200,7 +202,7 @@ class Validator:
             if params is None:
                 params = MarkedDict(mark=item.mark_of(name))
             call_loc = loc + ("primitives", i, name)
-            validated = validate_model(primitive.Params, params, call_loc, self.errors)
+            validated = self.primitive_params(primitive.Params, params, call_loc)
             if validated is None:
                 continue
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
@@ -209,8 +211,22 @@ class Validator:
             calls.append(PrimitiveCall(name, primitive, validated, Loc(call_loc), item.key_mark_of(name)))
         return calls
 
+    def primitive_params(self, model: type[BaseModel], params: Any, loc: tuple) -> BaseModel | None:
+        """``params`` validated by the primitive's ``model``; for a frozen model and params of
+        plain scalars only, once per distinct params (the same object is then shared)."""
+        key = _plain_key(params) if model.model_config.get("frozen") else None
+        if key is None:
+            return validate_model(model, params, loc, self.errors)
+        key = (model, key)
+        validated = self.params_seen.get(key)
+        if validated is None:
+            validated = validate_model(model, params, loc, self.errors)
+            if validated is not None:
+                self.params_seen[key] = validated
+        return validated
+
     def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: "_WalkState") -> ValidSubtask | None:
-        spec = validate_model(SubtaskSpec, node, loc, self.errors)
+        spec = validate_model(SubtaskSpec, node, loc, self.errors, mark)
         if spec is None:
             if isinstance(node, MarkedDict) and isinstance(node.get("id"), str):
                 ctx.seen[node["id"]] = mark  # so later 'after' does not cascade
@@ -336,6 +352,24 @@ class Validator:
         self.batches.clear()
 
 
+_PLAIN = frozenset((str, int, float, bool, type(None)))
+
+
+def _plain_key(params: Any) -> tuple | None:
+    """A hashable key equal for equal params of plain scalars, types included (strict
+    validation tells ``1``, ``1.0`` and ``true`` apart, which compare equal); None for anything
+    else, a list for instance."""
+    if type(params) is not MarkedDict:
+        return None
+    key = []
+    for name, value in params.items():
+        kind = type(value)
+        if kind not in _PLAIN:
+            return None
+        key.append((name, kind, value))
+    return tuple(key)
+
+
 @dataclass
 class _WalkState:
     setup: SetupSpec | None
@@ -428,7 +462,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
         pmark = phases_node.mark_of(pi)
         if isinstance(pnode, Unresolved):
             continue
-        pspec = validate_model(PhaseSpec, pnode, ploc, v.errors)
+        pspec = validate_model(PhaseSpec, pnode, ploc, v.errors, pmark)
         if pspec is None:
             continue
         if pspec.id in phase_ids:

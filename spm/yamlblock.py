@@ -16,7 +16,8 @@ duplicate keys; and any line it cannot read, which includes every syntax error. 
 what it does not fully read, it declines. ``tests/test_yamlblock.py`` checks it against libyaml.
 
 Inside the reader a line is known by ``base``, its packed mark at column 0: the packed mark of
-0-based column ``c`` is ``base | (c + 1)``.
+0-based column ``c`` is ``base | (c + 1)``. Inside a flow collection, which is all on one line,
+marks are the column ``c + 1`` alone, on the collection's own line (see :func:`spm.yamlio._as_mark`).
 """
 
 from __future__ import annotations
@@ -413,22 +414,27 @@ class _BlockReader:
         return shape
 
     def _relocated(self, value: MarkedDict | MarkedList, base: int) -> MarkedDict | MarkedList:
-        """A copy of the flow collection ``value``, read on another line of the same text, for the line ``base``."""
+        """A copy of the flow collection ``value``, read on another line of the same text, for the
+        line ``base``. The marks inside a flow collection are columns on its own line, so the copy
+        shares them; only the collections nested in it are copied in turn."""
         if type(value) is MarkedList:
-            seq = _new_list(self.file, base, (value._at & _COLUMN_MASK) - 1)
-            marks = seq.item_marks
-            for item, mark in zip(value, value.item_marks):
-                seq.append(self._relocated(item, base) if type(item) is MarkedDict or type(item) is MarkedList else item)
-                marks.append(mark & _COLUMN_MASK | base)
-            return seq
-        mapping = _new_dict(self.file, base, (value._at & _COLUMN_MASK) - 1)
-        key_marks, value_marks = mapping.key_marks, mapping.value_marks
-        old_key_marks, old_value_marks = value.key_marks, value.value_marks
-        for key, item in value.items():  # a loop, not comprehensions: these hold a key or two
-            mapping[key] = self._relocated(item, base) if type(item) is MarkedDict or type(item) is MarkedList else item
-            key_marks[key] = old_key_marks[key] & _COLUMN_MASK | base
-            value_marks[key] = old_value_marks[key] & _COLUMN_MASK | base
-        return mapping
+            copied = MarkedList.__new__(MarkedList)
+            copied.extend(value)
+            copied.item_marks = value.item_marks
+            for i, item in enumerate(value):
+                if type(item) is MarkedDict or type(item) is MarkedList:
+                    copied[i] = self._relocated(item, base)
+        else:
+            copied = MarkedDict.__new__(MarkedDict)
+            copied.update(value)
+            copied.key_marks = value.key_marks
+            copied.value_marks = value.value_marks
+            for key, item in value.items():
+                if type(item) is MarkedDict or type(item) is MarkedList:
+                    copied[key] = self._relocated(item, base)
+        copied._file = self.file
+        copied._at = base | (value._at & _COLUMN_MASK)
+        return copied
 
     def _key(self, s: str, col: int) -> tuple[Any, int] | None:
         """If the line holds ``key:`` at ``col``, the key and the index of its colon; else None."""
@@ -500,7 +506,7 @@ class _BlockReader:
         seq = _new_list(self.file, base, p)
         marks = seq.item_marks
         resolved = self.resolved
-        at = base | (p + 2)  # the packed mark of the current item's first character
+        at = p + 2  # the mark (a column: on the sequence's line) of the current item's first character
         parts = inner.split(",")
         last = len(parts) - 1
         for i, part in enumerate(parts):
@@ -528,7 +534,7 @@ class _BlockReader:
             key = self.resolved[m.group(1).rstrip(" ")]  # the pattern only matches a valid plain key
             if key in mapping:
                 raise _Decline  # a duplicate key
-            key_marks[key] = base | (m.start(1) + 1)
+            key_marks[key] = m.start(1) + 1
             seq = m.group(2)
             if seq is not None:
                 start = m.start(2)
@@ -536,7 +542,7 @@ class _BlockReader:
             else:
                 start = m.start(3)
                 mapping[key] = self.resolved[m.group(3).rstrip(" ")]
-            value_marks[key] = base | (start + 1)
+            value_marks[key] = start + 1
             if m.group(4) == "}":
                 return mapping, m.end()
             pos = m.end()
@@ -608,12 +614,12 @@ class _BlockReader:
         kind = m.lastindex
         start = m.start(kind)
         if kind == 5:
-            return self.resolved[m.group(5).rstrip(" ")], base | (start + 1), m.end()
+            return self.resolved[m.group(5).rstrip(" ")], start + 1, m.end()
         if kind == 3:  # the mark is the opening quote's
-            return m.group(3).replace("''", "'"), base | start, m.end()
+            return m.group(3).replace("''", "'"), start, m.end()
         if kind == 4:
-            return m.group(4), base | start, m.end()
+            return m.group(4), start, m.end()
         if kind == 1 and m.group(1) in "[{":
             value, end = self._flow(s, base, start)
-            return value, base | (start + 1), end
+            return value, start + 1, end
         raise _Decline  # ',', a closing bracket or ': ' where a value belongs

@@ -103,16 +103,20 @@ def pack_mark(line: int, column: int) -> int:
     return line << COLUMN_BITS | column
 
 
-def _as_mark(raw: Any, container: Mark) -> Mark:
+def _as_mark(raw: Any, container: "MarkedDict | MarkedList") -> Mark:
     """Marks are kept raw until asked for (converting all of them is slow): a packed int from
-    :mod:`spm.yamlblock`, PyYAML's own 0-based mark from libyaml, or already a :class:`Mark`."""
-    if raw is None:
-        return container
+    :mod:`spm.yamlblock` (a column alone, below ``2**COLUMN_BITS``, is on the container's own
+    line: the marks inside a flow collection), PyYAML's own 0-based mark from libyaml, or already
+    a :class:`Mark`; None is the container's own mark."""
     if type(raw) is int:
-        return _new_mark(Mark, (container.file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+        if raw <= _COLUMN_MASK:
+            raw |= container._at & ~_COLUMN_MASK
+        return _new_mark(Mark, (container._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+    if raw is None:
+        return container.mark
     if type(raw) is Mark:
         return raw
-    return Mark(container.file, raw.line + 1, raw.column + 1)
+    return Mark(container._file, raw.line + 1, raw.column + 1)
 
 
 class MarkedDict(dict):
@@ -143,16 +147,10 @@ class MarkedDict(dict):
         self._at = mark.line << COLUMN_BITS | min(mark.column, _COLUMN_MASK)  # columns past 2**20 - 1 read as that
 
     def mark_of(self, key: Any) -> Mark:
-        raw = self.value_marks.get(key)
-        if type(raw) is int:  # the usual case, inline: validation asks for many marks
-            return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
-        return _as_mark(raw, self.mark)
+        return _as_mark(self.value_marks.get(key), self)
 
     def key_mark_of(self, key: Any) -> Mark:
-        raw = self.key_marks.get(key)
-        if type(raw) is int:
-            return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
-        return _as_mark(raw, self.mark)
+        return _as_mark(self.key_marks.get(key), self)
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
         new = MarkedDict(mark=self.mark)
@@ -179,10 +177,7 @@ class MarkedList(list):
 
     def mark_of(self, index: int) -> Mark:
         if 0 <= index < len(self.item_marks):
-            raw = self.item_marks[index]
-            if type(raw) is int:
-                return _new_mark(Mark, (self._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
-            return _as_mark(raw, self.mark)
+            return _as_mark(self.item_marks[index], self)
         return self.mark
 
     def __deepcopy__(self, memo: dict) -> "MarkedList":

@@ -363,3 +363,36 @@ def test_safe_pose_outside_the_workspace_is_an_error(write):
     res = run_spm("validate", path)
     assert res.code == 2
     assert any(ln.startswith(f"{path}:{marked_line(text)}:") and "safe pose must be inside the workspace" in ln for ln in res.err.splitlines()), res.err
+
+
+def test_items_that_are_not_mappings_are_each_reported_once_at_their_line(write):
+    text = workflow(
+        """
+        id: proc
+        phases:
+          - just_a_phase_name
+          - id: p
+            subtasks:
+              - 42
+              - id: a
+                type: sequence
+                arm: psm1
+                primitives:
+                  - open_the_jaws
+                  - open_jaw: {angle_deg: 40}
+        """
+    )
+    path = write(text)
+    doc = run_spm("validate", path, "--json").json()
+    found = [(e["line"], e["loc"], e["message"]) for e in doc["errors"]]
+    lines = text.splitlines()
+    at = {word: next(i for i, ln in enumerate(lines, start=1) if word in ln) for word in ("just_a_phase_name", "42", "open_the_jaws")}
+    assert found == [
+        (at["just_a_phase_name"], "procedure.phases[0]", "Input should be a valid dictionary, got 'just_a_phase_name'"),
+        (at["42"], "procedure.phases[1].subtasks[0]", "Input should be a valid dictionary, got 42"),
+        (
+            at["open_the_jaws"],
+            "procedure.phases[1].subtasks[1].primitives[0]",
+            "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')",
+        ),
+    ], found
