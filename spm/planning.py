@@ -202,8 +202,15 @@ class ArmLimits:
         """
         starts = np.asarray(starts, dtype=float).reshape(-1, 3)
         ends = np.asarray(ends, dtype=float).reshape(-1, 3)
-        if len(starts) == 0:
+        todo = np.flatnonzero(~self._segments_surely_inside(starts, ends))
+        if todo.size == 0:
             return {}
+        if todo.size < len(starts):  # sample only the others; report them by their own index
+            return {int(todo[k]): msg for k, msg in self.segments_violations_sampled(starts[todo], ends[todo]).items()}
+        return self.segments_violations_sampled(starts, ends)
+
+    def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, str]:
+        """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3)."""
         lengths = np.linalg.norm(ends - starts, axis=1)
         counts = np.maximum(2, np.ceil(lengths / self.PATH_SAMPLE_M).astype(np.int64) + 1)
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -221,6 +228,43 @@ class ArmLimits:
             if s_i not in out:
                 out[s_i] = self._explain(np.array([x[i], y[i], z[i]]))
         return out
+
+    def _segments_surely_inside(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """For (N, 3) segment ends, True where every point of the segment is inside the workspace,
+        decided from the ends alone; False means "not sure" (the segment is then sampled), never
+        "outside". So a segment is skipped only if no sample of it could be outside.
+
+        The bounds: insertion, the distance from the RCM, is at most the larger end's along a
+        segment (a norm is convex) and at least the segment's closest approach to the RCM. Seen
+        from the RCM, a segment that misses it sweeps the great-circle arc between its ends'
+        directions, of angle ``theta``; pitch changes at most as fast as that angle, so along the
+        arc it stays within ``(pitch_a + pitch_b +- theta) / 2``. Yaw depends on x and z only: in
+        that plane the segment sweeps the angle between its ends' yaws the short way, which stays
+        inside the yaw limits when both ends are inside and less than half a turn apart. The box
+        is convex. Each bound is required with a margin of 1e-12 (rad or m) against rounding; the
+        samples themselves are allowed 1e-9 beyond the limits (see :meth:`_bad_xyz`)."""
+        margin = 1e-12
+        ra, rb = np.sqrt((a * a).sum(axis=1)), np.sqrt((b * b).sum(axis=1))
+        d = b - a
+        length2 = (d * d).sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(-(a * d).sum(axis=1) / length2, 0.0, 1.0)
+        t = np.where(length2 > 0, t, 0.0)
+        closest = np.sqrt(((a + t[:, None] * d) ** 2).sum(axis=1))
+        sure = (np.maximum(ra, rb) < self.insertion[1] - margin) & (closest > max(self.insertion[0], 0.0) + 1e-9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pitch_a = np.arcsin(np.clip(-a[:, 1] / ra, -1.0, 1.0))
+            pitch_b = np.arcsin(np.clip(-b[:, 1] / rb, -1.0, 1.0))
+        theta = np.arctan2(np.sqrt((np.cross(a, b) ** 2).sum(axis=1)), (a * b).sum(axis=1))
+        sure &= ((pitch_a + pitch_b + theta) / 2 < self.pitch[1] - margin) & ((pitch_a + pitch_b - theta) / 2 > self.pitch[0] + margin)
+        yaw_a, yaw_b = np.arctan2(a[:, 0], -a[:, 2]), np.arctan2(b[:, 0], -b[:, 2])
+        sure &= (np.hypot(a[:, 0], a[:, 2]) > 1e-9) & (np.hypot(b[:, 0], b[:, 2]) > 1e-9)
+        sure &= (np.minimum(yaw_a, yaw_b) > self.yaw[0] + margin) & (np.maximum(yaw_a, yaw_b) < self.yaw[1] - margin)
+        sure &= np.abs(yaw_a - yaw_b) < math.pi - 1e-6
+        if self.box is not None:
+            lo, hi = self.box
+            sure &= (np.minimum(a, b) > lo).all(axis=1) & (np.maximum(a, b) < hi).all(axis=1)
+        return sure
 
     def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[str]:
         """Violations along the straight segment from ``start_m`` to ``end_m`` (ends included)."""

@@ -116,7 +116,7 @@ class Validator:
         self.batches: dict[str, PlanBatch] = {}
         self.primitives = registry.components("primitive")
         self.params_seen: dict[tuple, BaseModel] = {}
-        """Primitive params already validated, by model and value (see :meth:`primitive_params`)."""
+        """Plugin params already validated, by model and value (see :meth:`params_once`)."""
         self.scene: BaseModel | None = None
         self.base_dir: Path | None = None
 
@@ -199,10 +199,8 @@ class Validator:
                 known = self.registry.names("primitive")
                 self.error(item.key_mark_of(name), loc + ("primitives", i), f"unknown primitive '{name}'{did_you_mean(str(name), known)}")
                 continue
-            if params is None:
-                params = MarkedDict(mark=item.mark_of(name))
             call_loc = loc + ("primitives", i, name)
-            validated = self.primitive_params(primitive.Params, params, call_loc)
+            validated = self.params_once(primitive.Params, params, call_loc, item.mark_of(name) if params is None else None)
             if validated is None:
                 continue
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
@@ -211,11 +209,16 @@ class Validator:
             calls.append(PrimitiveCall(name, primitive, validated, Loc(call_loc), item.key_mark_of(name)))
         return calls
 
-    def primitive_params(self, model: type[BaseModel], params: Any, loc: tuple) -> BaseModel | None:
-        """``params`` validated by the primitive's ``model``; for a frozen model and params of
-        plain scalars only, once per distinct params (the same object is then shared)."""
-        key = _plain_key(params) if model.model_config.get("frozen") else None
-        if key is None:
+    def params_once(self, model: type[BaseModel], params: Any, loc: tuple, absent_at: Mark | None = None) -> BaseModel | None:
+        """``params`` validated by a plugin's ``model`` (None: no params were written, at
+        ``absent_at``). For a frozen model and params of plain scalars only, once per distinct
+        params in the workflow, the same object then being shared."""
+        if params is None:
+            key = ()
+            params = MarkedDict(mark=absent_at)
+        else:
+            key = _plain_key(params)
+        if key is None or not model.model_config.get("frozen"):
             return validate_model(model, params, loc, self.errors)
         key = (model, key)
         validated = self.params_seen.get(key)
@@ -272,8 +275,7 @@ class Validator:
         elif not plugin.accepts_primitives and spec.primitives is not None:
             self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
             ok = False
-        params_node = node["params"] if "params" in node else MarkedDict(mark=mark)
-        params = validate_model(plugin.Params, params_node, loc + ("params",), self.errors)
+        params = self.params_once(plugin.Params, node["params"] if "params" in node else None, loc + ("params",), mark)
         calls = self.primitive_calls(node, spec, loc, limits)
         if params is None or not ok:
             return None

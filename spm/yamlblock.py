@@ -25,7 +25,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from spm.yamlio import COLUMN_BITS, MarkedDict, MarkedList, resolve_plain
+from spm.yamlio import COLUMN_BITS, RESOLVED_FIRST, MarkedDict, MarkedList, resolve_plain
 
 _MAX_KEY = 1024
 """libyaml's limit on the length of an implicit key."""
@@ -184,11 +184,31 @@ class _BlockReader:
                 continue
             top = stack[-1]
             if top.pending:
-                if col > top.indent or (col == top.indent and what is not _ENTRY and what is not _SCALAR and top.is_map):
+                dash = what is not _ENTRY and what is not _SCALAR
+                if col > top.indent or (col == top.indent and dash and top.is_map):
+                    # the value of the pending key or '-' starts on this line
                     top.pending = False
-                    self._start(line, base, col, what is not _ENTRY and what is not _SCALAR, top)  # its value starts
-                    continue
-                self._fill_null(top)
+                    if what is _SCALAR:
+                        value = kind[3]
+                        if kind[4] != base and (type(value) is MarkedDict or type(value) is MarkedList):
+                            value = relocated(value, base)
+                    else:
+                        value = _new_list(file, base, col) if dash else _new_dict(file, base, col)
+                    parent = top.node
+                    if top.is_map:
+                        key = top.pending_key
+                        parent[key] = value
+                        parent.key_marks[key] = top.pending_key_mark
+                        parent.value_marks[key] = base | (col + 1)
+                    else:
+                        parent.append(value)
+                        parent.item_marks.append(base | (col + 1))
+                    if what is _SCALAR:
+                        continue
+                    top = _Frame(col, value, not dash, dash and top.is_map and col == top.indent)
+                    stack.append(top)
+                else:
+                    self._fill_null(top)
             while col < top.indent:
                 stack.pop()
                 if not stack:
@@ -252,7 +272,7 @@ class _BlockReader:
         value or _PENDING, base)`` for ``key: ...`` at ``col``; ``(_ITEM_ENTRY, col, p, key,
         value column, value or _PENDING, base)`` for ``- key: ...`` (the key at ``p``);
         ``(_ITEM_VALUE, col, p, value, base)`` for ``- value``; ``(_ITEM_PENDING, col, True)``
-        for ``-`` alone; ``(_SCALAR, col, False)`` for a value alone; ``(_OTHER, col, dash)``
+        for ``-`` alone; ``(_SCALAR, col, False, value, base)`` for a value alone; ``(_OTHER, col, dash)``
         for the rest (``- - x``), placed by :meth:`_line`. Raises :class:`_Decline` for what
         this reader never reads, wherever it stands."""
         content = line.lstrip(" ")
@@ -263,9 +283,9 @@ class _BlockReader:
             raise _Decline  # directives and document markers
         n = len(line)
         if not (content[0] == "-" and (len(content) == 1 or content[1] == " ")):
-            shape = self._entry_shape(line, base, col)
+            shape = self._read_entry(line, base, col)
             if shape is None:
-                return (_SCALAR, col, False)
+                return (_SCALAR, col, False, self._inline(line, base, col), base)
             _c, key, value_col, value, read_at = shape
             return (_ENTRY, col, False, key, value_col, value, read_at)
         p = col + 1
@@ -275,7 +295,7 @@ class _BlockReader:
             return (_ITEM_PENDING, col, True)
         if line[p] == "-" and (p + 1 == n or line[p + 1] == " "):
             return (_OTHER, col, True)
-        shape = self._entry_shape(line, base, p)
+        shape = self._read_entry(line, base, p)
         if shape is None:
             return (_ITEM_VALUE, col, p, self._inline(line, base, p), base)
         _c, key, value_col, value, read_at = shape
@@ -398,6 +418,13 @@ class _BlockReader:
         shape = self.shapes.get(s)
         if shape is not None and shape[0] == col:
             return shape
+        shape = self._read_entry(s, base, col)
+        if shape is not None:
+            self.shapes[s] = shape
+        return shape
+
+    def _read_entry(self, s: str, base: int, col: int) -> tuple | None:
+        """:meth:`_entry_shape` of the line ``s``, read now."""
         found = self._key(s, col)
         if found is None:
             return None
@@ -407,11 +434,8 @@ class _BlockReader:
         while p < n and s[p] == " ":
             p += 1
         if p == n or s[p] == "#":
-            shape = (col, key, colon + 2, _PENDING, base)
-        else:
-            shape = (col, key, p + 1, self._inline(s, base, p), base)
-        self.shapes[s] = shape
-        return shape
+            return (col, key, colon + 2, _PENDING, base)
+        return (col, key, p + 1, self._inline(s, base, p), base)
 
     def _relocated(self, value: MarkedDict | MarkedList, base: int) -> MarkedDict | MarkedList:
         """A copy of the flow collection ``value``, read on another line of the same text, for the
@@ -484,7 +508,7 @@ class _BlockReader:
             text = (s[p:] if comment == -1 else s[p:comment]).rstrip(" ")
             if ": " in text or text[-1] == ":" or not _plain_may_start(text):
                 raise _Decline
-            return self.resolved[text]
+            return self.resolved[text] if text[0] in RESOLVED_FIRST else text
         if end < len(s):
             rest = s[end:].lstrip(" ")
             if rest and (rest[0] != "#" or s[end] != " "):

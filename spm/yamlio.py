@@ -238,6 +238,11 @@ def construct_core(tag: str, value: str) -> Any:
     return None
 
 
+RESOLVED_FIRST = frozenset(first for first in _Resolver.yaml_implicit_resolvers if first)
+"""The first characters of the plain scalars that may be something else than a string
+(``true``, ``null``, ``~``, numbers): any other plain scalar is its text."""
+
+
 def resolve_plain(value: str) -> Any:
     """The value of a plain (unquoted) scalar under this loader's rules, e.g. ``3``, ``true``,
     ``~``; ``on`` and ``yes`` stay strings. The same as libyaml's path through :class:`_Resolver`."""

@@ -216,3 +216,37 @@ def test_a_move_that_mostly_turns_the_wrist_is_timed_by_its_rotation():
     batch.add(MotionPlan([step]), start, 0)
     assert [msg for *_, msg in batch.problems()] == problems
     assert ArmLimits("psm1", ArmConfig(move_timeout_s=30))._scalar_violations(step, start) == []  # 2 s at 45 deg/s
+
+
+@pytest.mark.parametrize(
+    "ws",
+    [
+        {},
+        {"yaw_deg": [-60, 60], "pitch_deg": [-45, 45], "insertion_mm": [25, 200]},
+        {"yaw_deg": [10, 30], "pitch_deg": [-90, -20], "insertion_mm": [0, 240]},
+        {"yaw_deg": [-179, 179], "pitch_deg": [-95, 95], "box_min_mm": [-40, -40, -150], "box_max_mm": [40, 40, -20]},
+        {"yaw_deg": [-170, 170], "pitch_deg": [-30, 60], "insertion_mm": [80, 120]},
+    ],
+)
+def test_segments_skipped_unsampled_are_those_no_sample_of_which_is_outside(ws):
+    """segments_violations samples only the segments it cannot clear from their ends: it must
+    report exactly what sampling every segment reports, for segments whose ends are inside the
+    workspace but whose middles may leave it (through the inner insertion limit, bulging past a
+    pitch limit, sweeping the long way round in yaw, leaving the box)."""
+    lim = limits(**ws)
+    rng = np.random.default_rng(11)
+    n = 3000
+
+    def inside(count):
+        yaw = rng.uniform(*lim.yaw, count)
+        pitch = rng.uniform(*lim.pitch, count)
+        ins = rng.uniform(max(lim.insertion[0], 1e-3), lim.insertion[1], count)
+        pts = np.array([rcm_position(*j) for j in zip(yaw, pitch, ins)])
+        return pts if lim.box is None else np.clip(pts, lim.box[0] + 0.001, lim.box[1] - 0.001)
+
+    starts = inside(n)
+    ends = np.vstack([inside(n // 2), starts[: n - n // 2] + rng.normal(0, 0.01, (n - n // 2, 3))])  # long and short
+    found = lim.segments_violations(starts, ends)
+    assert found == lim.segments_violations_sampled(starts, ends)
+    skipped = int(lim._segments_surely_inside(starts, ends).sum())
+    assert skipped > n // 10 and len(found) > 0  # both paths really ran

@@ -1,5 +1,7 @@
 """Registers the ``sequence`` subtask."""
 
+from pydantic import ConfigDict
+
 from spm.hookspecs import hookimpl
 from spm.models import StrictModel
 from spm.subtask import PlanContext, PrimitiveCall, SubtaskPlugin
@@ -7,6 +9,8 @@ from spm.subtask import PlanContext, PrimitiveCall, SubtaskPlugin
 
 class SequenceParams(StrictModel):
     """A sequence has no params of its own: its ``primitives:`` list is the plan."""
+
+    model_config = ConfigDict(frozen=True)
 
 
 class Sequence(SubtaskPlugin):
