@@ -170,6 +170,7 @@ class _BlockReader:
         kinds: dict[str, tuple] = {}
         classify = self._classify
         relocated = self._relocated
+        entry = self._entry
         file = self.file
         for base, line in zip(range(step, (len(lines) + 1) * step, step), lines):
             kind = kinds.get(line)
@@ -184,7 +185,7 @@ class _BlockReader:
                 continue
             top = stack[-1]
             if top.pending:
-                dash = what is not _ENTRY and what is not _SCALAR
+                dash = kind[2]
                 if col > top.indent or (col == top.indent and dash and top.is_map):
                     # the value of the pending key or '-' starts on this line
                     top.pending = False
@@ -220,11 +221,10 @@ class _BlockReader:
                 if not top.is_map:
                     self._line(line, base, col, False)  # ends an indentless sequence, or declines
                     continue
-                node = top.node
             elif what is _SCALAR or top.is_map:
                 raise _Decline  # a scalar where a key or item belongs, or '- ' where a key belongs
             elif what is _ITEM_ENTRY:  # '- key: ...': a mapping starts at column p as the item
-                p = kind[2]
+                p = kind[4]
                 node = _new_dict(file, base, p)
                 seq = top.node
                 seq.append(node)
@@ -238,27 +238,13 @@ class _BlockReader:
                     value = relocated(value, base)
                 seq = top.node
                 seq.append(value)
-                seq.item_marks.append(base | (kind[2] + 1))
+                seq.item_marks.append(base | (kind[5] + 1))
                 continue
             else:  # _ITEM_PENDING: '-' alone, its value below (or null)
                 top.pending = True
                 top.pending_mark = base | (col + 2)
                 continue
-            # a 'key: ...' entry of the mapping ``node`` (``top``) at column ``col``
-            _w, _c, _d, key, value_col, value, read_at = kind
-            if key in node:
-                raise _Decline  # a duplicate key: libyaml's path reports it
-            if value is _PENDING:
-                top.pending = True
-                top.pending_key = key
-                top.pending_key_mark = base | (col + 1)
-                top.pending_mark = base | value_col
-                continue
-            if read_at != base and (type(value) is MarkedDict or type(value) is MarkedList):
-                value = relocated(value, base)
-            node[key] = value
-            node.key_marks[key] = base | (col + 1)
-            node.value_marks[key] = base | value_col
+            entry(top, line, base, col, kind[3])  # a 'key: ...' entry of the mapping ``top`` at ``col``
         if not stack:
             raise _Decline  # nothing but comments: libyaml's path reports the empty file
         top = stack[-1]
@@ -267,13 +253,14 @@ class _BlockReader:
         return self.root
 
     def _classify(self, line: str, base: int) -> tuple:
-        """What the line ``line`` (first read on the line ``base``) is, whatever its place:
-        ``(_SKIP,)`` for a blank or comment line; ``(_ENTRY, col, dash, key, value column,
-        value or _PENDING, base)`` for ``key: ...`` at ``col``; ``(_ITEM_ENTRY, col, p, key,
-        value column, value or _PENDING, base)`` for ``- key: ...`` (the key at ``p``);
-        ``(_ITEM_VALUE, col, p, value, base)`` for ``- value``; ``(_ITEM_PENDING, col, True)``
-        for ``-`` alone; ``(_SCALAR, col, False, value, base)`` for a value alone; ``(_OTHER, col, dash)``
-        for the rest (``- - x``), placed by :meth:`_line`. Raises :class:`_Decline` for what
+        """What the line ``line`` (first read on the line ``base``) is, whatever its place: a
+        tuple ``(kind, col, dash, ...)``, ``col`` where its content starts and ``dash`` whether
+        that is ``- ``. ``(_SKIP,)`` for a blank or comment line; ``(_ENTRY, col, False, shape)``
+        for ``key: ...`` (``shape`` as :meth:`_entry_shape` gives it); ``(_ITEM_ENTRY, col, True,
+        shape, p)`` for ``- key: ...`` with the key at ``p``; ``(_ITEM_VALUE, col, True, value,
+        base, p)`` for ``- value`` with the value at ``p``; ``(_ITEM_PENDING, col, True)`` for
+        ``-`` alone; ``(_SCALAR, col, False, value, base)`` for a value alone; ``(_OTHER, col,
+        dash)`` for the rest (``- - x``), placed by :meth:`_line`. Raises :class:`_Decline` for what
         this reader never reads, wherever it stands."""
         content = line.lstrip(" ")
         if not content or content[0] == "#":
@@ -286,8 +273,7 @@ class _BlockReader:
             shape = self._read_entry(line, base, col)
             if shape is None:
                 return (_SCALAR, col, False, self._inline(line, base, col), base)
-            _c, key, value_col, value, read_at = shape
-            return (_ENTRY, col, False, key, value_col, value, read_at)
+            return (_ENTRY, col, False, shape)
         p = col + 1
         while p < n and line[p] == " ":
             p += 1
@@ -297,9 +283,8 @@ class _BlockReader:
             return (_OTHER, col, True)
         shape = self._read_entry(line, base, p)
         if shape is None:
-            return (_ITEM_VALUE, col, p, self._inline(line, base, p), base)
-        _c, key, value_col, value, read_at = shape
-        return (_ITEM_ENTRY, col, p, key, value_col, value, read_at)
+            return (_ITEM_VALUE, col, True, self._inline(line, base, p), base, p)
+        return (_ITEM_ENTRY, col, True, shape, p)
 
     def _line(self, s: str, base: int, col: int, dash: bool) -> None:
         """Place the line ``s`` (content from column ``col``; ``dash``: it starts with ``- ``)."""
