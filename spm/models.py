@@ -23,9 +23,11 @@ NonNegativeFloat = Annotated[float, Field(ge=0)]
 
 
 class StrictModel(BaseModel):
-    """Base of every model read from YAML: no unknown keys, no silent type coercion."""
+    """Base of every model read from YAML: no unknown keys, no silent type coercion, and no
+    ``.nan`` or ``.inf`` (YAML floats) where a number is expected: a position or speed that is not
+    finite would pass every comparison with a limit."""
 
-    model_config = ConfigDict(strict=True, extra="forbid", use_attribute_docstrings=True)
+    model_config = ConfigDict(strict=True, extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False)
 
 
 def _check_range(name: str, r: list[float] | None) -> None:

@@ -138,9 +138,10 @@ class ArmLimits:
         """
         eps = 1e-9
         ins = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm of the rows, bit for bit
-        bad = (ins < self.insertion[0] - eps) | (ins > self.insertion[1] + eps)
+        bad = ~((ins >= self.insertion[0] - eps) & (ins <= self.insertion[1] + eps))  # NaN is outside too
         safe = np.where(ins < 1e-12, 1.0, ins)
-        dx, dy, dz = x / safe, y / safe, z / safe
+        with np.errstate(invalid="ignore"):  # inf / inf: such a point is already bad
+            dx, dy, dz = x / safe, y / safe, z / safe
         unsure = np.flatnonzero(~self._angles_surely_inside(dx, dy, dz))
         if unsure.size:
             pitch = np.arcsin(np.clip(-dy[unsure], -1.0, 1.0))
@@ -170,6 +171,8 @@ class ArmLimits:
         return sure & (ratio > t_lo) & (ratio < t_hi)
 
     def _explain(self, point: np.ndarray) -> str:
+        if not np.isfinite(point).all():
+            return f"position [{', '.join(f'{v * 1000:.1f}' for v in point)}] mm is not a finite position"
         yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
         eps = 1e-9
         out = []
@@ -198,19 +201,22 @@ class ArmLimits:
         """For (N, 3) segment ends, ``{segment index: violation}`` of the segments leaving the workspace.
 
         Each straight segment is sampled every :attr:`PATH_SAMPLE_M` (ends included), all segments
-        in one vectorised pass; the first bad sample of a segment is the one explained.
+        in one vectorised pass; the first bad sample of a segment is the one explained. Segments
+        that :meth:`_segments_surely_inside` clears are not sampled, and a segment with an end
+        that is not finite (NaN, inf) is a violation without sampling.
         """
         starts = np.asarray(starts, dtype=float).reshape(-1, 3)
         ends = np.asarray(ends, dtype=float).reshape(-1, 3)
-        todo = np.flatnonzero(~self._segments_surely_inside(starts, ends))
-        if todo.size == 0:
-            return {}
-        if todo.size < len(starts):  # sample only the others; report them by their own index
-            return {int(todo[k]): msg for k, msg in self.segments_violations_sampled(starts[todo], ends[todo]).items()}
-        return self.segments_violations_sampled(starts, ends)
+        finite_start, finite_end = np.isfinite(starts).all(axis=1), np.isfinite(ends).all(axis=1)
+        out = {int(k): self._explain(starts[k] if not finite_start[k] else ends[k]) for k in np.flatnonzero(~(finite_start & finite_end))}
+        finite = np.flatnonzero(finite_start & finite_end)
+        todo = finite[~self._segments_surely_inside(starts[finite], ends[finite])]
+        if todo.size:  # sample only these; report them by their own index
+            out.update({int(todo[k]): msg for k, msg in self.segments_violations_sampled(starts[todo], ends[todo]).items()})
+        return dict(sorted(out.items()))
 
     def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, str]:
-        """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3)."""
+        """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3), all finite."""
         lengths = np.linalg.norm(ends - starts, axis=1)
         counts = np.maximum(2, np.ceil(lengths / self.PATH_SAMPLE_M).astype(np.int64) + 1)
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -230,7 +236,7 @@ class ArmLimits:
         return out
 
     def _segments_surely_inside(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """For (N, 3) segment ends, True where every point of the segment is inside the workspace,
+        """For (N, 3) finite segment ends, True where every point of the segment is inside the workspace,
         decided from the ends alone; False means "not sure" (the segment is then sampled), never
         "outside". So a segment is skipped only if no sample of it could be outside.
 

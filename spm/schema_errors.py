@@ -67,7 +67,7 @@ def _message(err: dict, model: type[BaseModel]) -> str:
         msg = "Input should be a valid dictionary"
     if msg.startswith("Value error, "):
         return msg[len("Value error, ") :]
-    if kind.endswith("_type") or kind in ("literal_error", "enum", "too_short", "too_long", "greater_than", "less_than", "greater_than_equal", "less_than_equal"):
+    if kind.endswith("_type") or kind in ("finite_number", "literal_error", "enum", "too_short", "too_long", "greater_than", "less_than", "greater_than_equal", "less_than_equal"):
         shown = repr(value)
         if len(shown) > 60:
             shown = shown[:57] + "..."

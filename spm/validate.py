@@ -10,6 +10,7 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 from __future__ import annotations
 
 import gc
+import math
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -358,9 +359,9 @@ _PLAIN = frozenset((str, int, float, bool, type(None)))
 
 
 def _plain_key(params: Any) -> tuple | None:
-    """A hashable key equal for equal params of plain scalars, types included (strict
-    validation tells ``1``, ``1.0`` and ``true`` apart, which compare equal); None for anything
-    else, a list for instance."""
+    """A hashable key equal for equal params of plain scalars, types and the sign of zero
+    included (strict validation tells ``1``, ``1.0`` and ``true`` apart, which compare equal, and
+    keeps ``-0.0``); None for anything else, a list for instance."""
     if type(params) is not MarkedDict:
         return None
     key = []
@@ -368,7 +369,7 @@ def _plain_key(params: Any) -> tuple | None:
         kind = type(value)
         if kind not in _PLAIN:
             return None
-        key.append((name, kind, value))
+        key.append((name, kind, value, math.copysign(1.0, value) if kind is float else 0.0))  # -0.0 == 0.0
     return tuple(key)
 
 

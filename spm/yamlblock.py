@@ -163,8 +163,8 @@ class _BlockReader:
         the usual lines (a ``key: ...`` entry, a ``- ...`` item) are then placed right here, and
         the rest through :meth:`_line`, on the same stack."""
         lines = text.split("\n")
-        if len(text) >> COLUMN_BITS and max(map(len, lines)) >> COLUMN_BITS:
-            raise _Decline  # a column would not fit in a packed mark
+        if len(text) + 2 > _COLUMN_MASK and max(map(len, lines)) + 2 > _COLUMN_MASK:
+            raise _Decline  # a column (up to a line's length + 2, after a last '-') would not fit in a packed mark
         step = 1 << COLUMN_BITS
         stack = self.stack
         kinds: dict[str, tuple] = {}

@@ -139,12 +139,14 @@ class MarkedDict(dict):
     @property
     def mark(self) -> Mark:
         at = self._at
+        if type(at) is not int:
+            return at  # a Mark whose column does not fit in a packed one
         return _new_mark(Mark, (self._file, at >> COLUMN_BITS, at & _COLUMN_MASK))
 
     @mark.setter
     def mark(self, mark: Mark) -> None:
         self._file = mark.file
-        self._at = mark.line << COLUMN_BITS | min(mark.column, _COLUMN_MASK)  # columns past 2**20 - 1 read as that
+        self._at = mark.line << COLUMN_BITS | mark.column if mark.column <= _COLUMN_MASK else mark
 
     def mark_of(self, key: Any) -> Mark:
         return _as_mark(self.value_marks.get(key), self)

@@ -158,7 +158,7 @@ def _reference_bad(lim: ArmLimits, pts: np.ndarray) -> np.ndarray:
     bad |= (j[:, 1] > lim.pitch[1] + eps) | (j[:, 2] < lim.insertion[0] - eps) | (j[:, 2] > lim.insertion[1] + eps)
     if lim.box is not None:
         bad |= np.any(pts < lim.box[0] - eps, axis=1) | np.any(pts > lim.box[1] + eps, axis=1)
-    return bad
+    return bad | ~np.isfinite(pts).all(axis=1)
 
 
 @pytest.mark.parametrize(
@@ -250,3 +250,16 @@ def test_segments_skipped_unsampled_are_those_no_sample_of_which_is_outside(ws):
     assert found == lim.segments_violations_sampled(starts, ends)
     skipped = int(lim._segments_surely_inside(starts, ends).sum())
     assert skipped > n // 10 and len(found) > 0  # both paths really ran
+
+
+def test_a_position_that_is_not_finite_is_outside_the_workspace():
+    """NaN passes every comparison with a limit: a NaN or inf point or path end must still be
+    refused, with a message that says why (perception could produce one at run time)."""
+    lim = limits()
+    for bad in ([np.nan, 0.0, -0.1], [0.0, np.inf, -0.1], [0.0, 0.0, -np.inf]):
+        assert lim.point_violations(np.array([bad])) == [lim._explain(np.array(bad))]
+        assert "not a finite position" in lim._explain(np.array(bad))
+        inside = np.array([0.0, 0.0, -0.1])
+        for a, b in ((inside, np.array(bad)), (np.array(bad), inside)):
+            found = lim.segments_violations(np.array([inside, a]), np.array([inside + 0.001, b]))
+            assert list(found) == [1] and "not a finite position" in found[1]

@@ -216,6 +216,22 @@ CASES = {
         ),
         "'Proc-1' is not a valid id",
     ),
+    "number_not_finite": (
+        workflow(
+            """
+            id: proc
+            phases:
+              - id: p
+                subtasks:
+                  - id: a
+                    type: sequence
+                    arm: psm1
+                    primitives:
+                      - move_to: {position_mm: [.nan, 0, -100]}  #!
+            """
+        ),
+        "Input should be a finite number, got nan",
+    ),
     "missing_retractor_jaw_primitive": (
         workflow(
             """

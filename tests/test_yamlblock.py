@@ -189,3 +189,14 @@ def test_random_texts_read_as_libyaml_reads_them_or_are_declined():
                 text = _mutated(rng, text)
         accepted += same_as_libyaml(text)
     assert accepted > 300  # the comparison above really ran on many texts
+
+
+def test_marks_past_the_packed_column_range_stay_exact():
+    """A line too long for packed marks (columns from 2**20 - 1 on) is left to libyaml, whose
+    marks are kept as they are, the containers' own included."""
+    near = 2**20 - 1
+    for text in ("k:\n" + " " * (near - 2) + "a:\n", "k:\n" + " " * (near - 1) + "-\n"):  # a null's mark at column 2**20
+        assert parse_block(text, "f.yaml") is None
+    value, errors = parse_yaml("a: [" + "1, " * 400000 + "[2]]\n", "f.yaml")
+    assert not errors
+    assert tuple(value["a"].mark_of(400000)) == ("f.yaml", 1, 1200005) == tuple(value["a"][400000].mark)
