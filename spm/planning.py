@@ -171,8 +171,9 @@ class ArmLimits:
         return sure & (ratio > t_lo) & (ratio < t_hi)
 
     def _explain(self, point: np.ndarray) -> str:
+        p_mm = ", ".join(f"{v * 1000:.1f}" for v in point)
         if not np.isfinite(point).all():
-            return f"position [{', '.join(f'{v * 1000:.1f}' for v in point)}] mm is not a finite position"
+            return f"position [{p_mm}] mm is not a finite position"
         yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
         eps = 1e-9
         out = []
@@ -188,7 +189,6 @@ class ArmLimits:
             lo, hi = self.box
             if np.any(point < lo - eps) or np.any(point > hi + eps):
                 out.append("outside the workspace box")
-        p_mm = ", ".join(f"{v * 1000:.1f}" for v in point)
         return f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out)
 
     def point_violations(self, points_m: np.ndarray) -> list[str]:

@@ -169,7 +169,7 @@ class _BlockReader:
         stack = self.stack
         kinds: dict[str, tuple] = {}
         classify = self._classify
-        relocated = self._relocated
+        placed = self._placed
         entry = self._entry
         file = self.file
         for base, line in zip(range(step, (len(lines) + 1) * step, step), lines):
@@ -190,9 +190,7 @@ class _BlockReader:
                     # the value of the pending key or '-' starts on this line
                     top.pending = False
                     if what is _SCALAR:
-                        value = kind[3]
-                        if kind[4] != base and (type(value) is MarkedDict or type(value) is MarkedList):
-                            value = relocated(value, base)
+                        value = placed(kind[3], kind[4], base)
                     else:
                         value = _new_list(file, base, col) if dash else _new_dict(file, base, col)
                     parent = top.node
@@ -233,11 +231,8 @@ class _BlockReader:
                 stack.append(top)
                 col = p
             elif what is _ITEM_VALUE:
-                value = kind[3]
-                if kind[4] != base and (type(value) is MarkedDict or type(value) is MarkedList):
-                    value = relocated(value, base)
                 seq = top.node
-                seq.append(value)
+                seq.append(placed(kind[3], kind[4], base))
                 seq.item_marks.append(base | (kind[5] + 1))
                 continue
             else:  # _ITEM_PENDING: '-' alone, its value below (or null)
@@ -389,8 +384,7 @@ class _BlockReader:
             frame.pending_key_mark = base | (col + 1)
             frame.pending_mark = base | value_col
             return
-        if read_at != base and (type(value) is MarkedDict or type(value) is MarkedList):
-            value = self._relocated(value, base)
+        value = self._placed(value, read_at, base)
         node[key] = value
         node.key_marks[key] = base | (col + 1)
         node.value_marks[key] = base | value_col
@@ -421,6 +415,13 @@ class _BlockReader:
         if p == n or s[p] == "#":
             return (col, key, colon + 2, _PENDING, base)
         return (col, key, p + 1, self._inline(s, base, p), base)
+
+    def _placed(self, value: Any, read_at: int, base: int) -> Any:
+        """``value``, read on the line ``read_at``, as the value on the line ``base``: itself if
+        that is the same line or it is a scalar (shared), else a copy (:meth:`_relocated`)."""
+        if read_at != base and (type(value) is MarkedDict or type(value) is MarkedList):
+            return self._relocated(value, base)
+        return value
 
     def _relocated(self, value: MarkedDict | MarkedList, base: int) -> MarkedDict | MarkedList:
         """A copy of the flow collection ``value``, read on another line of the same text, for the

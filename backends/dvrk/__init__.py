@@ -7,6 +7,7 @@ Modules, one job each:
   would implement the same :class:`~backends.dvrk.link.Transport`);
 - :mod:`.feed`: thread-safe stores of what an arm or a camera last published;
 - :mod:`.arm`, :mod:`.motion`: the CRTK arm (busy protocol, watchdog, fault latch, interpolation);
+- :mod:`.pacing`: loops at a fixed wall-clock rate (the servo stream, the simulator);
 - :mod:`.camera`: stereo from ROS image topics or from OpenCV devices;
 - :mod:`.backend`, :mod:`.plugin`: the backend and its plugin (``dvrk`` and ``spm dvrk-sim``);
 - :mod:`.sim`: the simulated PSM node served by ``spm dvrk-sim``.

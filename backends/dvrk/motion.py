@@ -29,6 +29,7 @@ from spm.backend import ArmFault, BackendError, MoveTimeout, State, move_duratio
 from spm.geometry import Pose
 
 from backends import quaternion
+from backends.dvrk.pacing import WallPacer
 
 class Stop(Exception):
     """The move was stopped by ``hold``."""
@@ -108,21 +109,15 @@ class Motion:
     def stream(self, duration_s: float, send) -> None:
         """Call ``send(s)`` for s from 0 to 1 over ``duration_s`` of ROS time, at the servo rate."""
         arm = self.arm
-        period = 1.0 / arm.options.servo_rate_hz
+        pacer = WallPacer(1.0 / arm.options.servo_rate_hz)
         t0 = arm.transport.now()
-        next_wall = time.monotonic()
         while True:
             self.check()
             s = 1.0 if duration_s <= 0 else min(1.0, (arm.transport.now() - t0) / duration_s)
             send(s)
             if s >= 1.0:
                 return
-            next_wall += period
-            delay = next_wall - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_wall = time.monotonic()
+            pacer.wait()
 
     def complete(self, command) -> int:
         """Send the goal with ``command()`` and wait for the busy protocol; returns the sequence

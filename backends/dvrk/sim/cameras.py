@@ -73,6 +73,7 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
         from spm.geometry import Pose
         from spm.validate import validate_file
 
+        from backends.dvrk.pacing import WallPacer
         from backends.dvrk.ros1 import convert
         from backends.dvrk.sim.world import SimWorld
 
@@ -97,7 +98,7 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
         for side, info in zip(("left", "right"), world.camera_infos(cam)):
             p[f"{side}_info"].publish(convert.fill_info(stamp(CameraInfo(), sim_t.value), info))
     ready.set()
-    period, next_wall, frames = 1.0 / fps, time.monotonic(), 0
+    pacer, frames = WallPacer(1.0 / fps, stop_event.wait), 0
     while not stop_event.is_set():
         while True:
             try:
@@ -112,12 +113,7 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
             p["left"].publish(convert.bgr_to_image(stamp(Image(), t), left))
             p["right"].publish(convert.bgr_to_image(stamp(Image(), t), right))
             frames += 1
-        next_wall += period
-        delay = next_wall - time.monotonic()
-        if delay > 0:
-            stop_event.wait(delay)
-        else:
-            next_wall = time.monotonic()
+        pacer.wait()
     while True:  # openings still queued count too
         try:
             world.jaw_opened(*events.get_nowait())

@@ -15,6 +15,7 @@ import json
 import threading
 import time
 
+from backends.dvrk.pacing import WallPacer
 from backends.dvrk.ros1 import convert
 from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
 from backends.dvrk.sim.faults import parse_inject
@@ -212,18 +213,13 @@ class SimNode:
     def run(self, duration_s: float | None = None) -> None:
         """Tick until :meth:`stop` (or ``duration_s`` of wall time)."""
         t_end = None if duration_s is None else time.monotonic() + duration_s
-        next_wall = time.monotonic()
+        pacer = WallPacer(self.period, self._stop.wait)
         try:
             while not self._stop.is_set():
                 self._tick()
-                next_wall += self.period
-                now = time.monotonic()
-                if t_end is not None and now > t_end:
+                if t_end is not None and time.monotonic() > t_end:
                     break
-                if next_wall > now:
-                    self._stop.wait(next_wall - now)
-                else:
-                    next_wall = now
+                pacer.wait()
         finally:
             self._stop.set()
 
