@@ -1,11 +1,15 @@
 """Rotation matrices <-> unit quaternions (x, y, z, w), as geometry_msgs and PyBullet carry them, and
-slerp between rotations: shared by the backends that talk quaternions (dVRK, PyBullet)."""
+slerp between rotations and the straight-line move between poses: shared by the backends that talk
+quaternions (dVRK, PyBullet)."""
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
+
+from spm.geometry import Pose
 
 
 def from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -46,13 +50,33 @@ def to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
 
 def slerp(r0: np.ndarray, r1: np.ndarray, s: float) -> np.ndarray:
     """The rotation a fraction ``s`` (0..1) of the way from ``r0`` to ``r1`` along the shortest arc."""
-    q0, q1 = np.array(from_matrix(r0)), np.array(from_matrix(r1))
-    dot = float(q0 @ q1)
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + s * (q1 - q0)
-    else:
-        theta = math.acos(dot)
-        q = (math.sin((1 - s) * theta) * q0 + math.sin(s * theta) * q1) / math.sin(theta)
-    return to_matrix(*q)
+    return _Slerp(r0, r1)(s)
+
+
+class _Slerp:
+    """:func:`slerp` from ``r0`` to ``r1`` with the ends' quaternions and their angle computed once."""
+
+    def __init__(self, r0: np.ndarray, r1: np.ndarray):
+        q0, q1 = np.array(from_matrix(r0)), np.array(from_matrix(r1))
+        dot = float(q0 @ q1)
+        if dot < 0:
+            q1, dot = -q1, -dot
+        self.q0, self.q1 = q0, q1
+        self.theta = None if dot > 0.9995 else math.acos(dot)
+
+    def __call__(self, s: float) -> np.ndarray:
+        q0, q1, theta = self.q0, self.q1, self.theta
+        if theta is None:
+            q = q0 + s * (q1 - q0)
+        else:
+            q = (math.sin((1 - s) * theta) * q0 + math.sin(s * theta) * q1) / math.sin(theta)
+        return to_matrix(*q)
+
+
+def interpolator(a: Pose, b: Pose) -> Callable[[float], Pose]:
+    """The pose a fraction ``s`` (0..1) of the way from ``a`` to ``b``: the straight line between the
+    positions and :func:`slerp` between the rotations, as every backend moves (the ends' quaternions
+    computed once per move, not at every control step)."""
+    rotation = _Slerp(a.rotation, b.rotation)
+    start, delta = a.position, b.position - a.position
+    return lambda s: Pose(start + delta * s, rotation(s))

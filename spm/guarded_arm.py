@@ -91,7 +91,7 @@ class GuardedArm:
         state = self.state()
         self.check(step, state)
         if isinstance(step, Move):
-            turn = math.radians(self.limits.config.speed_limits.angular_deg_s)
+            turn = self.limits.max_angular_speed
             nominal = move_duration(state.pose, step.target, step.speed_m_s, turn)
             self._record(
                 "command",

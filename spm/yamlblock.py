@@ -25,7 +25,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from spm.yamlio import COLUMN_BITS, RESOLVED_FIRST, MarkedDict, MarkedList, resolve_plain
+from spm.yamlio import COLUMN_BITS, COLUMN_MASK, RESOLVED_FIRST, MarkedDict, MarkedList, resolve_plain
 
 _MAX_KEY = 1024
 """libyaml's limit on the length of an implicit key."""
@@ -62,7 +62,6 @@ _DOUBLE_QUOTED = re.compile(r'"([^"\\]*)"')
 
 
 
-_COLUMN_MASK = (1 << COLUMN_BITS) - 1
 _PENDING = object()
 """The value of a key with nothing after it on its line (yet)."""
 
@@ -163,7 +162,7 @@ class _BlockReader:
         the usual lines (a ``key: ...`` entry, a ``- ...`` item) are then placed right here, and
         the rest through :meth:`_line`, on the same stack."""
         lines = text.split("\n")
-        if len(text) + 2 > _COLUMN_MASK and max(map(len, lines)) + 2 > _COLUMN_MASK:
+        if len(text) + 2 > COLUMN_MASK and max(map(len, lines)) + 2 > COLUMN_MASK:
             raise _Decline  # a column (up to a line's length + 2, after a last '-') would not fit in a packed mark
         step = 1 << COLUMN_BITS
         stack = self.stack
@@ -443,7 +442,7 @@ class _BlockReader:
                 if type(item) is MarkedDict or type(item) is MarkedList:
                     copied[key] = self._relocated(item, base)
         copied._file = self.file
-        copied._at = base | (value._at & _COLUMN_MASK)
+        copied._at = base | (value._at & COLUMN_MASK)
         return copied
 
     def _key(self, s: str, col: int) -> tuple[Any, int] | None:

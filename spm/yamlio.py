@@ -89,7 +89,8 @@ COLUMN_BITS = 20
 garbage collector nothing, unlike a tuple or an object per key."""
 
 
-_COLUMN_MASK = (1 << COLUMN_BITS) - 1
+COLUMN_MASK = (1 << COLUMN_BITS) - 1
+"""The column part of a packed mark (``packed & COLUMN_MASK``); columns are at most this."""
 _new_mark = tuple.__new__
 """``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
 
@@ -109,9 +110,9 @@ def _as_mark(raw: Any, container: "MarkedDict | MarkedList") -> Mark:
     line: the marks inside a flow collection), PyYAML's own 0-based mark from libyaml, or already
     a :class:`Mark`; None is the container's own mark."""
     if type(raw) is int:
-        if raw <= _COLUMN_MASK:
-            raw |= container._at & ~_COLUMN_MASK
-        return _new_mark(Mark, (container._file, raw >> COLUMN_BITS, raw & _COLUMN_MASK))
+        if raw <= COLUMN_MASK:
+            raw |= container._at & ~COLUMN_MASK
+        return _new_mark(Mark, (container._file, raw >> COLUMN_BITS, raw & COLUMN_MASK))
     if raw is None:
         return container.mark
     if type(raw) is Mark:
@@ -141,12 +142,12 @@ class MarkedDict(dict):
         at = self._at
         if type(at) is not int:
             return at  # a Mark whose column does not fit in a packed one
-        return _new_mark(Mark, (self._file, at >> COLUMN_BITS, at & _COLUMN_MASK))
+        return _new_mark(Mark, (self._file, at >> COLUMN_BITS, at & COLUMN_MASK))
 
     @mark.setter
     def mark(self, mark: Mark) -> None:
         self._file = mark.file
-        self._at = mark.line << COLUMN_BITS | mark.column if mark.column <= _COLUMN_MASK else mark
+        self._at = mark.line << COLUMN_BITS | mark.column if mark.column <= COLUMN_MASK else mark
 
     def mark_of(self, key: Any) -> Mark:
         return _as_mark(self.value_marks.get(key), self)

@@ -164,8 +164,10 @@ class CartesianMotion(Motion):
         arm, a, b = self.arm, self.start_pose, self.goal
         duration = move_duration(a, b, self.speed, self.turn)  # a turn of the wrist is streamed too, never a jump
 
+        along = quaternion.interpolator(a, b)
+
         def send(s: float) -> None:
-            arm.link.servo_cp(Pose(a.position + (b.position - a.position) * s, quaternion.slerp(a.rotation, b.rotation, s)))
+            arm.link.servo_cp(along(s))
 
         self.stream(duration, send)
         done = self.complete(lambda: arm.link.move_cp(b))

@@ -39,6 +39,8 @@ class GrooveGeometry:
         seg, pose = phantom.segment, phantom.pose
         plane = np.array([[seg.direction[0], seg.normal[0], 0.0], [seg.direction[1], seg.normal[1], 0.0], [0.0, 0.0, 1.0]])
         self.rotation = pose.rotation @ plane
+        self.origin_mm = pose.to_camera(np.array([*seg.start_mm, 0.0]))
+        """The line's start in world (camera) mm: the origin of the line coordinates."""
         """Columns: the s, r and w axes in the world (camera) frame."""
 
     # -- the groove ---------------------------------------------------------------------------
@@ -65,25 +67,23 @@ class GrooveGeometry:
     # -- frames -------------------------------------------------------------------------------
     def to_world(self, srw_mm: np.ndarray) -> np.ndarray:
         """(..., 3) line coordinates (s, r, w) -> (..., 3) world (camera) mm."""
-        srw = np.asarray(srw_mm, float)
-        start = np.array([*self.phantom.segment.start_mm, 0.0])
-        return (srw @ self.rotation.T) + self.phantom.pose.to_camera(start)
+        return (np.asarray(srw_mm, float) @ self.rotation.T) + self.origin_mm
 
     def to_line(self, xyz_mm: np.ndarray) -> np.ndarray:
         """(..., 3) world mm -> (..., 3) line coordinates (s, r, w)."""
-        start = self.phantom.pose.to_camera(np.array([*self.phantom.segment.start_mm, 0.0]))
-        return (np.asarray(xyz_mm, float) - start) @ self.rotation
+        return (np.asarray(xyz_mm, float) - self.origin_mm) @ self.rotation
 
     def element_box(self, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(centre (s, r, w), half extents (s, r, w)) of element (bin i, layer k), mm."""
-        s0, s1 = self.s_edges[i], self.s_edges[i + 1]
-        w0, w1 = self.w_edges[k], self.w_edges[k + 1]
-        return np.array([(s0 + s1) / 2, 0.0, (w0 + w1) / 2]), np.array([(s1 - s0) / 2, float(self.width_at(w0)) / 2, (w1 - w0) / 2])
+        return self._box(i, self.w_edges[k], self.w_edges[k + 1])
 
     def column_box(self, i: int, k_top: int) -> tuple[np.ndarray, np.ndarray]:
         """The intact stack of bin ``i`` from layer ``k_top`` down to the bottom, as one box."""
+        return self._box(i, self.w_edges[k_top], self.w_edges[-1])
+
+    def _box(self, i: int, w0: float, w1: float) -> tuple[np.ndarray, np.ndarray]:
+        """The box of bin ``i`` between depths ``w0`` and ``w1`` (mm), as the groove is ``w0`` wide."""
         s0, s1 = self.s_edges[i], self.s_edges[i + 1]
-        w0, w1 = self.w_edges[k_top], self.w_edges[-1]
         return np.array([(s0 + s1) / 2, 0.0, (w0 + w1) / 2]), np.array([(s1 - s0) / 2, float(self.width_at(w0)) / 2, (w1 - w0) / 2])
 
     def texture_uv(self, world_mm: np.ndarray) -> np.ndarray:

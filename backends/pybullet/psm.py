@@ -178,6 +178,7 @@ class CartesianMotion:
         arm, world = self.arm, self.arm.world
         duration = max(move_duration(self.start, self.goal, self.speed_m_s, self.angular_speed_rad_s), world.dt)
         roll = float(arm.body.targets[3])
+        along = quaternion.interpolator(self.start, self.goal)
         self.on_command()
         while True:
             t = world.now() - self.t0
@@ -185,7 +186,7 @@ class CartesianMotion:
                 arm.hold()
                 raise MoveTimeout(f"{arm.name}: move did not complete within {timeout_s:.2f} s (tip {arm._error_mm(self.goal):.2f} mm from the goal)")
             fraction = min(1.0, (t + world.dt) / duration)
-            point = Pose(self.start.position + (self.goal.position - self.start.position) * fraction, quaternion.slerp(self.start.rotation, self.goal.rotation, fraction))
+            point = along(fraction)
             try:
                 q = arm.body.inverse(point, roll)
             except Unreachable as exc:

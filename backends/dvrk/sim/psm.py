@@ -190,7 +190,7 @@ class SimPSM:
             self._refuse(f"unable to solve inverse kinematics in move_cp: {exc}", now)
             return
         duration = move_duration(self.pose, goal, self.move_speed, self.angular_speed)
-        self.traj = {"kind": "cp", "t0": now, "a": self.pose, "b": goal, "duration": duration}
+        self.traj = {"kind": "cp", "t0": now, "along": quaternion.interpolator(self.pose, goal), "duration": duration}
         self.setpoint = goal
         self._set_busy(True)
 
@@ -264,8 +264,7 @@ class SimPSM:
             return
         s = 1.0 if t >= traj["duration"] - 1e-9 else t / traj["duration"]  # a zero duration ends at once
         if kind == "cp":
-            a, b = traj["a"], traj["b"]
-            self.pose = Pose(a.position + (b.position - a.position) * s, quaternion.slerp(a.rotation, b.rotation, s))
+            self.pose = traj["along"](s)
             try:
                 self.q = KIN.inverse(self.pose.position, self.pose.rotation, float(self.q[3]))
             except Unreachable:
