@@ -403,7 +403,7 @@ def test_to_json_is_plain_json_with_the_documented_keys():
     r = locate_dissection(scene.disparity, Q, scene.start, scene.end)
     out = json.loads(json.dumps(r.to_json(), allow_nan=False))
     assert set(out) == {"status", "reason", "confidence", "profile_px", "profile_mm", "groove_depth_mm", "target", "exposed"}
-    assert set(out["target"]) == {"px", "mm"} and len(out["profile_px"]) == 301 and len(out["profile_mm"][0]) == 3
+    assert set(out["target"]) == {"px", "mm", "expected_error_mm"} and out["target"]["expected_error_mm"] > 0 and len(out["profile_px"]) == 301 and len(out["profile_mm"][0]) == 3
     full = json.loads(json.dumps(r.to_json(full=True), allow_nan=False))
     assert full["target"]["group"] == r.target["group"] and len(full["fallback"]) == 301 and "components" in full
     pr = r.to_perception_result()

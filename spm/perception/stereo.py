@@ -97,9 +97,18 @@ class StereoPipeline:
                 "texture_map": texture_full,
                 "specular_mask": specular_full,
                 "left_rectified": left_full,
+                "right_rectified": _paste(right_crop, left_full.shape, rows, cols),
                 "Q": self.Q,
                 "roi": None if roi is None else [cols.start, rows.start, cols.stop, rows.stop],
                 "region": region_conf.to_json(),
                 "timings_ms": timings,
             },
         )
+
+
+def _paste(crop: np.ndarray, shape: tuple[int, ...], rows: slice, cols: slice) -> np.ndarray:
+    """A zero image of ``shape`` (H x W [x C] of the left view) holding ``crop`` at (rows, cols):
+    the right view rectified only where it was matched."""
+    full = np.zeros(shape[:2] + crop.shape[2:], crop.dtype)
+    full[rows, cols] = crop
+    return full

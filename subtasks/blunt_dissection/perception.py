@@ -52,6 +52,9 @@ from pydantic import Field, model_validator
 
 from spm.models import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.perception import PerceptionResult
+from subtasks.blunt_dissection.curve import fit_line_curve
+from subtasks.blunt_dissection.refine import refine_along_line
+from subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
 from subtasks.blunt_dissection.signal import (
     local_minimum,
     moving_average,
@@ -115,6 +118,23 @@ class DissectionPerceptionParams(StrictModel):
     """... and by at least this many times the surface noise (the robust spread of the surface
     disparity about a straight line along the profile). Measured on the phantom: textured surfaces
     6-80 x their noise, a repeated checkerboard 2-3 x, plain 1.1 x."""
+    curve_degree: int | None = Field(3, ge=0, le=5)
+    """Degree of the robust polynomial through the reliable minima that the profile is placed on
+    (offset across the line against the position along it); None: the minima themselves."""
+    refine_disparity: bool = True
+    """Re-match the profile's disparity with patches long along the line (needs the right image)."""
+    refine_half_length_px: int = Field(7, ge=2)
+    refine_half_width_px: int = Field(1, ge=0)
+    refine_search_px: PositiveFloat = 2.0
+    refine_min_score: float = Field(0.8, ge=-1, le=1)
+    """A re-match is kept where its peak ZNCC reaches this."""
+    end_margin_px: NonNegativeFloat = 6.0
+    """No target within this distance of a clicked end (the clicks are uncertain by a few px and the
+    groove tapers off beyond its true ends)."""
+    error_model: ErrorModel = Field(default_factory=ErrorModel)
+    max_expected_error_mm: PositiveFloat = 1.2
+    """A target whose expected RMS error exceeds this is refused (chosen from the tune textures'
+    reliability curve, ``bench/accuracy.py --only worlds``)."""
     texture_gradient_min: PositiveFloat | None = None
     """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
     share of the band with a Sobel gradient at least this strong. Off by default."""
@@ -186,7 +206,8 @@ class DissectionResult:
             "profile_px": _plain(self.profile_px, 3),
             "profile_mm": _plain(self.profile_mm, 4),
             "groove_depth_mm": _plain(self.groove_depth_mm, 4),
-            "target": None if self.target is None else {"px": self.target["px"], "mm": self.target["mm"]},
+            "target": None if self.target is None else {"px": self.target["px"], "mm": self.target["mm"],
+                                                        "expected_error_mm": self.target.get("expected_error_mm")},
             "exposed": self.exposed,
         }
         if full:
@@ -256,6 +277,7 @@ def locate_dissection(
     end_px: Sequence[float],
     *,
     left_image: np.ndarray | None = None,
+    right_image: np.ndarray | None = None,
     confidence_map: np.ndarray | None = None,
     recent_targets: Sequence[int] = (),
     params: DissectionPerceptionParams | None = None,
@@ -264,11 +286,15 @@ def locate_dissection(
 
     ``recent_targets``: group indices of the earlier picks, oldest first (``result.target["group"]``).
     ``confidence_map``: H x W in [0, 1] from the stereo module (NaN counts as 0).
+    ``right_image``: the rectified right view, same size (with ``left_image``: the profile's
+    disparity is re-matched along the line, :mod:`subtasks.blunt_dissection.refine`).
     Raises ValueError on malformed input; an unusable scene is a refusal, not an exception.
     """
     t0 = time.perf_counter()
     p = params or DissectionPerceptionParams()
     disp, Q, start, end = _check_inputs(disparity_px, Q, start_px, end_px, left_image, confidence_map, recent_targets)
+    if right_image is not None and np.asarray(right_image).shape[:2] != disp.shape:
+        raise ValueError(f"right_image has shape {np.asarray(right_image).shape}, the disparity {disp.shape}")
     h, w = disp.shape
     hw = p.cross_half_width_px
 
@@ -326,7 +352,26 @@ def locate_dissection(
     with np.errstate(invalid="ignore"):
         outlier = (np.abs(signals - med) > np.maximum(p.hampel_sigmas * sig, p.hampel_floor_px)).any(axis=0)
     offset, d_prof = np.where(outlier, med, signals)
+    trusted = found & ~outlier
+    minima_offset = offset
+
+    # --- one continuous curve through the reliable minima; the profile lies on it
+    curve = fit_line_curve(s, offset, trusted, p.curve_degree) if p.curve_degree is not None else None
+    if curve is not None and curve.fitted:
+        reliable = np.flatnonzero(trusted)
+        inside = (np.arange(n) >= reliable[0]) & (np.arange(n) <= reliable[-1])  # never extrapolated past the groove
+        offset = np.where(inside, curve.offset_px, offset)
+        on_curve = sampler(line[:, 0] + offset * normal[0], line[:, 1] + offset * normal[1])
+        d_prof = np.where(inside & np.isfinite(on_curve), on_curve, d_prof)
     profile_px = line + offset[:, None] * normal
+
+    # --- sub-pixel disparity at the groove bottom, patches long along the curve
+    refined = None
+    if p.refine_disparity and left_image is not None and right_image is not None:
+        slope = np.gradient(offset, s) if n > 1 else np.zeros(n)
+        tangent = along[None, :] + slope[:, None] * normal[None, :]
+        refined = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
+        d_prof = np.where(np.isfinite(refined), refined, d_prof)
 
     # --- 3-D profile, the surface under it, groove depth
     profile_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_prof)
@@ -351,7 +396,7 @@ def locate_dissection(
 
     # --- confidence
     spacing = length / (n - 1)
-    steps = np.abs(np.diff(offset))
+    steps = np.abs(np.diff(minima_offset))  # the raw minima: noise has minima too, but they jump across the line
     components = {
         "roi_valid": float(roi.sum()) / band_count,
         "minima": float(np.mean(found & ~outlier)),
@@ -383,10 +428,26 @@ def locate_dissection(
 
     target = None
     if not failing:
-        trusted = found & ~outlier  # the shallowest point is looked for among real, consistent minima only
-        target = _choose_target(group_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
-                                np.where(trusted, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth, offset)
+        # the target is looked for only where the groove is measured: re-matched (or a real, consistent
+        # minimum without the right image), resolved against the surface, away from the uncertain clicked ends
+        measured = np.isfinite(refined) if refined is not None else trusted
+        with np.errstate(invalid="ignore"):
+            candidate = measured & (d_surf - d_prof >= needed) & (s >= p.end_margin_px) & (s <= length - p.end_margin_px)
+        usable = np.add.reduceat(candidate.astype(int), bounds[:, 0]) > 0
+        target = _choose_target(np.where(usable, group_depth, np.nan), bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
+                                np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
+                                minima_offset if curve is None or not curve.fitted else None)
         target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
+        error = expected_target_error(Q, profile_mm[target["index"]], d_prof, bounds[target["group"]],
+                                      curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model)
+        target["expected_error_mm"] = round(error.total_mm, 4)
+        target["expected_error"] = error.to_json()
+        confidence = min(confidence, hit_probability(error.total_mm, p.error_model.hit_radius_mm))
+        if not np.isfinite(error.total_mm) or error.total_mm > p.max_expected_error_mm:
+            failing.append(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
+                           f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
+                           f"line spread {error.lateral_mm:.2f} mm)")
+            target = None
     return DissectionResult(
         status="refused" if failing else "ok",
         reason="; ".join(failing) if failing else None,
@@ -419,6 +480,30 @@ _REASONS = {
 
 
 # ----------------------------------------------------------------------------------------- helpers
+
+
+def _refine_on_crops(left_image: np.ndarray, right_image: np.ndarray, profile_px: np.ndarray, tangent: np.ndarray,
+                     d_prof: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
+    """:func:`refine_along_line` on grey float crops of the two views around the profile (the right
+    crop shifted by the disparities); the refined disparity in full-image pixels, NaN where refused."""
+    h, w = np.asarray(left_image).shape[:2]
+    reach = p.refine_half_length_px + p.refine_half_width_px + 2
+    ok = np.isfinite(d_prof)
+    if not ok.any():
+        return np.full(len(d_prof), np.nan)
+    x0 = max(0, math.floor(profile_px[:, 0].min()) - reach)
+    x1 = min(w, math.ceil(profile_px[:, 0].max()) + reach + 1)
+    y0 = max(0, math.floor(profile_px[:, 1].min()) - reach)
+    y1 = min(h, math.ceil(profile_px[:, 1].max()) + reach + 1)
+    xr0 = max(0, x0 - math.ceil(np.nanmax(d_prof) + p.refine_search_px) - 1)
+    xr1 = max(xr0 + 1, x1 - max(0, math.floor(np.nanmin(d_prof) - p.refine_search_px)))
+    left = _grey32(np.asarray(left_image)[y0:y1, x0:x1])
+    right = _grey32(np.asarray(right_image)[y0:y1, xr0:xr1])
+    shift = xr0 - x0  # a right-crop column is x_right - xr0 = (x - x0) - (d + xr0 - x0)
+    r = refine_along_line(left, right, profile_px - [x0, y0], tangent, d_prof + shift,
+                          half_length_px=p.refine_half_length_px, half_width_px=p.refine_half_width_px,
+                          search_px=p.refine_search_px, min_score=p.refine_min_score)
+    return r.disparity_px - shift
 
 
 def _surface_noise(s: np.ndarray, d_surf: np.ndarray) -> float:
