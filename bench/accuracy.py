@@ -797,6 +797,45 @@ def exp_opencas(out: Path) -> dict:
             "readme_plain_sgbm_mae_mm": 4.8, "figure": "fig_opencas.png"}
 
 
+# =============================================================================== 6. worlds not tuned on
+
+
+def exp_worlds(seeds: int, renderers: tuple[str, ...], fit: bool, out: Path) -> dict:
+    """Texture split x renderer x rig x rotation x geometry, ours vs the paper's method (bench/_worlds.py)."""
+    import _worlds
+
+    splits = _worlds.texture_splits()
+    grid = _worlds.cases(splits, renderers, seeds)
+    rows = []
+    for i, case in enumerate(grid):
+        rows.append(_worlds.run_case(case))
+        if (i + 1) % 50 == 0:
+            print(f"   worlds: {i + 1}/{len(grid)} cases", file=sys.stderr)
+    _worlds.print_tables(rows)
+    result = {"splits": {k: list(v) for k, v in splits.items()}, "renderers": list(renderers), "rigs": [r.name for r in _worlds.RIGS],
+              "cases": rows, "summary": {split: _worlds.summarise([r for r in rows if r["split"] == split]) for split in splits},
+              "by": {"/".join(map(str, k)): v for keys in (("split", "renderer"), ("split", "rig"), ("split", "texture"))
+                     for k, v in _worlds.group_rows(rows, keys)},
+              "reliability": {split: _worlds.reliability([r for r in rows if r["split"] == split]) for split in splits}}
+    cv2.imwrite(str(out / "fig_reliability.png"), _fig_reliability(result["reliability"]))
+    result["figure"] = "fig_reliability.png"
+    if fit:
+        result["error_model_fit_on_tune"] = _worlds.fit_error_model(rows)
+        print(f"   error model fitted on the tune split: {result['error_model_fit_on_tune']}", file=sys.stderr)
+    return result
+
+
+def _fig_reliability(rel: dict) -> np.ndarray:
+    c = Chart((560, 460), (0, 1), (0, 1.02), "Reliability: status-ok targets within 2 mm, by confidence", "confidence", "fraction within 2 mm")
+    c.line([0, 1], [0, 1], (150, 150, 150), "ideal", dashed=True)
+    for i, (split, r) in enumerate(rel.items()):
+        xs = [b["mean_confidence"] for b in r["bins"]]
+        ys = [b["hit_fraction"] for b in r["bins"]]
+        ece = r["ece"]
+        c.line(xs, ys, PALETTE[i], f"{split} (ECE {ece:.3f})" if ece is not None else split, "o")
+    return c.render("tl")
+
+
 # =============================================================================== goals
 
 
@@ -861,7 +900,7 @@ def goals(res: dict) -> list[dict]:
 # =============================================================================== main
 
 
-EXPERIMENTS = ("depth", "rotation", "texture", "targets", "cones", "opencas")
+EXPERIMENTS = ("depth", "rotation", "texture", "targets", "cones", "opencas", "worlds")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -871,6 +910,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default=",".join(EXPERIMENTS), help="comma-separated experiments (default: all: %(default)s)")
     ap.add_argument("--depth-margin-mm", type=float, default=25.0, help="expected depth range = distance +- this, sets the SGBM range (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="no tables on stderr")
+    ap.add_argument("--world-seeds", type=int, default=None, help="worlds: seeds per texture, renderer, rig and rotation (default 2, 1 with --quick)")
+    ap.add_argument("--renderers", default="raycast,pybullet", help="worlds: renderers (default: %(default)s)")
+    ap.add_argument("--fit-error-model", action="store_true", help="worlds: fit the expected-error weights on the tune split and print them")
     args = ap.parse_args(argv)
     only = [x.strip() for x in args.only.split(",") if x.strip()]
     bad = [x for x in only if x not in EXPERIMENTS]
@@ -892,6 +934,8 @@ def main(argv: list[str] | None = None) -> int:
         "targets": lambda: exp_targets(ctx, args.out),
         "cones": lambda: exp_cones(args.out),
         "opencas": lambda: exp_opencas(args.out),
+        "worlds": lambda: exp_worlds(args.world_seeds or (1 if args.quick else 2), tuple(x.strip() for x in args.renderers.split(",") if x.strip()),
+                                     args.fit_error_model, args.out),
     }
     for name in EXPERIMENTS:
         if name in only:

@@ -91,6 +91,11 @@ class DissectionPerceptionParams(StrictModel):
     hampel_floor_px: NonNegativeFloat = 0.25
     """Deviations below this (offset and disparity, px) are never outliers, even where MAD = 0."""
     surface_end_px: int = Field(4, ge=1)
+    surface_gap_px: int = Field(8, ge=0)
+    """The surface beside the groove is read this far beyond the ends of the cross window (its last
+    ``surface_end_px`` samples shifted outwards): a groove widened by the dissections reaches past
+    the +-``cross_half_width_px`` window, and the surface read inside it came out 0.35-0.5 mm too
+    deep on the phantom (f 1200 px, 350 mm, 8-10 mm wide groove)."""
     """Samples at each end of a cross window whose median disparity is the surface there."""
     group_size: int = Field(30, ge=1)
     """Profile points per target group (the authors' ``groupN``)."""
@@ -105,6 +110,11 @@ class DissectionPerceptionParams(StrictModel):
     """Groove depth at which the layer counts as exposed there."""
     exposed_fraction: float = Field(0.9, gt=0, le=1)
     """Share of the profile that must reach ``target_depth_mm`` for the exposure to be complete."""
+    exposure_margin_mm: NonNegativeFloat = 0.3
+    exposure_sigmas: NonNegativeFloat = 2.0
+    """A profile point counts as exposed where its measured groove depth exceeds ``target_depth_mm``
+    by max(``exposure_margin_mm``, ``exposure_sigmas`` x the measured depth's own noise along the
+    profile): a surgeon told "exposed" when it is not is a false success."""
     max_offset_slope: NonNegativeFloat = 1.0
     """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
     min_confidence: float = Field(0.5, ge=0, le=1)
@@ -313,9 +323,11 @@ def locate_dissection(
     s = np.linspace(0.0, length, n)
     line = start + s[:, None] * along
     offsets = np.arange(-hw, hw + 1, dtype=np.float64)
+    k_surf = p.surface_end_px
 
     # --- ROI: the band around the line, valid disparity, depth in range (on the band's bounding box)
-    reach = hw + _BAND_SUPPORT_PX
+    gap = p.surface_gap_px
+    reach = hw + gap + _BAND_SUPPORT_PX
     corners = np.array([start - _BAND_SUPPORT_PX * along + reach * normal, end + _BAND_SUPPORT_PX * along + reach * normal,
                         end + _BAND_SUPPORT_PX * along - reach * normal, start - _BAND_SUPPORT_PX * along - reach * normal])
     x0, y0 = (max(0, math.floor(corners[:, i].min())) for i in (0, 1))
@@ -335,6 +347,7 @@ def locate_dissection(
     grid_u = line[:, 0:1] + offsets * normal[0]  # n x M
     grid_v = line[:, 1:2] + offsets * normal[1]
     raw = sampler(grid_u, grid_v)
+    beyond = sampler(*(line[:, i:i + 1] + np.concatenate([offsets[:k_surf] - gap, offsets[-k_surf:] + gap]) * normal[i] for i in (0, 1)))
     smooth = moving_average(raw, p.smoothing_span)
     pos, vertex, found = local_minimum(smooth)
     found &= np.isfinite(raw).mean(axis=1) >= p.min_window_valid_fraction
@@ -370,14 +383,18 @@ def locate_dissection(
     if p.refine_disparity and left_image is not None and right_image is not None:
         slope = np.gradient(offset, s) if n > 1 else np.zeros(n)
         tangent = along[None, :] + slope[:, None] * normal[None, :]
-        refined = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
+        refined = _drop_jumps(_refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p), p)
         d_prof = np.where(np.isfinite(refined), refined, d_prof)
 
     # --- 3-D profile, the surface under it, groove depth
     profile_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_prof)
-    k = p.surface_end_px
-    d_left, d_right = nanmedian_rows(np.stack([raw[:, :k], raw[:, -k:]]))
-    o_left, o_right = -hw + (k - 1) / 2, hw - (k - 1) / 2
+    k = k_surf
+    d_left, d_right = nanmedian_rows(np.stack([beyond[:, :k], beyond[:, -k:]]))
+    o_left, o_right = -hw - gap + (k - 1) / 2, hw + gap - (k - 1) / 2
+    if refined is not None:  # the surface re-matched the same way, or the groove depth mixes two matchers' biases
+        tangent_line = np.broadcast_to(along, (n, 2))
+        d_left, d_right = (_keep_refined(_refine_on_crops(left_image, right_image, line + o * normal, tangent_line, d, p), d, p)
+                           for o, d in ((o_left, d_left), (o_right, d_right)))
     d_surf = np.where(np.isfinite(d_left) & np.isfinite(d_right),
                       d_left + (d_right - d_left) * (offset - o_left) / (o_right - o_left),
                       np.where(np.isfinite(d_left), d_left, d_right))
@@ -390,9 +407,10 @@ def locate_dissection(
     with np.errstate(invalid="ignore", divide="ignore"):
         group_depth = np.add.reduceat(np.where(finite, groove, 0.0), bounds[:, 0]) / np.add.reduceat(finite, bounds[:, 0])
 
-    # --- exposure
+    # --- exposure: counted only where the groove is deeper than the target depth by the margin its own noise calls for
+    exposure_margin = _exposure_margin_mm(groove, p)
     with np.errstate(invalid="ignore"):
-        exposure = float(np.mean(groove >= p.target_depth_mm))
+        exposure = float(np.mean(groove - exposure_margin >= p.target_depth_mm))
 
     # --- confidence
     spacing = length / (n - 1)
@@ -480,6 +498,31 @@ _REASONS = {
 
 
 # ----------------------------------------------------------------------------------------- helpers
+
+
+def _drop_jumps(refined: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
+    """``refined`` with NaN where a re-match jumps off its neighbours along the line (Hampel test
+    over ``hampel_window + 2`` samples): such a match locked onto a wall or a repeated pattern."""
+    med, sigma = rolling_median_sigma(refined, p.hampel_window + 2)
+    out = refined.copy()
+    with np.errstate(invalid="ignore"):
+        out[np.abs(refined - med) > np.maximum(p.hampel_sigmas * sigma, p.hampel_floor_px)] = np.nan
+    return out
+
+
+def _keep_refined(refined: np.ndarray, sgbm: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
+    """The re-matched disparity where it holds (:func:`_drop_jumps`), SGBM's elsewhere."""
+    kept = _drop_jumps(refined, p)
+    return np.where(np.isfinite(kept), kept, sgbm)
+
+
+def _exposure_margin_mm(groove: np.ndarray, p: DissectionPerceptionParams) -> float:
+    """The depth margin (mm) of the exposure decision: the robust spread of the groove depth about
+    its running median along the profile, times ``exposure_sigmas``, at least ``exposure_margin_mm``."""
+    med, _ = rolling_median_sigma(groove, 9)
+    resid = (groove - med)[np.isfinite(groove - med)]
+    noise = float(1.4826 * np.median(np.abs(resid - np.median(resid)))) if resid.size >= 10 else float("inf")
+    return max(p.exposure_margin_mm, p.exposure_sigmas * noise)
 
 
 def _refine_on_crops(left_image: np.ndarray, right_image: np.ndarray, profile_px: np.ndarray, tangent: np.ndarray,
