@@ -269,7 +269,8 @@ def test_phantom_scale_and_checkerboard_squares_in_pixels():
 @pytest.mark.parametrize(
     "bad, where",
     [
-        ({"distance_mm": 1000}, "distance_mm"),
+        ({"distance_mm": 1500}, "distance_mm"),
+        ({"distance_mm": 20}, "distance_mm"),
         ({"tilt_deg": 45}, "tilt_deg"),
         ({"rotation_deg": 360}, "rotation_deg"),
         ({"texture": "wood"}, "texture"),

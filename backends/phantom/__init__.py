@@ -12,18 +12,49 @@ rectified stereo pair and returns both images and the left view's ground truth.
     phantom.dissect((0.0, 0.0), jaw_open_deg=40)       # deepen the groove at the line's middle
     phantom.exposure_fraction(4.0)                     # fraction of the line at least 4 mm deep
 
+Worlds beyond the default (for judging the perception where it was not tuned): photo textures
+(``texture="photo:porcine_opencas"``; :data:`TUNE_TEXTURES` / :data:`HELD_OUT_TEXTURES` in
+:mod:`backends.phantom.photos`), rig presets (:data:`PAPER_RIG_650`, :data:`PAPER_RIG_1200`,
+:data:`LAPAROSCOPE_RIG`, :data:`LAPAROSCOPE_HD_RIG` in :mod:`backends.phantom.rig`) with a phantom
+fitted to a rig's view (:func:`phantom_for_rig`), a light at the camera with inverse-square falloff
+and vignetting (``StereoRigParams.light_at``, ``light_falloff``, ``vignetting``), an asymmetric
+groove (``PhantomParams.groove_asymmetry``) and a curved line (``LineParams.bend_mm``).
+
 Frames: camera frame = the LEFT camera, OpenCV axes (x right, y down, z forward), mm; phantom
 plane (u, v) mm from its centre, w into the phantom (see :mod:`backends.phantom.geometry`).
 """
 
 from backends.phantom.params import DEFAULT_FOCAL_PX, DissectionParams, DuctParams, LineParams, PhantomParams, StereoRigParams
 from backends.phantom.phantom import Phantom
+from backends.phantom.photos import HELD_OUT_TEXTURES, PHOTO_TEXTURES, PROCEDURAL_TEXTURES, TEXTURES, TUNE_TEXTURES
 from backends.phantom.progress import DissectionStep, GrooveProfile
 from backends.phantom.renderer import StereoRender, StereoRenderer, render
-from backends.phantom.rig import camera_matrix, project, q_matrix
+from backends.phantom.rig import (
+    LAPAROSCOPE_DISTANCE_MM,
+    LAPAROSCOPE_HD_RIG,
+    LAPAROSCOPE_RIG,
+    PAPER_DISTANCE_MM,
+    PAPER_RIG_650,
+    PAPER_RIG_1200,
+    camera_matrix,
+    project,
+    q_matrix,
+)
+from backends.phantom.worlds import phantom_for_rig
 
 __all__ = [
     "DEFAULT_FOCAL_PX",
+    "HELD_OUT_TEXTURES",
+    "LAPAROSCOPE_DISTANCE_MM",
+    "LAPAROSCOPE_HD_RIG",
+    "LAPAROSCOPE_RIG",
+    "PAPER_DISTANCE_MM",
+    "PAPER_RIG_1200",
+    "PAPER_RIG_650",
+    "PHOTO_TEXTURES",
+    "PROCEDURAL_TEXTURES",
+    "TEXTURES",
+    "TUNE_TEXTURES",
     "DissectionParams",
     "DissectionStep",
     "DuctParams",
@@ -35,6 +66,7 @@ __all__ = [
     "StereoRenderer",
     "StereoRigParams",
     "camera_matrix",
+    "phantom_for_rig",
     "project",
     "q_matrix",
     "render",

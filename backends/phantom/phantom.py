@@ -11,10 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from backends.phantom.geometry import PlaneGrid, PlanePose, Segment, cross_section
+from backends.phantom.geometry import ArcSegment, PlaneGrid, PlanePose, Segment, cross_section, line_curve
 from backends.phantom.params import PhantomParams
+from backends.phantom.photos import surface_texture
 from backends.phantom.progress import DissectionStep, GrooveProfile, GrooveState
-from backends.phantom.textures import Texture, make_texture
+from backends.phantom.textures import Texture
 
 CONNECTIVE_BGR = (0.62, 0.66, 0.86)
 """The softer connective layer seen on the groove walls of the tissue texture (pale pink)."""
@@ -30,10 +31,11 @@ class Phantom:
         self.params = params or PhantomParams()
         p = self.params
         self.pose = PlanePose.from_params(p.rotation_deg, p.tilt_deg, p.distance_mm)
-        self.segment = Segment.from_points(p.line.start_mm, p.line.end_mm)
+        self.segment: Segment | ArcSegment = line_curve(p.line.start_mm, p.line.end_mm, p.line.bend_mm)
+        """The dissection line (straight, or an arc if ``line.bend_mm``): ``coordinates(u, v) -> (s, r)``, ``point(s)``."""
         self.grid = PlaneGrid(tuple(p.size_mm), p.texel_mm)
-        self.texture: Texture = make_texture(p.texture, self.grid, p.seed)
-        self.groove = GrooveState(self.segment.length_mm, p.groove_depth_mm, p.groove_width_mm, p.dissection)
+        self.texture: Texture = surface_texture(p.texture, self.grid, p.seed)
+        self.groove = GrooveState(self.segment.length_mm, p.groove_depth_mm, p.groove_width_mm, p.dissection, p.groove_asymmetry)
         uu, vv = np.meshgrid(self.grid.u_mm, self.grid.v_mm)
         self._s_texel, self._r_texel = (a.astype(np.float32) for a in self.segment.coordinates(uu, vv))
         self._cache: dict[str, tuple[int, object]] = {}
@@ -106,11 +108,12 @@ class Phantom:
         """The height field h(u, v) = -D(u, v) <= 0 (mm; negative = away from the camera) at plane
         points, evaluated from the profile itself rather than the texel grid."""
         s, r = self.segment.coordinates(np.asarray(u_mm, float), np.asarray(v_mm, float))
-        d = -self.groove.depth_at(s) * cross_section(r, np.asarray(self.groove.width_at(s)))
+        d = -self.groove.depth_at(s) * cross_section(r, np.asarray(self.groove.width_at(s)), self.params.groove_asymmetry)
         return float(d) if np.ndim(d) == 0 else d
 
     def line_points(self, spacing_mm: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-        """The true dissection line (the groove bottom): arc positions (N,) and camera-frame points (N, 3), mm."""
+        """The true dissection line (the groove bottom, on the curve if the line is bent): arc
+        positions (N,) and camera-frame points (N, 3), mm."""
         prof = self.profile(spacing_mm)
         uv = self.segment.point(prof.s_mm)
         uvw = np.column_stack([uv, prof.depth_mm])
@@ -129,7 +132,7 @@ class Phantom:
 
     def _groove_roi(self) -> tuple[slice, slice]:
         """Texel rows and columns outside which the groove can never reach (at its maximum width)."""
-        half = self.params.dissection.max_width_mm / 2 + 2 * self.grid.texel_mm
+        half = self.params.dissection.max_width_mm / 2 * (1 + abs(self.params.groove_asymmetry)) + 2 * self.grid.texel_mm
         s = self.groove.s_mm
         band = (np.abs(self._r_texel) <= half) & (self._s_texel >= s[0]) & (self._s_texel <= s[-1])
         rows, cols = np.flatnonzero(band.any(axis=1)), np.flatnonzero(band.any(axis=0))
@@ -151,7 +154,7 @@ class Phantom:
             s, r = self._s_texel[rs, cs], self._r_texel[rs, cs]
             d = np.interp(s, self.groove.s_mm, self.groove.depth_mm, left=0.0, right=0.0)
             w = np.interp(s, self.groove.s_mm, self.groove.width_mm)
-            out[rs, cs] = d * cross_section(r, w)
+            out[rs, cs] = d * cross_section(r, w, self.params.groove_asymmetry)
             return out
 
         return self.cached("depth", make)

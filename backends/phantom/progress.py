@@ -54,9 +54,12 @@ def taper(s_mm: np.ndarray, length_mm: float, taper_mm: float) -> np.ndarray:
 class GrooveState:
     """Depth and width of the groove along the line; mutated by :meth:`dissect`."""
 
-    def __init__(self, length_mm: float, depth_mm: float, width_mm: float, dissection: DissectionParams):
+    def __init__(self, length_mm: float, depth_mm: float, width_mm: float, dissection: DissectionParams, asymmetry: float = 0.0):
         self.length_mm = float(length_mm)
         self.dissection = dissection
+        self.asymmetry = float(asymmetry)
+        """Cross-section asymmetry (:func:`backends.phantom.geometry.cross_section`): the half width
+        is ``(1 + a) w / 2`` on the side of positive offsets, ``(1 - a) w / 2`` on the other."""
         n = int(round((self.length_mm + 2 * MARGIN_MM) / DS_MM)) + 1
         self.s_mm = np.linspace(-MARGIN_MM, self.length_mm + MARGIN_MM, n)
         self.depth_mm = depth_mm * taper(self.s_mm, self.length_mm, max(width_mm / 2, 1.0))
@@ -90,8 +93,9 @@ class GrooveState:
 
         Adds a Gaussian bump along s of FWHM = jaw tip separation ``2 L sin(angle / 2)`` (at least
         2 mm): depth += depth_step * bump * gain * (1 - depth / max_depth), width likewise with
-        width_step and max_width. ``gain`` is 1 within the groove's half width and falls off as a
-        Gaussian of ``miss_sigma_mm`` beyond it. A closed jaw (angle <= 0) does nothing.
+        width_step and max_width. ``gain`` is 1 within the groove's half width (on the side of the
+        offset, for an asymmetric groove) and falls off as a Gaussian of ``miss_sigma_mm`` beyond it.
+        A closed jaw (angle <= 0) does nothing.
         """
         p = self.dissection
         s0 = float(np.clip(s_mm, 0.0, self.length_mm))
@@ -99,7 +103,8 @@ class GrooveState:
         length = p.jaw_length_mm if jaw_length_mm is None else jaw_length_mm
         angle = min(max(jaw_open_deg, 0.0), 180.0)
         span = max(2.0 * length * math.sin(math.radians(angle) / 2.0), 2.0)
-        miss = max(abs(offset_mm) - self.width_at(s0) / 2.0, 0.0)
+        half_width = self.width_at(s0) / 2.0 * (1.0 + self.asymmetry * math.copysign(1.0, offset_mm))
+        miss = max(abs(offset_mm) - half_width, 0.0)
         gain = math.exp(-0.5 * (miss / p.miss_sigma_mm) ** 2) if angle > 0 else 0.0
         if gain > 0:
             sigma = span / (2.0 * math.sqrt(2.0 * math.log(2.0)))

@@ -25,7 +25,7 @@ import numpy as np
 
 from backends.phantom.params import StereoRigParams
 from backends.phantom.phantom import Phantom
-from backends.phantom.rig import camera_centres, camera_matrix, light_position, principal_point, project, q_matrix
+from backends.phantom.rig import camera_centres, camera_matrix, falloff_reference_mm, light_position, principal_point, project, q_matrix, vignetting_gain
 from backends.phantom.shading import shaded_maps
 
 BACKGROUND = 28.0
@@ -122,6 +122,7 @@ class StereoRenderer:
         self.Q = q_matrix(rig)
         self.centres = camera_centres(rig)
         self.light_mm = light_position(rig)
+        self.vignetting = vignetting_gain(rig)
         self._rays: dict[tuple, dict[str, _Rays]] = {}
 
     # -- geometry -------------------------------------------------------------------------------
@@ -211,11 +212,14 @@ class StereoRenderer:
     def view_texture(self, phantom: Phantom, view: str, blur: float) -> tuple[np.ndarray, np.ndarray | None]:
         """The shaded texture as ``view`` sees it (Lambert + that view's highlights, grey levels, 3
         channels) and the highlight map alone (None if matte), cached until the groove changes."""
-        diffuse, *specs = shaded_maps(phantom, self.light_mm, [self.centres["left"], self.centres["right"]], blur)
+        falloff = falloff_reference_mm(self.rig, phantom.pose.origin_mm)
+        diffuse, *specs = shaded_maps(phantom, self.light_mm, [self.centres["left"], self.centres["right"]], blur, falloff)
         if not specs:
             return diffuse, None
         spec = specs[0 if view == "left" else 1]
         key = f"view:{view}:{self.light_mm.tobytes().hex()}:{self.centres[view].tobytes().hex()}:{blur}"
+        if falloff is not None:
+            key += f":falloff{falloff!r}"
         return phantom.cached(key, lambda: cv2.add(diffuse, cv2.merge([spec, spec, spec]))), spec
 
     def render(self, phantom: Phantom, rng: np.random.Generator | None = None) -> StereoRender:
@@ -228,7 +232,7 @@ class StereoRenderer:
         for view in ("left", "right"):
             hit = self.cast(phantom, tables[view])
             tex, spec = self.view_texture(phantom, view, blur)
-            images[view] = cv2.remap(tex, hit.col, hit.row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(BACKGROUND,) * 3)
+            images[view] = self._vignetted(cv2.remap(tex, hit.col, hit.row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(BACKGROUND,) * 3))
             if spec is not None:
                 spec = cv2.remap(spec, hit.col, hit.row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             hits[view], highlights[view] = hit, spec
@@ -262,6 +266,13 @@ class StereoRenderer:
             highlight_right=highlights["right"] if highlights["right"] is not None else zero.copy(),
             phantom_version=phantom.version,
         )
+
+    def _vignetted(self, image: np.ndarray) -> np.ndarray:
+        """The image (H x W x 3 float32 grey levels) darkened towards the corners by the rig's vignetting."""
+        if self.vignetting is None:
+            return image
+        g = self.vignetting
+        return cv2.multiply(image, cv2.merge([g, g, g]))
 
     def _add_noise(self, left: np.ndarray, right: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Gaussian sensor noise (``noise_sigma`` grey levels), rounded and saturated to uint8.
