@@ -25,9 +25,12 @@ import numpy as np
 from _common import point_to_polyline, table
 from _paper_method import paper_profile
 
-from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+from backends.phantom import Phantom, StereoRigParams, render
+from backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_650, PAPER_RIG_1200
+from backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
+from subtasks.blunt_dissection.perception import DissectionPerceptionParams
 from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
 HIT_MM = 2.0
@@ -42,17 +45,18 @@ class Rig:
     name: str
     params: StereoRigParams
     distances_mm: tuple[float, ...]
-    phantom_size_mm: tuple[float, float]
-    line_half_mm: float
     depth_margin_mm: float
     """The expected depth range the user gives: distance +- this."""
+    window_mm: float | None = None
+    """The cross window's half-width in mm at the working distance, for a rig whose pixels per mm
+    are far from the paper's (the user sets ``profile.cross_half_width_px`` for it); None: the
+    paper's +-20 px."""
 
 
 RIGS = (
-    Rig("paper f650", StereoRigParams(focal_px=650.0), (350.0,), (100.0, 80.0), 30.0, 25.0),
-    Rig("paper f1200", StereoRigParams(focal_px=1200.0), (250.0, 350.0, 500.0), (100.0, 80.0), 30.0, 25.0),
-    Rig("laparoscope", StereoRigParams(image_size_px=[1280, 1024], focal_px=1100.0, baseline_mm=4.5, noise_sigma=2.0),
-        (60.0, 100.0, 140.0), (60.0, 48.0), 15.0, 20.0),
+    Rig("paper f650", PAPER_RIG_650.model_copy(update={"light_at": "left_camera", "light_falloff": "inverse_square"}), (350.0,), 25.0),
+    Rig("paper f1200", PAPER_RIG_1200, (300.0, 400.0, 500.0), 25.0),
+    Rig("laparoscope", LAPAROSCOPE_RIG.model_copy(update={"noise_sigma": 2.0}), (60.0, 100.0, 140.0), 20.0, window_mm=8.0),
 )
 ROTATIONS = (0.0, 30.0, 60.0)
 GEOMETRIES = ("ideal", "asymmetric", "curved")
@@ -102,22 +106,26 @@ def rig_by_name(name: str) -> Rig:
 
 def phantom_for(case: Case) -> Phantom:
     rig = rig_by_name(case.rig)
-    extra = geometry_params(case.geometry, rig, np.random.default_rng(case.seed + 5))
-    ph = Phantom(PhantomParams(texture=case.texture, distance_mm=case.distance_mm, rotation_deg=case.rotation_deg,
-                               size_mm=list(rig.phantom_size_mm), line={"start_mm": [-rig.line_half_mm, 0.0], "end_mm": [rig.line_half_mm, 0.0], **extra.pop("line", {})},
-                               seed=case.seed, **extra))
+    extra = geometry_params(case.geometry, np.random.default_rng(case.seed + 5))
+    fields = dict(texture=case.texture, rotation_deg=case.rotation_deg, seed=case.seed)
+    if "line" in extra:  # the bend as a fraction of the fitted line's chord
+        straight = phantom_for_rig(rig.params, case.distance_mm, **fields)
+        chord = math.dist(straight.line.start_mm, straight.line.end_mm)
+        extra = {"line": {"bend_mm": round(extra["line"]["bend_mm"] * chord, 2)}}
+    ph = Phantom(phantom_for_rig(rig.params, case.distance_mm, **fields, **extra))
     rng = np.random.default_rng(case.seed + 11)
     for s in rng.uniform(0.1, 0.9, 4) * ph.line_length_mm:
         ph.dissect(ph.segment.point(s), jaw_open_deg=JAW_DEG)
     return ph
 
 
-def geometry_params(geometry: str, rig: Rig, rng: np.random.Generator) -> dict:
-    """PhantomParams fields of a geometry variant (backends.phantom.params)."""
+def geometry_params(geometry: str, rng: np.random.Generator) -> dict:
+    """PhantomParams fields of a geometry variant: an asymmetric groove, or a line bent into an arc
+    whose sagitta is 4-8 % of the line's length (given as a fraction: the bench scales it)."""
     if geometry == "asymmetric":
         return {"groove_asymmetry": float(rng.uniform(0.35, 0.6) * rng.choice([-1, 1]))}
     if geometry == "curved":
-        return {"line": {"bend_mm": float(rng.uniform(0.05, 0.1) * 2 * rig.line_half_mm * rng.choice([-1, 1]))}}
+        return {"line": {"bend_mm": float(rng.uniform(0.04, 0.08) * rng.choice([-1, 1]))}}
     return {}
 
 
@@ -162,7 +170,9 @@ def run_case(case: Case) -> dict:
     size = (int(rig.params.image_size_px[0]), int(rig.params.image_size_px[1]))
     f, b = rig.params.focal_px, rig.params.baseline_mm
     lo, num = disparity_range(f, b, case.distance_mm - rig.depth_margin_mm, case.distance_mm + rig.depth_margin_mm)
-    params = BluntDissectionPerceptionParams(stereo=StereoParams(disparity=DisparityParams(min_disparity=lo, num_disparities=num)))
+    profile = {} if rig.window_mm is None else {"cross_half_width_px": int(round(rig.window_mm * f / case.distance_mm))}
+    params = BluntDissectionPerceptionParams(stereo=StereoParams(disparity=DisparityParams(min_disparity=lo, num_disparities=num)),
+                                             profile=DissectionPerceptionParams(**profile))
     pipe = DissectionPipeline(StereoCalibration.rectified_pinhole(size, f, b), params, rectify=False)
     start, end = clicks(fr, size, np.random.default_rng(case.seed + 3))
     t0 = time.perf_counter()

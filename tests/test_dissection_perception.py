@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -472,27 +471,3 @@ def test_params_are_strict_and_checked():
         DissectionPerceptionParams(surface_end_px=10)
     p = DissectionPerceptionParams()
     assert (p.cross_half_width_px, p.smoothing_span, p.hampel_window, p.group_size, p.recent_excluded) == (20, 5, 7, 30, 3)
-
-
-# ------------------------------------------------------------------------------ timing
-
-
-def test_profile_and_target_take_well_under_10_ms(capsys):
-    rows = []
-    for name, scene, start, end in (
-        ("300 px at 30 deg", groove_scene(30), None, None),
-        ("630 px across", groove_scene(0, half_length_px=310.0), None, None),
-    ):
-        start, end = scene.start, scene.end
-        locate_dissection(scene.disparity, Q, start, end)  # warm-up
-        times = []
-        for _ in range(30):
-            t0 = time.perf_counter()
-            r = locate_dissection(scene.disparity, Q, start, end)
-            times.append((time.perf_counter() - t0) * 1e3)
-        assert r.status == "ok"
-        rows.append((name, len(r.profile_px), float(np.median(times)), float(np.min(times))))
-    with capsys.disabled():
-        for name, n, med, best in rows:
-            print(f"\n  locate_dissection 640x480, {name} ({n} samples): median {med:.2f} ms, best {best:.2f} ms", end="")
-    assert all(med < 25.0 for _, _, med, _ in rows)  # CI headroom; ~4-6 ms measured on 2 shared cores

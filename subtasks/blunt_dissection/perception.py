@@ -135,9 +135,13 @@ class DissectionPerceptionParams(StrictModel):
     """Re-match the profile's disparity with patches long along the line (needs the right image)."""
     refine_half_length_px: int = Field(7, ge=2)
     refine_half_width_px: int = Field(1, ge=0)
-    refine_search_px: PositiveFloat = 2.0
+    refine_search_px: PositiveFloat = 1.0
     refine_min_score: float = Field(0.8, ge=-1, le=1)
     """A re-match is kept where its peak ZNCC reaches this."""
+    target_min_contrast_px: NonNegativeFloat = 0.25
+    """A target is placed only where the groove stands out of the surface by at least this much
+    disparity: where it does not, "shallow" cannot be told from "not seen" (a blurred photo texture
+    at f 650 px put a target on the surface above a 2.9 mm groove)."""
     end_margin_px: NonNegativeFloat = 6.0
     """No target within this distance of a clicked end (the clicks are uncertain by a few px and the
     groove tapers off beyond its true ends)."""
@@ -450,8 +454,13 @@ def locate_dissection(
         # minimum without the right image), resolved against the surface, away from the uncertain clicked ends
         measured = np.isfinite(refined) if refined is not None else trusted
         with np.errstate(invalid="ignore"):
-            candidate = measured & (d_surf - d_prof >= needed) & (s >= p.end_margin_px) & (s <= length - p.end_margin_px)
-        usable = np.add.reduceat(candidate.astype(int), bounds[:, 0]) > 0
+            candidate = measured & (d_surf - d_prof >= max(needed, p.target_min_contrast_px)) & (s >= p.end_margin_px) & (s <= length - p.end_margin_px)
+        usable = (np.add.reduceat(candidate.astype(int), bounds[:, 0]) > 0) & np.isfinite(group_depth)
+    if not failing and not usable.any():
+        failing.append(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
+                       f"{max(needed, p.target_min_contrast_px):.2f} px, {p.end_margin_px:g} px or more from the clicked ends)")
+        confidence = min(confidence, p.min_confidence * 0.5)
+    if not failing:
         target = _choose_target(np.where(usable, group_depth, np.nan), bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
                                 np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
                                 minima_offset if curve is None or not curve.fitted else None)
