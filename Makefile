@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/perception.py
 	$(BIN)/python bench/accuracy.py
 	$(BIN)/python bench/scenario.py
-	$(BIN)/python bench/pybullet.py
+	$(BIN)/python bench/pybullet_backend.py
 
 # ROS 1 from Debian's archive (bookworm: rospy 1.15), made importable in the venv by one .pth line
 # appended after the venv's site-packages, so pip's packages (numpy, ...) still win.

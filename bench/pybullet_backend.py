@@ -22,7 +22,7 @@ What it measures (all in one run, so the machine's load is shared by backend and
 
 How to run
     make bench
-    .venv/bin/python bench/pybullet.py [--json-only] [--no-scenario]
+    .venv/bin/python bench/pybullet_backend.py [--json-only] [--no-scenario]
 """
 
 from __future__ import annotations
