@@ -383,11 +383,12 @@ def locate_dissection(
     profile_px = line + offset[:, None] * normal
 
     # --- sub-pixel disparity at the groove bottom, patches long along the curve
-    refined = None
+    refined, match_sigma = None, None
     if p.refine_disparity and left_image is not None and right_image is not None:
         slope = np.gradient(offset, s) if n > 1 else np.zeros(n)
         tangent = along[None, :] + slope[:, None] * normal[None, :]
-        refined = _drop_jumps(_refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p), p)
+        refined, match_sigma = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
+        refined = _drop_jumps(refined, p)
         d_prof = np.where(np.isfinite(refined), refined, d_prof)
 
     # --- 3-D profile, the surface under it, groove depth
@@ -397,7 +398,7 @@ def locate_dissection(
     o_left, o_right = -hw - gap + (k - 1) / 2, hw + gap - (k - 1) / 2
     if refined is not None:  # the surface re-matched the same way, or the groove depth mixes two matchers' biases
         tangent_line = np.broadcast_to(along, (n, 2))
-        d_left, d_right = (_keep_refined(_refine_on_crops(left_image, right_image, line + o * normal, tangent_line, d, p), d, p)
+        d_left, d_right = (_keep_refined(_refine_on_crops(left_image, right_image, line + o * normal, tangent_line, d, p)[0], d, p)
                            for o, d in ((o_left, d_left), (o_right, d_right)))
     d_surf = np.where(np.isfinite(d_left) & np.isfinite(d_right),
                       d_left + (d_right - d_left) * (offset - o_left) / (o_right - o_left),
@@ -455,18 +456,21 @@ def locate_dissection(
         measured = np.isfinite(refined) if refined is not None else trusted
         with np.errstate(invalid="ignore"):
             candidate = measured & (d_surf - d_prof >= max(needed, p.target_min_contrast_px)) & (s >= p.end_margin_px) & (s <= length - p.end_margin_px)
-        usable = (np.add.reduceat(candidate.astype(int), bounds[:, 0]) > 0) & np.isfinite(group_depth)
+        with np.errstate(invalid="ignore", divide="ignore"):  # groups ranked by what was measured in them, not by the rest
+            candidate_depth = np.add.reduceat(np.where(candidate, groove, 0.0), bounds[:, 0]) / np.add.reduceat(candidate, bounds[:, 0])
+        usable = np.isfinite(candidate_depth)
     if not failing and not usable.any():
         failing.append(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
                        f"{max(needed, p.target_min_contrast_px):.2f} px, {p.end_margin_px:g} px or more from the clicked ends)")
         confidence = min(confidence, p.min_confidence * 0.5)
     if not failing:
-        target = _choose_target(np.where(usable, group_depth, np.nan), bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
+        target = _choose_target(candidate_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
                                 np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
                                 minima_offset if curve is None or not curve.fitted else None)
         target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
         error = expected_target_error(Q, profile_mm[target["index"]], d_prof, bounds[target["group"]],
-                                      curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model)
+                                      curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model,
+                                      match_sigma)
         target["expected_error_mm"] = round(error.total_mm, 4)
         target["expected_error"] = error.to_json()
         confidence = min(confidence, hit_probability(error.total_mm, p.error_model.hit_radius_mm))
@@ -535,14 +539,15 @@ def _exposure_margin_mm(groove: np.ndarray, p: DissectionPerceptionParams) -> fl
 
 
 def _refine_on_crops(left_image: np.ndarray, right_image: np.ndarray, profile_px: np.ndarray, tangent: np.ndarray,
-                     d_prof: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
+                     d_prof: np.ndarray, p: DissectionPerceptionParams) -> tuple[np.ndarray, np.ndarray]:
     """:func:`refine_along_line` on grey float crops of the two views around the profile (the right
-    crop shifted by the disparities); the refined disparity in full-image pixels, NaN where refused."""
+    crop shifted by the disparities); the refined disparity in full-image pixels (NaN where refused)
+    and its standard deviation (px)."""
     h, w = np.asarray(left_image).shape[:2]
     reach = p.refine_half_length_px + p.refine_half_width_px + 2
     ok = np.isfinite(d_prof)
     if not ok.any():
-        return np.full(len(d_prof), np.nan)
+        return np.full(len(d_prof), np.nan), np.full(len(d_prof), np.nan)
     x0 = max(0, math.floor(profile_px[:, 0].min()) - reach)
     x1 = min(w, math.ceil(profile_px[:, 0].max()) + reach + 1)
     y0 = max(0, math.floor(profile_px[:, 1].min()) - reach)
@@ -555,7 +560,7 @@ def _refine_on_crops(left_image: np.ndarray, right_image: np.ndarray, profile_px
     r = refine_along_line(left, right, profile_px - [x0, y0], tangent, d_prof + shift,
                           half_length_px=p.refine_half_length_px, half_width_px=p.refine_half_width_px,
                           search_px=p.refine_search_px, min_score=p.refine_min_score)
-    return r.disparity_px - shift
+    return r.disparity_px - shift, r.sigma_px
 
 
 def _surface_noise(s: np.ndarray, d_surf: np.ndarray) -> float:
@@ -733,7 +738,7 @@ def _shallowest(depth: np.ndarray, smooth: int) -> int | None:
     total = np.convolve(np.where(finite, depth, 0.0), kernel, mode="same")
     count = np.convolve(finite.astype(float), kernel, mode="same")
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(count > 0, total / count, np.inf)
+        mean = np.where((count > 0) & finite, total / count, np.inf)  # only a trusted point itself can be the target
     return int(np.argmin(mean))
 
 

@@ -26,6 +26,10 @@ class Refined:
     """Refined disparity at each point (px); NaN where the match was not accepted."""
     score: np.ndarray
     """Peak ZNCC in [-1, 1]; NaN where the patch left an image or had no texture."""
+    sigma_px: np.ndarray
+    """Standard deviation of each refined disparity (px) from the peak's height and sharpness:
+    ``sqrt(2 (1 - peak) / (P |curvature|))`` for P patch samples and the ZNCC curvature per px^2
+    (image noise lowers the peak, a blurred or faint texture flattens it); NaN where not accepted."""
 
 
 def refine_along_line(left_grey: np.ndarray, right_grey: np.ndarray, points_px: np.ndarray, tangent: np.ndarray,
@@ -42,8 +46,9 @@ def refine_along_line(left_grey: np.ndarray, right_grey: np.ndarray, points_px: 
     score = np.full(n, np.nan)
     d0 = np.asarray(disparity_px, np.float64)
     todo = np.flatnonzero(np.isfinite(d0) & np.isfinite(pts).all(axis=1))
+    sigma = np.full(n, np.nan)
     if todo.size == 0:
-        return Refined(out, score)
+        return Refined(out, score, sigma)
     u, v = _patch_grid(pts[todo], np.asarray(tangent, np.float64)[todo], half_length_px, half_width_px)
     left = _sample(left_grey, u, v)
     steps = np.arange(-search_px, search_px + 1e-9, step_px)
@@ -63,7 +68,10 @@ def refine_along_line(left_grey: np.ndarray, right_grey: np.ndarray, points_px: 
     accept = interior & np.isfinite(peak) & (peak >= min_score)
     out[todo] = np.where(accept, refined, np.nan)
     score[todo] = peak
-    return Refined(out, score)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        spread = np.sqrt(2.0 * np.clip(1.0 - peak, 1e-4, None) / (u.shape[1] * np.abs(curvature) / step_px**2))
+    sigma[todo] = np.where(accept & (curvature < -1e-9), spread, np.nan)
+    return Refined(out, score, sigma)
 
 
 def _patch_grid(pts: np.ndarray, tangent: np.ndarray, half_length: int, half_width: int) -> tuple[np.ndarray, np.ndarray]:

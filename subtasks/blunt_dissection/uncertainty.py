@@ -33,6 +33,8 @@ class ErrorModel(StrictModel):
     depth_weight: float = Field(1.0, ge=0)
     lateral_weight: float = Field(1.0, ge=0)
     floor_mm: float = Field(0.3, ge=0)
+    match_weight: float = Field(1.0, ge=0)
+    """Scale of the re-match's own standard deviation (its formula holds up to a constant)."""
     min_disparity_sigma_px: float = Field(0.03, ge=0)
     """The disparity spread is never taken below this (the refinement's own resolution)."""
     hit_radius_mm: float = Field(2.0, gt=0)
@@ -53,9 +55,11 @@ class ExpectedError:
 
 
 def expected_target_error(Q: np.ndarray, target_mm: np.ndarray, profile_disparity_px: np.ndarray, group: np.ndarray,
-                          line_sigma_px: float, model: ErrorModel) -> ExpectedError:
+                          line_sigma_px: float, model: ErrorModel, match_sigma_px: np.ndarray | None = None) -> ExpectedError:
     """The expected RMS 3-D error (mm) of a target at ``target_mm`` (left camera frame) chosen in the
-    profile samples ``group`` = [first, stop); ``Q`` the OpenCV reprojection matrix."""
+    profile samples ``group`` = [first, stop); ``Q`` the OpenCV reprojection matrix;
+    ``match_sigma_px``: the re-match's own standard deviation per profile sample (px), if any: the
+    disparity term is the larger of it (median over the group) and the spread along the line."""
     f, baseline = float(Q[2, 3]), 1.0 / float(Q[3, 2])
     z = float(target_mm[2])
     a, b = int(group[0]), int(group[1])
@@ -63,6 +67,11 @@ def expected_target_error(Q: np.ndarray, target_mm: np.ndarray, profile_disparit
     resid = (profile_disparity_px - med)[a:b]
     resid = resid[np.isfinite(resid)]
     sigma_d = float(1.4826 * np.median(np.abs(resid - np.median(resid)))) if resid.size >= 5 else float("nan")
+    if match_sigma_px is not None:
+        own = np.asarray(match_sigma_px, float)[a:b]
+        own = own[np.isfinite(own)]
+        if own.size and math.isfinite(sigma_d):
+            sigma_d = max(sigma_d, float(model.match_weight * np.median(own)))
     sigma_d = max(sigma_d, model.min_disparity_sigma_px) if math.isfinite(sigma_d) else sigma_d
     depth = model.depth_weight * sigma_d * z * z / (f * abs(baseline))
     lateral = model.lateral_weight * (line_sigma_px if math.isfinite(line_sigma_px) else 0.0) * z / f
