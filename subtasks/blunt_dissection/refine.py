@@ -54,7 +54,8 @@ def refine_along_line(left_grey: np.ndarray, right_grey: np.ndarray, points_px: 
     steps = np.arange(-search_px, search_px + 1e-9, step_px)
     shift = d0[todo][:, None, None] + steps[None, :, None]
     right = _sample(right_grey, u[:, None, :] - shift, np.broadcast_to(v[:, None, :], shift.shape[:2] + v.shape[1:]))
-    zncc = _zncc(left, right)
+    strips = 2 * half_width_px + 1
+    zncc = _zncc(_strip_centred(left, strips), _strip_centred(right, strips))
     best = np.nanargmax(np.where(np.isfinite(zncc), zncc, -np.inf), axis=1)
     rows = np.arange(len(todo))
     peak = zncc[rows, best]
@@ -97,6 +98,15 @@ def _sample(grey: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 _REMAP_COLUMNS = 1024
+
+
+def _strip_centred(patches: np.ndarray, strips: int) -> np.ndarray:
+    """Each patch (last axis: ``strips`` strips along the line, one after the other) with every
+    strip's own mean removed: the shading ACROSS the groove (its walls) then adds nothing to the
+    correlation, which measures the texture ALONG the line only; a groove bottom without texture
+    along the line correlates with noise and is refused instead of matched."""
+    shaped = patches.reshape(patches.shape[:-1] + (strips, -1))
+    return (shaped - shaped.mean(axis=-1, keepdims=True)).reshape(patches.shape)
 
 
 def _zncc(left: np.ndarray, right: np.ndarray) -> np.ndarray:
