@@ -3,8 +3,8 @@ randomised phantoms: does the closed loop expose the duct, how close to the true
 single dissection land, and how long does one scenario take?
 
 What it measures
-    N scenarios (default 24; ``--quick`` 6). Scenario i has the texture tissue, kraft or
-    checkerboard (in turn), a rotation in [0, 60) deg and a distance in [300, 450) mm drawn by
+    N scenarios (default 36; ``--quick`` 6). Scenario i has the texture tissue, kraft,
+    checkerboard, or one of the held-out photographs porcine_opencas, grass, retina (in turn), a rotation in [0, 60) deg and a distance in [300, 450) mm drawn by
     stratified sampling (a Latin hypercube: every 1/N-th of each range is used once) and its own
     phantom and engine seed. Each variant is the workflow's YAML text with
 
@@ -47,7 +47,7 @@ What it measures
     scenario (validate + run, wall clock).
 
 How to run
-    .venv/bin/python bench/scenario.py               # 24 scenarios: table on stderr, JSON on stdout
+    .venv/bin/python bench/scenario.py               # 36 scenarios: table on stderr, JSON on stdout
     .venv/bin/python bench/scenario.py --quick       # 6 scenarios
     .venv/bin/python bench/scenario.py --json-only   # JSON only
     .venv/bin/python bench/scenario.py -n 12 --seed 3 --keep /tmp/records --fixed-mounts
@@ -77,7 +77,9 @@ import _common  # noqa: E402 - the benchmarks' shared helpers
 
 ROOT = Path(__file__).resolve().parent.parent
 WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
-TEXTURES = ("tissue", "kraft", "checkerboard")
+GOAL_FALSE_SUCCESS = 0.01
+TEXTURES = ("tissue", "kraft", "checkerboard", "photo:porcine_opencas", "photo:grass", "photo:retina")
+"""Procedural textures and three real photographs the finder is never tuned on (backends.phantom.photos.HELD_OUT_TEXTURES)."""
 ROTATION_DEG = (0.0, 60.0)
 DISTANCE_MM = (300.0, 450.0)
 CLICK_NOISE_PX = 3.0
@@ -413,10 +415,14 @@ def goals(agg: dict, rows: list[dict]) -> list[dict]:
             "met": worst_wall is not None and all(r["wall_s"] < GOAL_WALL_S for r in rows),
         },
         {
-            "goal": "(ground truth, for information) the duct exposed: true groove >= 5 mm along >= exposed_fraction of the line at the end",
-            "value": f"{agg['duct_exposed']}/{agg['scenarios']}; {agg['succeeded_but_duct_not_exposed']} succeeded without it",
+            "goal": f">= {GOAL_SUCCESS:.0%} of scenarios truly expose the duct (ground truth: groove >= 5 mm along >= exposed_fraction of the line)",
+            "value": f"{agg['duct_exposed']}/{agg['scenarios']}",
             "met": agg["scenarios"] > 0 and agg["duct_exposed"] / agg["scenarios"] >= GOAL_SUCCESS,
-            "informational": True,
+        },
+        {
+            "goal": f"a success while the duct is not exposed (a false 'exposed') in at most {GOAL_FALSE_SUCCESS:.0%} of scenarios",
+            "value": f"{agg['succeeded_but_duct_not_exposed']}/{agg['scenarios']}",
+            "met": agg["scenarios"] > 0 and agg["succeeded_but_duct_not_exposed"] <= GOAL_FALSE_SUCCESS * agg["scenarios"],
         },
     ]
 
@@ -492,7 +498,7 @@ def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("-n", "--scenarios", type=int, default=24)
+    ap.add_argument("-n", "--scenarios", type=int, default=36)
     ap.add_argument("--quick", action="store_true", help="6 scenarios")
     ap.add_argument("--seed", type=int, default=2017, help="seed of the scenario draw")
     ap.add_argument("--json-only", action="store_true", help="no table on stderr")
