@@ -8,8 +8,8 @@ dissection line drawn by the surgeon, start and end in left-image pixels ``[u, v
 Steps (:func:`locate_dissection`):
 
 1. ROI: start and end depth from the median disparity in a small patch at each point; keep the
-   pixels of the band around the line (half-width: the cross window + 1.5 px of interpolation
-   support) whose depth lies in [min(start, end) - ``roi_margin_mm``, max(start, end) +
+   pixels of the band around the line (half-width: the cross window + ``surface_gap_px`` + 1.5 px
+   of interpolation support) whose depth lies in [min(start, end) - ``roi_margin_mm``, max(start, end) +
    ``max_groove_depth_mm``].
 2. Profile: the line is sampled every <= ``sample_step_px``; at each sample a window across the
    line (``cross_half_width_px`` each side, 1 px apart) samples the ROI disparity (bilinear,
@@ -19,15 +19,26 @@ Steps (:func:`locate_dissection`):
    with the disparity interpolated between the start and end disparities.
 3. A Hampel filter on the across-line offset and the disparity replaces outliers (in either) by
    the window medians of both.
-4. 3-D profile through Q; the surface under each profile point is interpolated (in disparity,
-   exact for a plane) between the robust disparities at the two ends of its cross window;
-   ``groove_depth_mm`` = profile Z - surface Z (positive: deeper than the surface).
-5. Target: the profile is cut into groups of ``group_size`` points; the group of least mean groove
-   depth that is not among the last ``recent_excluded`` picks (so the dissection advances evenly);
-   its shallowest point (or its centre: ``target_in_group``), and the approach direction: the unit normal of a plane fitted to the surface
-   points at the ends of the group's cross windows, pointing away from the camera (into the tissue).
-6. Exposure: ``groove_depth_mm >= target_depth_mm`` along ``exposed_fraction`` of the profile.
-7. Confidence: the weakest of the components (each in [0, 1]) — the ROI band's valid fraction,
+4. One curve: a robust polynomial (degree ``curve_degree``, Tukey biweight) through the reliable
+   minima (:mod:`subtasks.blunt_dissection.curve`); the profile lies on it between the first and
+   the last reliable minimum (never extrapolated past the groove), the minima themselves beyond.
+5. Sub-pixel disparity (with the right image): the profile's disparity, and the surface's beside
+   the groove, re-matched with patches long along the line (:mod:`subtasks.blunt_dissection.refine`);
+   a re-match that jumps off its neighbours is dropped.
+6. 3-D profile through Q; the surface under each profile point is interpolated (in disparity,
+   exact for a plane) between the robust disparities read ``surface_gap_px`` beyond the two ends
+   of its cross window; ``groove_depth_mm`` = profile Z - surface Z (positive: deeper than the surface).
+7. Target: the profile is cut into groups of ``group_size`` points; candidates are the points
+   whose groove was measured (re-matched), stands ``target_min_contrast_px`` out of the surface and
+   lies ``end_margin_px`` or more from a clicked end; the group of least mean candidate depth that
+   is not among the last ``recent_excluded`` picks (so the dissection advances evenly); its
+   shallowest candidate (or its centre: ``target_in_group``), and the approach direction: the unit
+   normal of a plane fitted to the surface points at the ends of the group's cross windows,
+   pointing away from the camera (into the tissue). Its expected error
+   (:mod:`subtasks.blunt_dissection.uncertainty`) above ``max_expected_error_mm`` is a refusal.
+8. Exposure: ``groove_depth_mm`` exceeds ``target_depth_mm`` by a margin (``exposure_margin_mm``,
+   or ``exposure_sigmas`` x the depth's own noise) along ``exposed_fraction`` of the profile.
+9. Confidence: the weakest of the components (each in [0, 1]) — the ROI band's valid fraction,
    the fraction of profile points that are real minima (not fallback, not outliers), the profile's
    continuity (steps across the line no steeper than ``max_offset_slope``), the mean stereo
    confidence along the profile (if a map is given) and the textured fraction of the band (if
@@ -35,7 +46,8 @@ Steps (:func:`locate_dissection`):
    reason names every failing component, and never a target. Continuity is what refuses noise: a
    random disparity map has minima everywhere, but they jump across the line from sample to sample.
    An intact surface (no groove yet) has no minima and is refused too: the first incision needs
-   the surgeon's line itself, not this finder.
+   the surgeon's line itself, not this finder. With a target, the confidence is at most the
+   probability that it lies within ``error_model.hit_radius_mm`` of the true line.
 """
 
 from __future__ import annotations
