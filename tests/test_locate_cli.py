@@ -15,6 +15,8 @@ from spm.perception.calibration import StereoCalibration
 DATA = Path(__file__).parent / "data"
 HAMLYN = DATA / "hamlyn_heart_phantom"
 KEYS = {"status", "reason", "confidence", "profile_px", "profile_mm", "groove_depth_mm", "target", "exposed"}
+RANGE_KEYS = {"search_range_px", "search_range_source", "warnings"}
+"""Added by the search-range work (tests/test_search_range.py); the fields above keep their names."""
 
 
 def hamlyn_calib(tmp_path: Path) -> Path:
@@ -61,7 +63,7 @@ def test_locate_finds_the_groove_and_prints_one_json_object(tmp_path):
     res = run_spm("locate", left, right, "--start", f"{start[0]:.1f},{start[1]:.1f}", "--end", f"{end[0]:.1f},{end[1]:.1f}", "--focal-px", f, "--baseline-mm", b, "--params", params, "--json", "--preview", tmp_path / "p.png")
     assert res.code == 0, res.out + res.err
     doc = json.loads(res.out)
-    assert set(doc) == KEYS and doc["status"] == "ok" and doc["reason"] is None
+    assert set(doc) == KEYS | RANGE_KEYS and doc["status"] == "ok" and doc["reason"] is None
     profile = np.array(doc["profile_px"])
     # every profile point on the true groove line within 2 px (the line passes through the centre)
     a = np.radians(20.0)
@@ -82,7 +84,7 @@ def test_locate_on_the_real_heart_phantom_gives_a_profile_or_a_reasoned_refusal(
     res = run_spm("locate", HAMLYN / "f7_dynamic_deint_L_0100.png", HAMLYN / "f7_dynamic_deint_R_0100.png", "--start", "120,150", "--end", "250,150", "--calib", calib, "--params", params, "--json")
     assert res.code in (0, 1), res.err
     doc = json.loads(res.out)
-    assert set(doc) == KEYS
+    assert set(doc) == KEYS | RANGE_KEYS
     if doc["status"] == "refused":
         assert res.code == 1 and doc["reason"] and doc["target"] is None
     else:

@@ -1,11 +1,27 @@
-"""``spm disparity LEFT RIGHT -o OUT.npy``: dense disparity of a stereo pair."""
+"""``spm disparity LEFT RIGHT -o OUT.npy``: dense disparity of a stereo pair.
+
+Also the search-range plumbing ``spm locate`` shares: ``--depth-range-mm``, ``--min-disparity``,
+``--num-disparities``, the choice between them and the coarse pass, and the warnings.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable, Set
+from typing import TYPE_CHECKING
 
 from spm.cli.common import UsageError, print_json
+
+if TYPE_CHECKING:
+    from spm.perception.disparity import CoarseRange, SearchRange
+    from spm.perception.params import DisparityParams
+
+RANGE_FIX = "give --depth-range-mm NEAR,FAR (with --focal-px/--baseline-mm or --calib) or --min-disparity/--num-disparities"
+"""How to fix a search range that misses the scene, named by every warning and refusal about it."""
 
 
 def add_parser(sub) -> None:
@@ -14,12 +30,149 @@ def add_parser(sub) -> None:
     p.add_argument("right", type=Path)
     p.add_argument("-o", "--out", type=Path, required=True, help="output .npy (float32 H x W, NaN where invalid)")
     p.add_argument("--calib", type=Path, help="calibration YAML: rectify the pair first (else it is taken as rectified)")
-    p.add_argument("--num-disparities", type=int, help="search range in px (a multiple of 16; default 64)")
+    p.add_argument("--focal-px", type=float, help="focal length of a rectified pair, px (without --calib; for --depth-range-mm)")
+    p.add_argument("--baseline-mm", type=float, help="baseline of a rectified pair, mm (without --calib; for --depth-range-mm)")
+    add_search_range_arguments(p)
     p.add_argument("--preview", type=Path, help="write a colour-mapped PNG of the disparity")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
 
 
+# ------------------------------------------------------------------------------- search range flags
+def depth_range_arg(text: str) -> tuple[float, float]:
+    """argparse type of ``--depth-range-mm``: ``NEAR,FAR`` in mm with 0 < NEAR < FAR (both finite)."""
+    parts = text.split(",")
+    try:
+        near, far = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NEAR,FAR in mm (e.g. 300,400), got {text!r}") from None
+    if not (math.isfinite(near) and math.isfinite(far) and 0 < near < far):
+        raise argparse.ArgumentTypeError(f"need 0 < NEAR < FAR (mm, finite), got {text!r}")
+    return near, far
+
+
+def add_search_range_arguments(p: argparse.ArgumentParser) -> None:
+    """``--depth-range-mm``, ``--min-disparity`` and ``--num-disparities`` (see :func:`choose_search_range`)."""
+    p.add_argument("--depth-range-mm", type=depth_range_arg, metavar="NEAR,FAR",
+                   help="nearest and farthest depth of the scene, mm: sets the search range through d = f B / Z (needs the focal length and baseline)")
+    p.add_argument("--min-disparity", type=int, metavar="PX", help="smallest disparity searched, px (wins over --depth-range-mm and the coarse pass)")
+    p.add_argument("--num-disparities", type=int, metavar="PX", help="search range width, px, a multiple of 16 (wins over --depth-range-mm and the coarse pass)")
+
+
+@dataclass
+class RangeChoice:
+    """The search range to match with, how it was chosen, and what the user should know about it."""
+
+    search_range: SearchRange
+    params: DisparityParams
+    """The matcher settings with that range."""
+    warnings: list[str] = field(default_factory=list)
+    coarse_ms: float | None = None
+    """Time of the coarse pass, ms, when it ran."""
+
+
+def explicit_range(args: argparse.Namespace, base: DisparityParams, fields_set: Set[str]) -> SearchRange | None:
+    """The range given by ``--min-disparity``/``--num-disparities`` (the other one from ``base``),
+    or else by ``base`` itself when its ``fields_set`` (a parameter file) names either; None otherwise."""
+    from spm.perception.disparity import SearchRange
+
+    given = {k: v for k, v in (("min_disparity", args.min_disparity), ("num_disparities", args.num_disparities)) if v is not None}
+    if not given and not ({"min_disparity", "num_disparities"} & fields_set):
+        return None
+    lo, num = given.get("min_disparity", base.min_disparity), given.get("num_disparities", base.num_disparities)
+    return SearchRange(lo, num, "explicit")
+
+
+def depth_search_range(depth_range_mm: tuple[float, float], focal_px: float, baseline_mm: float, width_px: int) -> tuple[SearchRange, list[str]]:
+    """The range covering ``depth_range_mm`` (near, far; mm) for a rig of ``focal_px`` and
+    ``baseline_mm``, cut at the image width (``width_px``), and a warning if it had to be cut."""
+    from spm.perception.disparity import SearchRange, disparity_range, round_up_to_16
+
+    near, far = depth_range_mm
+    lo, num = disparity_range(focal_px, baseline_mm, near, far)
+    flag = f"--depth-range-mm {near:g},{far:g}"
+    if lo >= width_px:
+        raise UsageError(f"{flag}: the far end gives a disparity of {lo} px or more (f {focal_px:g} px, B {baseline_mm:g} mm), beyond the {width_px} px image width: check the depths and the rig")
+    warnings = []
+    if lo + num > width_px:
+        num = round_up_to_16(width_px - lo)
+        warnings.append(f"{flag} asks for disparities up to {focal_px * baseline_mm / near:.0f} px; the search stops at the {width_px} px image width")
+    return SearchRange(lo, num, "depth_range"), warnings
+
+
+def coarse_or_default(run_coarse: Callable[[], CoarseRange], base: DisparityParams) -> tuple[SearchRange, list[str], float]:
+    """The coarse pass's range, or ``base``'s (source "default") with a warning when it found none."""
+    from spm.perception.disparity import SearchRange
+
+    coarse = run_coarse()
+    warnings = []
+    found = coarse.search_range
+    if found is None:
+        found = SearchRange(base.min_disparity, base.num_disparities, "default")
+        warnings.append(f"the coarse pass found too few textured pixels to set the search range; searching {found.label()}: {RANGE_FIX}")
+    elif coarse.at_coarse_limit:
+        warnings.append(f"the coarse pass found disparities up to its own limit ({coarse.coarse_stop_px:.0f} px): the scene may be nearer still; {RANGE_FIX}")
+    return found, warnings, coarse.elapsed_ms
+
+
+def choose_search_range(
+    args: argparse.Namespace,
+    base: DisparityParams,
+    rig: tuple[float, float] | None,
+    width_px: int,
+    run_coarse: Callable[[], CoarseRange],
+    fields_set: Set[str] = frozenset(),
+) -> RangeChoice:
+    """The search range, first of: ``--min-disparity``/``--num-disparities``; ``--depth-range-mm``
+    with the rig's ``(focal_px, baseline_mm)``; a parameter file's own ``min_disparity`` /
+    ``num_disparities`` (``fields_set``: the fields it gave); the coarse pass. ``width_px``: the
+    (rectified) image width."""
+    from pydantic import ValidationError
+
+    warnings: list[str] = []
+    coarse_ms = None
+    chosen = explicit_range(args, base, set())  # the flags only
+    if chosen is None and args.depth_range_mm is not None:
+        if rig is not None:
+            chosen, warnings = depth_search_range(args.depth_range_mm, rig[0], rig[1], width_px)
+        else:
+            warnings.append("--depth-range-mm needs the focal length and baseline (--focal-px/--baseline-mm or --calib) to become a disparity range: the coarse pass set it instead")
+    if chosen is None:
+        chosen = explicit_range(args, base, fields_set)
+    if chosen is None:
+        chosen, coarse_warnings, coarse_ms = coarse_or_default(run_coarse, base)
+        warnings += coarse_warnings
+    try:
+        params = chosen.applied_to(base)
+        params = type(base).model_validate(params.model_dump())  # model_copy does not validate
+    except ValidationError as exc:
+        flag = "--num-disparities" if args.num_disparities is not None else "the search range"
+        raise UsageError(f"{flag}: {exc.errors()[0]['msg'].removeprefix('Value error, ')}") from None
+    return RangeChoice(chosen, params, warnings, coarse_ms)
+
+
+def print_warnings(warnings: list[str]) -> None:
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+
+
+def rig_of_rectification(P1, Q) -> tuple[float, float]:
+    """``(focal_px, baseline_mm)`` of a rectified rig: f = P1[0, 0], B = 1 / |Q[3, 2]|."""
+    return float(P1[0][0]), 1.0 / abs(float(Q[3][2]))
+
+
+def checked_rig(focal_px: float | None, baseline_mm: float | None) -> tuple[float, float] | None:
+    """``--focal-px`` and ``--baseline-mm`` together (positive), or None when neither is given."""
+    if focal_px is None and baseline_mm is None:
+        return None
+    if focal_px is None or baseline_mm is None:
+        raise UsageError("give both --focal-px and --baseline-mm")
+    if not (focal_px > 0 and baseline_mm > 0 and math.isfinite(focal_px) and math.isfinite(baseline_mm)):
+        raise UsageError("--focal-px and --baseline-mm must be positive")
+    return focal_px, baseline_mm
+
+
+# ------------------------------------------------------------------------------- images
 def read_image(path: Path):
     import cv2
 
@@ -53,30 +206,35 @@ def colourise(disparity, range_px: tuple[float, float] | None = None):
     return colour
 
 
+# ------------------------------------------------------------------------------- the command
 def run(args: argparse.Namespace) -> int:
     import cv2
     import numpy as np
 
     from spm.perception.calibration import StereoCalibration
-    from spm.perception.disparity import compute_disparity
+    from spm.perception.disparity import check_search_range, coarse_search_range, compute_disparity
     from spm.perception.params import DisparityParams
     from spm.perception.rectify import Rectifier
 
     left, right = read_image(args.left), read_image(args.right)
     if left.shape != right.shape:
         raise UsageError(f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is {right.shape[1]}x{right.shape[0]}: not a stereo pair")
-    try:
-        params = DisparityParams(**({"num_disparities": args.num_disparities} if args.num_disparities is not None else {}))
-    except ValueError as exc:
-        raise UsageError(f"--num-disparities: {exc.errors()[0]['msg'] if hasattr(exc, 'errors') else exc}") from None
+    rig = checked_rig(args.focal_px, args.baseline_mm)
     if args.calib is not None:
+        if rig is not None:
+            raise UsageError("give either --calib or --focal-px/--baseline-mm, not both")
         try:
-            calib = StereoCalibration.load(args.calib)
-            left, right = Rectifier(calib).rectify(left, right)
+            rectifier = Rectifier(StereoCalibration.load(args.calib))
+            left, right = rectifier.rectify(left, right)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-    result = compute_disparity(left, right, params)
+        rig = rig_of_rectification(rectifier.rect.P1, rectifier.rect.Q)
+    base = DisparityParams()
+    choice = choose_search_range(args, base, rig, left.shape[1], lambda: coarse_search_range(left, right, base))
+    result = compute_disparity(left, right, choice.params)
     disparity = result.disparity
+    warning = check_search_range(disparity, choice.search_range).warning(RANGE_FIX)
+    warnings = choice.warnings + ([warning] if warning else [])
     out = args.out if args.out.suffix == ".npy" else args.out.with_suffix(args.out.suffix + ".npy")
     if not out.parent.exists():
         raise UsageError(f"{out.parent}: no such folder")
@@ -84,18 +242,26 @@ def run(args: argparse.Namespace) -> int:
     if args.preview is not None:
         if not cv2.imwrite(str(args.preview), colourise(disparity)):
             raise UsageError(f"{args.preview}: cannot write a PNG there")
+    print_warnings(warnings)
     valid = np.isfinite(disparity)
+    timings = {k: round(v, 2) for k, v in result.timings_ms.items()}
+    if choice.coarse_ms is not None:
+        timings["coarse_pass_ms"] = round(choice.coarse_ms, 2)
     summary = {
         "out": str(out),
         "shape": list(disparity.shape),
         "valid_fraction": round(float(valid.mean()), 4),
         "disparity_px": {"min": float(np.nanmin(disparity)) if valid.any() else None, "median": float(np.nanmedian(disparity)) if valid.any() else None, "max": float(np.nanmax(disparity)) if valid.any() else None},
-        "timings_ms": {k: round(v, 2) for k, v in result.timings_ms.items()},
+        "timings_ms": timings,
         "rectified": args.calib is not None,
+        "search_range_px": choice.search_range.to_json(),
+        "search_range_source": choice.search_range.source,
+        "warnings": warnings,
     }
     if args.json:
         print_json(summary)
     else:
         d = summary["disparity_px"]
-        print(f"{out}: {disparity.shape[1]}x{disparity.shape[0]} float32, {summary['valid_fraction']:.1%} valid" + (f", {d['min']:.1f}..{d['max']:.1f} px (median {d['median']:.1f})" if d["min"] is not None else ""))
+        print(f"{out}: {disparity.shape[1]}x{disparity.shape[0]} float32, {summary['valid_fraction']:.1%} valid" + (f", {d['min']:.1f}..{d['max']:.1f} px (median {d['median']:.1f})" if d["min"] is not None else "")
+              + f"; searched {choice.search_range.label()} ({choice.search_range.source.replace('_', ' ')})")
     return 0

@@ -1,15 +1,29 @@
 """``spm locate``: the blunt-dissection perception on any recorded stereo pair.
 
 Exit codes: 0 a target was found, 1 refused (the JSON says why), 2 bad input.
+
+The stereo search range: ``--min-disparity``/``--num-disparities``, else ``--depth-range-mm``
+through the rig, else the parameter file's ``stereo.disparity`` range, else a coarse pass over the
+band around the line (see :func:`spm.cli.disparity_cmd.choose_search_range`).
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from spm.cli.command import Command
 from spm.cli.common import UsageError, print_json
+from spm.cli.disparity_cmd import add_search_range_arguments
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from spm.perception.disparity import CoarseRange, RangeCheck
+    from spm.perception.params import DisparityParams
+    from subtasks.blunt_dissection.perception import DissectionResult
+    from subtasks.blunt_dissection.pipeline import DissectionPipeline, Located
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -35,14 +49,16 @@ class Locate(Command):
         p.add_argument("--cx", type=float, help="principal point x (default: the image centre)")
         p.add_argument("--cy", type=float, help="principal point y (default: the image centre)")
         p.add_argument("--params", type=Path, help="perception parameters YAML (stereo: ..., profile: ...)")
+        add_search_range_arguments(p)
         p.add_argument("--json", action="store_true", help="print exactly one JSON object")
         p.add_argument("--preview", type=Path, help="write the left image with the line, profile and target")
 
     def run(self, args: argparse.Namespace) -> int:
         import cv2
 
-        from spm.cli.disparity_cmd import read_image
+        from spm.cli.disparity_cmd import RANGE_FIX, choose_search_range, print_warnings, read_image, rig_of_rectification
         from spm.perception.calibration import StereoCalibration
+        from spm.perception.disparity import check_search_range
         from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline
 
         left, right = read_image(args.left), read_image(args.right)
@@ -72,14 +88,24 @@ class Locate(Command):
                 raise UsageError("--focal-px and --baseline-mm must be positive")
             calib = StereoCalibration.rectified_pinhole((w, h), args.focal_px, args.baseline_mm, args.cx, args.cy)
             rectify = False
+        pipeline = DissectionPipeline(calib, params, rectify=rectify)
+        rectifier = pipeline.stereo.rectifier
+        rig = rig_of_rectification(rectifier.rect.P1, rectifier.rect.Q) if rectifier is not None else (args.focal_px, args.baseline_mm)
+        fields_set = params.stereo.disparity.model_fields_set
+        choice = choose_search_range(args, params.stereo.disparity, rig, w, lambda: coarse_pass_on_band(pipeline, left, right, args.start, args.end), fields_set)
+        use_search_range(pipeline, choice.params)
         try:
-            located = DissectionPipeline(calib, params, rectify=rectify).locate(left, right, args.start, args.end)
+            located = pipeline.locate(left, right, args.start, args.end)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        result = located.result
+        check = check_search_range(located.disparity, choice.search_range, band_box(pipeline, located))
+        warning = check.warning(RANGE_FIX)
+        warnings = choice.warnings + ([warning] if warning else [])
+        result = blame_search_range(located.result, check)
         if args.preview is not None and not cv2.imwrite(str(args.preview), result.draw(located.left_rectified)):
             raise UsageError(f"{args.preview}: cannot write an image there")
-        doc = result.to_json()
+        print_warnings(warnings)
+        doc = {**result.to_json(), "search_range_px": choice.search_range.to_json(), "search_range_source": choice.search_range.source, "warnings": warnings}
         if args.json:
             print_json(doc)
         elif result.status == "ok":
@@ -107,3 +133,57 @@ class Locate(Command):
         except ValidationError as exc:
             problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
             raise UsageError(f"{path}: {problems}") from None
+
+
+def coarse_pass_on_band(pipeline: DissectionPipeline, left: np.ndarray, right: np.ndarray, start_px: tuple[float, float], end_px: tuple[float, float]) -> CoarseRange:
+    """:func:`spm.perception.disparity.coarse_search_range` of the (rectified) pair over the band
+    the profile finder reads (the whole image if ``roi_only`` is off, or the band too flat).
+    ``start_px``/``end_px``: the line's ends in the raw left image. On 60 rendered phantom scenes
+    (f 650-1500 px, 250-500 mm, five textures, random rotation and tilt) the band's range and the
+    whole image's both held the band's true disparities every time; the band's was narrower
+    (49 px wide on average against 58), so the full match costs less."""
+    from spm.perception.disparity import coarse_search_range
+
+    rectifier = pipeline.stereo.rectifier
+    if rectifier is not None:
+        left, right = rectifier.rectify(left, right)
+    start, end = pipeline.map_points([start_px, end_px])
+    return coarse_search_range(left, right, pipeline.params.stereo.disparity, pipeline.roi(start, end, left.shape[:2]))
+
+
+def use_search_range(pipeline: DissectionPipeline, disparity_params: DisparityParams) -> None:
+    """Make ``pipeline`` match with ``disparity_params``: its stereo stage holds the same
+    ``StereoParams`` object as ``pipeline.params.stereo`` and reads it at every frame."""
+    pipeline.params.stereo.disparity = disparity_params
+    assert pipeline.stereo.params is pipeline.params.stereo
+
+
+def band_box(pipeline: DissectionPipeline, located: Located) -> tuple[slice, slice] | None:
+    """Rows and columns (rectified left px) of the band that was matched; None: the whole image."""
+    h, w = located.disparity.shape
+    roi = pipeline.roi(located.start_px, located.end_px, (h, w))
+    if roi is None:
+        return None
+    x0, y0, x1, y1 = roi
+    return slice(max(0, y0), max(1, min(y1, h))), slice(max(0, x0), max(1, min(x1, w)))
+
+
+def blame_search_range(result: DissectionResult, check: RangeCheck) -> DissectionResult:
+    """``result`` with its refusal reason naming the search range and the fix when the range is the
+    likely cause: the disparities pile up at its ends, or nothing was matched near an end point."""
+    import math
+    from dataclasses import replace
+
+    from spm.cli.disparity_cmd import RANGE_FIX
+
+    if result.status != "refused":
+        return result
+    unmatched_end = next((name for name, d in (("start", result.start_disparity_px), ("end", result.end_disparity_px)) if not (math.isfinite(d) and d > 0)), None)
+    if check.suspicious:
+        evidence = check.evidence(name_range=False)
+    elif unmatched_end is not None:
+        evidence = f"no valid disparity near the {unmatched_end} point"
+    else:
+        return result
+    why = f"the stereo search range {check.search_range.label()} is the likely cause ({evidence}): {RANGE_FIX}"
+    return replace(result, reason=f"{result.reason}; {why}")

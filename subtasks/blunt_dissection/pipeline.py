@@ -17,6 +17,7 @@ from pydantic import Field
 
 from spm.models import StrictModel
 from spm.perception.calibration import StereoCalibration
+from spm.perception.disparity import disparity_range  # noqa: F401  (moved to spm.perception; imported from here by the subtask, tests and benches)
 from spm.perception.params import StereoParams
 from subtasks.blunt_dissection.perception import DissectionPerceptionParams, DissectionResult, locate_dissection
 
@@ -119,15 +120,3 @@ class DissectionPipeline:
         t2 = time.perf_counter()
         timings = {**stereo.data["timings_ms"], "profile_ms": (t2 - t1) * 1e3, "total_ms": (t2 - t0) * 1e3}
         return Located(result, stereo.data["disparity"], stereo.data["left_rectified"], start, end, timings)
-
-
-def disparity_range(focal_px: float, baseline_mm: float, z_min_mm: float, z_max_mm: float) -> tuple[int, int]:
-    """``(min_disparity, num_disparities)`` covering depths z_min..z_max (mm): d = f B / Z, the
-    search range rounded out to a multiple of 16 as SGBM requires."""
-    if not 0 < z_min_mm < z_max_mm:
-        raise ValueError(f"need 0 < z_min_mm < z_max_mm, got {z_min_mm}, {z_max_mm}")
-    d_hi = focal_px * baseline_mm / z_min_mm
-    d_lo = focal_px * baseline_mm / z_max_mm
-    lo = max(0, int(np.floor(d_lo)) - 2)
-    num = int(np.ceil((d_hi + 2 - lo) / 16.0)) * 16
-    return lo, max(16, num)
