@@ -112,6 +112,7 @@ class DissectionPipeline:
             start,
             end,
             left_image=stereo.data["left_rectified"],
+            right_image=stereo.data["right_rectified"],
             confidence_map=stereo.data["confidence_map"],
             recent_targets=recent_targets,
             params=self.params.profile,
