@@ -85,14 +85,15 @@ def cases(splits: dict[str, tuple[str, ...]], renderers: tuple[str, ...], seeds:
     """The grid; distance and geometry cycle with the seed so each rig sees each of them."""
     out = []
     for split, textures in splits.items():
-        for tex in textures:
-            for renderer in renderers:
-                for rig in RIGS:
+        for t, tex in enumerate(textures):
+            for j, renderer in enumerate(renderers):
+                for r, rig in enumerate(RIGS):
                     for k, rot in enumerate(ROTATIONS):
                         for seed in range(seeds):
                             i = k + len(ROTATIONS) * seed
+                            geometry = GEOMETRIES[(i + r + j + t) % len(GEOMETRIES)]  # not tied to the rotation
                             out.append(Case(tex, split, renderer, rig.name, rig.distances_mm[i % len(rig.distances_mm)], rot,
-                                            GEOMETRIES[i % len(GEOMETRIES)], 1000 * seed + 17 * k + hash_texture(tex)))
+                                            geometry, 1000 * seed + 17 * k + hash_texture(tex)))
     return out
 
 
@@ -188,6 +189,10 @@ def run_case(case: Case) -> dict:
     if r.target is not None:
         t = np.asarray(r.target["mm"], float)
         row["target_mm"] = float(point_to_polyline(t[None], fr.line_mm)[0])
+        s, lateral = ph.line_position(t)
+        row["target_lateral_mm"] = lateral
+        row["target_depth_error_mm"] = float(ph.pose.to_plane(t)[2] - ph.groove_depth_at(float(np.clip(s, 0.0, ph.line_length_mm))))
+        row["target_beyond_ends_mm"] = float(max(-s, s - ph.line_length_mm, 0.0))
         row["expected_error_mm"] = r.target.get("expected_error_mm")
         row["expected_error"] = r.target.get("expected_error")
     return row

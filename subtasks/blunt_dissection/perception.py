@@ -148,6 +148,8 @@ class DissectionPerceptionParams(StrictModel):
     refine_half_length_px: int = Field(7, ge=2)
     refine_half_width_px: int = Field(1, ge=0)
     refine_search_px: PositiveFloat = 1.0
+    bottom_search_px: int = Field(3, ge=0, le=10)
+    """The groove bottom is looked for this far either side of the curve by re-matching there (0: off)."""
     refine_min_score: float = Field(0.8, ge=-1, le=1)
     """A re-match is kept where its peak ZNCC reaches this."""
     target_min_contrast_px: NonNegativeFloat = 0.25
@@ -399,6 +401,15 @@ def locate_dissection(
     if p.refine_disparity and left_image is not None and right_image is not None:
         slope = np.gradient(offset, s) if n > 1 else np.zeros(n)
         tangent = along[None, :] + slope[:, None] * normal[None, :]
+        if p.bottom_search_px > 0 and curve is not None and curve.fitted:
+            # the deepest re-matched point across the curve: SGBM's minimum leans towards the gentler wall
+            shift = _deepest_across(left_image, right_image, profile_px, tangent, normal, d_prof, p)
+            bottom = fit_line_curve(s, offset + shift, np.isfinite(shift) & inside, p.curve_degree)
+            if bottom.fitted:
+                offset = np.where(inside, bottom.offset_px, offset)
+                curve = bottom
+                profile_px = line + offset[:, None] * normal
+                tangent = along[None, :] + np.gradient(offset, s)[:, None] * normal[None, :]
         refined, match_sigma = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
         refined = _drop_jumps(refined, p)
         d_prof = np.where(np.isfinite(refined), refined, d_prof)
@@ -523,6 +534,27 @@ _REASONS = {
 
 
 # ----------------------------------------------------------------------------------------- helpers
+
+
+def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px: np.ndarray, tangent: np.ndarray, normal: np.ndarray,
+                    d_prof: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
+    """Per profile point, the shift along the line's ``normal`` (px, within +-``bottom_search_px``)
+    of the deepest re-matched disparity across the curve, to sub-pixel by a parabola through the
+    smallest disparity and its two neighbours; NaN where the deepest lies at the edge of the search
+    or fewer than three shifts re-matched."""
+    shifts = np.arange(-p.bottom_search_px, p.bottom_search_px + 1, dtype=np.float64)
+    across = np.column_stack([_drop_jumps(_refine_on_crops(left_image, right_image, profile_px + o * normal, tangent, d_prof, p)[0], p)
+                              for o in shifts])
+    rows = np.arange(len(across))
+    finite = np.isfinite(across)
+    best = np.argmin(np.where(finite, across, np.inf), axis=1)
+    interior = (best > 0) & (best < len(shifts) - 1) & (finite.sum(axis=1) >= 3)
+    b = np.clip(best, 1, len(shifts) - 2)
+    c0, c1, c2 = across[rows, b - 1], across[rows, b], across[rows, b + 1]
+    curvature = c0 - 2.0 * c1 + c2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vertex = np.where(curvature > 1e-9, 0.5 * (c0 - c2) / curvature, np.nan)
+    return np.where(interior & np.isfinite(vertex), shifts[b] + np.clip(vertex, -0.5, 0.5), np.nan)
 
 
 def _drop_jumps(refined: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
