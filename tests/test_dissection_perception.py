@@ -244,7 +244,11 @@ def test_target_is_the_shallowest_group_and_skips_recent_picks(angle_deg):
     centre = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=DissectionPerceptionParams(target_in_group="centre"))
     assert centre.target["group"] == t["group"] and centre.target["index"] == (a + b) // 2
     np.testing.assert_allclose(t["px"], r.profile_px[t["index"]], atol=1e-3)
-    np.testing.assert_allclose(t["mm"], r.profile_mm[t["index"]], atol=1e-3)
+    # on the viewing ray of its profile point, its depth read off a line through the neighbourhood
+    i, mm, own = t["index"], np.asarray(t["mm"]), r.profile_mm[t["index"]]
+    np.testing.assert_allclose(mm[:2] / mm[2], own[:2] / own[2], atol=1e-6)
+    near = r.profile_mm[max(0, i - 30): i + 31, 2]
+    assert near.min() - 0.05 <= mm[2] <= near.max() + 0.05
     approach = np.array(t["approach"])
     assert t["approach_from"] == "surface_plane" and np.linalg.norm(approach) == pytest.approx(1.0)
     assert math.degrees(math.acos(min(1.0, approach @ plane_normal()))) < 1.0  # into the tissue, along the normal

@@ -46,8 +46,9 @@ Steps (:func:`locate_dissection`):
    reason names every failing component, and never a target. Continuity is what refuses noise: a
    random disparity map has minima everywhere, but they jump across the line from sample to sample.
    An intact surface (no groove yet) has no minima and is refused too: the first incision needs
-   the surgeon's line itself, not this finder. With a target, the confidence is at most the
-   probability that it lies within ``error_model.hit_radius_mm`` of the true line.
+   the surgeon's line itself, not this finder. With a target, the confidence is the probability
+   that it lies within ``error_model.hit_radius_mm`` of the true line, from its expected error
+   (the components only gate).
 """
 
 from __future__ import annotations
@@ -118,6 +119,11 @@ class DissectionPerceptionParams(StrictModel):
     ``target_smooth`` samples), so that a ridge left between two earlier dissections is taken next;
     or the group's centre (the authors' code)."""
     target_smooth: int = Field(5, ge=1)
+    target_fit_half_px: int = Field(30, ge=0)
+    """The target's depth comes from a straight line fitted to the profile disparity within this many
+    samples of it (0: its own sample). Chosen as the shallowest of noisy values, its own sample reads
+    too shallow: on the tune textures (f 650/1200 px) the mean depth error of the target was -0.45 mm
+    with 0 and -0.13 mm with 30 (the group size)."""
     target_depth_mm: PositiveFloat = 5.0
     """Groove depth at which the layer counts as exposed there."""
     exposed_fraction: float = Field(0.9, gt=0, le=1)
@@ -148,8 +154,10 @@ class DissectionPerceptionParams(StrictModel):
     refine_half_length_px: int = Field(7, ge=2)
     refine_half_width_px: int = Field(1, ge=0)
     refine_search_px: PositiveFloat = 1.0
-    bottom_search_px: int = Field(3, ge=0, le=10)
+    bottom_search_px: int = Field(3, ge=0, le=12)
     """The groove bottom is looked for this far either side of the curve by re-matching there (0: off)."""
+    bottom_step_px: int = Field(1, ge=1, le=4)
+    """Spacing of the re-matches across the curve."""
     refine_min_score: float = Field(0.8, ge=-1, le=1)
     """A re-match is kept where its peak ZNCC reaches this."""
     target_min_contrast_px: NonNegativeFloat = 0.25
@@ -490,13 +498,15 @@ def locate_dissection(
         target = _choose_target(candidate_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
                                 np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
                                 minima_offset if curve is None or not curve.fitted else None)
-        target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, profile_mm[target["index"]])
-        error = expected_target_error(Q, profile_mm[target["index"]], d_prof, bounds[target["group"]],
+        target_mm = _target_point(Q, profile_px, d_prof, target["index"], p.target_fit_half_px)
+        target["mm"] = [round(float(c), 4) for c in target_mm]
+        target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, target_mm)
+        error = expected_target_error(Q, target_mm, d_prof, bounds[target["group"]],
                                       curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model,
                                       match_sigma)
         target["expected_error_mm"] = round(error.total_mm, 4)
         target["expected_error"] = error.to_json()
-        confidence = min(confidence, hit_probability(error.total_mm, p.error_model.hit_radius_mm))
+        confidence = hit_probability(error.total_mm, p.error_model.hit_radius_mm)  # the components gate; this is the chance of a hit
         if not np.isfinite(error.total_mm) or error.total_mm > p.max_expected_error_mm:
             failing.append(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
                            f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
@@ -536,13 +546,28 @@ _REASONS = {
 # ----------------------------------------------------------------------------------------- helpers
 
 
+def _target_point(Q: np.ndarray, profile_px: np.ndarray, d_prof: np.ndarray, i: int, half: int) -> np.ndarray:
+    """The target (mm, left camera frame) at profile point ``i``, its disparity read off a straight
+    line fitted to the profile's disparities within ``half`` samples of it: the point was chosen as
+    the shallowest of noisy values, so its own value is biased shallow (the winner's curse)."""
+    lo, hi = max(0, i - half), min(len(d_prof), i + half + 1)
+    idx = np.arange(lo, hi)
+    ok = np.isfinite(d_prof[lo:hi])
+    d = d_prof[i]
+    if half > 0 and ok.sum() >= 5:
+        coef = np.polyfit(idx[ok] - i, d_prof[lo:hi][ok], 1)
+        d = float(coef[-1])
+    return _reproject(Q, profile_px[i:i + 1, 0], profile_px[i:i + 1, 1], np.array([d]))[0]
+
+
 def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px: np.ndarray, tangent: np.ndarray, normal: np.ndarray,
                     d_prof: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
     """Per profile point, the shift along the line's ``normal`` (px, within +-``bottom_search_px``)
     of the deepest re-matched disparity across the curve, to sub-pixel by a parabola through the
     smallest disparity and its two neighbours; NaN where the deepest lies at the edge of the search
     or fewer than three shifts re-matched."""
-    shifts = np.arange(-p.bottom_search_px, p.bottom_search_px + 1, dtype=np.float64)
+    step = p.bottom_step_px
+    shifts = step * np.arange(-(p.bottom_search_px // step), p.bottom_search_px // step + 1, dtype=np.float64)
     across = np.column_stack([_drop_jumps(_refine_on_crops(left_image, right_image, profile_px + o * normal, tangent, d_prof, p)[0], p)
                               for o in shifts])
     rows = np.arange(len(across))
@@ -554,7 +579,7 @@ def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px:
     curvature = c0 - 2.0 * c1 + c2
     with np.errstate(invalid="ignore", divide="ignore"):
         vertex = np.where(curvature > 1e-9, 0.5 * (c0 - c2) / curvature, np.nan)
-    return np.where(interior & np.isfinite(vertex), shifts[b] + np.clip(vertex, -0.5, 0.5), np.nan)
+    return np.where(interior & np.isfinite(vertex), shifts[b] + step * np.clip(vertex, -0.5, 0.5), np.nan)
 
 
 def _drop_jumps(refined: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:

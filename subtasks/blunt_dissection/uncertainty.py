@@ -28,11 +28,16 @@ from subtasks.blunt_dissection.signal import rolling_median_sigma
 
 
 class ErrorModel(StrictModel):
-    """Weights of the expected-error model (dimensionless unless named)."""
+    """Weights of the expected-error model (dimensionless unless named): least squares of the squared
+    3-D target error on the terms at unit weight, over the status-ok targets of the TUNE split of
+    ``bench/accuracy.py --only worlds --world-seeds 1 --fit-error-model`` (78 targets: depth 2.56,
+    lateral 0.0, floor 0.77 mm)."""
 
-    depth_weight: float = Field(1.0, ge=0)
-    lateral_weight: float = Field(1.0, ge=0)
-    floor_mm: float = Field(0.3, ge=0)
+    depth_weight: float = Field(2.56, ge=0)
+    lateral_weight: float = Field(0.25, ge=0)
+    """The fit gave 0 (the line's spread did not predict the error on the tune split); 0.25 keeps a
+    grossly scattered line (about 5 mm of spread) from passing on the depth term alone."""
+    floor_mm: float = Field(0.77, ge=0)
     match_weight: float = Field(1.0, ge=0)
     """Scale of the re-match's own standard deviation (its formula holds up to a constant)."""
     min_disparity_sigma_px: float = Field(0.03, ge=0)
