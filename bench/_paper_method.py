@@ -22,8 +22,11 @@ HAMPEL_WINDOW = 7
 HAMPEL_SIGMAS = 3.0
 
 
-def paper_profile(left: np.ndarray, right: np.ndarray, Q: np.ndarray, start_px, end_px, min_disparity: int, num_disparities: int) -> dict:
-    """``{"profile_px": N x 2, "profile_mm": N x 3}`` of the paper's method on a rectified pair."""
+def paper_profile(left: np.ndarray, right: np.ndarray, Q: np.ndarray, start_px, end_px, min_disparity: int, num_disparities: int,
+                  half_window_px: int = HALF_WINDOW_PX) -> dict:
+    """``{"profile_px": N x 2, "profile_mm": N x 3}`` of the paper's method on a rectified pair;
+    ``half_window_px``: the cross window (the paper's 20 px; a rig with many more pixels per mm
+    gets the same window in mm as the finder it is compared with)."""
     disp = plain_sgbm(left, right, num_disparities, min_disparity)
     start, end = np.asarray(start_px, float), np.asarray(end_px, float)
     length = float(np.hypot(*(end - start)))
@@ -31,7 +34,7 @@ def paper_profile(left: np.ndarray, right: np.ndarray, Q: np.ndarray, start_px, 
     normal = np.array([-along[1], along[0]])
     n = int(np.ceil(length)) + 1
     line = start + np.linspace(0.0, length, n)[:, None] * along
-    offsets = np.arange(-HALF_WINDOW_PX, HALF_WINDOW_PX + 1, dtype=float)
+    offsets = np.arange(-half_window_px, half_window_px + 1, dtype=float)
     h, w = disp.shape
     cols = np.clip(np.round(line[:, 0:1] + offsets * normal[0]).astype(int), 0, w - 1)
     rows = np.clip(np.round(line[:, 1:2] + offsets * normal[1]).astype(int), 0, h - 1)

@@ -31,9 +31,10 @@ from backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
 from subtasks.blunt_dissection.perception import DissectionPerceptionParams
+from subtasks.blunt_dissection.uncertainty import ErrorModel
 from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
-HIT_MM = 2.0
+HIT_MM = ErrorModel().hit_radius_mm
 FAR_MM = 3.0
 CLICK_PX = 5.0
 JAW_DEG = 40.0
@@ -49,8 +50,8 @@ class Rig:
     """The expected depth range the user gives: distance +- this."""
     window_mm: float | None = None
     """The cross window's half-width in mm at the working distance, for a rig whose pixels per mm
-    are far from the paper's (the user sets ``profile.cross_half_width_px`` for it); None: the
-    paper's +-20 px."""
+    are far from the paper's (the user sets ``profile.cross_half_width_px`` for it; the paper's
+    method gets the same window); None: the paper's +-20 px."""
 
 
 RIGS = (
@@ -91,8 +92,9 @@ def cases(splits: dict[str, tuple[str, ...]], renderers: tuple[str, ...], seeds:
                     for k, rot in enumerate(ROTATIONS):
                         for seed in range(seeds):
                             i = k + len(ROTATIONS) * seed
-                            geometry = GEOMETRIES[(i + r + j + t) % len(GEOMETRIES)]  # not tied to the rotation
-                            out.append(Case(tex, split, renderer, rig.name, rig.distances_mm[i % len(rig.distances_mm)], rot,
+                            geometry = GEOMETRIES[(i + r + j + t) % len(GEOMETRIES)]  # tied neither to the rotation
+                            distance = rig.distances_mm[(i + 2 * t + j) % len(rig.distances_mm)]  # nor to each other
+                            out.append(Case(tex, split, renderer, rig.name, distance, rot,
                                             geometry, 1000 * seed + 17 * k + hash_texture(tex)))
     return out
 
@@ -171,7 +173,8 @@ def run_case(case: Case) -> dict:
     size = (int(rig.params.image_size_px[0]), int(rig.params.image_size_px[1]))
     f, b = rig.params.focal_px, rig.params.baseline_mm
     lo, num = disparity_range(f, b, case.distance_mm - rig.depth_margin_mm, case.distance_mm + rig.depth_margin_mm)
-    profile = {} if rig.window_mm is None else {"cross_half_width_px": int(round(rig.window_mm * f / case.distance_mm))}
+    window_px = 20 if rig.window_mm is None else int(round(rig.window_mm * f / case.distance_mm))
+    profile = {} if rig.window_mm is None else {"cross_half_width_px": window_px}
     params = BluntDissectionPerceptionParams(stereo=StereoParams(disparity=DisparityParams(min_disparity=lo, num_disparities=num)),
                                              profile=DissectionPerceptionParams(**profile))
     pipe = DissectionPipeline(StereoCalibration.rectified_pinhole(size, f, b), params, rectify=False)
@@ -179,7 +182,7 @@ def run_case(case: Case) -> dict:
     t0 = time.perf_counter()
     r = pipe.locate(fr.left, fr.right, start, end).result
     locate_ms = (time.perf_counter() - t0) * 1e3
-    paper = paper_profile(fr.left, fr.right, fr.Q, start, end, lo, num)
+    paper = paper_profile(fr.left, fr.right, fr.Q, start, end, lo, num, half_window_px=window_px)
     ours_lat = lateral_errors_mm(ph, r.profile_mm) if r.status == "ok" else np.zeros(0)
     paper_lat = lateral_errors_mm(ph, paper["profile_mm"])
     row = {**asdict(case), "status": r.status, "confidence": r.confidence, "reason": r.reason,

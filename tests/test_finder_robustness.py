@@ -140,5 +140,5 @@ def test_the_line_curve_ignores_outlying_minima():
 def test_hit_probability_is_a_probability_that_falls_with_the_expected_error():
     values = [hit_probability(e, 2.0) for e in (0.1, 0.5, 1.0, 2.0, 4.0)]
     assert all(0.0 <= v <= 1.0 for v in values) and values == sorted(values, reverse=True)
-    assert values[0] > 0.999 and values[-1] < 0.2
+    assert values[0] > 0.999 and values[-1] < 0.3
     assert hit_probability(float("nan"), 2.0) == 0.0

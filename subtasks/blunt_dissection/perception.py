@@ -56,7 +56,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import cv2
@@ -119,11 +119,11 @@ class DissectionPerceptionParams(StrictModel):
     ``target_smooth`` samples), so that a ridge left between two earlier dissections is taken next;
     or the group's centre (the authors' code)."""
     target_smooth: int = Field(5, ge=1)
-    target_fit_half_px: int = Field(30, ge=0)
-    """The target's depth comes from a straight line fitted to the profile disparity within this many
+    target_fit_half_px: int = Field(15, ge=0)
+    """The target's depth comes from a parabola fitted to the candidates' disparity within this many
     samples of it (0: its own sample). Chosen as the shallowest of noisy values, its own sample reads
     too shallow: on the tune textures (f 650/1200 px) the mean depth error of the target was -0.45 mm
-    with 0 and -0.13 mm with 30 (the group size)."""
+    with 0; a parabola over 15 (candidates only) keeps a ridge's shape."""
     target_depth_mm: PositiveFloat = 5.0
     """Groove depth at which the layer counts as exposed there."""
     exposed_fraction: float = Field(0.9, gt=0, le=1)
@@ -180,6 +180,8 @@ class DissectionPerceptionParams(StrictModel):
         for name in ("smoothing_span", "hampel_window"):
             if getattr(self, name) % 2 == 0:
                 raise ValueError(f"{name} must be odd, got {getattr(self, name)}")
+        if 0 < self.bottom_search_px < self.bottom_step_px:
+            raise ValueError(f"bottom_search_px {self.bottom_search_px} must be 0 or at least bottom_step_px {self.bottom_step_px}")
         if 2 * self.surface_end_px >= self.cross_half_width_px:
             raise ValueError("surface_end_px must be below half of cross_half_width_px")
         return self
@@ -412,14 +414,18 @@ def locate_dissection(
         if p.bottom_search_px > 0 and curve is not None and curve.fitted:
             # the deepest re-matched point across the curve: SGBM's minimum leans towards the gentler wall
             shift = _deepest_across(left_image, right_image, profile_px, tangent, normal, d_prof, p)
+            found_bottom = np.flatnonzero(np.isfinite(shift) & inside)
             bottom = fit_line_curve(s, offset + shift, np.isfinite(shift) & inside, p.curve_degree)
-            if bottom.fitted:
-                offset = np.where(inside, bottom.offset_px, offset)
-                curve = bottom
+            if bottom.fitted:  # moved only where bottoms were found, and never further than the search reached
+                span = (np.arange(n) >= found_bottom[0]) & (np.arange(n) <= found_bottom[-1])
+                moved = np.clip(bottom.offset_px - offset, -p.bottom_search_px, p.bottom_search_px)
+                offset = np.where(span, offset + moved, offset)
+                curve = replace(curve, residual_sigma_px=bottom.residual_sigma_px)
                 profile_px = line + offset[:, None] * normal
                 tangent = along[None, :] + np.gradient(offset, s)[:, None] * normal[None, :]
         refined, match_sigma = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
         refined = _drop_jumps(refined, p)
+        match_sigma = np.where(np.isfinite(refined), match_sigma, np.nan)
         d_prof = np.where(np.isfinite(refined), refined, d_prof)
 
     # --- 3-D profile, the surface under it, groove depth
@@ -481,6 +487,7 @@ def locate_dissection(
         confidence = 0.0
 
     target = None
+    exposed = bool(not failing and exposure >= p.exposed_fraction)  # decided by the gates, not by the next target
     if not failing:
         # the target is looked for only where the groove is measured: re-matched (or a real, consistent
         # minimum without the right image), resolved against the surface, away from the uncertain clicked ends
@@ -490,24 +497,25 @@ def locate_dissection(
         with np.errstate(invalid="ignore", divide="ignore"):  # groups ranked by what was measured in them, not by the rest
             candidate_depth = np.add.reduceat(np.where(candidate, groove, 0.0), bounds[:, 0]) / np.add.reduceat(candidate, bounds[:, 0])
         usable = np.isfinite(candidate_depth)
-    if not failing and not usable.any():
+    if not failing and not exposed and not usable.any():
         failing.append(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
                        f"{max(needed, p.target_min_contrast_px):.2f} px, {p.end_margin_px:g} px or more from the clicked ends)")
         confidence = min(confidence, p.min_confidence * 0.5)
-    if not failing:
+    if not failing and usable.any():
         target = _choose_target(candidate_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
                                 np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
                                 minima_offset if curve is None or not curve.fitted else None)
-        target_mm = _target_point(Q, profile_px, d_prof, target["index"], p.target_fit_half_px)
+        target_mm = _target_point(Q, profile_px, np.where(candidate, d_prof, np.nan), target["index"], p.target_fit_half_px)
         target["mm"] = [round(float(c), 4) for c in target_mm]
         target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, target_mm)
         error = expected_target_error(Q, target_mm, d_prof, bounds[target["group"]],
                                       curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model,
-                                      match_sigma)
+                                      match_sigma, refined=refined is not None)
         target["expected_error_mm"] = round(error.total_mm, 4)
         target["expected_error"] = error.to_json()
         confidence = hit_probability(error.total_mm, p.error_model.hit_radius_mm)  # the components gate; this is the chance of a hit
-        if not np.isfinite(error.total_mm) or error.total_mm > p.max_expected_error_mm:
+        if not exposed and not (error.total_mm <= p.max_expected_error_mm):
+            confidence = min(confidence, p.min_confidence * 0.5)
             failing.append(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
                            f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
                            f"line spread {error.lateral_mm:.2f} mm)")
@@ -527,7 +535,7 @@ def locate_dissection(
         fallback_mask=fallback, outlier_mask=outlier,
         group_bounds=bounds, group_depth_mm=group_depth,
         target=target,
-        exposed=bool(not failing and exposure >= p.exposed_fraction),
+        exposed=exposed,
         exposure_fraction=exposure,
         params=p,
         elapsed_ms=(time.perf_counter() - t0) * 1e3,
@@ -546,16 +554,17 @@ _REASONS = {
 # ----------------------------------------------------------------------------------------- helpers
 
 
-def _target_point(Q: np.ndarray, profile_px: np.ndarray, d_prof: np.ndarray, i: int, half: int) -> np.ndarray:
-    """The target (mm, left camera frame) at profile point ``i``, its disparity read off a straight
-    line fitted to the profile's disparities within ``half`` samples of it: the point was chosen as
-    the shallowest of noisy values, so its own value is biased shallow (the winner's curse)."""
-    lo, hi = max(0, i - half), min(len(d_prof), i + half + 1)
+def _target_point(Q: np.ndarray, profile_px: np.ndarray, d_candidates: np.ndarray, i: int, half: int) -> np.ndarray:
+    """The target (mm, left camera frame) at profile point ``i``, its disparity read off a parabola
+    fitted to the candidates' disparities (NaN elsewhere) within ``half`` samples of it: the point
+    was chosen as the shallowest of noisy values, so its own value reads shallow (the winner's
+    curse); a parabola keeps the shape of a ridge that a straight line would average away."""
+    lo, hi = max(0, i - half), min(len(d_candidates), i + half + 1)
     idx = np.arange(lo, hi)
-    ok = np.isfinite(d_prof[lo:hi])
-    d = d_prof[i]
-    if half > 0 and ok.sum() >= 5:
-        coef = np.polyfit(idx[ok] - i, d_prof[lo:hi][ok], 1)
+    ok = np.isfinite(d_candidates[lo:hi])
+    d = d_candidates[i]
+    if half > 0 and ok.sum() >= 7:
+        coef = np.polyfit(idx[ok] - i, d_candidates[lo:hi][ok], 2)
         d = float(coef[-1])
     return _reproject(Q, profile_px[i:i + 1, 0], profile_px[i:i + 1, 1], np.array([d]))[0]
 

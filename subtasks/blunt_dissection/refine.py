@@ -93,7 +93,7 @@ def _sample(grey: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     pad = rows * _REMAP_COLUMNS - n  # cv2.remap maps must stay below 32767 columns: fold them into rows
     mu = np.pad(np.asarray(u, np.float32).reshape(-1), (0, pad)).reshape(rows, _REMAP_COLUMNS)
     mv = np.pad(np.asarray(v, np.float32).reshape(-1), (0, pad)).reshape(rows, _REMAP_COLUMNS)
-    values = cv2.remap(grey, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    values = cv2.remap(np.asarray(grey, np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
     return values.reshape(-1)[:n].reshape(shape).astype(np.float64)
 
 

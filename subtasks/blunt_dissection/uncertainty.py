@@ -10,7 +10,8 @@ The expected error combines what the measurement itself shows at the target:
 - a floor for what neither shows (the matcher's shared bias, the hand of the click).
 
 ``total_mm`` is the root of the weighted sum of squares: an RMS 3-D error. :func:`hit_probability`
-reads it as an isotropic Gaussian error (Maxwell-distributed distance) and gives P(distance <= r).
+reads it as a 2-D Gaussian error (depth and lateral: the distance to a line leaves out the error
+along it; a Rayleigh-distributed distance) and gives P(distance <= r).
 The weights were fitted on the benchmark's TUNE textures only (``bench/accuracy.py --only worlds
 --fit-error-model``), then judged on the held-out ones.
 """
@@ -42,6 +43,9 @@ class ErrorModel(StrictModel):
     """Scale of the re-match's own standard deviation (its formula holds up to a constant)."""
     min_disparity_sigma_px: float = Field(0.03, ge=0)
     """The disparity spread is never taken below this (the refinement's own resolution)."""
+    unrefined_floor_mm: float = Field(1.0, ge=0)
+    """The floor without the re-match (no right image): SGBM's disparity is smooth and quantised,
+    so its spread hides its bias (five tune scenes measured 0.2-1.9 mm, RMS 1.35 mm)."""
     hit_radius_mm: float = Field(2.0, gt=0)
     """``confidence`` is the probability that the target lies within this distance of the true line."""
 
@@ -60,11 +64,13 @@ class ExpectedError:
 
 
 def expected_target_error(Q: np.ndarray, target_mm: np.ndarray, profile_disparity_px: np.ndarray, group: np.ndarray,
-                          line_sigma_px: float, model: ErrorModel, match_sigma_px: np.ndarray | None = None) -> ExpectedError:
+                          line_sigma_px: float, model: ErrorModel, match_sigma_px: np.ndarray | None = None,
+                          refined: bool = True) -> ExpectedError:
     """The expected RMS 3-D error (mm) of a target at ``target_mm`` (left camera frame) chosen in the
     profile samples ``group`` = [first, stop); ``Q`` the OpenCV reprojection matrix;
     ``match_sigma_px``: the re-match's own standard deviation per profile sample (px), if any: the
-    disparity term is the larger of it (median over the group) and the spread along the line."""
+    disparity term is the larger of it (median over the group) and the spread along the line;
+    ``refined``: whether the profile was re-matched (else the floor is ``unrefined_floor_mm``)."""
     f, baseline = float(Q[2, 3]), 1.0 / float(Q[3, 2])
     z = float(target_mm[2])
     a, b = int(group[0]), int(group[1])
@@ -80,14 +86,17 @@ def expected_target_error(Q: np.ndarray, target_mm: np.ndarray, profile_disparit
     sigma_d = max(sigma_d, model.min_disparity_sigma_px) if math.isfinite(sigma_d) else sigma_d
     depth = model.depth_weight * sigma_d * z * z / (f * abs(baseline))
     lateral = model.lateral_weight * (line_sigma_px if math.isfinite(line_sigma_px) else 0.0) * z / f
-    total = math.sqrt(depth**2 + lateral**2 + model.floor_mm**2) if math.isfinite(depth) else float("nan")
+    floor = model.floor_mm if refined else max(model.floor_mm, model.unrefined_floor_mm)
+    total = math.sqrt(depth**2 + lateral**2 + floor**2) if math.isfinite(depth) else float("nan")
     return ExpectedError(total, depth, lateral, sigma_d, line_sigma_px, z)
 
 
 def hit_probability(expected_rms_mm: float, radius_mm: float) -> float:
-    """P(|e| <= radius) for an isotropic 3-D Gaussian error of RMS ``expected_rms_mm``; 0 if unknown."""
-    if not math.isfinite(expected_rms_mm) or expected_rms_mm <= 0:
-        return 0.0 if not math.isfinite(expected_rms_mm) else 1.0
-    sigma = expected_rms_mm / math.sqrt(3.0)
-    x = radius_mm / sigma
-    return float(math.erf(x / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * x * math.exp(-0.5 * x * x))
+    """P(distance <= radius) for a 2-D isotropic Gaussian error of RMS ``expected_rms_mm`` (the
+    distance to a line leaves out the error along it: depth and lateral remain; Rayleigh,
+    ``1 - exp(-r^2 / rms^2)``); 0 if unknown."""
+    if not math.isfinite(expected_rms_mm):
+        return 0.0
+    if expected_rms_mm <= 0:
+        return 1.0
+    return float(1.0 - math.exp(-((radius_mm / expected_rms_mm) ** 2)))
