@@ -110,7 +110,7 @@ class Locate(Command):
             print_json(doc)
         elif result.status == "ok":
             t = doc["target"]
-            print(f"target at {t['px'][0]:.1f},{t['px'][1]:.1f} px = [{', '.join(f'{x:.1f}' for x in t['mm'])}] mm; confidence {doc['confidence']:.2f}; exposed: {'yes' if doc['exposed'] else 'no'}")
+            print(f"target at {t['px'][0]:.1f},{t['px'][1]:.1f} px = [{', '.join(f'{x:.1f}' for x in t['mm'])}] mm, expected error {t['expected_error_mm']:.2f} mm; confidence {doc['confidence']:.3f}; exposed: {'yes' if doc['exposed'] else 'no'}")
         else:
             print(f"refused: {result.reason} (confidence {doc['confidence']:.2f})")
         return 0 if result.status == "ok" else 1

@@ -300,6 +300,8 @@ class DissectionResult:
             cv2.circle(img, fix(p), 6 * s, (255, 0, 255), 2, aa, 4)
             cv2.putText(img, f"g{self.target['group']}", (int(p[0]) + 8, int(p[1]) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 0, 255), 1, aa)
         text = f"{self.status} conf {self.confidence:.2f}" + (f" exposed {self.exposure_fraction:.0%}" if self.status == "ok" else "")
+        if self.target is not None and self.target.get("expected_error_mm") is not None:
+            text += f" expected error {self.target['expected_error_mm']:.1f} mm"
         lines = [text] + ([self.reason[i : i + 70] for i in range(0, len(self.reason), 70)] if self.reason else [])
         for i, t in enumerate(lines):
             org = (6, 16 + 15 * i)
