@@ -23,6 +23,15 @@ What it measures
     5. real      Middlebury Cones (bad-2.0, bad-4.0, MAE; ours vs plain OpenCV SGBM measured in
                  the same run) and the Open-CAS porcine frame (depth error at the CT points).
 
+    6. worlds    the finder on worlds it was not tuned on (bench/_worlds.py): TUNE and HELD_OUT
+                 texture splits (procedural and photo textures), the ray caster and PyBullet's
+                 TinyRenderer, the paper's rigs (f 650 / 1200 px) and a stereo laparoscope's,
+                 rotations 0/30/60, ideal / asymmetric / bent grooves, clicks up to 5 px off; the
+                 paper's method read directly on the same images (bench/_paper_method.py); tables by
+                 split, renderer, rig, texture, rotation and geometry, and the reliability diagram
+                 of the confidence with its expected calibration error. ``--fit-error-model`` fits
+                 the expected-error weights on the TUNE split.
+
 The SGBM search range of the phantom experiments comes from the expected depth range
 (distance +- ``--depth-margin-mm``) through
 :func:`subtasks.blunt_dissection.pipeline.disparity_range`. DissectionPipeline.locate matches only the
@@ -31,7 +40,8 @@ frame to measure depth over the whole plane.
 
 How to run
     .venv/bin/python bench/accuracy.py            # tables on stderr, one JSON object on stdout
-    .venv/bin/python bench/accuracy.py --quick    # fewer seeds (about a third of the time)
+    .venv/bin/python bench/accuracy.py --quick    # fewer seeds in experiments 1-4
+    .venv/bin/python bench/accuracy.py --only worlds --renderers raycast   # the worlds, one renderer
     .venv/bin/python bench/accuracy.py --out DIR --only depth,targets
 
 Figures (PNG, OpenCV drawing) go to ``--out`` (default bench/out/accuracy/). The exit code is 0
@@ -910,7 +920,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default=",".join(EXPERIMENTS), help="comma-separated experiments (default: all: %(default)s)")
     ap.add_argument("--depth-margin-mm", type=float, default=25.0, help="expected depth range = distance +- this, sets the SGBM range (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="no tables on stderr")
-    ap.add_argument("--world-seeds", type=int, default=None, help="worlds: seeds per texture, renderer, rig and rotation (default 2, 1 with --quick)")
+    ap.add_argument("--world-seeds", type=int, default=None, help="worlds: seeds per texture, renderer, rig and rotation (default 1: 198 cases, about 8 min here)")
     ap.add_argument("--renderers", default="raycast,pybullet", help="worlds: renderers (default: %(default)s)")
     ap.add_argument("--fit-error-model", action="store_true", help="worlds: fit the expected-error weights on the tune split and print them")
     args = ap.parse_args(argv)
@@ -934,7 +944,7 @@ def main(argv: list[str] | None = None) -> int:
         "targets": lambda: exp_targets(ctx, args.out),
         "cones": lambda: exp_cones(args.out),
         "opencas": lambda: exp_opencas(args.out),
-        "worlds": lambda: exp_worlds(args.world_seeds or (1 if args.quick else 2), tuple(x.strip() for x in args.renderers.split(",") if x.strip()),
+        "worlds": lambda: exp_worlds(args.world_seeds or 1, tuple(x.strip() for x in args.renderers.split(",") if x.strip()),
                                      args.fit_error_model, args.out),
     }
     for name in EXPERIMENTS:
