@@ -53,7 +53,10 @@ def fit_line_curve(s_px: np.ndarray, offset_px: np.ndarray, reliable: np.ndarray
         new_weights = np.where(np.abs(scaled) < 1.0, (1.0 - scaled**2) ** 2, 0.0)
         if new_weights.sum() < degree + 2:
             break  # keep the last fit and its weights together
+        converged = np.max(np.abs(new_weights - weights)) < 1e-3
         weights = new_weights
+        if converged:
+            break
     inlier = np.zeros_like(use)
     inlier[np.flatnonzero(use)] = weights > 0
     return CurveFit(design @ coef, _robust_sigma(resid), inlier, True)

@@ -154,6 +154,8 @@ class DissectionPerceptionParams(StrictModel):
     refine_half_length_px: int = Field(7, ge=2)
     refine_half_width_px: int = Field(1, ge=0)
     refine_search_px: PositiveFloat = 1.0
+    refine_step_px: PositiveFloat = 0.25
+    """Disparity step of the re-match's search; a parabola through the peak gives the sub-step part."""
     bottom_search_px: int = Field(3, ge=0, le=12)
     """The groove bottom is looked for this far either side of the curve by re-matching there (0: off)."""
     bottom_step_px: int = Field(1, ge=1, le=4)
@@ -437,8 +439,11 @@ def locate_dissection(
     o_left, o_right = -hw - gap + (k - 1) / 2, hw + gap - (k - 1) / 2
     if refined is not None:  # the surface re-matched the same way, or the groove depth mixes two matchers' biases
         tangent_line = np.broadcast_to(along, (n, 2))
-        d_left, d_right = (_keep_refined(_refine_on_crops(left_image, right_image, line + o * normal, tangent_line, d, p)[0], d, p)
-                           for o, d in ((o_left, d_left), (o_right, d_right)))
+        every = np.arange(0, n, BOTTOM_EVERY)  # the surface is smooth: re-matched at every third sample, interpolated between
+        both = _refine_on_crops(left_image, right_image, np.concatenate([line[every] + o_left * normal, line[every] + o_right * normal]),
+                                np.concatenate([tangent_line[every], tangent_line[every]]), np.concatenate([d_left[every], d_right[every]]), p)[0]
+        m = len(every)
+        d_left, d_right = (_keep_refined(_interpolated(every, _drop_jumps(part, p), n), d, p) for part, d in ((both[:m], d_left), (both[m:], d_right)))
     d_surf = np.where(np.isfinite(d_left) & np.isfinite(d_right),
                       d_left + (d_right - d_left) * (offset - o_left) / (o_right - o_left),
                       np.where(np.isfinite(d_left), d_left, d_right))
@@ -579,8 +584,11 @@ def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px:
     or fewer than three shifts re-matched."""
     step = p.bottom_step_px
     shifts = step * np.arange(-(p.bottom_search_px // step), p.bottom_search_px // step + 1, dtype=np.float64)
-    across = np.column_stack([_drop_jumps(_refine_on_crops(left_image, right_image, profile_px + o * normal, tangent, d_prof, p)[0], p)
-                              for o in shifts])
+    every = slice(None, None, BOTTOM_EVERY)  # a cubic through every third point is as good, at a third of the cost
+    pts, m = profile_px[every], len(profile_px[every])
+    batch = np.concatenate([pts + o * normal for o in shifts])  # one re-match for every shift at once
+    matched = _refine_on_crops(left_image, right_image, batch, np.tile(tangent[every], (len(shifts), 1)), np.tile(d_prof[every], len(shifts)), p)[0]
+    across = _drop_jumps(matched.reshape(len(shifts), m), p).T  # m x shifts
     rows = np.arange(len(across))
     finite = np.isfinite(across)
     best = np.argmin(np.where(finite, across, np.inf), axis=1)
@@ -590,16 +598,42 @@ def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px:
     curvature = c0 - 2.0 * c1 + c2
     with np.errstate(invalid="ignore", divide="ignore"):
         vertex = np.where(curvature > 1e-9, 0.5 * (c0 - c2) / curvature, np.nan)
-    return np.where(interior & np.isfinite(vertex), shifts[b] + step * np.clip(vertex, -0.5, 0.5), np.nan)
+    out = np.full(len(profile_px), np.nan)
+    out[every] = np.where(interior & np.isfinite(vertex), shifts[b] + step * np.clip(vertex, -0.5, 0.5), np.nan)
+    return out
+
+
+BOTTOM_EVERY = 3
+"""The bottom search looks across the curve at every third profile point."""
 
 
 def _drop_jumps(refined: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
-    """``refined`` with NaN where a re-match jumps off its neighbours along the line (Hampel test
-    over ``hampel_window + 2`` samples): such a match locked onto a wall or a repeated pattern."""
+    """``refined`` (one signal along the line, or rows of them) with NaN where a re-match jumps off
+    its neighbours along the line (Hampel test over ``hampel_window + 2`` samples): such a match
+    locked onto a wall or a repeated pattern."""
     med, sigma = rolling_median_sigma(refined, p.hampel_window + 2)
     out = refined.copy()
     with np.errstate(invalid="ignore"):
         out[np.abs(refined - med) > np.maximum(p.hampel_sigmas * sigma, p.hampel_floor_px)] = np.nan
+    return out
+
+
+def _interpolated(at: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """``values`` known at sample indices ``at`` (NaN: unknown), linearly interpolated to 0..n-1
+    between known neighbours; NaN outside the known span or across a gap of more than 2 spacings."""
+    ok = np.isfinite(values)
+    out = np.full(n, np.nan)
+    if ok.sum() < 2:
+        out[at[ok]] = values[ok]
+        return out
+    xs, ys = at[ok], values[ok]
+    grid = np.arange(n)
+    out = np.interp(grid, xs, ys, left=np.nan, right=np.nan)
+    gap = np.diff(xs) > 2 * BOTTOM_EVERY
+    if gap.any():  # no bridging over a run of refused re-matches
+        seg = np.searchsorted(xs, grid, side="right") - 1
+        inside = (seg >= 0) & (seg < len(gap))
+        out[inside & gap[np.clip(seg, 0, len(gap) - 1)]] = np.nan
     return out
 
 
@@ -639,7 +673,7 @@ def _refine_on_crops(left_image: np.ndarray, right_image: np.ndarray, profile_px
     shift = xr0 - x0  # a right-crop column is x_right - xr0 = (x - x0) - (d + xr0 - x0)
     r = refine_along_line(left, right, profile_px - [x0, y0], tangent, d_prof + shift,
                           half_length_px=p.refine_half_length_px, half_width_px=p.refine_half_width_px,
-                          search_px=p.refine_search_px, min_score=p.refine_min_score)
+                          search_px=p.refine_search_px, step_px=p.refine_step_px, min_score=p.refine_min_score)
     return r.disparity_px - shift, r.sigma_px
 
 

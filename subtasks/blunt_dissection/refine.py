@@ -52,10 +52,10 @@ def refine_along_line(left_grey: np.ndarray, right_grey: np.ndarray, points_px: 
     u, v = _patch_grid(pts[todo], np.asarray(tangent, np.float64)[todo], half_length_px, half_width_px)
     left = _sample(left_grey, u, v)
     steps = np.arange(-search_px, search_px + 1e-9, step_px)
-    shift = d0[todo][:, None, None] + steps[None, :, None]
+    shift = (d0[todo][:, None, None] + steps[None, :, None]).astype(np.float32)
     right = _sample(right_grey, u[:, None, :] - shift, np.broadcast_to(v[:, None, :], shift.shape[:2] + v.shape[1:]))
     strips = 2 * half_width_px + 1
-    zncc = _zncc(_strip_centred(left, strips), _strip_centred(right, strips))
+    zncc = _zncc(_strip_centred(left, strips), _strip_centred(right, strips)).astype(np.float64)
     best = np.nanargmax(np.where(np.isfinite(zncc), zncc, -np.inf), axis=1)
     rows = np.arange(len(todo))
     peak = zncc[rows, best]
@@ -94,7 +94,7 @@ def _sample(grey: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     mu = np.pad(np.asarray(u, np.float32).reshape(-1), (0, pad)).reshape(rows, _REMAP_COLUMNS)
     mv = np.pad(np.asarray(v, np.float32).reshape(-1), (0, pad)).reshape(rows, _REMAP_COLUMNS)
     values = cv2.remap(np.asarray(grey, np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
-    return values.reshape(-1)[:n].reshape(shape).astype(np.float64)
+    return values.reshape(-1)[:n].reshape(shape)  # float32: the correlation needs no more
 
 
 _REMAP_COLUMNS = 1024
