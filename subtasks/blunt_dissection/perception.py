@@ -170,9 +170,11 @@ class DissectionPerceptionParams(StrictModel):
     """No target within this distance of a clicked end (the clicks are uncertain by a few px and the
     groove tapers off beyond its true ends)."""
     error_model: ErrorModel = Field(default_factory=ErrorModel)
-    max_expected_error_mm: PositiveFloat = 1.2
-    """A target whose expected RMS error exceeds this is refused (chosen from the tune textures'
-    reliability curve, ``bench/accuracy.py --only worlds``)."""
+    max_expected_error_mm: PositiveFloat = 1.5
+    """A target whose expected RMS error exceeds this is refused (its hit probability is then below
+    0.83). Chosen on the tune split (``bench/accuracy.py --only worlds``: no status-ok target
+    beyond 3 mm) and the closed loop (``bench/scenario.py``: at 1.2 mm, 11 of 36 scenarios were
+    refused mid-loop as the groove deepened and its bottom lost texture, none of them wrongly)."""
     texture_gradient_min: PositiveFloat | None = None
     """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
     share of the band with a Sobel gradient at least this strong. Off by default."""
