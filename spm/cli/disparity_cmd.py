@@ -156,11 +156,6 @@ def print_warnings(warnings: list[str]) -> None:
         print(f"warning: {w}", file=sys.stderr)
 
 
-def rig_of_rectification(P1, Q) -> tuple[float, float]:
-    """``(focal_px, baseline_mm)`` of a rectified rig: f = P1[0, 0], B = 1 / |Q[3, 2]|."""
-    return float(P1[0][0]), 1.0 / abs(float(Q[3][2]))
-
-
 def checked_rig(focal_px: float | None, baseline_mm: float | None) -> tuple[float, float] | None:
     """``--focal-px`` and ``--baseline-mm`` together (positive), or None when neither is given."""
     if focal_px is None and baseline_mm is None:
@@ -228,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
             left, right = rectifier.rectify(left, right)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        rig = rig_of_rectification(rectifier.rect.P1, rectifier.rect.Q)
+        rig = (rectifier.rect.focal_px, rectifier.rect.baseline_mm)
     base = DisparityParams()
     choice = choose_search_range(args, base, rig, left.shape[1], lambda: coarse_search_range(left, right, base))
     result = compute_disparity(left, right, choice.params)

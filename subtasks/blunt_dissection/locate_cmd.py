@@ -56,7 +56,7 @@ class Locate(Command):
     def run(self, args: argparse.Namespace) -> int:
         import cv2
 
-        from spm.cli.disparity_cmd import RANGE_FIX, choose_search_range, print_warnings, read_image, rig_of_rectification
+        from spm.cli.disparity_cmd import RANGE_FIX, choose_search_range, print_warnings, read_image
         from spm.perception.calibration import StereoCalibration
         from spm.perception.disparity import check_search_range
         from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline
@@ -90,7 +90,7 @@ class Locate(Command):
             rectify = False
         pipeline = DissectionPipeline(calib, params, rectify=rectify)
         rectifier = pipeline.stereo.rectifier
-        rig = rig_of_rectification(rectifier.rect.P1, rectifier.rect.Q) if rectifier is not None else (args.focal_px, args.baseline_mm)
+        rig = (rectifier.rect.focal_px, rectifier.rect.baseline_mm) if rectifier is not None else (args.focal_px, args.baseline_mm)
         fields_set = params.stereo.disparity.model_fields_set
         choice = choose_search_range(args, params.stereo.disparity, rig, w, lambda: coarse_pass_on_band(pipeline, left, right, args.start, args.end), fields_set)
         use_search_range(pipeline, choice.params)

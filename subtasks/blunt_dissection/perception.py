@@ -441,7 +441,7 @@ def locate_dissection(
     o_left, o_right = -hw - gap + (k - 1) / 2, hw + gap - (k - 1) / 2
     if refined is not None:  # the surface re-matched the same way, or the groove depth mixes two matchers' biases
         tangent_line = np.broadcast_to(along, (n, 2))
-        every = np.arange(0, n, BOTTOM_EVERY)  # the surface is smooth: re-matched at every third sample, interpolated between
+        every = np.arange(0, n, REMATCH_EVERY)  # the surface is smooth: re-matched at every third sample, interpolated between
         both = _refine_on_crops(left_image, right_image, np.concatenate([line[every] + o_left * normal, line[every] + o_right * normal]),
                                 np.concatenate([tangent_line[every], tangent_line[every]]), np.concatenate([d_left[every], d_right[every]]), p)[0]
         m = len(every)
@@ -586,7 +586,7 @@ def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px:
     or fewer than three shifts re-matched."""
     step = p.bottom_step_px
     shifts = step * np.arange(-(p.bottom_search_px // step), p.bottom_search_px // step + 1, dtype=np.float64)
-    every = slice(None, None, BOTTOM_EVERY)  # a cubic through every third point is as good, at a third of the cost
+    every = slice(None, None, REMATCH_EVERY)  # a cubic through every third point is as good, at a third of the cost
     pts, m = profile_px[every], len(profile_px[every])
     batch = np.concatenate([pts + o * normal for o in shifts])  # one re-match for every shift at once
     matched = _refine_on_crops(left_image, right_image, batch, np.tile(tangent[every], (len(shifts), 1)), np.tile(d_prof[every], len(shifts)), p)[0]
@@ -605,8 +605,8 @@ def _deepest_across(left_image: np.ndarray, right_image: np.ndarray, profile_px:
     return out
 
 
-BOTTOM_EVERY = 3
-"""The bottom search looks across the curve at every third profile point."""
+REMATCH_EVERY = 3
+"""The bottom search and the surface re-match take every third profile sample."""
 
 
 def _drop_jumps(refined: np.ndarray, p: DissectionPerceptionParams) -> np.ndarray:
@@ -631,7 +631,7 @@ def _interpolated(at: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     xs, ys = at[ok], values[ok]
     grid = np.arange(n)
     out = np.interp(grid, xs, ys, left=np.nan, right=np.nan)
-    gap = np.diff(xs) > 2 * BOTTOM_EVERY
+    gap = np.diff(xs) > 2 * REMATCH_EVERY
     if gap.any():  # no bridging over a run of refused re-matches
         seg = np.searchsorted(xs, grid, side="right") - 1
         inside = (seg >= 0) & (seg < len(gap))
