@@ -82,7 +82,7 @@ class Case:
     seed: int
 
 
-def cases(splits: dict[str, tuple[str, ...]], renderers: tuple[str, ...], seeds: int) -> list[Case]:
+def cases(splits: dict[str, tuple[str, ...]], renderers: tuple[str, ...], seeds: int, first_seed: int = 0) -> list[Case]:
     """The grid; distance and geometry cycle with the seed so each rig sees each of them."""
     out = []
     for split, textures in splits.items():
@@ -90,7 +90,7 @@ def cases(splits: dict[str, tuple[str, ...]], renderers: tuple[str, ...], seeds:
             for j, renderer in enumerate(renderers):
                 for r, rig in enumerate(RIGS):
                     for k, rot in enumerate(ROTATIONS):
-                        for seed in range(seeds):
+                        for seed in range(first_seed, first_seed + seeds):
                             i = k + len(ROTATIONS) * seed
                             geometry = GEOMETRIES[(i + r + j + t) % len(GEOMETRIES)]  # tied neither to the rotation
                             distance = rig.distances_mm[(i + 2 * t + j) % len(rig.distances_mm)]  # nor to each other

@@ -810,12 +810,14 @@ def exp_opencas(out: Path) -> dict:
 # =============================================================================== 6. worlds not tuned on
 
 
-def exp_worlds(seeds: int, renderers: tuple[str, ...], fit: bool, out: Path) -> dict:
+def exp_worlds(seeds: int, renderers: tuple[str, ...], fit: bool, out: Path, first_seed: int = 0, only_split: str | None = None) -> dict:
     """Texture split x renderer x rig x rotation x geometry, ours vs the paper's method (bench/_worlds.py)."""
     import _worlds
 
     splits = _worlds.texture_splits()
-    grid = _worlds.cases(splits, renderers, seeds)
+    if only_split is not None:
+        splits = {only_split: splits[only_split]}
+    grid = _worlds.cases(splits, renderers, seeds, first_seed)
     rows = []
     for i, case in enumerate(grid):
         rows.append(_worlds.run_case(case))
@@ -922,6 +924,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json-only", action="store_true", help="no tables on stderr")
     ap.add_argument("--world-seeds", type=int, default=None, help="worlds: seeds per texture, renderer, rig and rotation (default 1: 198 cases, about 8 min here)")
     ap.add_argument("--renderers", default="raycast,pybullet", help="worlds: renderers (default: %(default)s)")
+    ap.add_argument("--world-first-seed", type=int, default=0, help="worlds: the first seed (cases never run before: phantoms, crops and clicks no one has looked at)")
+    ap.add_argument("--world-split", choices=("tune", "held_out"), help="worlds: one texture split only")
     ap.add_argument("--fit-error-model", action="store_true", help="worlds: fit the expected-error weights on the tune split and print them")
     args = ap.parse_args(argv)
     only = [x.strip() for x in args.only.split(",") if x.strip()]
@@ -945,7 +949,7 @@ def main(argv: list[str] | None = None) -> int:
         "cones": lambda: exp_cones(args.out),
         "opencas": lambda: exp_opencas(args.out),
         "worlds": lambda: exp_worlds(args.world_seeds or 1, tuple(x.strip() for x in args.renderers.split(",") if x.strip()),
-                                     args.fit_error_model, args.out),
+                                     args.fit_error_model, args.out, args.world_first_seed, args.world_split),
     }
     for name in EXPERIMENTS:
         if name in only:
