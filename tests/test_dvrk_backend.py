@@ -170,7 +170,7 @@ def test_move_cp_and_jaw_complete_by_the_busy_protocol_at_the_commanded_speed(ho
     busy = arm.feed.since(seq0, "operating_state")[0][1]
     assert busy.stamp_s >= homed.clock.absolute(t0)
     # goal_reached comes on its own topic: it may arrive just after the not-busy state
-    reached = arm.feed.wait(lambda: [item.value for _k, item in arm.feed.since(seq0, "goal_reached")], 5.0)  # bounded; 1 s was missed once under a loaded CI run
+    reached = arm.feed.wait(lambda: [item.value for _k, item in arm.feed.since(seq0, "goal_reached")], 5.0)  # bounded; 1 s was missed once in a fresh-clone CI run
     assert reached == [True]
     seq1 = arm.feed.seq()
     arm.jaw.move_jp(np.radians(40), np.radians(80)).wait(5.0)
