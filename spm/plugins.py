@@ -113,6 +113,8 @@ def build_registry(pm: pluggy.PluginManager) -> Registry:
                 raise RegistryError(f"plugin {impl.plugin_name!r}: {hook_name} takes no wrappers; register components directly")
 
             def register(component: object, _kind: str = kind, _plugin: str = impl.plugin_name) -> None:
+                if _kind == "subtask":
+                    _check_machine(component, _plugin)
                 registry.add(_kind, component, _plugin)
 
             try:
@@ -122,6 +124,16 @@ def build_registry(pm: pluggy.PluginManager) -> Registry:
             except Exception as exc:  # noqa: BLE001
                 raise RegistryError(f"plugin {impl.plugin_name!r} failed in {hook_name}: {type(exc).__name__}: {exc}") from None
     return registry
+
+
+def _check_machine(plugin: object, plugin_name: str) -> None:
+    """A subtask whose state machine breaks the contract is refused at registration, not at run time."""
+    from spm.machine import contract_problems
+
+    problems = contract_problems(plugin)  # type: ignore[arg-type]
+    if problems:
+        name = getattr(plugin, "name", type(plugin).__name__)
+        raise RegistryError(f"plugin {plugin_name!r}: subtask {name!r}: " + "; ".join(problems))
 
 
 @lru_cache(maxsize=2)

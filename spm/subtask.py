@@ -3,13 +3,22 @@ declarative state machine that the engine drives.
 
 A subtask plugin declares its own states and transitions (``transitions``' dict form). The engine
 adds, for every plugin, the same safety tail (see :mod:`spm.machine`): from any working state the
-triggers ``fail``, ``abort`` and ``refuse`` lead to ``safe_stop``, which stops the arms (jaws as
-configured, retreat) and then ends in ``fault``, ``aborted`` or ``refused``; ``done`` is success.
+engine's triggers ``fail``, ``abort`` and ``refuse`` lead to ``safe_stop``, which stops the arms
+(jaws as configured, retreat) and then ends in ``fault``, ``aborted`` or ``refused``; ``done`` is
+success.
 
-Each working state ``S`` has a handler ``do_S()`` on the run object that performs one step and
-returns the name of the trigger to fire next. Handlers raise
-:class:`~spm.backend.BackendError` (or :class:`Refusal`) on trouble; the engine turns that into
-``fail``/``abort``/``refuse`` with the reason logged.
+Each working state ``S`` has a handler ``do_S()`` on the run object (a :class:`SubtaskRun`) that
+performs one step and returns the name of one of the plugin's own triggers from ``S``; annotate it
+``-> Literal["t1", "t2"]`` and registration checks those triggers against the machine. To stop, a
+handler raises, never returns a tail trigger:
+
+- :class:`Refusal` (reason): perception or a precondition says do not act: status ``refused``;
+- :class:`SubtaskAbort` (reason): an iteration, time or operator limit: status ``aborted``;
+- :class:`~spm.backend.BackendError` (or any other exception, a plugin bug): status ``failed``.
+
+Either way the engine records the reason and takes the subtask through ``safe_stop``. A trigger the
+machine does not know, or a machine that ticks without commanding an arm, capturing a frame or
+waiting on the clock (:mod:`spm.stall`), also ends in ``safe_stop`` as ``failed``.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from spm.primitive import PrimitivePlugin
 
 if TYPE_CHECKING:
     from spm.execution import RunContext
+    from spm.origins import FromParam
     from spm.registry import Registry
 
 
@@ -49,6 +59,9 @@ class PrimitiveCall:
     loc: Loc
     """Where it was written (or which subtask built it); ``str(loc)`` is the dotted path."""
     mark: Mark
+    origins: tuple[tuple[str, str], ...] = ()
+    """For a call a plugin built: ``(primitive field, subtask param)`` pairs it named with
+    ``from_param`` (see :meth:`PlanContext.call` and :mod:`spm.origins`)."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +79,12 @@ class Requirement:
 
 
 class PlanError(Exception):
-    """A plugin could not build its plan from its params (e.g. an unknown primitive)."""
+    """A plugin could not build its plan from its params (e.g. an unknown primitive); ``param``:
+    the subtask param at fault, if known (``spm validate`` then points at it)."""
+
+    def __init__(self, message: str, param: str | None = None):
+        super().__init__(message)
+        self.param = param
 
 
 @dataclass
@@ -82,17 +100,38 @@ class PlanContext:
     loc: Loc
     mark: Mark
 
-    def call(self, name: str, label: str | None = None, **params: Any) -> PrimitiveCall:
-        """Build a call of a registered primitive; params in the primitive's own (unit-named) fields."""
+    def call(self, name: str, label: str | None = None, *, from_param: FromParam = None, **params: Any) -> PrimitiveCall:
+        """Build a call of the registered primitive ``name`` with ``params`` in the primitive's
+        own (unit-named) fields; ``label`` names the call in messages and records (default ``name``).
+
+        ``from_param`` names the subtask params the call's params come from, so that ``spm
+        validate`` reports a problem of the call (a speed over the arm's limit, a position outside
+        its workspace, a value the primitive refuses) at the line and column of that param: a
+        mapping ``{primitive field: subtask param}``, or one subtask param for every field. Fields
+        it leaves out are matched by value: ``speed_mm_s=p.speed_mm_s`` (same name, same value) or
+        ``angle_deg=p.open_jaw_deg`` (the only param with that value) need no naming; a computed
+        value does (``position_mm=approach, from_param={"position_mm": "grasp_point_mm"}``).
+        Problems of a field with no origin point at the subtask. See :mod:`spm.origins`.
+        """
+        from spm.origins import declared_origins, origin_of
+
         primitive = self.registry.primitive(name)
         if primitive is None:
             raise PlanError(f"subtask {self.spec.type!r} needs primitive {name!r}, which no plugin registers")
+        own = self.params if isinstance(self.params, BaseModel) else None
+        try:
+            origins = declared_origins(from_param, params, primitive.Params, type(own)) if own is not None else ()
+        except ValueError as exc:
+            raise PlanError(f"subtask {self.spec.type!r} calls primitive {name!r}: {exc}") from None
         try:
             validated = primitive.Params.model_validate(params)
         except ValidationError as exc:
-            problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise PlanError(f"subtask {self.spec.type!r} built invalid params for primitive {name!r}: {problems}") from None
-        return PrimitiveCall(name, primitive, validated, self.loc.child(label or name), self.mark)
+            errors = exc.errors()
+            problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors)
+            fields = [str(e["loc"][0]) for e in errors if e["loc"]]
+            param = next((p for f in fields if own is not None and (p := origin_of(f, origins, params.get(f), own))), None)
+            raise PlanError(f"subtask {self.spec.type!r} built invalid params for primitive {name!r}: {problems}", param) from None
+        return PrimitiveCall(name, primitive, validated, self.loc.child(label or name), self.mark, origins)
 
 
 class SubtaskRun:
@@ -124,11 +163,11 @@ class PlannedRun(SubtaskRun):
         super().__init__(plugin, ctx)
         self.remaining = list(ctx.plan)
 
-    def do_check(self) -> str:
+    def do_check(self) -> Literal["checked"]:
         self.ctx.check_plan_from_measured(self.remaining)
         return "checked"
 
-    def do_execute(self) -> str:
+    def do_execute(self) -> Literal["next", "finished"]:
         if not self.remaining:
             return "finished"
         self.ctx.execute(self.remaining.pop(0))

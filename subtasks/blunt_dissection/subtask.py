@@ -15,6 +15,7 @@ is planned from the measured pose and checked against the arm's limits.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class BluntDissectionRun(SubtaskRun):
         """No dissection without counter-traction: the retraction must still hold the tissue. Before
         a dissection starts that is a refusal; once the arm is moving, an abort (to the safe state)."""
         arms = self.ctx.arms.values()
-        if any(a.holding == self.p.retractor for a in arms):
+        if any(a.sense_grasp() == self.p.retractor for a in arms):
             return
         lost = next((a.lost[1] for a in arms if a.lost is not None and a.lost[0] == self.p.retractor), None)
         why = f"retraction '{self.p.retractor}' is not holding the tissue" + (f": {lost}" if lost else "")
@@ -97,14 +98,14 @@ class BluntDissectionRun(SubtaskRun):
             raise Refusal(f"perception refused: {r.reason}")
 
     # ---------------------------------------------------------------- states
-    def do_capture(self) -> str:
+    def do_capture(self) -> Literal["first_frame", "new_frame"]:
         if self.pipeline is None:
             self._prepare()
         self._check_retractor()
         self.frame = self.ctx.capture(self.p.camera)
         return "new_frame" if self.ctx.iterations else "first_frame"
 
-    def do_check_exposed(self) -> str:
+    def do_check_exposed(self) -> Literal["exposed", "not_exposed"]:
         self._perceive()
         self._record_iteration_end()
         if self.located.result.exposed:
@@ -113,7 +114,7 @@ class BluntDissectionRun(SubtaskRun):
             raise SubtaskAbort(f"not exposed after {self.ctx.iterations} iterations (max_iterations); exposure {self.located.result.exposure_fraction:.0%}")
         return "not_exposed"
 
-    def do_locate(self) -> str:
+    def do_locate(self) -> Literal["exposed", "target_found"]:
         if self.perceived_frame is not self.frame:  # the first frame: check_exposed did not see it
             self._perceive()
             if self.located.result.exposed:
@@ -159,28 +160,28 @@ class BluntDissectionRun(SubtaskRun):
         after each of its steps: counter-traction lost mid-motion aborts to the safe state."""
         self.ctx.execute(self.calls[index], guard=lambda: self._check_retractor(moving=True))
 
-    def do_approach(self) -> str:
+    def do_approach(self) -> Literal["at_tissue"]:
         for index in (0, 1, 2):
             self._moving(index)
         return "at_tissue"
 
-    def do_penetrate(self) -> str:
+    def do_penetrate(self) -> Literal["penetrated"]:
         self._moving(3)
         return "penetrated"
 
-    def do_open_jaws(self) -> str:
+    def do_open_jaws(self) -> Literal["opened"]:
         self._moving(4)
         return "opened"
 
-    def do_pull_out(self) -> str:
+    def do_pull_out(self) -> Literal["pulled_out"]:
         self._moving(5)
         return "pulled_out"
 
-    def do_close_jaws(self) -> str:
+    def do_close_jaws(self) -> Literal["closed"]:
         self.ctx.execute(self.calls[6])
         return "closed"
 
-    def do_retreat(self) -> str:
+    def do_retreat(self) -> Literal["retreated"]:
         self.ctx.execute(self.calls[7])
         self.ctx.iterations += 1
         return "retreated"

@@ -44,14 +44,14 @@ class RetractionRun(SubtaskRun):
         self.remaining = self.remaining[count:]
         return trigger
 
-    def do_approach(self) -> str:
+    def do_approach(self) -> Literal["at_tissue"]:
         self.ctx.check_plan_from_measured(self.remaining)
         return self._stage("at_tissue")
 
-    def do_grasp(self) -> str:
+    def do_grasp(self) -> Literal["grasped"]:
         return self._stage("grasped")
 
-    def do_retract(self) -> str:
+    def do_retract(self) -> Literal["retracted"]:
         self._stage("retracted")
         self.ctx.record("holding", arm=self.ctx.arm.name if self.ctx.arm else None)
         return "retracted"

@@ -7,7 +7,7 @@ that ``spm plugins`` and ``spm validate`` stay fast.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -157,13 +157,13 @@ class PalpationRun(SubtaskRun):
         if not result.accepted(p.min_confidence):
             raise Refusal(f"image_stats confidence {result.confidence:.2f} is below {p.min_confidence:g}: {result.reason}")
 
-    def do_approach(self) -> str:
+    def do_approach(self) -> Literal["at_surface"]:
         self.ctx.check_plan_from_measured(self.remaining)
         self._look()
         self._stage()
         return "at_surface"
 
-    def do_palpate(self) -> str:
+    def do_palpate(self) -> Literal["palpated"]:
         self._stage()
         arm = self.ctx.arm
         assert arm is not None
@@ -177,7 +177,7 @@ class PalpationRun(SubtaskRun):
         )
         return "palpated"
 
-    def do_withdraw(self) -> str:
+    def do_withdraw(self) -> Literal["withdrawn"]:
         self._stage()
         return "withdrawn"
 
