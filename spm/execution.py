@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from spm.backend import ArmFault, Backend, LimitViolation, NoFrame, StereoFrame
+from spm.backend import ArmFault, Backend, CalibrationSource, LimitViolation, NoFrame, StereoFrame
 from spm.guarded_arm import GuardedArm
 from spm.planning import ArmState, apply_step
 from spm.primitive import PlanInput
@@ -76,10 +76,9 @@ class RunContext:
         must keep holding while it moves, e.g. the retractor's grasp); it raises to stop."""
         arm = self._require_arm()
         arm.subtask = self.spec.id
-        believed = arm.believed_holding
-        start = arm.state()
-        if believed is not None and start.holding is None:  # the backend sensed the loss since the last step
+        if arm.holding is not None and arm.sense_grasp() is None:  # the backend sensed the loss since the last step
             raise ArmFault(f"{arm.name} lost its grasp before {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")
+        start = arm.state()
         if guard is not None:
             guard()
         plan = self._plan_from(call, start)
@@ -93,7 +92,7 @@ class RunContext:
             state = apply_step(step, state)
             if state.holding is not None:  # a grasp the backend senses must still hold after each step
                 arm.holding = state.holding
-                if arm.holding is None:
+                if arm.sense_grasp() is None:
                     raise ArmFault(f"{arm.name} lost its grasp during {call.name}: {arm.lost[1] if arm.lost else 'reported by the backend'}")
             if guard is not None:
                 guard()
@@ -102,24 +101,23 @@ class RunContext:
         return arm.state()
 
     def camera_calibration(self, camera: str):
-        """The camera's calibration: ``setup.cameras.<camera>.calibration`` if set, else the backend's."""
+        """The camera's calibration: ``setup.cameras.<camera>.calibration`` if set, else the backend's
+        (a :class:`~spm.backend.CalibrationSource`), else None."""
         from spm.perception.calibration import StereoCalibration
 
         cfg = self.cameras_config.get(camera)
         if cfg is not None and cfg.calibration:
             return StereoCalibration.load(self.workflow_dir / cfg.calibration)
-        known = getattr(self.backend, "camera_calibration", None)
-        return known(camera) if known else None
+        return self.backend.camera_calibration(camera) if isinstance(self.backend, CalibrationSource) else None
 
     def hand_eye(self, arm: str, camera: str):
         """``(R, t_mm)`` with p_arm_base = R p_camera + t: ``setup.hand_eye.<arm>`` if set, else the
-        backend's (simulators know theirs)."""
+        backend's (a :class:`~spm.backend.CalibrationSource`: simulators know theirs)."""
         if arm in self.hand_eye_files:
             from spm.calibration.hand_eye import load_hand_eye
 
             return load_hand_eye(self.workflow_dir / self.hand_eye_files[arm])
-        known = getattr(self.backend, "hand_eye", None)
-        return known(arm, camera) if known else None
+        return self.backend.hand_eye(arm, camera) if isinstance(self.backend, CalibrationSource) else None
 
     def save_image(self, name: str, image) -> str:
         """Write ``image`` into the run record's ``images/`` folder; returns the path relative to it.
@@ -143,3 +141,14 @@ class RunContext:
         frame = self.backend.cameras[name].get_stereo(self.camera_timeouts.get(name, 2.0))
         self.record("capture", camera=name, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
         return frame
+
+    def perception(self, name: str):
+        """The registered perception component ``name`` (a :class:`~spm.perception.PerceptionPlugin`);
+        a :class:`~spm.subtask.Refusal` if no plugin registers it, so nothing moves on a guess."""
+        component = self.plan_ctx.registry.perception(name)
+        if component is None:
+            from spm.subtask import Refusal
+
+            known = ", ".join(self.plan_ctx.registry.names("perception")) or "none"
+            raise Refusal(f"perception component {name!r} is not registered (registered: {known})")
+        return component

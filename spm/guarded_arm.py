@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from spm.backend import Arm, ArmFault, LimitViolation, State, move_duration
+from spm.backend import Arm, ArmFault, GraspSensing, LimitViolation, SafeStopBracketing, State, move_duration
 from spm.geometry import Pose
 from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, Step
 
@@ -40,20 +40,8 @@ class GuardedArm:
 
     @property
     def holding(self) -> str | None:
-        """The subtask whose tissue the jaws hold (None: nothing). A backend that senses the grasp
-        (its jaw has ``holding_lost()``) can end it: the loss is recorded and kept in :attr:`lost`."""
-        if self._holding is not None:
-            sensed = getattr(self.arm.jaw, "holding_lost", None)
-            reason = sensed() if sensed is not None else None
-            if reason:
-                self.lost = (self._holding, reason)
-                self._record("grasp_lost", arm=self.name, holding=self._holding, reason=reason)
-                self._holding = None
-        return self._holding
-
-    @property
-    def believed_holding(self) -> str | None:
-        """What the arm was last told it holds, without asking the backend."""
+        """The subtask whose tissue the jaws hold (None: nothing), as last set or sensed. A plain
+        read: it asks the backend nothing (:meth:`sense_grasp` does)."""
         return self._holding
 
     @holding.setter
@@ -62,8 +50,24 @@ class GuardedArm:
         if value is not None:
             self.lost = None
 
+    def sense_grasp(self) -> str | None:
+        """Ask the backend whether the grasp still holds, and return :attr:`holding` after that.
+
+        Only a jaw that senses grasps (:class:`~spm.backend.GraspSensing`) can end one: a reason
+        from ``holding_lost()`` is recorded (``grasp_lost``), kept in :attr:`lost`, and the arm
+        holds nothing from then on. Other jaws are trusted; nothing is asked while nothing is held."""
+        jaw = self.arm.jaw
+        if self._holding is None or not isinstance(jaw, GraspSensing):
+            return self._holding
+        reason = jaw.holding_lost()
+        if reason:
+            self.lost = (self._holding, reason)
+            self._record("grasp_lost", arm=self.name, holding=self._holding, reason=reason)
+            self._holding = None
+        return self._holding
+
     def state(self) -> ArmState:
-        """The measured state (pose and jaw) of the arm."""
+        """The measured state (pose and jaw) of the arm, with what it holds (:attr:`holding`, not sensed)."""
         pose = self.arm.measured_cp().pose
         jaw = self.arm.jaw.measured_js().position[0] if self.arm.jaw is not None else 0.0
         return ArmState(pose, jaw, self.holding)
@@ -139,18 +143,17 @@ class GuardedArm:
         """Stop, set the jaw as configured, retreat to the safe pose. Returns what could not be done.
 
         Each action is tried even if an earlier one failed; all are still limit-checked. A backend
-        arm that latches faults (refusing every command after one) may offer ``begin_safe_stop()``
-        and ``end_safe_stop()``: the commands between them are the safe stop's, and only those.
+        arm that latches faults (refusing every command after one) is a
+        :class:`~spm.backend.SafeStopBracketing`: its ``begin_safe_stop()`` and ``end_safe_stop()``
+        bracket the commands of the safe stop, and only those.
         """
-        begin = getattr(self.arm, "begin_safe_stop", None)
-        if begin is not None:
-            begin()
+        if not isinstance(self.arm, SafeStopBracketing):
+            return self._safe_stop(reason)
+        self.arm.begin_safe_stop()
         try:
             return self._safe_stop(reason)
         finally:
-            end = getattr(self.arm, "end_safe_stop", None)
-            if end is not None:
-                end()
+            self.arm.end_safe_stop()
 
     def _safe_stop(self, reason: str) -> list[str]:
         cfg = self.limits.config.safe_stop

@@ -310,10 +310,10 @@ def test_a_fault_of_the_holding_arm_ends_its_grasp(homed):
     guarded = GuardedArm(arm, ArmLimits("psm2", homed.setup.arms["psm2"]), lambda type_, **f: records.append((type_, f)), homed.clock)
     guarded.run_step(JawMove(guarded.limits.grasp_jaw, guarded.limits.max_jaw_speed, grasp=True, label="grasp"), "grasp")
     guarded.holding = "retract"
-    assert guarded.holding == "retract" and arm.jaw.holding_lost() is None
+    assert guarded.sense_grasp() == "retract" and arm.jaw.holding_lost() is None
     _inject(homed_ros(homed), "PSM2 fault")
     deadline = time.monotonic() + 2.0
-    while guarded.holding is not None:
+    while guarded.sense_grasp() is not None:
         assert time.monotonic() < deadline, "the retractor's fault was not noticed"
         time.sleep(0.01)
     lost = [f for t, f in records if t == "grasp_lost"]
@@ -381,7 +381,7 @@ def test_leftover_simulator_parameters_are_not_truth(ros):
         b = backend(ros, simulator_ns="/old_sim")
         try:
             assert b.hand_eye("psm1", "stereo") is None and "simulator-truth" not in b.capabilities
-            assert not hasattr(b, "scene_depth_mm")
+            assert b.scene_depth_mm("stereo") is None  # a SimulatorTruth that knows nothing
         finally:
             b.stop()
     finally:

@@ -128,7 +128,7 @@ def test_camera_without_frame_is_a_fault(tmp_path):
     wf = validate_file(path)
     from backends.dryrun.plugin import DryRun
 
-    backend = DryRun().create(wf.setup, wf.backend_options, seed=0)
+    backend = DryRun().create(wf.setup, wf.backend_options, 0, None)
     with pytest.raises(NoFrame):
         backend.cameras["stereo"].get_stereo(0.5)
     assert backend.clock.now() == pytest.approx(0.5)
@@ -144,7 +144,7 @@ def test_dry_run_camera_renders_the_disparity_it_claims(tmp_path):
     wf = validate_file(path)
     from backends.dryrun.plugin import DryRun
 
-    frame = DryRun().create(wf.setup, wf.backend_options, seed=0).cameras["stereo"].get_stereo(1.0)
+    frame = DryRun().create(wf.setup, wf.backend_options, 0, None).cameras["stereo"].get_stereo(1.0)
     expected = 400 * 5 / 350.0  # f * B / Z
     sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=16, blockSize=5)
     disp = sgbm.compute(cv2.cvtColor(frame.left, cv2.COLOR_BGR2GRAY), cv2.cvtColor(frame.right, cv2.COLOR_BGR2GRAY)) / 16.0
@@ -199,8 +199,8 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
     text = workflow(TWO_ARM)
     path = write(text)
     out = tmp_path / "run"
-    # hand-overs are only confirmed on backends without simulated time: drop that capability and
-    # confirm slowly, so that the run is waiting for the operator when SIGINT arrives
+    # a simulator's hand-overs are confirmed only when the run says so (spm run --ask): confirm
+    # slowly, so that the run is waiting for the operator when SIGINT arrives
     driver = tmp_path / "driver.py"
     driver.write_text(
         "import signal, sys, time\n"
@@ -213,9 +213,8 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
         "    print('waiting', flush=True)\n"
         "    time.sleep(30)\n"
         "    return True\n"
-        "import backends.dryrun.plugin as p\n"
-        "p.DryRunBackend.capabilities = frozenset({'cartesian', 'jaw'})\n"
-        "r = Engine(wf, Path(sys.argv[2]), confirm=slow).run()\n"
+        "from spm.handover import HandOvers\n"
+        "r = Engine(wf, Path(sys.argv[2]), hand_overs=HandOvers(True, 'asked by the test'), confirm=slow).run()\n"
         "sys.exit(r.exit_code)\n"
     )
     proc = subprocess.Popen([sys.executable, str(driver), str(path), str(out)], cwd=ROOT, stdout=subprocess.PIPE, text=True)

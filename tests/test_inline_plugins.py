@@ -3,7 +3,7 @@
 import json
 import types
 
-from spm.backend import BackendPlugin
+from spm.backend import BackendPlugin, Capability
 from spm.engine import Engine
 from spm.hookspecs import hookimpl
 from spm.models import StrictModel
@@ -54,15 +54,16 @@ def test_spm_register_backends_adds_a_backend_the_engine_runs_on(tmp_path):
         def __init__(self, setup, options, seed):
             from backends.dryrun.options import DryRunOptions
 
-            super().__init__(setup, DryRunOptions(control_period_s=0.5 * options.slowdown), seed)
+            super().__init__(setup, DryRunOptions(control_period_s=0.5 * options.slowdown), seed, None)
 
     class Slow(BackendPlugin):
         name = "slow-sim"
         summary = "the dry run with a slow controller"
         Options = SlowOptions
-        capabilities = frozenset({"cartesian", "jaw", "simulated-time"})
+        capabilities = frozenset({Capability.CARTESIAN, Capability.JAW, Capability.SIMULATED_TIME})
+        drives_hardware = False
 
-        def create(self, setup, options, seed):
+        def create(self, setup, options, seed, scene):
             return SlowBackend(setup, options, seed)
 
     def spm_register_backends(register):

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from spm.backend import BackendError, BackendPlugin
+from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
 from spm.models import SetupSpec
@@ -15,12 +15,18 @@ from backends.dryrun.arm import DryRunArm
 from backends.dryrun.clock import SimClock
 from backends.dryrun.faults import FaultBook
 from backends.dryrun.options import DryRunOptions
-from backends.phantom.scene import SceneSpec
+from backends.phantom.scene import SceneSpec, ToolMarkerSpec
 
 
 class DryRunBackend:
+    """Kinematic arms and phantom cameras in simulated time; a :class:`~spm.backend.CalibrationSource`
+    and a :class:`~spm.backend.SimulatorTruth` (it knows its rig and scene exactly)."""
+
     name = "dry-run"
-    capabilities = frozenset({"cartesian", "jaw", "stereo", "fault-injection", "simulated-time"})
+    capabilities = frozenset({
+        Capability.CARTESIAN, Capability.JAW, Capability.STEREO, Capability.FAULT_INJECTION,
+        Capability.SIMULATED_TIME, Capability.CALIBRATION, Capability.SIMULATOR_TRUTH,
+    })
 
     def __init__(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene=None):
         self.setup = setup
@@ -62,9 +68,9 @@ class DryRunBackend:
             else:
                 self.cameras[name] = DryRunCamera(name, cfg, options.scene_distance_mm, self.clock, self.faults, cam_seed, marker=self.marker)
 
-    def _tool_marker(self, scene):
+    def _tool_marker(self, scene: SceneSpec | None):
         """The tool-tip checkerboard of ``scene.tool_marker`` (None without one)."""
-        spec = getattr(scene, "tool_marker", None)
+        spec = scene.tool_marker if scene is not None else None
         if spec is None:
             return None
         if spec.arm not in self.arms:
@@ -125,8 +131,16 @@ class DryRun(BackendPlugin):
     Scene = SceneSpec
     capabilities = DryRunBackend.capabilities
 
-    def create(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene: SceneSpec | None = None) -> DryRunBackend:
+    drives_hardware = False
+
+    def create(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene: SceneSpec | None) -> DryRunBackend:
         return DryRunBackend(setup, options, seed, scene)
+
+    def with_tool_marker(self, scene: SceneSpec | None, arm: str, board: tuple[int, int], square_mm: float) -> SceneSpec:
+        """``scene`` with ``tool_marker`` on ``arm`` (:class:`~spm.backend.DrawsToolMarker`): every
+        camera draws the board at that arm's tool tip."""
+        base = scene if scene is not None else SceneSpec()
+        return base.model_copy(update={"tool_marker": ToolMarkerSpec(arm=arm, board=list(board), square_mm=square_mm)})
 
 
 @hookimpl

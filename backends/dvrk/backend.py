@@ -18,15 +18,15 @@ import time
 
 import numpy as np
 
-from spm.backend import BackendError
+from spm.backend import BackendError, Capability
 
 from backends.dvrk.arm import DvrkArm
 from backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
 from backends.dvrk.clock import TransportClock
+from backends.dvrk.plugin import BASE_CAPABILITIES
 from backends.dvrk.priority import restore_nice, set_nice
 
 log = logging.getLogger("spm.dvrk")
-BASE_CAPABILITIES = frozenset({"cartesian", "jaw", "stereo", "robot"})
 
 
 def _warn_nice(text: str) -> None:
@@ -43,6 +43,11 @@ def make_transport(options):
 
 
 class DvrkBackend:
+    """The :class:`~spm.backend.Backend` of the dVRK; also a :class:`~spm.backend.CalibrationSource`
+    (CameraInfo; hand-eye only from a live simulator) and a :class:`~spm.backend.SimulatorTruth`
+    (which answers None unless a live simulator published its truth: ``simulator-truth``). Its arms
+    are :class:`~spm.backend.SafeStopBracketing`, its jaws :class:`~spm.backend.GraspSensing`."""
+
     name = "dvrk"
 
     def __init__(self, setup, options, seed: int | None = None):
@@ -92,7 +97,7 @@ class DvrkBackend:
         self._wait_arms()
         self._read_truth()
         if transport.uses_sim_time():
-            self.capabilities = self.capabilities | {"simulated-time"}
+            self.capabilities = self.capabilities | {Capability.SIMULATED_TIME}
         for arm in self.arms.values():
             arm.armed_seq = arm.feed.seq()
         if not opts.home:
@@ -133,9 +138,8 @@ class DvrkBackend:
             log.warning("parameters under %s ignored: no live node %s on the master (left there by a simulator that was killed?)", name, name)
             return
         self.truth = truth
-        self.capabilities = self.capabilities | {"simulator-truth"}
+        self.capabilities = self.capabilities | {Capability.SIMULATOR_TRUTH}
         log.info("simulator truth found under %s: reporting its hand-eye and scene depth", ns)
-        self.scene_depth_mm = self._scene_depth_mm  # what spm calibrate collect-hand-eye asks a simulator
 
     def stop(self) -> None:
         """Hold and close every arm, close the cameras and the transport, restore the priority."""
@@ -178,8 +182,8 @@ class DvrkBackend:
             return None
         return np.array(entry["R"], float), np.array(entry["t_mm"], float)
 
-    def _scene_depth_mm(self, camera: str) -> float:
+    def scene_depth_mm(self, camera: str) -> float | None:
+        """The simulator's scene depth (camera z, mm) for ``camera``; None on a real robot, or when
+        the simulator publishes none for that camera."""
         depth = (self.truth.get("scene_depth_mm") or {}).get(camera)
-        if depth is None:
-            raise BackendError(f"the simulator publishes no scene depth for camera {camera}")
-        return float(depth)
+        return None if depth is None else float(depth)

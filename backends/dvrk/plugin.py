@@ -6,11 +6,18 @@ and ``spm validate`` work on a machine without ROS.
 
 from __future__ import annotations
 
-from spm.backend import BackendPlugin
+from spm.backend import BackendPlugin, Capability
 from spm.hookspecs import hookimpl
 
 from backends.dvrk.options import DvrkOptions
 from backends.phantom.scene import SceneSpec
+
+BASE_CAPABILITIES = frozenset({
+    Capability.CARTESIAN, Capability.JAW, Capability.STEREO, Capability.CALIBRATION,
+    Capability.GRASP_SENSING, Capability.SAFE_STOP_BRACKETING,
+})
+"""What every dVRK backend has; :meth:`~backends.dvrk.backend.DvrkBackend.start` adds
+``simulated-time`` when ROS uses it and ``simulator-truth`` when a live simulator publishes its truth."""
 
 
 class Dvrk(BackendPlugin):
@@ -21,16 +28,20 @@ class Dvrk(BackendPlugin):
     busy protocol. Cameras: two ``sensor_msgs/Image`` topics (or OpenCV devices). Safety: refuses to
     start unless every arm is ENABLED and homed (or homes it with ``home: true``), a watchdog on
     ``measured_cp`` (50 ms), and after any fault only the safe stop. ``setup.scene`` is accepted, as
-    ``spm dvrk-sim --scene`` serves it, and never used: the world is the robot's.
+    ``spm dvrk-sim --scene`` serves it, and never used: the world is the robot's. It drives real
+    hardware, also when the master it talks to is ``spm dvrk-sim``'s (it cannot tell them apart
+    for sure): every surgeon hand-over waits for the operator unless ``spm run --yes``.
     """
 
     name = "dvrk"
     summary = "da Vinci Research Kit arms and stereo camera over ROS 1 (CRTK topics); try it with spm dvrk-sim"
     Options = DvrkOptions
     Scene = SceneSpec
-    capabilities = frozenset({"cartesian", "jaw", "stereo", "robot"})
+    capabilities = BASE_CAPABILITIES
+    drives_hardware = True
 
-    def create(self, setup, options: DvrkOptions, seed: int | None, scene=None):
+    def create(self, setup, options: DvrkOptions, seed: int | None, scene: SceneSpec | None):
+        """The backend for ``setup``; ``seed`` and ``scene`` are not used (the world is the robot's)."""
         from backends.dvrk.backend import DvrkBackend
 
         return DvrkBackend(setup, options, seed)

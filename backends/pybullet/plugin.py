@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spm.backend import BackendError, BackendPlugin
+from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
 from spm.models import SetupSpec
@@ -21,11 +21,16 @@ class PyBulletBackend:
     """Two (or more) PSM-like arms, the physical phantom and a stereo camera in one PyBullet world.
 
     Ground truth for tests and benchmarks: :attr:`tissue` (intact elements, broken fibres, true
-    groove depth), :attr:`top_layer` (the flap, its tension, grasp events).
+    groove depth), :attr:`top_layer` (the flap, its tension, grasp events). Its jaws sense the
+    grasp (:class:`~spm.backend.GraspSensing`); it is a :class:`~spm.backend.CalibrationSource` and
+    a :class:`~spm.backend.SimulatorTruth`.
     """
 
     name = "pybullet"
-    capabilities = frozenset({"cartesian", "jaw", "stereo", "physics", "fault-injection", "simulated-time", "grasp-sensing"})
+    capabilities = frozenset({
+        Capability.CARTESIAN, Capability.JAW, Capability.STEREO, Capability.PHYSICS, Capability.FAULT_INJECTION,
+        Capability.SIMULATED_TIME, Capability.GRASP_SENSING, Capability.CALIBRATION, Capability.SIMULATOR_TRUTH,
+    })
 
     def __init__(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None):
         from backends.pybullet.world import World
@@ -131,8 +136,14 @@ class PyBullet(BackendPlugin):
     Scene = SceneSpec
     capabilities = PyBulletBackend.capabilities
 
-    def create(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None = None) -> PyBulletBackend:
+    drives_hardware = False
+
+    def create(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None) -> PyBulletBackend:
         return PyBulletBackend(setup, options, seed, scene)
+
+    def with_window(self, options: PyBulletOptions) -> PyBulletOptions:
+        """``options`` with PyBullet's GUI window (:class:`~spm.backend.OpensWindow`; needs a display)."""
+        return options.model_copy(update={"gui": True})
 
 
 @hookimpl

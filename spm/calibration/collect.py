@@ -5,16 +5,17 @@ through poses inside the arm's workspace; at each, the stereo camera gives the m
 the camera frame and the arm its measured tip position; the pairs feed ``spm calibrate hand-eye``.
 
 1. **Through the guarded path.** The workflow is validated first; the backend is created from it
-   (a simulating backend is told to draw the marker: ``setup.scene.tool_marker``); the arms are
+   (a backend plugin that can draw the marker, a :class:`~spm.backend.DrawsToolMarker`, is told
+   to: on the dry run, ``setup.scene.tool_marker``); the arms are
    enabled and homed; every motion is a :class:`~spm.planning.Move` sent by
    :meth:`GuardedArm.run_step`, so each command is checked against the arm's limits from the
    measured pose and recorded, as in any run.
 2. **Poses.** Candidates are drawn (seeded) in the rectified left camera frame: a left pixel and a
    depth in ``[near, far]`` (default ``far`` = the scene's nearest surface depth, which a simulator
-   reports, minus ``CLEARANCE_MM``; ``near`` = ``far`` - ``DEPTH_SPAN_MM``), kept where the whole
+   reports as a :class:`~spm.backend.SimulatorTruth`, minus ``CLEARANCE_MM``; ``near`` = ``far`` - ``DEPTH_SPAN_MM``), kept where the whole
    marker (its border and a margin) is inside both rectified images. Each is carried into the arm's
    base frame with a *prior* camera-to-arm transform (``setup.hand_eye.<arm>`` if set, else the
-   backend's own, which a simulator knows) and kept if it is inside the workspace. The poses are a
+   backend's own, from a :class:`~spm.backend.CalibrationSource`: a simulator knows it) and kept if it is inside the workspace. The poses are a
    farthest-point spread of ``N`` of them (the first one at random), visited nearest first; a leg
    whose straight path leaves the workspace goes through the safe pose. The prior only decides where
    the arm goes: the pairs come from triangulation and the arm's measurement alone.
@@ -42,7 +43,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
-from spm.backend import NoFrame
+from spm.backend import CalibrationSource, DrawsToolMarker, NoFrame, SimulatorTruth, capability_names
 from spm.calibration.stereo import CRITERIA, Board, CalibrationError
 from spm.geometry import Pose
 from spm.guarded_arm import GuardedArm
@@ -338,13 +339,11 @@ def plan_poses(
 
 
 def _with_marker(plugin, scene, arm: str, board: Board):
-    """The scene with ``tool_marker`` set, for a simulating backend whose scene model has one."""
-    model = getattr(plugin, "Scene", None)
-    if model is None or scene is None or "tool_marker" not in getattr(model, "model_fields", {}):
+    """The scene with the tool-tip marker on ``arm``, for a plugin that draws one
+    (:class:`~spm.backend.DrawsToolMarker`); ``scene`` unchanged for any other."""
+    if not isinstance(plugin, DrawsToolMarker):
         return scene
-    data = scene.model_dump()
-    data["tool_marker"] = {"arm": arm, "board": [board.cols, board.rows], "square_mm": float(board.square_mm)}
-    return model.model_validate(data)
+    return plugin.with_tool_marker(scene, arm, (board.cols, board.rows), float(board.square_mm))
 
 
 class _Events:
@@ -396,10 +395,7 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
         raise CollectError(f"--depth-mm {settings.depth_mm[0]:g},{settings.depth_mm[1]:g}: expected 0 < NEAR < FAR")
 
     plugin = wf.registry.backend(wf.backend)
-    if getattr(plugin, "Scene", None) is not None:
-        backend = plugin.create(wf.setup, wf.backend_options, settings.seed, scene=_with_marker(plugin, wf.scene, settings.arm, settings.board))
-    else:
-        backend = plugin.create(wf.setup, wf.backend_options, settings.seed)
+    backend = plugin.create(wf.setup, wf.backend_options, settings.seed, _with_marker(plugin, wf.scene, settings.arm, settings.board))
     record = _Events(recorder, listener)
     record.clock = backend.clock
     if recorder is not None and recorder.sim_clock is None:
@@ -428,7 +424,7 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
             seed=settings.seed, depth_mm=list(depth), prior=prior_src, calibration=calib_src, speed_mm_s=speed, candidates=plan.candidates, reachable=plan.reachable,
             targets_mm=[np.round(p, 3).tolist() for p in plan.targets_mm], workflow=str(wf.path), backend=wf.backend,
         )
-        record("backend", name=wf.backend, capabilities=sorted(backend.capabilities))
+        record("backend", name=wf.backend, capabilities=capability_names(backend.capabilities), drives_hardware=plugin.drives_hardware)
         for name, lim in wf.limits.items():
             raw = backend.arms[name]
             arms[name] = GuardedArm(raw, lim, record, backend.clock)
@@ -554,8 +550,7 @@ def _calibration(wf, backend, camera: str):
             return StereoCalibration.load(path), str(cfg.calibration)
         except ValueError as exc:
             raise CollectError(str(exc)) from None
-    known = getattr(backend, "camera_calibration", None)
-    calib = known(camera) if known else None
+    calib = backend.camera_calibration(camera) if isinstance(backend, CalibrationSource) else None
     if calib is None:
         raise CollectError(f"no calibration for camera {camera}: run spm calibrate stereo and set setup.cameras.{camera}.calibration")
     return calib, f"backend {wf.backend}"
@@ -569,8 +564,7 @@ def _prior(wf, backend, arm: str, camera: str):
             return load_hand_eye(wf.path.parent / wf.setup.hand_eye[arm]), str(wf.setup.hand_eye[arm])
         except ValueError as exc:
             raise CollectError(str(exc)) from None
-    known = getattr(backend, "hand_eye", None)
-    prior = known(arm, camera) if known else None
+    prior = backend.hand_eye(arm, camera) if isinstance(backend, CalibrationSource) else None
     if prior is None:
         raise CollectError(
             f"no prior camera-to-arm transform for {arm}: the poses are chosen where the camera sees the marker; "
@@ -580,8 +574,8 @@ def _prior(wf, backend, arm: str, camera: str):
 
 
 def _depth_range(backend, camera: str) -> tuple[float, float]:
-    known = getattr(backend, "scene_depth_mm", None)
-    if known is None:
+    depth = backend.scene_depth_mm(camera) if isinstance(backend, SimulatorTruth) else None
+    if depth is None:
         raise CollectError("the backend does not know how far the scene is: give --depth-mm NEAR,FAR (camera z of the poses, mm)")
-    far = float(known(camera)) - CLEARANCE_MM
+    far = float(depth) - CLEARANCE_MM
     return far - DEPTH_SPAN_MM, far

@@ -8,8 +8,10 @@ import sys
 import time
 from pathlib import Path
 
+from spm.backend import OpensWindow
 from spm.cli.common import print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
+from spm.handover import HandOvers
 from spm.validate import validate_file
 
 
@@ -19,10 +21,16 @@ def add_parser(sub) -> None:
     p.add_argument("--backend", help="override setup.backend")
     p.add_argument("--out", type=Path, help="run record folder (default runs/<timestamp>-<procedure id>)")
     p.add_argument("--seed", type=int, help="seed for simulated noise and scenes")
-    p.add_argument("--yes", action="store_true", help="confirm surgeon hand-overs without asking")
+    confirm = p.add_mutually_exclusive_group()
+    confirm.add_argument(
+        "--yes", dest="confirm", action="store_const", const=False,
+        help="do not ask the operator to confirm surgeon hand-overs: each is logged as done. A backend that drives "
+        "real hardware (dvrk, also against spm dvrk-sim) asks at every hand-over without it; simulators never ask",
+    )
+    confirm.add_argument("--ask", dest="confirm", action="store_const", const=True, help="ask the operator to confirm every surgeon hand-over, also on a simulator")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--gui", action="store_true", help="open the backend's window (a simulator with a GUI, e.g. pybullet; needs a display)")
+    p.add_argument("--gui", action="store_true", help="open the backend's window (a backend plugin that has one, e.g. pybullet; needs a display)")
     p.set_defaults(func=run)
 
 
@@ -62,7 +70,8 @@ class Progress:
 
 def _ask(sub) -> bool:
     if not sys.stdin.isatty():
-        print(f"hand-over '{sub.id}' needs the operator's confirmation: no terminal (use --yes)", file=sys.stderr)
+        print(f"spm: hand-over '{sub.id}' needs the operator's confirmation and there is no terminal to ask on: "
+              "run spm run in a terminal, or give --yes to skip the confirmations", file=sys.stderr)
         return False
     try:
         answer = input(f"Surgeon: {sub.spec.name or sub.id}. Done? [y/N] ")
@@ -80,11 +89,12 @@ def run(args: argparse.Namespace) -> int:
         wf = validate_file(args.workflow, backend=args.backend)
     except WorkflowError as exc:
         return report_workflow_error(exc, args.json)
+    plugin = wf.registry.backend(wf.backend)
     if args.gui:
-        if "gui" not in type(wf.backend_options).model_fields:
+        if not isinstance(plugin, OpensWindow):
             print(f"spm: error: --gui: backend '{wf.backend}' has no window", file=sys.stderr)
             return 2
-        wf.backend_options = wf.backend_options.model_copy(update={"gui": True})
+        wf.backend_options = plugin.with_window(wf.backend_options)
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{wf.procedure.id}"
     if out.exists() and any(out.iterdir()):
         print(f"spm: error: {out} already holds files; choose another --out", file=sys.stderr)
@@ -99,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     report = None
     try:
         try:
-            result = Engine(wf, out, seed=args.seed, assume_yes=args.yes, confirm=_ask, listeners=listeners).run()
+            hand_overs = HandOvers.for_backend(plugin, operator=args.confirm)
+            result = Engine(wf, out, seed=args.seed, hand_overs=hand_overs, confirm=_ask, listeners=listeners).run()
         finally:
             report = write_report(out)  # after every run that left a record, whatever happened
     finally:
@@ -119,13 +130,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_report(out: Path) -> Path | None:
-    """``OUT/report.html``; a failure (or Ctrl-C while it is built) is a warning, never the exit code."""
+    """``OUT/report.html``; a failure (or Ctrl-C while it is built) is a warning that says how to
+    build it later (``spm report OUT``), never the exit code: the run record is complete by then."""
     if not (out / "events.jsonl").is_file():
         return None
+    later = f"the run record in {out} is complete: build the report later with `spm report {out}`"
     try:
         from spm.report import build_report
 
         return build_report(out, on_warning=lambda message: print(f"spm: warning: report: {message}", file=sys.stderr))
-    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - the run's outcome stands
-        print(f"spm: warning: the run report was not written: {type(exc).__name__}: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"spm: warning: interrupted while writing the run report; {later}", file=sys.stderr)
+        return None
+    except Exception as exc:  # noqa: BLE001 - the run's outcome stands
+        print(f"spm: warning: the run report was not written: {type(exc).__name__}: {exc}; {later}", file=sys.stderr)
         return None
