@@ -57,6 +57,10 @@ class Composer:
             return str(self.shown_root / path.relative_to(self.root))
         return str(path)
 
+    def _relative_to(self, file: Path) -> str:
+        """Says what a ``use`` path in ``file`` is relative to."""
+        return f"a 'use' path is relative to the folder of the file it is written in, {self._display(file.parent)}/"
+
     def _library(self, path: Path) -> Any:
         if path not in self._files:
             value, errors = read_yaml_file(path, self._display(path))
@@ -114,7 +118,7 @@ class Composer:
             self.errors.append(Diagnostic.at(mark, here, f"'use' cycle: {chain}"))
             return UNRESOLVED
         if not target.is_file():
-            self.errors.append(Diagnostic.at(mark, here, f"no such file: {rel} (looked for {self._display(target)})"))
+            self.errors.append(Diagnostic.at(mark, here, f"no such file: {rel} (looked for {self._display(target)}: {self._relative_to(file)})"))
             return UNRESOLVED
         lib = self._library(target)
         if not isinstance(lib, MarkedDict):
@@ -163,9 +167,12 @@ class Composer:
             resolved.value_marks.setdefault("params", wmark)
             return resolved
         subtasks = resolved.get("subtasks")
-        by_id = {s.get("id"): s for s in subtasks or [] if isinstance(s, MarkedDict)}
+        by_id = {s["id"]: s for s in subtasks or [] if isinstance(s, MarkedDict) and isinstance(s.get("id"), str)}
+        unresolved = any(isinstance(s, Unresolved) for s in subtasks or [])
         for sub_id, params in overrides.items():
             sub = by_id.get(sub_id)
+            if sub is None and unresolved:
+                continue  # it may be one of the subtasks whose 'use' failed, reported already
             if sub is None:
                 self.errors.append(
                     Diagnostic.at(

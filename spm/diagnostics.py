@@ -46,10 +46,11 @@ class Diagnostic:
 
 
 class WorkflowError(Exception):
-    """Raised when a workflow cannot be used; carries every diagnostic found."""
+    """Raised when a workflow cannot be used; carries every diagnostic found, each once (the same
+    message at the same place is one problem however many checks found it), in file order."""
 
     def __init__(self, diagnostics: Sequence[Diagnostic]):
-        self.diagnostics = sorted(diagnostics, key=lambda d: (d.file, d.line, d.column))
+        self.diagnostics = sorted(dict.fromkeys(diagnostics), key=lambda d: (d.file, d.line, d.column))
         super().__init__("\n".join(str(d) for d in self.diagnostics))
 
 

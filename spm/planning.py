@@ -67,6 +67,31 @@ class Dwell:
 Step = Union[Move, JawMove, Dwell]
 
 
+class Violation(str):
+    """A limit a step breaks: the message, and :attr:`kind`, which quantity breaks it (one of
+    :data:`VIOLATION_KINDS`), so that ``spm validate`` can point at the param that set it. It is
+    a ``str``, equal to its message."""
+
+    kind: str
+
+    def __new__(cls, message: str, kind: str) -> "Violation":
+        self = super().__new__(cls, message)
+        self.kind = kind
+        return self
+
+    def __reduce__(self) -> tuple:
+        return Violation, (str(self), self.kind)
+
+
+VIOLATION_KINDS = ("workspace", "wrist", "speed", "timeout", "jaw_angle", "jaw_speed", "no_jaw", "hold")
+"""``workspace``: a position or the path leaves the workspace; ``wrist``: the tool axis bends too
+far; ``speed``: a linear speed; ``timeout``: a move lasts longer than ``move_timeout_s``;
+``jaw_angle``, ``jaw_speed``, ``no_jaw``: a jaw move; ``hold``: a hold's duration."""
+
+RATE_KINDS = frozenset(("speed", "timeout", "jaw_speed"))
+"""The kinds a speed param sets (a move too slow to finish in time included)."""
+
+
 @dataclass
 class MotionPlan:
     """Steps of one primitive and the state the arm is in afterwards."""
@@ -170,10 +195,10 @@ class ArmLimits:
             ratio = dx / front
         return sure & (ratio > t_lo) & (ratio < t_hi)
 
-    def _explain(self, point: np.ndarray) -> str:
+    def _explain(self, point: np.ndarray) -> Violation:
         p_mm = ", ".join(f"{v * 1000:.1f}" for v in point)
         if not np.isfinite(point).all():
-            return f"position [{p_mm}] mm is not a finite position"
+            return Violation(f"position [{p_mm}] mm is not a finite position", "workspace")
         yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
         eps = 1e-9
         out = []
@@ -189,15 +214,15 @@ class ArmLimits:
             lo, hi = self.box
             if np.any(point < lo - eps) or np.any(point > hi + eps):
                 out.append("outside the workspace box")
-        return f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out)
+        return Violation(f"position [{p_mm}] mm is outside the workspace of {self.name}: " + "; ".join(out), "workspace")
 
-    def point_violations(self, points_m: np.ndarray) -> list[str]:
+    def point_violations(self, points_m: np.ndarray) -> list[Violation]:
         """The violation of the first point in ``points_m`` (N, 3) that leaves the workspace, if any."""
         pts = np.atleast_2d(np.asarray(points_m, dtype=float))
         bad = self._bad(pts)
         return [self._explain(pts[int(np.argmax(bad))])] if bad.any() else []
 
-    def segments_violations(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, str]:
+    def segments_violations(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, Violation]:
         """For (N, 3) segment ends, ``{segment index: violation}`` of the segments leaving the workspace.
 
         Each straight segment is sampled every :attr:`PATH_SAMPLE_M` (ends included), all segments
@@ -215,7 +240,7 @@ class ArmLimits:
             out.update({int(todo[k]): msg for k, msg in self.segments_violations_sampled(starts[todo], ends[todo]).items()})
         return dict(sorted(out.items()))
 
-    def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, str]:
+    def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, Violation]:
         """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3), all finite."""
         lengths = np.linalg.norm(ends - starts, axis=1)
         counts = np.maximum(2, np.ceil(lengths / self.PATH_SAMPLE_M).astype(np.int64) + 1)
@@ -272,12 +297,12 @@ class ArmLimits:
             sure &= (np.minimum(a, b) > lo).all(axis=1) & (np.maximum(a, b) < hi).all(axis=1)
         return sure
 
-    def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[str]:
+    def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[Violation]:
         """Violations along the straight segment from ``start_m`` to ``end_m`` (ends included)."""
         found = self.segments_violations(np.asarray(start_m)[None, :], np.asarray(end_m)[None, :])
         return [found[0]] if found else []
 
-    def orientation_violations(self, pose: Pose) -> list[str]:
+    def orientation_violations(self, pose: Pose) -> list[Violation]:
         """The wrist can bend the tool axis at most ``wrist`` rad away from the shaft."""
         px, py, pz = pose.position.tolist()  # Python floats: the same maths, without numpy scalars
         norm = math.sqrt(px * px + py * py + pz * pz)
@@ -287,33 +312,36 @@ class ArmLimits:
         cos = (px * ax + py * ay + pz * az) / norm
         angle = math.acos(max(-1.0, min(1.0, cos)))
         if angle > self.wrist + 1e-9:
-            return [f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg"]
+            return [Violation(f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg", "wrist")]
         return []
 
-    def speed_violations(self, speed_m_s: float) -> list[str]:
+    def speed_violations(self, speed_m_s: float) -> list[Violation]:
         if not speed_m_s > 0:
-            return [f"speed {speed_m_s * 1000:.1f} mm/s must be positive"]
+            return [Violation(f"speed {speed_m_s * 1000:.1f} mm/s must be positive", "speed")]
         if speed_m_s > self.max_speed + 1e-12:
-            return [f"speed {speed_m_s * 1000:.1f} mm/s exceeds the limit {self.max_speed * 1000:.1f} mm/s of {self.name}"]
+            return [Violation(f"speed {speed_m_s * 1000:.1f} mm/s exceeds the limit {self.max_speed * 1000:.1f} mm/s of {self.name}", "speed")]
         return []
 
-    def jaw_violations(self, angle_rad: float, speed_rad_s: float) -> list[str]:
+    def jaw_violations(self, angle_rad: float, speed_rad_s: float) -> list[Violation]:
         if self.jaw is None:
-            return [f"arm {self.name} has no jaw"]
+            return [Violation(f"arm {self.name} has no jaw", "no_jaw")]
         out = []
         if not self.jaw[0] - 1e-9 <= angle_rad <= self.jaw[1] + 1e-9:
             out.append(
-                f"jaw angle {math.degrees(angle_rad):.1f} deg outside [{math.degrees(self.jaw[0]):.1f}, {math.degrees(self.jaw[1]):.1f}] deg"
+                Violation(
+                    f"jaw angle {math.degrees(angle_rad):.1f} deg outside [{math.degrees(self.jaw[0]):.1f}, {math.degrees(self.jaw[1]):.1f}] deg",
+                    "jaw_angle",
+                )
             )
         if not speed_rad_s > 0:
-            out.append("jaw speed must be positive")
+            out.append(Violation("jaw speed must be positive", "jaw_speed"))
         elif speed_rad_s > self.max_jaw_speed + 1e-12:
             out.append(
-                f"jaw speed {math.degrees(speed_rad_s):.1f} deg/s exceeds the limit {math.degrees(self.max_jaw_speed):.1f} deg/s"
+                Violation(f"jaw speed {math.degrees(speed_rad_s):.1f} deg/s exceeds the limit {math.degrees(self.max_jaw_speed):.1f} deg/s", "jaw_speed")
             )
         return out
 
-    def _scalar_violations(self, step: Step, state: ArmState) -> list[str]:
+    def _scalar_violations(self, step: Step, state: ArmState) -> list[Violation]:
         """Every limit ``step`` breaks from ``state``, except the path (checked in batches).
 
         :class:`PlanBatch` calls this only for the steps that :meth:`move_candidates` and
@@ -326,14 +354,17 @@ class ArmLimits:
                 nominal = move_duration(state.pose, step.target, step.speed_m_s, self.max_angular_speed)
                 if nominal > self.move_timeout_s:
                     out.append(
-                        f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s and "
-                        f"{math.degrees(self.max_angular_speed):.0f} deg/s, longer than move_timeout_s {self.move_timeout_s:.1f} s"
+                        Violation(
+                            f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s and "
+                            f"{math.degrees(self.max_angular_speed):.0f} deg/s, longer than move_timeout_s {self.move_timeout_s:.1f} s",
+                            "timeout",
+                        )
                     )
             return out
         if isinstance(step, JawMove):
             return self.jaw_violations(step.angle_rad, step.speed_rad_s)
         if step.duration_s < 0:
-            return ["a hold cannot last a negative time"]
+            return [Violation("a hold cannot last a negative time", "hold")]
         return []
 
     def move_candidates(self, starts: np.ndarray, ends: np.ndarray, axes: np.ndarray, speeds: np.ndarray) -> np.ndarray:
@@ -375,14 +406,14 @@ class ArmLimits:
         suspect |= ~is_jaw & ~is_hold
         return np.flatnonzero(suspect).tolist()
 
-    def step_violations(self, step: Step, state: ArmState) -> list[str]:
+    def step_violations(self, step: Step, state: ArmState) -> list[Violation]:
         """Every limit ``step`` would break when started from ``state``."""
         out = self._scalar_violations(step, state)
         if isinstance(step, Move):
             out[1:1] = self.path_violations(state.pose.position, step.target.position)
         return out
 
-    def check_plan(self, plan: MotionPlan, start: ArmState) -> tuple[list[tuple[int, str]], ArmState]:
+    def check_plan(self, plan: MotionPlan, start: ArmState) -> tuple[list[tuple[int, Violation]], ArmState]:
         """Check every step from ``start``. Returns ``[(step index, violation)]`` and the end state."""
         batch = PlanBatch(self)
         end = batch.add(plan, start, None)
@@ -398,6 +429,11 @@ class PlanBatch:
     :meth:`ArmLimits.scalar_candidates`) and checks those exactly, one by one, with the same code
     as a single step (:meth:`ArmLimits.step_violations`). It returns ``[(tag, step index,
     violation)]`` in the order the plans were added; within a step, its path first.
+
+    ``problems(from_outside=False)`` leaves out the workspace problems of the moves that start
+    outside the workspace: each is the consequence of an earlier step that ended there, which is
+    reported itself (``spm validate`` says so once, at that step; a run checks everything, from
+    the measured pose).
     """
 
     def __init__(self, limits: ArmLimits):
@@ -424,15 +460,18 @@ class PlanBatch:
                 state = apply_step(step, state)
         return plan.end or state
 
-    def problems(self) -> list[tuple[object, int, str]]:
+    def problems(self, from_outside: bool = True) -> list[tuple[object, int, Violation]]:
         limits = self.limits
-        found: list[tuple[int, object, int, str]] = []
+        found: list[tuple[int, object, int, Violation]] = []
         moves = self._moves
         if moves:
             steps = [move[3] for move in moves]
             starts = np.array([move[4].pose.position for move in moves], dtype=float)
             ends = np.array([step.target.position for step in steps], dtype=float)
             bad = limits.segments_violations(starts, ends)
+            if bad and not from_outside:
+                outside = limits._bad(starts)
+                bad = {k: msg for k, msg in bad.items() if not outside[k]}
             found = [(*moves[k][:3], msg) for k, msg in bad.items()]
             axes = np.array([step.target.rotation for step in steps], dtype=float)[:, :, 2]
             speeds = np.array([step.speed_m_s for step in steps], dtype=float)

@@ -21,7 +21,8 @@ from pydantic import BaseModel
 from spm.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
 from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
-from spm.planning import ArmLimits, ArmState, PlanBatch
+from spm.origins import fields_for, origin_of
+from spm.planning import ArmLimits, ArmState, PlanBatch, Violation
 from spm.primitive import PlanInput
 from spm.registry import Registry
 from spm.schema_errors import validate_model
@@ -95,6 +96,46 @@ class Workflow:
                 lines.append(f"{pad}{branch}{s.id}: {what}{after}")
         lines.append(f"setup: backend {self.backend}; arms {', '.join(self.setup.arms)}; cameras {', '.join(self.setup.cameras) or 'none'}")
         return "\n".join(lines)
+
+
+@dataclass
+class _Written:
+    """A subtask as it is written, to point the problems of its plan at their params."""
+
+    node: MarkedDict
+    loc: Loc
+    mark: Mark
+    plan_ctx: PlanContext
+
+    def param_site(self, param: str) -> tuple[Mark, Loc]:
+        """Where the subtask's param ``param`` is written (the subtask itself if it is not)."""
+        params = self.node.get("params")
+        mark = params.mark_of(param) if isinstance(params, MarkedDict) and param in params else self.mark
+        return mark, self.loc.child("params", param)
+
+    def primitive_params(self, call: PrimitiveCall) -> MarkedDict | None:
+        """The params node of ``call``, one of the subtask's own ``primitives:`` items (an empty
+        one if the item has none)."""
+        items, index = self.node.get("primitives"), call.loc[len(self.loc) + 1]
+        params = items[index].get(call.name) if isinstance(items, MarkedList) and isinstance(index, int) else None
+        return params if isinstance(params, MarkedDict) else MarkedDict()
+
+    def problem_site(self, call: PrimitiveCall, violation: str) -> tuple[Mark, Loc, bool]:
+        """Where a plan problem of ``call`` is reported: ``(mark, loc, at_param)``, the param
+        that set the quantity at fault if it can be told (``at_param``: a param of the subtask),
+        else the call itself."""
+        fields = fields_for(getattr(violation, "kind", None), list(type(call.params).model_fields))
+        if any(c is call for c in self.plan_ctx.calls):  # one of the subtask's own primitives: the field as written there
+            written = self.primitive_params(call)
+            field = next((f for f in fields if f in written), None)
+            return (written.mark_of(field), call.loc.child(field), False) if field else (call.mark, call.loc, False)
+        given = call.params.model_fields_set
+        own = self.plan_ctx.params
+        for field in fields:
+            param = origin_of(field, call.origins, getattr(call.params, field), own) if field in given and isinstance(own, BaseModel) else None
+            if param is not None:
+                return (*self.param_site(param), True)
+        return call.mark, call.loc, False
 
 
 def _top_level(doc: MarkedDict, errors: list[Diagnostic]) -> bool:
@@ -286,10 +327,11 @@ class Validator:
         for field_name, message in plugin.check(pctx, ctx.setup) if ctx.setup is not None else []:
             where = params_node.mark_of(field_name) if isinstance(params_node, MarkedDict) and field_name in params_node else mark
             self.error(where, loc + ("params", field_name), message)
+        written = _Written(node, Loc(loc), mark, pctx)
         try:
             plan = plugin.static_plan(pctx)
         except PlanError as exc:
-            self.error(mark, loc, str(exc))
+            self.plan_error(exc, written)
             return None
         sub = ValidSubtask(spec, plugin, pctx, plan, Loc(loc), mark)
         if limits is not None and spec.arm is not None:
@@ -297,11 +339,19 @@ class Validator:
             if plan is None:
                 ctx.arm_state[spec.arm] = None  # unknown until run time; assume the safe pose next
             else:
-                ctx.arm_state[spec.arm] = self.check_calls(plan, state, limits, spec.id)
+                ctx.arm_state[spec.arm] = self.check_calls(plan, state, limits, spec.id, written)
                 end = ctx.arm_state[spec.arm]
                 if plugin.holds_tissue and end is not None and end.holding == spec.id:
                     ctx.holders[spec.id] = sub
+                    ctx.written[spec.id] = written
         return sub
+
+    def plan_error(self, exc: PlanError, written: _Written) -> None:
+        """A plugin's :class:`PlanError`, at the param it names if it names one."""
+        if exc.param is not None:
+            self.error(*written.param_site(exc.param), str(exc))
+        else:
+            self.error(written.mark, written.loc, str(exc))
 
     def requirements(self, plugin: SubtaskPlugin, pctx: PlanContext, node: MarkedDict, loc: tuple, ctx: "_WalkState") -> None:
         params_node = node.get("params")
@@ -337,21 +387,33 @@ class Validator:
                 elif holder.spec.arm == pctx.arm:
                     self.error(mark, rloc, f"'{req.target}' holds the tissue with arm '{pctx.arm}', the arm this subtask needs")
 
-    def check_calls(self, calls: list[PrimitiveCall], state: ArmState, limits: ArmLimits, subtask_id: str) -> ArmState:
-        """Plan ``calls`` in turn from ``state``; their checks are queued in the arm's batch."""
+    def check_calls(self, calls: list[PrimitiveCall], state: ArmState, limits: ArmLimits, subtask_id: str, written: _Written) -> ArmState:
+        """Plan ``calls`` (of the subtask ``written``) in turn from ``state``; their checks are
+        queued in the arm's batch."""
         batch = self.batches.get(limits.name)
         if batch is None:
             batch = self.batches[limits.name] = PlanBatch(limits)
         for call in calls:
             plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
-            state = batch.add(plan, state, (call, plan))
+            state = batch.add(plan, state, (call, plan, written))
         return state
 
     def flush_plan_checks(self) -> None:
+        """Report the problems of every plan queued. A problem traced to a param of its subtask is
+        reported once at that param, with the calls it shows in (a speed used by three moves is
+        one error); others at the call, with the waypoint. A move that starts outside the
+        workspace is not reported: the step that ended there is."""
+        at_params: dict[tuple[Mark, Loc, Violation], list[str]] = {}
         for batch in self.batches.values():
-            for (call, plan), index, message in batch.problems():
-                label = getattr(plan.steps[index], "label", "step")
-                self.error(call.mark, call.loc, f"waypoint {index + 1} ({label}): {message}")
+            for (call, plan, written), index, violation in batch.problems(from_outside=False):
+                mark, loc, at_param = written.problem_site(call, violation)
+                if at_param:
+                    at_params.setdefault((mark, loc, violation), []).append(str(call.loc[-1]))
+                else:
+                    label = getattr(plan.steps[index], "label", "step")
+                    self.error(mark, loc, f"waypoint {index + 1} ({label}): {violation}")
+        for (mark, loc, violation), calls in at_params.items():
+            self.error(mark, loc, f"{violation} (in {', '.join(dict.fromkeys(calls))})")
         self.batches.clear()
 
 
@@ -384,6 +446,8 @@ class _WalkState:
     order: list[str] = field(default_factory=list)
     arm_state: dict[str, ArmState | None] = field(default_factory=dict)
     holders: dict[str, ValidSubtask] = field(default_factory=dict)
+    written: dict[str, _Written] = field(default_factory=dict)
+    """The holders as written (their release plans are checked at the end of the phase)."""
 
 
 def _all_ids(phases: Any) -> set[str]:
@@ -471,7 +535,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
         if pspec.id in phase_ids:
             v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
         phase_ids.setdefault(pspec.id, pmark)
-        walk.holders = {}
+        walk.holders, walk.written = {}, {}
         subs: list[ValidSubtask] = []
         snodes = pnode["subtasks"]
         for si, snode in enumerate(snodes):
@@ -486,12 +550,13 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
             if arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id:
                 continue
             assert holder.plugin is not None and holder.plan_ctx is not None
+            written = walk.written[holder.id]
             try:
                 calls = holder.plugin.release_plan(holder.plan_ctx)
             except PlanError as exc:
-                v.error(holder.mark, holder.loc, str(exc))
+                v.plan_error(exc, written)
                 continue
-            walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id)
+            walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id, written)
             releases.append((holder, calls))
         phases.append(ValidPhase(pspec, subs, releases, Loc(ploc)))
 

@@ -12,6 +12,11 @@ class UsageError(Exception):
     """Bad input given on the command line; printed as ``spm: error: ...``, exit 2."""
 
 
+def counted(n: int, noun: str) -> str:
+    """``counted(1, "phase")`` is ``1 phase``, ``counted(2, "phase")`` ``2 phases``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def print_json(obj) -> None:
     sys.stdout.write(json.dumps(obj, indent=2) + "\n")
 
@@ -22,6 +27,5 @@ def report_workflow_error(exc: WorkflowError, as_json: bool) -> int:
     else:
         for d in exc.diagnostics:
             print(d, file=sys.stderr)
-        n = len(exc.diagnostics)
-        print(f"{n} error{'s' if n != 1 else ''}; nothing was run", file=sys.stderr)
+        print(f"{counted(len(exc.diagnostics), 'error')}; nothing was run", file=sys.stderr)
     return 2

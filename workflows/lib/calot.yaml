@@ -1,6 +1,10 @@
-# Reusable pieces of the Calot-triangle phase. Use them with
+# Reusable pieces of the Calot-triangle phase. From a workflow in workflows/, use them with
 #   - use: lib/calot.yaml#retract_gallbladder
 #     with: {pull_mm: [0, 15, 10]}
+# or the whole phase with
+#   - use: lib/calot.yaml#calot_triangle_dissection
+#     with: {retract_gallbladder: {pull_mm: [0, 15, 10]}}
+# A 'use' path is relative to the file it is written in: inside this file, calot.yaml is this file.
 spm: 1
 subtasks:
   - id: retract_gallbladder
@@ -35,5 +39,5 @@ phases:
       - id: identify_calot
         name: Identify the Calot triangle
         performed_by: surgeon
-      - use: lib/calot.yaml#retract_gallbladder
-      - use: lib/calot.yaml#probe_tissue
+      - use: calot.yaml#retract_gallbladder
+      - use: calot.yaml#probe_tissue
