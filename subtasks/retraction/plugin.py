@@ -87,10 +87,11 @@ class Retraction(SubtaskPlugin):
         axis = grasp / max(np.linalg.norm(grasp), 1e-9)
         approach = grasp - axis * p.approach_offset_mm
         grasp_args = {} if p.grasp_jaw_deg is None else {"angle_deg": p.grasp_jaw_deg}
+        to_grasp = {"position_mm": "grasp_point_mm", "speed_mm_s": "speed_mm_s"}  # computed, capped: named (spm validate points there)
         return [
-            ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s),
+            ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s, from_param={"position_mm": "grasp_point_mm"}),
             ctx.call("open_jaw", "open_jaw", angle_deg=p.open_jaw_deg),
-            ctx.call("move_to", "to_grasp_point", position_mm=grasp.tolist(), speed_mm_s=min(p.speed_mm_s, 5.0)),
+            ctx.call("move_to", "to_grasp_point", position_mm=grasp.tolist(), speed_mm_s=min(p.speed_mm_s, 5.0), from_param=to_grasp),
             ctx.call("grasp", "grasp", **grasp_args),
             ctx.call("move_relative", "pull", offset_mm=list(p.pull_mm), frame="base", speed_mm_s=p.pull_speed_mm_s),
         ]
@@ -101,7 +102,7 @@ class Retraction(SubtaskPlugin):
             return []
         calls = [ctx.call("release", "release", angle_deg=p.open_jaw_deg)]
         if p.retreat_after_release:
-            calls.append(ctx.call("retreat", "retreat", speed_mm_s=p.speed_mm_s, withdraw_mm=p.approach_offset_mm / 2))
+            calls.append(ctx.call("retreat", "retreat", speed_mm_s=p.speed_mm_s, withdraw_mm=p.approach_offset_mm / 2, from_param={"withdraw_mm": "approach_offset_mm"}))
         return calls
 
 
