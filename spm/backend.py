@@ -230,7 +230,8 @@ class Clock(Protocol):
 class Backend(Protocol):
     """A connected set of arms and cameras, created by :meth:`BackendPlugin.create`.
 
-    ``arms`` and ``cameras`` are keyed by the names of ``setup.arms`` and ``setup.cameras``;
+    ``arms`` and ``cameras`` are keyed by the names of ``setup.arms`` and ``setup.cameras`` (from
+    :meth:`start` on: a backend that connects may fill them there);
     ``capabilities`` holds :class:`Capability` members (it may grow in :meth:`start`, e.g. when the
     dVRK finds a simulator)."""
 
