@@ -9,7 +9,8 @@ and column where that subtask param is written.
 
 A field the plugin does not name is matched by value: it comes from the subtask param of the same
 name if that has the same value (``speed_mm_s=p.speed_mm_s``), or else from the only subtask param
-with that value (``angle_deg=p.open_jaw_deg``). So a plugin names only what it computes.
+in the same unit with that value (``angle_deg=p.open_jaw_deg``; the unit is the name's suffix,
+``_deg``, ``_mm_s``...). So a plugin names only what it computes.
 
 Which field a problem is about follows from its kind (:class:`spm.planning.Violation`): a speed,
 a jaw speed or a move too slow to finish in time are about the call's speed fields; a position,
@@ -32,6 +33,9 @@ Origins = tuple[tuple[str, str], ...]
 FromParam = str | Mapping[str, str] | None
 """What ``PlanContext.call(..., from_param=...)`` takes: one subtask param that every field of the
 call comes from, a mapping ``{primitive field: subtask param}``, or None (match by value only)."""
+
+UNITS = ("_mm_s", "_deg_s", "_rad_s", "_m_s", "_px", "_mm", "_deg", "_rad", "_s", "_m")
+"""The unit suffixes of param names, the longer of two that end alike first."""
 
 _HINTS = {"wrist": "axis", "jaw_angle": "angle", "hold": "duration"}
 """The word in the name of the field that sets the quantity a violation of this kind is about."""
@@ -70,17 +74,23 @@ def _plain(value: Any) -> Any:
     return None
 
 
+def unit_of(name: str) -> str:
+    """The unit a param's name ends in (``speed_mm_s``: ``_mm_s``), "" if none."""
+    return next((unit for unit in UNITS if name.endswith(unit)), "")
+
+
 def matching_param(field: str, value: Any, subtask_params: BaseModel) -> str | None:
     """The subtask param that ``value``, passed as the primitive's ``field``, comes from: the
-    param named ``field`` if it has that value, else the only param with that value (None if
-    none or several have it)."""
+    param named ``field`` if it has that value, else the only param in the same unit with that
+    value (None if none or several have it)."""
     wanted = _plain(value)
     if wanted is None:
         return None
     names = type(subtask_params).model_fields
     if field in names and _plain(getattr(subtask_params, field)) == wanted:
         return field
-    same = [name for name in names if _plain(getattr(subtask_params, name)) == wanted]
+    unit = unit_of(field)
+    same = [name for name in names if unit_of(name) == unit and _plain(getattr(subtask_params, name)) == wanted]
     return same[0] if len(same) == 1 else None
 
 
