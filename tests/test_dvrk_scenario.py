@@ -48,7 +48,7 @@ def test_calot_scenario_over_ros(master, tmp_path):
     truth = tmp_path / "truth.json"
     sim = Sim(master, "--scene", wf, "--rate", RATE, "--truth-out", str(truth), "--nice", "0", log_dir=tmp_path)
     out = tmp_path / "run"
-    res = run_spm(master, "run", wf, "--backend", "dvrk", "--out", out)
+    res = run_spm(master, "run", wf, "--backend", "dvrk", "--out", out, "--yes")  # the dvrk backend asks at hand-overs otherwise
     assert sim.stop() == 0, sim.log()
     assert res.code == 0, res.out + res.err + sim.log()
     summary = json.loads((out / "summary.json").read_text())
