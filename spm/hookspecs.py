@@ -51,8 +51,23 @@ def spm_register_backends(register: Callable[[object], None]) -> None:
 
     Call ``register(backend)`` with an instance of :class:`spm.backend.BackendPlugin`.
     ``backend.name`` is the value of ``setup.backend`` (or ``spm run --backend``);
-    ``backend.Options`` validates ``setup.backends.<name>``; ``backend.create`` returns an object
-    implementing :class:`spm.backend.Backend`. Creating it must not move any arm.
+    ``backend.Options`` validates ``setup.backends.<name>`` and ``backend.Scene`` (None: no scene)
+    ``setup.scene``; ``backend.capabilities`` are :class:`spm.backend.Capability` members;
+    ``backend.drives_hardware`` (default True: a robot) makes every surgeon hand-over wait for the
+    operator unless ``spm run --yes``. ``backend.create(setup, options, seed, scene)`` (the same
+    arguments for every backend; ``scene`` None when ``Scene`` is) returns an object implementing
+    the required protocol :class:`spm.backend.Backend` (arms, cameras, clock, capabilities, start,
+    stop; CRTK names, SI units). Creating it must not move any arm.
+
+    Optional protocols, checked with ``isinstance`` and each promised by a capability
+    (:data:`spm.backend.PROTOCOL_OF`): :class:`~spm.backend.SafeStopBracketing` on each arm
+    (``begin_safe_stop``/``end_safe_stop`` around the guarded arm's safe stop, for an arm that
+    latches faults), :class:`~spm.backend.GraspSensing` on each jaw (``holding_lost``),
+    :class:`~spm.backend.CalibrationSource` (``camera_calibration``, ``hand_eye``) and
+    :class:`~spm.backend.SimulatorTruth` (``scene_depth_mm``) on the backend; on the plugin itself
+    :class:`~spm.backend.OpensWindow` (``with_window``: ``spm run --gui``) and
+    :class:`~spm.backend.DrawsToolMarker` (``with_tool_marker``: ``spm calibrate
+    collect-hand-eye``). :mod:`spm.testing.backend_conformance` checks a plugin against all of it.
     """
 
 
