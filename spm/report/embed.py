@@ -4,7 +4,13 @@ subset of a large run whose images are embedded."""
 from __future__ import annotations
 
 import base64
+from dataclasses import dataclass
 from pathlib import Path
+
+import cv2
+import numpy as np
+
+from spm.report.views import crop_box
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SMALL_PNG_BYTES = 60_000
@@ -17,8 +23,49 @@ def data_uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
+@dataclass(frozen=True)
+class Embedded:
+    """An image ready for the page."""
+
+    uri: str
+    size: tuple[int, int] | None
+    """(width, height) of the image in the record, in pixels (None: not decoded)."""
+    crop: tuple[int, int, int, int] | None = None
+    """``(u0, v0, u1, v1)`` (u1, v1 exclusive) of the part embedded, or None: the whole image."""
+
+    @property
+    def width(self) -> int | None:
+        """The embedded image's width in pixels."""
+        if self.crop is not None:
+            return self.crop[2] - self.crop[0]
+        return None if self.size is None else self.size[0]
+
+
 def image_uri(run_dir: Path, rel: object) -> tuple[str | None, str | None]:
     """(data URI, None) for the record's image at ``rel``, or (None, why it cannot be shown)."""
+    image, problem = embed_image(run_dir, rel)
+    return (None, problem) if image is None else (image.uri, None)
+
+
+def embed_image(run_dir: Path, rel: object, region: tuple[float, float, float, float] | None = None) -> tuple[Embedded | None, str | None]:
+    """The record's image at ``rel`` (a path relative to ``run_dir``, never outside it), cropped
+    around ``region`` (pixels, see :func:`spm.report.views.crop_box`) if given; or (None, why not)."""
+    data, problem = _read(run_dir, rel)
+    if data is None:
+        return None, problem
+    if region is None and data.startswith(PNG_SIGNATURE) and len(data) <= SMALL_PNG_BYTES:
+        return Embedded(data_uri(data), None), None
+    img = _decode(data)
+    if img is None:
+        return None, f"{rel}: not an image OpenCV can read"
+    h, w = img.shape[:2]
+    box = None if region is None else crop_box(region, w, h)
+    if box is not None:
+        img = img[box[1] : box[3], box[0] : box[2]]
+    return Embedded("data:image/jpeg;base64," + base64.b64encode(_jpeg(img)).decode("ascii"), (w, h), box), None
+
+
+def _read(run_dir: Path, rel: object) -> tuple[bytes | None, str | None]:
     if not isinstance(rel, str) or not rel:
         return None, f"not a path: {rel!r}"
     root = Path(run_dir).resolve()
@@ -28,27 +75,20 @@ def image_uri(run_dir: Path, rel: object) -> tuple[str | None, str | None]:
     if not path.is_file():
         return None, f"{rel}: no such image in the record"
     try:
-        data = path.read_bytes()
+        return path.read_bytes(), None
     except OSError as exc:
         return None, f"{rel}: cannot read: {exc.strerror or exc}"
-    if data.startswith(PNG_SIGNATURE) and len(data) <= SMALL_PNG_BYTES:
-        return data_uri(data), None
-    jpeg = _to_jpeg(data)
-    if jpeg is None:
-        return None, f"{rel}: not an image OpenCV can read"
-    return "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii"), None
 
 
-def _to_jpeg(data: bytes) -> bytes | None:
+def _decode(data: bytes):
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def _jpeg(img) -> bytes:
     """Camera images and maps embed as JPEG (quality 85): a tenth of the PNG's size."""
-    import cv2
-    import numpy as np
-
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        return None
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    return buf.tobytes() if ok else None
+    assert ok, "encoding an 8-bit BGR image does not fail"
+    return buf.tobytes()
 
 
 def pick_subset(n: int, limit: int = MAX_EMBEDDED_GROUPS, always: tuple[int, ...] = ()) -> list[int]:

@@ -14,19 +14,19 @@ def esc(text: object) -> str:
     return escape("" if text is None else str(text), quote=True)
 
 
-def value(v: object, limit: int | None = None) -> str:
-    """A compact, readable rendering of a JSON value (numbers to 4 significant digits)."""
+def value(v: object, limit: int | None = None, digits: int = 4) -> str:
+    """A compact, readable rendering of a JSON value (numbers to ``digits`` significant digits)."""
     if v is None:
         return "—"
     if isinstance(v, bool):
         return "yes" if v else "no"
     f = number(v)
     if f is not None:
-        return str(int(f)) if isinstance(v, int) else f"{f:.4g}"
+        return str(int(f)) if isinstance(v, int) else f"{f:.{digits}g}"
     if isinstance(v, (list, tuple)):
-        text = "[" + ", ".join(value(x) for x in v) + "]"
+        text = "[" + ", ".join(value(x, digits=digits) for x in v) + "]"
     elif isinstance(v, dict):
-        text = "; ".join(f"{k} {value(x)}" for k, x in v.items())
+        text = "; ".join(f"{k} {value(x, digits=digits)}" for k, x in v.items())
     else:
         text = str(v)
     if limit is not None and len(text) > limit:
@@ -61,8 +61,8 @@ def kv_block(d: dict) -> str:
     return "<br>".join(f'<span class="k">{esc(k)}</span> {esc(value(x))}' for k, x in d.items())
 
 
-def cell(v: object) -> str:
-    """A table cell's content (HTML)."""
+def cell(v: object, list_digits: int = 4) -> str:
+    """A table cell's content (HTML); the numbers in a list to ``list_digits`` significant digits."""
     if isinstance(v, dict):
         return kv_block(v)
-    return esc(value(v))
+    return esc(value(v, digits=list_digits if isinstance(v, (list, tuple)) else 4))

@@ -10,7 +10,7 @@ from spm import __version__
 from spm.report import fmt
 from spm.report.fmt import esc
 from spm.report.model import Run, Subtask
-from spm.report.sections import Page, incident_list, subtask_section
+from spm.report.sections import Page, event_logs, incident_list, subtask_section
 from spm.report.timeline import STATUS_COLOURS, Marker, Segment, strip_svg
 
 CSS = """
@@ -47,9 +47,12 @@ ul.incidents { margin: 4px 0; padding-left: 20px; } ul.incidents li { margin: 3p
 .figs { display: flex; flex-wrap: wrap; gap: 12px; align-items: flex-start; margin: 6px 0; }
 figure { margin: 0; max-width: min(100%, 542px); } figure img { display: block; max-width: 100%; height: auto; border: 1px solid var(--line); }
 figcaption { font-size: 12px; color: #333; max-width: 540px; margin-top: 2px; }
-.iters td { white-space: nowrap; } .iters th { text-align: center; }
+.iters th { text-align: center; } .iters td { overflow-wrap: break-word; } .iters td:first-child, .iters td:nth-child(2) { white-space: nowrap; }
+.scroll { overflow-x: auto; max-width: 100%; } table.log td { overflow-wrap: anywhere; max-width: 460px; } tr.gap td { text-align: center; color: var(--muted); font-style: italic; background: #fafafa; }
+details.log { margin: 6px 0; } details.log > summary { color: var(--fg); } .kept { font-size: 13px; margin: 2px 0 6px; }
+img.colour-bar { border: none; margin-top: 4px; }
 figure.missing div { width: 320px; height: 120px; display: flex; align-items: center; justify-content: center; border: 1px dashed #c00; color: #c00; font-size: 12px; padding: 8px; text-align: center; }
-.k { color: var(--muted); } .scroll { overflow-x: auto; } details summary { cursor: pointer; color: #1a5fb4; font-size: 13px; margin: 4px 0; }
+.k { color: var(--muted); } details summary { cursor: pointer; color: #1a5fb4; font-size: 13px; margin: 4px 0; }
 pre { white-space: pre-wrap; font-size: 11px; background: #f5f5f5; padding: 6px; }
 footer { margin-top: 30px; color: var(--muted); font-size: 12px; }
 """
@@ -66,6 +69,8 @@ def render(run: Run, page: Page, record_warnings: list[str], has_summary: bool) 
     # sections before warnings: building them reports image problems
     sections = [subtask_section(page, s) for s in detailed]
     body += sections
+    if run.logs:
+        body.append('<section class="subtask">' + event_logs(run.logs, "Recorded events outside any subtask", "the run") + "</section>")
     warnings = list(record_warnings) + page.warnings_seen
     warn_html = ""
     if warnings:

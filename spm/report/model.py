@@ -7,6 +7,7 @@ terminal states, ``run_end``): a crashed run's record is still reported.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from numbers import Real
 
@@ -15,13 +16,52 @@ from spm.report.load import Record
 
 INCIDENT_TYPES = ("fault", "safe_stop", "release")
 META_FIELDS = frozenset({"seq", "type", "t_sim_s", "t_wall_s", "wall_time", "subtask"})
+KNOWN_TYPES = frozenset({"run_start", "run_end", "backend", "phase_start", "phase_end", "subtask_start", "subtask_end",
+                         "hand_over", "state", "iteration", *INCIDENT_TYPES})
+"""Event types the report shows in their own places; any other type (a plugin's ``ctx.record``)
+goes to the generic "Recorded events" list, unless it carries ``images`` or ``series`` (the gallery)."""
+LOG_HEAD = 20
+"""Events of one type (per subtask) listed from the start ..."""
+LOG_TAIL = 5
+"""... and from the end; the ones in between are counted, not kept."""
 
 
 def number(value) -> float | None:
     """``value`` as a float if it is a real number (not a bool), else None."""
+    kind = type(value)
+    if kind is float or kind is int:  # the common case, without the slower ABC check
+        return float(value)
     if isinstance(value, Real) and not isinstance(value, bool):
         return float(value)
     return None
+
+
+@dataclass
+class EventLog:
+    """The events of one type: the first :data:`LOG_HEAD` and the last :data:`LOG_TAIL` kept, all
+    counted, so that 200,000 of them cost a few rows on the page."""
+
+    type: str
+    count: int = 0
+    head: list[dict] = field(default_factory=list)
+    tail: deque = field(default_factory=lambda: deque(maxlen=LOG_TAIL))
+    t_first: float | None = None
+    t_last: float | None = None
+
+    def add(self, event: dict, t: float | None) -> None:
+        self.count += 1
+        if t is not None:
+            self.t_first = t if self.t_first is None else self.t_first
+            self.t_last = t
+        if len(self.head) < LOG_HEAD:
+            self.head.append(event)
+        else:
+            self.tail.append(event)
+
+    @property
+    def left_out(self) -> int:
+        """How many events between the head and the tail are not listed."""
+        return self.count - len(self.head) - len(self.tail)
 
 
 @dataclass
@@ -56,10 +96,12 @@ class Subtask:
     iteration_events: list[dict] = field(default_factory=list)
     media: list[dict] = field(default_factory=list)
     """Events with an ``images`` or a ``series`` mapping."""
+    logs: dict[str, EventLog] = field(default_factory=dict)
+    """Events of types the report does not otherwise show (a plugin's own ``ctx.record``), per type."""
 
     @property
     def has_details(self) -> bool:
-        return bool(self.transitions or self.incidents or self.iteration_events or self.media)
+        return bool(self.transitions or self.incidents or self.iteration_events or self.media or self.logs)
 
 
 @dataclass
@@ -88,6 +130,8 @@ class Run:
     """Subtasks in the record but not in ``run_start``'s plan (or all, if it is missing)."""
     incidents: list[dict] = field(default_factory=list)
     """Faults and safe stops outside any subtask."""
+    logs: dict[str, EventLog] = field(default_factory=dict)
+    """Events of unknown types outside any subtask, per type."""
     n_events: int = 0
     from_summary: bool = False
     finished: bool = False
@@ -167,8 +211,14 @@ def build_run(record: Record) -> Run:
                 sub.t_last = t
             if kind == "iteration":
                 sub.iteration_events.append(ev)
-            if isinstance(ev.get("images"), dict) or isinstance(ev.get("series"), dict):
-                sub.media.append(ev)
+        is_media = isinstance(ev.get("images"), dict) or isinstance(ev.get("series"), dict)
+        if sub is not None and is_media:
+            sub.media.append(ev)
+        elif kind not in KNOWN_TYPES and not is_media:
+            logs = sub.logs if sub is not None else run.logs
+            if kind not in logs:
+                logs[kind] = EventLog(kind)
+            logs[kind].add(ev, t)
     last = events[-1]
     end = next((e for e in reversed(events) if e["type"] == "run_end"), last)
     t0 = number(events[0].get("t_sim_s")) or 0.0

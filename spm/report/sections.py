@@ -1,5 +1,9 @@
 """One subtask's section of the page: state timeline, faults and safe stops, iteration table and
-trends, and the perception gallery (every event with ``images`` or ``series``, per iteration)."""
+trends, the perception gallery (every event with ``images`` or ``series``, per iteration) and the
+events of any other type it recorded (a plugin's own ``ctx.record``), bounded per type.
+
+Iterations are numbered from 1, as the console numbers them: the record's ``iteration`` field
+counts from 0 (``ctx.iterations`` before the iteration ends), the page shows ``iteration + 1``."""
 
 from __future__ import annotations
 
@@ -11,15 +15,31 @@ from typing import Callable
 from spm.report import embed, fmt
 from spm.report.fmt import esc
 from spm.machine import TERMINAL_STATUS
-from spm.report.model import META_FIELDS, Subtask, number
+from spm.report.model import LOG_HEAD, LOG_TAIL, META_FIELDS, EventLog, Subtask, number
 from spm.report.plot import line_plot
-from spm.report.timeline import Marker, first_cycle, state_colours, state_segments, state_totals, strip_svg
+from spm.report.timeline import Marker, bin_segments, first_cycle, state_colours, state_segments, state_totals, strip_svg
+from spm.report.views import ColourBar, View, colour_bar_png, parse_view
 
 PREFERRED_FIELDS = ("status", "reason", "confidence", "exposure_fraction", "exposed", "target")
-HIDDEN_MEDIA_FIELDS = META_FIELDS | {"iteration", "images", "series"}
+HIDDEN_MEDIA_FIELDS = META_FIELDS | {"iteration", "images", "series", "image_views"}
 UNIT = re.compile(r"_(mm|m|s|ms|deg|rad|px|mm_s|deg_s|pct)$")
 ZOOM_ABOVE = 12
 """A state strip with more segments than this also gets a zoom on its first cycle."""
+STRIP_SLOTS = 600
+"""A state strip with more visits than this shows, per slot of time, the state that took most of it."""
+CHANGES_HEAD, CHANGES_TAIL = 200, 50
+"""The list of state changes: this many from the start and from the end, the rest counted."""
+TABLE_LIST_DIGITS = 3
+"""Significant digits of the numbers in a list (a position, an axis) in the iteration table, so
+that its columns fit the page; the record has them all."""
+FIGURE_PX = 540
+"""The width an image or plot is shown at, at most (a crop is enlarged up to 2x to it)."""
+FIELD_CHARS = 200
+"""A field of a recorded event longer than this (as text) is cut, with a note."""
+LOG_COLUMNS = 8
+"""A recorded event type with more fields than this lists them in one column."""
+MOTION_TYPES = ("primitive", "command", "measured", "capture")
+"""Types the framework records for every motion and capture: listed last, folded."""
 
 
 @dataclass
@@ -62,6 +82,8 @@ def subtask_section(page: Page, sub: Subtask) -> str:
         out.append(_iterations(page, sub, groups, selected))
     if groups:
         out.append(_gallery(page, sub, groups, selected))
+    if sub.logs:
+        out.append(event_logs(sub.logs, "Recorded events", "the subtask"))
     out.append("</section>")
     return "\n".join(out)
 
@@ -76,7 +98,12 @@ def _timeline(sub: Subtask) -> str:
     # the final (terminal) state is the end label, not a zero-width segment
     body = segs[:-1] if len(segs) > 1 and segs[-1].start == segs[-1].end else segs
     end = (final, colours[final]) if sub.ended or final in TERMINAL_STATUS else ("record ends", "#777777")
-    out = ['<h4>States</h4>', strip_svg(body, markers, end_label=end, aria=f"states of {sub.id}")]
+    out = ['<h4>States</h4>']
+    if len(body) > STRIP_SLOTS:
+        out.append(f'<p class="note small">{len(body):,} state visits: the strip shows, in each of {STRIP_SLOTS} slots of time, '
+                   f"the state that took most of it (every visit is in the totals below).</p>")
+        body = bin_segments(body, STRIP_SLOTS)
+    out.append(strip_svg(body, markers, end_label=end, aria=f"states of {sub.id}"))
     if len(body) > ZOOM_ABOVE:
         cycle = first_cycle(sub.transitions)
         zsegs = state_segments(cycle[:-1], cycle[-1].t, colours)
@@ -88,12 +115,23 @@ def _timeline(sub: Subtask) -> str:
         t = "" if total is None else f" · {fmt.duration(total)}"
         chips.append(f'<span class="chip"><i style="background:{colour}"></i>{esc(state)} ×{n}{esc(t)}</span>')
     out.append(f'<p class="chips">{"".join(chips)}</p>')
-    rows = "".join(
-        f"<tr><td>{esc(fmt.value(t.t))}</td><td>{esc(t.source or '—')}</td><td>{esc(t.trigger or '—')}</td><td>{esc(t.state)}</td></tr>"
-        for t in sub.transitions
-    )
-    out.append(f'<details><summary>all {len(sub.transitions)} state changes</summary><table class="grid small"><tr><th>t (s)</th><th>from</th><th>via</th><th>to</th></tr>{rows}</table></details>')
+    n = len(sub.transitions)
+    head, tail = (sub.transitions, []) if n <= CHANGES_HEAD + CHANGES_TAIL else (sub.transitions[:CHANGES_HEAD], sub.transitions[-CHANGES_TAIL:])
+
+    def row(t) -> str:
+        return f"<tr><td>{esc(fmt.value(t.t))}</td><td>{esc(t.source or '—')}</td><td>{esc(t.trigger or '—')}</td><td>{esc(t.state)}</td></tr>"
+
+    rows = "".join(row(t) for t in head)
+    if tail:
+        rows += _gap_row(4, f"{n - len(head) - len(tail):,} state changes left out (changes {len(head) + 1:,} – {n - len(tail):,})")
+        rows += "".join(row(t) for t in tail)
+    what = f"all {n} state changes" if not tail else f"state changes: the first {len(head)} and the last {len(tail)} of {n:,}"
+    out.append(f'<details><summary>{what}</summary><table class="grid small"><tr><th>t (s)</th><th>from</th><th>via</th><th>to</th></tr>{rows}</table></details>')
     return "\n".join(out)
+
+
+def _gap_row(columns: int, text: str) -> str:
+    return f'<tr class="gap"><td colspan="{columns}">… {esc(text)} …</td></tr>'
 
 
 # ---------------------------------------------------------------------- incidents
@@ -149,7 +187,16 @@ def _has_images(evs: list[dict]) -> bool:
 def _group_title(key: tuple, evs: list[dict]) -> str:
     t = number(evs[0].get("t_sim_s"))
     when = f" · t = {t:.2f} s" if t is not None else ""
-    return (f"iteration {key[1]}" if key[0] == "it" else f"{evs[0]['type']} (event {key[1]})") + when
+    return (f"iteration {shown_iteration(key[1])}" if key[0] == "it" else f"{evs[0]['type']} (event {key[1]})") + when
+
+
+def shown_iteration(index: int) -> int:
+    """The number the console and the page give the iteration whose record field is ``index``."""
+    return index + 1
+
+
+def _iteration_anchor(a: str, index: int) -> str:
+    return f"{a}-it{shown_iteration(index)}"
 
 
 # ---------------------------------------------------------------------- iterations
@@ -164,7 +211,7 @@ def _iterations(page: Page, sub: Subtask, groups, selected: set[tuple]) -> str:
     for it in media:
         by_it.setdefault(it, {})
     columns = _columns(sub.iteration_events)
-    top = ['<th rowspan="2">iteration</th>', '<th rowspan="2">t (s)</th>']
+    top = ['<th rowspan="2">iter&shy;ation</th>', '<th rowspan="2">t (s)</th>']
     second = []
     for name, subs in columns:
         if subs is None:
@@ -177,23 +224,41 @@ def _iterations(page: Page, sub: Subtask, groups, selected: set[tuple]) -> str:
     rows = []
     for it in sorted(by_it):
         ev = by_it[it].get("iteration", {})
-        cells = [esc(it), esc(fmt.value(number(ev.get("t_sim_s"))))]
+        cells = [esc(shown_iteration(it)), esc(fmt.value(number(ev.get("t_sim_s"))))]
         for name, subs in columns:
             v = ev.get(name)
             if subs is None:
-                cells.append(fmt.cell(v) if name in ev else "")
+                cells.append(fmt.cell(v, TABLE_LIST_DIGITS) if name in ev else "")
             else:
-                cells += [fmt.cell(v.get(k)) if isinstance(v, dict) and k in v else "" for k in subs]
+                cells += [fmt.cell(v.get(k), TABLE_LIST_DIGITS) if isinstance(v, dict) and k in v else "" for k in subs]
         evs = media.get(it, [])
         perc = "<br>".join(esc(" ".join(x for x in (fmt.value(e["status"]) if "status" in e else "", fmt.value(e["confidence"]) if "confidence" in e else "") if x) or e["type"]) for e in evs)
-        if evs and ("it", it) in selected:
-            perc = f'<a href="#{a}-it{it}" title="its images and plots">{perc}</a>'
+        if evs and ("it", it) in selected and _has_images(evs):
+            perc = f'<a href="#{_iteration_anchor(a, it)}" title="its images and plots">{perc}</a>'
+        elif evs and ("it", it) in selected:
+            perc = f'<a href="#{_iteration_anchor(a, it)}" title="its plots">{perc}</a>'
         elif evs:
             perc += ' <span class="muted">(not embedded)</span>'
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in [*cells, perc]) + "</tr>")
-    out = [f"<h4>Iterations ({len(by_it)})</h4>", f'<div class="scroll"><table class="grid small iters">{head}{"".join(rows)}</table></div>']
+    note = '<span class="muted small">numbered from 1, as on the console</span>'
+    out = [f"<h4>Iterations ({len(by_it)}) {note}</h4>", _images_kept(sub, groups, selected, len(by_it)),
+           f'<div class="scroll"><table class="grid small iters">{head}{"".join(rows)}</table></div>']
     out.append(_trends(sub))
-    return "\n".join(out)
+    return "\n".join(x for x in out if x)
+
+
+def _images_kept(sub: Subtask, groups, selected: set[tuple], n_iterations: int) -> str:
+    """How many iterations kept images on this page (and in the record, if that is more)."""
+    with_images = [k for k, evs in groups if k[0] == "it" and _has_images(evs)]
+    if not with_images:
+        return ""
+    shown = sum(1 for k in with_images if k in selected)
+    n = max(n_iterations, len(with_images))
+    text = f"images kept for {shown} of {n} iteration{'s' if n != 1 else ''}"
+    if shown < len(with_images):
+        text += (f" on this page (the first, the last, evenly spaced ones and any whose status is not ok, to keep the file small); "
+                 f"the record's images/ folder has them for {len(with_images)}")
+    return f'<p class="kept">{esc(text)}</p>'
 
 
 def _columns(events: list[dict]) -> list[tuple[str, list[str] | None]]:
@@ -235,9 +300,9 @@ def _trends(sub: Subtask) -> str:
                 if k not in names:
                     names.append(k)
     figs = []
-    x = [number(e["iteration"]) for e in its]
+    x = [shown_iteration(int(number(e["iteration"]))) for e in its]
     for unit, names in fields.items():
-        plot = line_plot({n: [e.get(n) for e in its] for n in names}, x=x, size=(540, 220))
+        plot = line_plot({n: [e.get(n) for e in its] for n in names}, x=x, size=(FIGURE_PX, 220))
         if plot is not None:
             figs.append(_plot_figure(plot, f"per iteration{f' ({unit})' if unit else ''}", "x: iteration", legend=True))
     return f'<div class="figs">{"".join(figs)}</div>' if figs else ""
@@ -246,17 +311,11 @@ def _trends(sub: Subtask) -> str:
 # ---------------------------------------------------------------------- gallery
 def _gallery(page: Page, sub: Subtask, groups, selected: set[tuple]) -> str:
     a = page.anchor(sub)
-    n_img = sum(1 for k, evs in groups if k[0] == "it" and _has_images(evs))
-    shown = sum(1 for k, evs in groups if k[0] == "it" and k in selected and _has_images(evs))
     out = [f"<h4>Perception and images ({len(groups)} group{'s' if len(groups) != 1 else ''})</h4>"]
-    if shown < n_img:
-        out.append(f'<p class="note">{n_img} iterations have images; to keep this file small, images are embedded for {shown} of them '
-                   f"(the first, the last, evenly spaced ones and any whose status is not ok). The iteration table lists all; "
-                   f"every image is in the record's folder.</p>")
     for key, evs in groups:
         if key not in selected:
             continue
-        gid = f"{a}-it{key[1]}" if key[0] == "it" else f"{a}-ev{esc(key[1])}"
+        gid = _iteration_anchor(a, key[1]) if key[0] == "it" else f"{a}-ev{esc(key[1])}"
         out.append(f'<div class="group" id="{gid}"><h5>{esc(_group_title(key, evs))}</h5>')
         for e in evs:
             out.append(_media_event(page, e))
@@ -276,16 +335,22 @@ def _media_event(page: Page, e: dict) -> str:
     out = [f'<p class="facts small"><span class="tag">{esc(e["type"])}</span> ' + " · ".join(facts) + "</p>"]
     figs = []
     images = e.get("images") if isinstance(e.get("images"), dict) else {}
+    views = e.get("image_views") if isinstance(e.get("image_views"), dict) else {}
     for caption, rel in images.items():
-        uri, problem = embed.image_uri(page.run_dir, rel)
-        if uri is None:
+        view = View()
+        if caption in views:
+            view, problems = parse_view(views[caption])
+            for problem in problems:
+                page.warn(f"event {e.get('seq')}: image '{caption}': image_views: {problem}; shown whole and plain")
+        image, problem = embed.embed_image(page.run_dir, rel, view.region_px)
+        if image is None:
             page.warn(f"event {e.get('seq')}: image '{caption}': {problem}")
             figs.append(f'<figure class="missing"><div>image not available: {esc(problem)}</div><figcaption>{esc(caption)}</figcaption></figure>')
         else:
-            figs.append(f'<figure><img src="{uri}" alt="{esc(caption)}"><figcaption>{esc(caption)}</figcaption></figure>')
+            figs.append(_image_figure(image, str(caption), view.colour_bar))
     series = e.get("series") if isinstance(e.get("series"), dict) else {}
     if series:
-        plot = line_plot(series, size=(540, 240))
+        plot = line_plot(series, size=(FIGURE_PX, 240))
         title = " · ".join(str(n) for n in series)
         if plot is None:
             figs.append(f'<figure class="missing"><div>no finite value to plot</div><figcaption>{esc(title)}</figcaption></figure>')
@@ -296,7 +361,84 @@ def _media_event(page: Page, e: dict) -> str:
     return "\n".join(out)
 
 
+def _image_figure(image: embed.Embedded, caption: str, bar: ColourBar | None) -> str:
+    """An image (a crop enlarged up to 2x), its colour bar if it has one, and its caption."""
+    width = image.width
+    shown = None if width is None else min(FIGURE_PX, 2 * width if image.crop else width)
+    size = f' width="{shown}"' if shown else ""
+    parts = [f'<figure><img src="{image.uri}"{size} alt="{esc(caption)}">']
+    notes = [esc(caption)]
+    if image.crop is not None and image.size is not None:
+        u0, v0, u1, v1 = image.crop
+        notes.append(f'<span class="muted">(cropped: u {u0}–{u1 - 1}, v {v0}–{v1 - 1} px of {image.size[0]} × {image.size[1]})</span>')
+    if bar is not None:
+        png, w, h = colour_bar_png(bar, shown or FIGURE_PX)
+        label = f"{bar.quantity} {fmt.value(bar.lo)} – {fmt.value(bar.hi)} {bar.unit}".rstrip() + ", left to right"
+        parts.append(f'<img class="colour-bar" src="{embed.data_uri(png)}" width="{w}" height="{h}" alt="colour bar: {esc(label)}">')
+        notes.append(f'<br><span class="k">colour</span> {esc(label)}' + (f"; {esc(bar.invalid)}" if bar.invalid else ""))
+    parts.append(f'<figcaption>{" ".join(notes)}</figcaption></figure>')
+    return "".join(parts)
+
+
 def _plot_figure(plot, title: str, x_note: str, legend: bool = False) -> str:
     legend = "".join(f'<span class="chip"><i style="background:{c}"></i>{esc(n)}</span>' for n, c in plot.legend) if (legend or len(plot.legend) > 1 or not title) else ""
     cap = f"{esc(title)}" + (f" {legend}" if legend else "") + f' <span class="muted">({esc(x_note)})</span>'
     return f'<figure class="plot"><img src="{embed.data_uri(plot.png)}" width="{plot.width}" height="{plot.height}" alt="{esc(title or "plot")}"><figcaption>{cap}</figcaption></figure>'
+
+
+# ---------------------------------------------------------------------- recorded events
+def event_logs(logs: dict[str, EventLog], title: str, who: str) -> str:
+    """Events of types the report has no other place for, one table per type: the first
+    :data:`LOG_HEAD` and the last :data:`LOG_TAIL` with the count of those left out. Plugin types
+    first and unfolded; the framework's motion records last and folded."""
+    order = [k for k in logs if k not in MOTION_TYPES] + [k for k in MOTION_TYPES if k in logs]
+    total = sum(log.count for log in logs.values())
+    intro = (f"{total:,} event{'s' if total != 1 else ''} of {len(logs)} type{'s' if len(logs) != 1 else ''} that {who} recorded "
+             f"(<code>ctx.record</code>) and the sections above do not show; of each type the first {LOG_HEAD} and the last {LOG_TAIL}.")
+    out = [f"<h4>{esc(title)}</h4>", f'<p class="muted small">{intro}</p>']
+    out += [_log_table(logs[k], folded=k in MOTION_TYPES) for k in order]
+    return "\n".join(out)
+
+
+def _log_table(log: EventLog, folded: bool) -> str:
+    kept = [*log.head, *log.tail]
+    names: list[str] = []
+    for e in kept:
+        names += [k for k in e if k not in META_FIELDS and k not in names]
+    wide = len(names) > LOG_COLUMNS
+    head = "<tr><th>#</th><th>t (s)</th>" + ("<th>fields</th>" if wide else "".join(f"<th>{_header(n)}</th>" for n in names)) + "</tr>"
+    n_cols = 2 + (1 if wide else len(names))
+
+    def row(number_in_type: int, e: dict) -> str:
+        cells = [f"{number_in_type:,}", esc(fmt.value(number(e.get("t_sim_s"))))]
+        if wide:
+            cells.append(" · ".join(f'<span class="k">{esc(k)}</span> {_field(k, e[k])}' for k in names if k in e))
+        else:
+            cells += [_field(k, e[k]) if k in e else "" for k in names]
+        return "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>"
+
+    rows = [row(i + 1, e) for i, e in enumerate(log.head)]
+    first_tail = log.count - len(log.tail) + 1
+    if log.left_out:
+        rows.append(_gap_row(n_cols, f"{log.left_out:,} {log.type} events left out (#{len(log.head) + 1:,} – #{first_tail - 1:,})"))
+    rows += [row(first_tail + i, e) for i, e in enumerate(log.tail)]
+    span = ""
+    if log.t_first is not None and log.t_last is not None:
+        span = f" · t = {log.t_first:.2f} s" if log.t_first == log.t_last else f" · t = {log.t_first:.2f} – {log.t_last:.2f} s"
+    left = f" · {log.left_out:,} left out" if log.left_out else ""
+    if folded:
+        left += " · the framework's record of every motion and capture"
+    summary = f'<span class="tag">{esc(log.type)}</span> <span class="muted">{log.count:,} event{"s" if log.count != 1 else ""}{esc(span)}{esc(left)}</span>'
+    table = f'<div class="scroll"><table class="grid small log">{head}{"".join(rows)}</table></div>'
+    return f'<details class="log"{"" if folded else " open"}><summary>{summary}</summary>{table}</details>'
+
+
+def _field(name: str, v: object) -> str:
+    """A recorded field's value as HTML: escaped, ``iteration`` numbered as the console numbers
+    it, cut after :data:`FIELD_CHARS` characters with a note of the full length."""
+    if name == "iteration" and isinstance(v, int) and not isinstance(v, bool):
+        v = shown_iteration(v)
+    text = fmt.value(v)
+    if len(text) <= FIELD_CHARS:
+        return esc(text)
+    return f'{esc(text[:FIELD_CHARS])}… <span class="muted">(cut: {len(text):,} characters)</span>'

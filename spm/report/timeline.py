@@ -150,3 +150,52 @@ def state_totals(segments: list[Segment]) -> list[tuple[str, str, int, float | N
         else:
             row[2] = None
     return [(k, c, n, t) for k, (c, n, t) in out.items()]
+
+
+def bin_segments(segments: list[Segment], slots: int) -> list[Segment]:
+    """At most ``slots`` segments for a strip of many: the time (or, untimed, the visits) cut into
+    ``slots`` equal slots, each shown as the state that took most of it, neighbours with the same
+    state merged. The tooltip says how many visits a stretch stands for."""
+    if len(segments) <= slots:
+        return segments
+    timed = all(s.start is not None and s.end is not None for s in segments)
+    t0 = min(s.start for s in segments) if timed else 0.0
+    t1 = max(s.end for s in segments) if timed else float(len(segments))
+    if not timed or t1 <= t0:
+        timed, t0, t1 = False, 0.0, float(len(segments))
+    width = (t1 - t0) / slots
+    time_in: list[dict[str, float]] = [{} for _ in range(slots)]
+    visits = [0] * slots
+    colours: dict[str, str] = {}
+    for i, s in enumerate(segments):
+        a, b = (s.start, s.end) if timed else (float(i), float(i + 1))
+        first = min(int((a - t0) / width), slots - 1)
+        last = min(int((b - t0) / width), slots - 1)
+        visits[first] += 1
+        colours.setdefault(s.label, s.colour)
+        for k in range(first, last + 1):
+            lo, hi = max(a, t0 + k * width), min(b, t0 + (k + 1) * width)
+            share = max(hi - lo, 1e-12 * width)  # a zero-length visit still counts a little
+            time_in[k][s.label] = time_in[k].get(s.label, 0.0) + share
+    out: list[Segment] = []
+    run_label, run_start, run_visits = None, 0, 0
+
+    def close(end_slot: int) -> None:
+        if run_label is None:
+            return
+        a, b = t0 + run_start * width, t0 + end_slot * width
+        where = f"t = {a:.3f}–{b:.3f} s" if timed else f"visits {int(a) + 1}–{int(b)}"
+        out.append(Segment(a if timed else None, b if timed else None, run_label, colours[run_label],
+                           f"{run_label} most of the time, {where}: {run_visits} state visit{'s' if run_visits != 1 else ''} begin here"))
+
+    for k in range(slots):
+        if not time_in[k]:
+            label = run_label  # a slot inside one long visit that began earlier
+        else:
+            label = max(time_in[k].items(), key=lambda kv: kv[1])[0]
+        if label != run_label or not timed:  # untimed slots are equal-width: one segment each
+            close(k)
+            run_label, run_start, run_visits = label, k, 0
+        run_visits += visits[k]
+    close(slots)
+    return out
