@@ -171,7 +171,12 @@ class _Model:
 
 
 def mermaid(plugin: "SubtaskPlugin") -> str:
-    """The machine as a Mermaid ``stateDiagram-v2`` (no graphviz needed)."""
+    """The machine as a Mermaid ``stateDiagram-v2`` (no graphviz needed): its states and
+    transitions only, without the styling ``transitions`` adds to show a live machine (the
+    ``classDef`` lines and a ``Class STATE s_...`` line per state, which marks the initial state
+    "active")."""
+    import re
+
     from transitions.extensions import GraphMachine
 
     model = _Model()
@@ -180,4 +185,7 @@ def mermaid(plugin: "SubtaskPlugin") -> str:
     if text.startswith("---"):  # transitions writes a bare title line; Mermaid front matter wants 'title:'
         end = text.index("---", 3) + 3
         text = f"---\ntitle: {plugin.name}\n---" + text[end:]
-    return text
+    styling = re.compile(r"^\s*(?:classDef\s|[cC]lass\s+\S+\s+s_\w+\s*$)")
+    lines = [line.rstrip() for line in text.splitlines() if not styling.match(line)]
+    kept = [line for i, line in enumerate(lines) if line or (i > 0 and lines[i - 1])]  # no runs of blank lines
+    return "\n".join(kept).strip("\n") + "\n"

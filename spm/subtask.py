@@ -109,7 +109,7 @@ class PlanContext:
         its workspace, a value the primitive refuses) at the line and column of that param: a
         mapping ``{primitive field: subtask param}``, or one subtask param for every field. Fields
         it leaves out are matched by value: ``speed_mm_s=p.speed_mm_s`` (same name, same value) or
-        ``angle_deg=p.open_jaw_deg`` (the only param with that value) need no naming; a computed
+        ``angle_deg=p.open_jaw_deg`` (the only param in degrees with that value) need no naming; a computed
         value does (``position_mm=approach, from_param={"position_mm": "grasp_point_mm"}``).
         Problems of a field with no origin point at the subtask. See :mod:`spm.origins`.
         """
