@@ -5,8 +5,9 @@ Phases and subtasks run in order. Each robot subtask is its plugin's state machi
 the trigger it returns, and owns the time limit, so a fault, timeout or failed check always takes
 the machine through ``safe_stop`` with the reason logged. The first subtask that does not succeed
 stops the run: every arm goes to its safe state and the remaining subtasks are ``skipped``.
-Surgeon subtasks are hand-over points: the operator confirms (``--yes`` and simulated backends
-log and continue). Everything is written to the run record as it happens.
+Surgeon subtasks are hand-over points: on a backend that drives real hardware the operator confirms
+each (unless ``--yes``); a simulator logs and continues (:mod:`spm.handover`). Everything is
+written to the run record as it happens.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from spm.backend import Backend, BackendError, MoveTimeout, NoFrame
+from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
 from spm.execution import RunContext
 from spm.guarded_arm import GuardedArm
-from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, TERMINAL_STATUS, build_machine
+from spm.handover import HandOvers
+from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
 from spm.record import RunRecorder
+from spm.stall import StallWatch
 from spm.subtask import Refusal, SubtaskAbort
 from spm.validate import ValidPhase, ValidSubtask, Workflow
 
@@ -69,14 +72,18 @@ class Engine:
         workflow: Workflow,
         out_dir: Path,
         seed: int | None = None,
-        assume_yes: bool = False,
+        hand_overs: HandOvers | None = None,
         confirm: Confirm | None = None,
         listeners: list[Callable[[dict], None]] | None = None,
     ):
+        """``hand_overs``: whether surgeon hand-overs wait for the operator (None: the backend's
+        default, :meth:`HandOvers.for_backend`: on real hardware they do); ``confirm(subtask)``
+        asks the operator and returns the answer (None: nobody can be asked, so a hand-over that
+        needs a confirmation is aborted)."""
         self.wf = workflow
         self.out_dir = Path(out_dir)
         self.seed = seed
-        self.assume_yes = assume_yes
+        self.hand_overs = hand_overs if hand_overs is not None else HandOvers.for_backend(workflow.registry.backend(workflow.backend))
         self.confirm = confirm
         self.listeners = listeners or []
         self.backend: Backend | None = None
@@ -144,12 +151,15 @@ class Engine:
 
     def _connect(self) -> None:
         plugin = self.wf.registry.backend(self.wf.backend)
-        if getattr(plugin, "Scene", None) is not None:
-            self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed, scene=self.wf.scene)
-        else:
-            self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed)
+        self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed, self.wf.scene)
         self.backend.start()
-        self.event("backend", name=self.wf.backend, capabilities=sorted(self.backend.capabilities))
+        self.event(
+            "backend",
+            name=self.wf.backend,
+            capabilities=capability_names(self.backend.capabilities),
+            drives_hardware=plugin.drives_hardware,
+            hand_overs={"confirm": self.hand_overs.confirm, "why": self.hand_overs.why},
+        )
         for name, limits in self.wf.limits.items():
             arm = self.backend.arms[name]
             self.arms[name] = GuardedArm(arm, limits, self.event, self.backend.clock)
@@ -180,7 +190,7 @@ class Engine:
                 self.results.append(result)
                 if result.status != "succeeded":
                     stopped = (result.status, sub.id)
-                    self._safe_stop_all(f"subtask {sub.id} {result.status}: {result.reason}")
+                    self._safe_stop_all(f"{sub.id} {result.status}: {result.reason}", failed=sub)
                     if self.interrupted:
                         raise KeyboardInterrupt
             if stopped is None:
@@ -215,17 +225,17 @@ class Engine:
         assert self.backend is not None
         t0 = self._now()
         what = sub.spec.name or sub.id
-        self.event("hand_over", subtask=sub.id, name=what)
-        simulated = "simulated-time" in self.backend.capabilities
-        if self.assume_yes or simulated or self.confirm is None:
-            how = "--yes" if self.assume_yes else ("simulated backend" if simulated else "no operator prompt")
-            reason = f"performed by the surgeon (confirmation skipped: {how})"
-            ok = True
+        policy = self.hand_overs
+        self.event("hand_over", subtask=sub.id, name=what, confirm=policy.confirm, why=policy.why)
+        if not policy.confirm:
+            ok, reason = True, f"performed by the surgeon (confirmation skipped: {policy.why})"
+        elif self.confirm is None:
+            ok, reason = False, f"the hand-over needs the operator's confirmation ({policy.why}) and nobody can be asked"
         else:
             for arm in self.arms.values():
                 arm.arm.hold()
             ok = self.confirm(sub)
-            reason = "performed by the surgeon (confirmed by the operator)" if ok else "the operator did not confirm the hand-over"
+            reason = f"performed by the surgeon (confirmed by the operator: {policy.why})" if ok else f"the operator did not confirm the hand-over ({policy.why})"
         status = "succeeded" if ok else "aborted"
         self.event("subtask_end", subtask=sub.id, status=status, reason=reason)
         return SubtaskResult(sub.id, "surgeon", status, reason, 0, self._now() - t0)
@@ -237,35 +247,66 @@ class Engine:
         return RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent)
 
     def _run_machine(self, sub: ValidSubtask) -> SubtaskResult:
-        assert sub.plugin is not None and self.backend is not None
+        assert sub.plugin is not None and self.backend is not None and self.recorder is not None
         plugin = sub.plugin
         ctx = self._context(sub, sub.plan)
         run = plugin.new_run(ctx)
-        build_machine(plugin, run)
+        machine = build_machine(plugin, run)
         clock = self.backend.clock
         t0, wall0 = clock.now(), time.monotonic()
         limit = plugin.timeout_s(ctx.params)
         self.event("subtask_start", subtask=sub.id, subtask_type=plugin.name, arm=sub.spec.arm)
         self.event("state", subtask=sub.id, state=run.state)
-        for _ in range(MAX_TICKS):
-            if run.state in TERMINAL_STATUS:
-                break
-            try:
-                trigger = self._tick(run, ctx, t0, limit)
-                before = run.state
-                run.trigger(trigger)
-                self.event("state", subtask=sub.id, source=before, trigger=trigger, state=run.state)
-            except KeyboardInterrupt:  # between handlers: still end through safe_stop
-                self.interrupted = True
-                self._interrupt(run, sub.id)
-        else:
-            run.outcome = ("failed", f"state machine did not terminate within {MAX_TICKS} ticks")
-            self._safe_stop_subtask(ctx, run.outcome[1])
+        watch = StallWatch(clock)
+        self.recorder.listeners.append(watch.on_event)
+        try:
+            for _ in range(MAX_TICKS):
+                if run.state in TERMINAL_STATUS:
+                    break
+                try:
+                    self._step(run, machine, ctx, t0, limit, watch)
+                except KeyboardInterrupt:  # between handlers: still end through safe_stop
+                    self.interrupted = True
+                    self._interrupt(run, sub.id)
+            else:
+                run.outcome = ("failed", f"state machine did not terminate within {MAX_TICKS} ticks")
+                self._safe_stop_subtask(ctx, run.outcome[1])
+        finally:
+            self.recorder.listeners.remove(watch.on_event)
         status = TERMINAL_STATUS.get(run.state, "failed")
         reason = run.outcome[1] if run.outcome else None
         duration = clock.now() - t0
         self.event("subtask_end", subtask=sub.id, status=status, reason=reason, iterations=ctx.iterations, duration_s=round(duration, 6), wall_s=round(time.monotonic() - wall0, 6))
         return SubtaskResult(sub.id, plugin.name, status, reason, ctx.iterations, duration)
+
+    def _step(self, run, machine, ctx: RunContext, t0: float, limit: float | None, watch: StallWatch) -> None:
+        """One tick: the handler, the trigger it chose (or the failure one), and the stall check."""
+        before = run.state
+        trigger = self._tick(run, machine, ctx, t0, limit)
+        self._fire(run, trigger, ctx)
+        stalled = watch.tick(before, trigger, run.state)
+        if stalled is not None and run.state in machine_working_states(machine):
+            self._fail(run, ctx, stalled)
+
+    def _fire(self, run, trigger: str, ctx: RunContext) -> None:
+        """Fire ``trigger``; a plugin callback (condition, ``on_enter``...) that raises fails the subtask."""
+        before = run.state
+        try:
+            run.trigger(trigger)
+        except Exception as exc:  # noqa: BLE001 - a plugin bug must still stop safely
+            self.event("state", subtask=ctx.spec.id, source=before, trigger=trigger, state=run.state, error=repr(exc))
+            if before != SAFE_STOP and run.state not in TERMINAL_STATUS and run.state != SAFE_STOP:
+                self._fail(run, ctx, f"firing {trigger!r} from state {before!r} raised {exc!r}")
+            return
+        self.event("state", subtask=ctx.spec.id, source=before, trigger=trigger, state=run.state)
+
+    def _fail(self, run, ctx: RunContext, reason: str) -> None:
+        """Send a machine in a working state to safe_stop as ``failed`` with ``reason``."""
+        run.outcome = ("failed", reason)
+        self.event("fault", subtask=ctx.spec.id, state=run.state, status="failed", reason=reason)
+        before = run.state
+        run.trigger(FAILURE_TRIGGERS["failed"])
+        self.event("state", subtask=ctx.spec.id, source=before, trigger=FAILURE_TRIGGERS["failed"], state=run.state)
 
     def _interrupt(self, run, subtask: str) -> None:
         """Ctrl-C landed outside a handler: send a working machine to safe_stop as ``aborted``."""
@@ -277,17 +318,10 @@ class Engine:
         run.trigger(FAILURE_TRIGGERS["aborted"])
         self.event("state", subtask=subtask, source=before, trigger=FAILURE_TRIGGERS["aborted"], state=run.state)
 
-    def _tick(self, run, ctx: RunContext, t0: float, limit: float | None) -> str:
+    def _tick(self, run, machine, ctx: RunContext, t0: float, limit: float | None) -> str:
         """Run the current state's handler; return the trigger to fire (failures included)."""
         if run.state == SAFE_STOP:
-            try:
-                problems = self._safe_stop_subtask(ctx, run.outcome[1] if run.outcome else "safe stop")
-            except KeyboardInterrupt:  # the run-level safe stop tries again
-                self.interrupted = True
-                problems = ["interrupted during the safe stop"]
-            if problems and run.outcome:
-                run.outcome = (run.outcome[0], run.outcome[1] + "; safe stop incomplete: " + "; ".join(problems))
-            return "stopped"
+            return self._safe_stop_tick(run, ctx)
         outcome: tuple[str, str] | None = None
         if limit is not None and ctx.clock.now() - t0 > limit:
             outcome = ("aborted", f"time limit of {limit:g} s reached")
@@ -297,7 +331,7 @@ class Engine:
                 outcome = ("failed", f"subtask plugin has no handler do_{run.state}")
             else:
                 try:
-                    return handler()
+                    trigger = handler()
                 except KeyboardInterrupt:
                     self.interrupted = True
                     outcome = ("aborted", "interrupted by the operator")
@@ -314,19 +348,39 @@ class Engine:
                 except Exception as exc:  # noqa: BLE001 - a plugin bug must still stop safely
                     outcome = ("failed", f"internal error in subtask plugin {run.plugin.name}: {exc!r}")
                     self.event("fault", subtask=ctx.spec.id, reason=outcome[1], traceback=traceback.format_exc())
+                else:
+                    wrong = returned_trigger_problem(machine, run.state, trigger)
+                    if wrong is None:
+                        return trigger
+                    outcome = ("failed", f"subtask plugin {run.plugin.name}: {wrong}")
         run.outcome = outcome
         self.event("fault", subtask=ctx.spec.id, state=run.state, status=outcome[0], reason=outcome[1])
         return FAILURE_TRIGGERS[outcome[0]]
+
+    def _safe_stop_tick(self, run, ctx: RunContext) -> str:
+        if run.outcome is None:  # cannot happen through the engine; never leave the machine stuck in safe_stop
+            run.outcome = ("failed", "safe stop without a recorded reason")
+        try:
+            problems = self._safe_stop_subtask(ctx, run.outcome[1])
+        except KeyboardInterrupt:  # the run-level safe stop tries again
+            self.interrupted = True
+            problems = ["interrupted during the safe stop"]
+        if problems:
+            run.outcome = (run.outcome[0], run.outcome[1] + "; safe stop incomplete: " + "; ".join(problems))
+        return STOPPED
 
     # ------------------------------------------------------------------ safety
     def _safe_stop_subtask(self, ctx: RunContext, reason: str) -> list[str]:
         arm = ctx.arm
         return arm.safe_stop(reason) if arm is not None else []
 
-    def _safe_stop_all(self, reason: str) -> None:
+    def _safe_stop_all(self, reason: str, failed: ValidSubtask | None = None) -> None:
+        """Every arm to its safe state. ``failed``: the subtask whose failure (``reason``) stops the
+        run: its arm is told ``reason``, every other arm that the run stopped because of it."""
         for arm in self.arms.values():
+            own = reason if failed is None or arm.name == failed.spec.arm else f"the run stopped because {reason}"
             try:
-                problems = arm.safe_stop(reason)
+                problems = arm.safe_stop(own)
             except Exception as exc:  # noqa: BLE001
                 problems = [repr(exc)]
             if problems:
@@ -336,7 +390,7 @@ class Engine:
         """Release the tissue still held by this phase's subtasks. Returns a failure reason, if any."""
         for holder, calls in phase.releases:
             arm = self.arms.get(holder.spec.arm or "")
-            if arm is None or arm.holding != holder.id or not calls:
+            if arm is None or arm.sense_grasp() != holder.id or not calls:
                 continue
             ctx = self._context(holder, calls)
             self.event("release", subtask=holder.id, arm=arm.name, phase=phase.id)
@@ -346,7 +400,7 @@ class Engine:
             except BackendError as exc:
                 reason = f"releasing {holder.id} at the end of phase {phase.id}: {exc}"
                 self.event("fault", subtask=holder.id, reason=reason)
-                self._safe_stop_all(reason)
+                self._safe_stop_all(reason, failed=holder)
                 self.results.append(SubtaskResult(holder.id + "_release", holder.plugin.name if holder.plugin else "", "failed", reason))
                 return reason
         return None
