@@ -408,7 +408,7 @@ def test_a_machine_that_spun_100000_times_gives_a_small_report(tmp_path):
     strip = section.find("svg", "strip")
     assert 2 <= len(strip.find_all("rect")) <= STRIP_SLOTS + 1  # + the background
     chips = section.find("p", "chips").text()
-    assert f"a ×{visits // 2:,}".replace(",", "") in chips.replace(",", "") and f"b ×{visits // 2}" in chips
+    assert f"a ×{visits // 2}" in chips and f"b ×{visits // 2}" in chips
     changes = section.find("details").find("table").rows()
     assert len(changes) == 1 + 200 + 1 + 50 and "state changes left out" in changes[201][0]
 

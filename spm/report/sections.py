@@ -36,7 +36,7 @@ FIGURE_PX = 540
 """The width an image or plot is shown at, at most (a crop is enlarged up to 2x to it)."""
 FIELD_CHARS = 200
 """A field of a recorded event longer than this (as text) is cut, with a note."""
-LOG_COLUMNS = 8
+LOG_COLUMNS = 12
 """A recorded event type with more fields than this lists them in one column."""
 MOTION_TYPES = ("primitive", "command", "measured", "capture")
 """Types the framework records for every motion and capture: listed last, folded."""
@@ -410,12 +410,12 @@ def _log_table(log: EventLog, folded: bool) -> str:
     n_cols = 2 + (1 if wide else len(names))
 
     def row(number_in_type: int, e: dict) -> str:
-        cells = [f"{number_in_type:,}", esc(fmt.value(number(e.get("t_sim_s"))))]
+        cells = [f"<td>{number_in_type:,}</td>", f'<td>{esc(fmt.value(number(e.get("t_sim_s"))))}</td>']
         if wide:
-            cells.append(" · ".join(f'<span class="k">{esc(k)}</span> {_field(k, e[k])}' for k in names if k in e))
+            cells.append('<td class="fields">' + " · ".join(f'<span class="k">{esc(k)}</span> {_field(k, e[k])}' for k in names if k in e) + "</td>")
         else:
-            cells += [_field(k, e[k]) if k in e else "" for k in names]
-        return "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>"
+            cells += [f"<td>{_field(k, e[k])}</td>" if k in e else "<td></td>" for k in names]
+        return "<tr>" + "".join(cells) + "</tr>"
 
     rows = [row(i + 1, e) for i, e in enumerate(log.head)]
     first_tail = log.count - len(log.tail) + 1
