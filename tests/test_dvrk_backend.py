@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from dvrk_support import Master, Sim, free_port, require_ros
-from spm.backend import ArmFault, BackendError, MoveTimeout, State
+from spm.backend import ArmFault, BackendError, Capability, MoveTimeout, State
 from spm.geometry import Pose, rotation_aligning_z, rotation_rpy
 from spm.models import SetupSpec
 
@@ -151,7 +151,7 @@ def test_enable_and_home(ros):
         assert op.state == State.ENABLED and op.is_homed and not op.is_busy
         assert _busy_sequence(arm, seq0)[-2:] == [True, False]
         assert np.allclose(arm.measured_cp().pose.position, [0.0, 0.0, -0.04], atol=1e-6)
-        assert "simulated-time" in b.capabilities and "simulator-truth" in b.capabilities
+        assert {Capability.SIMULATED_TIME, Capability.SIMULATOR_TRUTH} <= b.capabilities
     finally:
         b.stop()
 
@@ -380,7 +380,7 @@ def test_leftover_simulator_parameters_are_not_truth(ros):
             b.stop()
         b = backend(ros, simulator_ns="/old_sim")
         try:
-            assert b.hand_eye("psm1", "stereo") is None and "simulator-truth" not in b.capabilities
+            assert b.hand_eye("psm1", "stereo") is None and Capability.SIMULATOR_TRUTH not in b.capabilities
             assert b.scene_depth_mm("stereo") is None  # a SimulatorTruth that knows nothing
         finally:
             b.stop()

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from conftest import SETUP, events, run_spm, workflow
-from spm.backend import BackendPlugin
+from spm.backend import BackendPlugin, Capability
 from spm.engine import Engine
 from spm.handover import HandOvers
 from spm.hookspecs import hookimpl
@@ -68,7 +68,7 @@ def _registry_with_hardware_backend():
         name = "rig"
         summary = "a robot, as far as spm knows"
         Options = StrictModel
-        capabilities = frozenset({"cartesian", "jaw"})
+        capabilities = frozenset({Capability.CARTESIAN, Capability.JAW})
 
         def create(self, setup, options, seed, scene):
             from backends.dryrun.options import DryRunOptions
