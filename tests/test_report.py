@@ -308,7 +308,7 @@ class _LogParams(StrictModel):
 class _LogRun(SubtaskRun):
     def do_work(self) -> str:
         self.ctx.record("my_event", value_mm=1.5, note="<b>x</b>")
-        self.ctx.record("big_field", samples=list(range(2000)), label='"><script>alert(1)</script>')
+        self.ctx.record("big_field", samples=list(range(2000)), label='"><script>alert(1)</script>', **{"<i>key</i>": 1})
         for i in range(self.ctx.params.ticks):
             self.ctx.record("tick", iteration=i // 10, i=i)
         return "finished"
@@ -363,6 +363,7 @@ def test_a_plugins_own_events_appear_escaped_and_cut(tmp_path):
     assert not mine.find_all("b") and "&lt;b&gt;x&lt;/b&gt;" in html  # ... never an element
     big = _log(section, "big_field")
     assert not big.find_all("script") and not parse(html).find_all("script")
+    assert big.find("table").rows()[0][2:] == ["samples", "label", "<i>key</i>"] and not big.find_all("i")
     cell = big.find("table").rows()[1][2]
     full = "[" + ", ".join(map(str, range(2000))) + "]"
     assert cell.startswith(full[:FIELD_CHARS] + "…") and f"(cut: {len(full):,} characters)" in cell

@@ -393,8 +393,9 @@ def event_logs(logs: dict[str, EventLog], title: str, who: str) -> str:
     first and unfolded; the framework's motion records last and folded."""
     order = [k for k in logs if k not in MOTION_TYPES] + [k for k in MOTION_TYPES if k in logs]
     total = sum(log.count for log in logs.values())
-    intro = (f"{total:,} event{'s' if total != 1 else ''} of {len(logs)} type{'s' if len(logs) != 1 else ''} that {who} recorded "
-             f"(<code>ctx.record</code>) and the sections above do not show; of each type the first {LOG_HEAD} and the last {LOG_TAIL}.")
+    intro = (f"{total:,} event{'s' if total != 1 else ''} of {len(logs)} type{'s' if len(logs) != 1 else ''} that {esc(who)} recorded "
+             f"and the sections above do not show (a plugin's own <code>ctx.record</code>; the framework's record of motions and "
+             f"captures, folded); of each type the first {LOG_HEAD} and the last {LOG_TAIL}, with the count.")
     out = [f"<h4>{esc(title)}</h4>", f'<p class="muted small">{intro}</p>']
     out += [_log_table(logs[k], folded=k in MOTION_TYPES) for k in order]
     return "\n".join(out)
