@@ -15,6 +15,7 @@ from collections.abc import Callable, Set
 from typing import TYPE_CHECKING
 
 from spm.cli.common import UsageError, print_json
+from spm.perception.colour_map import colourise
 
 if TYPE_CHECKING:
     from spm.perception.disparity import CoarseRange, SearchRange
@@ -178,27 +179,6 @@ def read_image(path: Path):
     if img is None:
         raise UsageError(f"{path}: not an image OpenCV can read")
     return img
-
-
-def colourise(disparity, range_px: tuple[float, float] | None = None):
-    """A JET-coloured 8-bit image of ``disparity`` (black where invalid), stretched over
-    ``range_px`` (default: the 1st to 99th percentile of the valid disparities)."""
-    import cv2
-    import numpy as np
-
-    valid = np.isfinite(disparity)
-    if range_px is None:
-        sample = disparity[::4, ::4]  # percentiles of a subsample: full-image percentiles are slow
-        sample = sample[np.isfinite(sample)]
-        range_px = (float(np.percentile(sample, 1)), float(np.percentile(sample, 99))) if sample.size else (0.0, 1.0)
-    lo, hi = range_px
-    hi = max(hi, lo + 1e-3)
-    d = np.where(valid, disparity, lo).astype(np.float32)
-    np.clip(d, lo, hi, out=d)
-    scaled = cv2.convertScaleAbs(d, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
-    colour = cv2.applyColorMap(scaled, cv2.COLORMAP_JET)
-    colour[~valid] = 0
-    return colour
 
 
 # ------------------------------------------------------------------------------- the command

@@ -20,6 +20,8 @@ from typing import Literal
 import numpy as np
 
 from spm.backend import LimitViolation
+from spm.perception.colour_map import colourise, display_range
+from spm.report.views import ColourBar, image_view
 from spm.subtask import PlanContext, Refusal, Requirement, SubtaskAbort, SubtaskPlugin, SubtaskRun
 from subtasks.blunt_dissection.params import BluntDissectionParams
 
@@ -78,7 +80,10 @@ class BluntDissectionRun(SubtaskRun):
         doc = r.to_json()
         index = self.ctx.iterations
         overlay = self.ctx.save_image(f"iter_{index:03d}_overlay.jpg", r.draw(located.left_rectified))
-        disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.jpg", _colour(located.disparity))
+        shown_px = display_range(located.disparity)
+        disparity = self.ctx.save_image(f"iter_{index:03d}_disparity.jpg", colourise(located.disparity, shown_px))
+        line = doc["profile_px"]
+        bar = ColourBar("disparity", "px", *shown_px, colormap="jet", invalid="black: no disparity")
         self.ctx.record(
             "perception",
             iteration=index,
@@ -91,6 +96,7 @@ class BluntDissectionRun(SubtaskRun):
             profile_px=doc["profile_px"],
             groove_depth_mm=doc["groove_depth_mm"],
             images={"left image: line, profile and target": overlay, "disparity": disparity},
+            image_views={"left image: line, profile and target": image_view(around_px=line), "disparity": image_view(around_px=line, colour_bar=bar)},
             series={"groove depth along the profile (mm)": doc["groove_depth_mm"]},
             timings_ms={k: round(v, 2) for k, v in located.timings_ms.items()},
         )
@@ -211,12 +217,6 @@ def _line_direction(profile_mm: np.ndarray) -> np.ndarray | None:
     centred = pts - pts.mean(axis=0)
     direction = np.linalg.svd(centred, full_matrices=False)[2][0]
     return direction if np.dot(direction, pts[-1] - pts[0]) >= 0 else -direction
-
-
-def _colour(disparity: np.ndarray) -> np.ndarray:
-    from spm.cli.disparity_cmd import colourise
-
-    return colourise(disparity)
 
 
 class BluntDissection(SubtaskPlugin):
