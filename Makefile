@@ -2,12 +2,13 @@
 #   make demo   creates .venv, installs, runs the Calot-triangle scenario on the dry-run backend
 #   make test   creates .venv, installs with the test extras, runs the tests
 #   make ros    installs ROS 1 from Debian (rospy, rosmaster, genpy, the msgs) for the dVRK backend
+#   make browser installs Chromium from Debian, for the tests that lay pages out in a real browser
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench validate clean ros
+.PHONY: demo test bench validate clean ros browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +43,12 @@ ros: $(STAMP)
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(ROS_PACKAGES); }
 	echo /usr/lib/python3/dist-packages > "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/ros-dist-packages.pth"
 	$(BIN)/python -c "import rospy, genpy, rosmaster; print('ROS 1: rospy', rospy.__file__)"
+
+# Chromium from Debian's archive: headless, for the report's layout test (no browser download).
+browser:
+	command -v chromium >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; }
+	chromium --version
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

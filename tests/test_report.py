@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -285,10 +286,12 @@ MEASURE = """<script>document.body.setAttribute("data-measured", JSON.stringify(
   boxes: [...document.querySelectorAll(".scroll")].map(d => [d.scrollWidth, d.clientWidth])}))</script></body>"""
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium to lay the page out (apt-get install chromium)")
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("SPM_REQUIRE_BROWSER"), reason="no Chromium to lay the page out (make browser)")
 def test_the_page_fits_a_laptop_screen_in_a_real_browser(record, tmp_path):
     """Laid out by headless Chromium at 1366 px: the page has no horizontal overflow and the
-    iteration table fits its box (the measuring script goes into a copy: the report has none)."""
+    iteration table fits its box (the measuring script goes into a copy: the report has none).
+    ``.ci/run`` sets ``SPM_REQUIRE_BROWSER``, so there a missing browser fails instead of skipping."""
+    assert CHROMIUM is not None, "SPM_REQUIRE_BROWSER is set and there is no chromium on PATH (make browser)"
     copy = tmp_path / "measure.html"
     copy.write_text((record / "report.html").read_text().replace("</body>", MEASURE))
     out = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--window-size=1366,900",
