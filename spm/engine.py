@@ -14,16 +14,18 @@ from __future__ import annotations
 
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
+from spm import interrupts
 from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
 from spm.execution import RunContext
 from spm.guarded_arm import GuardedArm
 from spm.handover import HandOvers
 from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
-from spm.record import RunRecorder
+from spm.record import RecordError, RunRecorder
 from spm.stall import StallWatch
 from spm.subtask import Refusal, SubtaskAbort
 from spm.validate import ValidPhase, ValidSubtask, Workflow
@@ -61,6 +63,13 @@ class RunResult:
     out_dir: Path
     results: list[SubtaskResult] = field(default_factory=list)
     reason: str | None = None
+    summary: dict = field(default_factory=dict)
+    """What ``summary.json`` holds, or would hold if it could not be written."""
+    record_problem: str | None = None
+    """Why the run record is incomplete (disk full, I/O error...), if it is."""
+    arms: dict[str, str] = field(default_factory=dict)
+    """Where each arm ended, measured on the backend (not read from the record), for a run that
+    did not succeed or whose record is incomplete."""
 
 
 Confirm = Callable[[ValidSubtask], bool]
@@ -91,6 +100,8 @@ class Engine:
         self.arms: dict[str, GuardedArm] = {}
         self.results: list[SubtaskResult] = []
         self.interrupted = False
+        self._stopping = 0
+        """Depth of safe stops (and of the run's end) in progress: commands go on without a record."""
         self._current: ValidSubtask | None = None
         """The subtask being run, so that an interrupt can still end it in the summary."""
 
@@ -99,11 +110,37 @@ class Engine:
         return self.backend.clock.now() if self.backend is not None else 0.0
 
     def event(self, type_: str, **fields) -> None:
+        """Record an event. Once the record cannot be written, a robot command outside a safe stop
+        raises :class:`RecordError` before it is sent: nothing moves unrecorded but a safe stop."""
         assert self.recorder is not None
         self.recorder.event(type_, **fields)
+        if type_ == "command" and self.recorder.failure is not None and not self._stopping:
+            raise RecordError(self._record_reason())
+
+    def _record_reason(self) -> str | None:
+        """Why the run stops because of its record, or None while the record is being written."""
+        failure = self.recorder.failure if self.recorder is not None else None
+        return None if failure is None else f"the run record could not be written ({failure.describe()})"
+
+    @contextmanager
+    def _safe_stopping(self, honour_signal: bool = True) -> Iterator[None]:
+        """A safe stop (or the run's end) in progress: its commands go on without a record, and
+        SIGINT/SIGTERM do not cut it short; a signal received meanwhile interrupts the run once it
+        is over (``honour_signal``)."""
+        self._stopping += 1
+        kept = interrupts.Kept()
+        try:
+            with interrupts.deferred() as kept:
+                yield
+        finally:
+            self._stopping -= 1
+            if kept.signal is not None and honour_signal:
+                self.interrupted = True
 
     # ------------------------------------------------------------------ run
     def run(self) -> RunResult:
+        """Run every phase; the record is written as it happens. Raises :class:`RecordError` only
+        if the run record cannot be opened at all (then nothing has moved)."""
         self.recorder = RunRecorder(self.out_dir, sim_clock=self._now)
         self.recorder.listeners.extend(self.listeners)
         status, reason = "succeeded", None
@@ -142,12 +179,13 @@ class Engine:
             self.event("fault", reason=reason, traceback=traceback.format_exc())
             self._safe_stop_all(reason)
         finally:
-            self._finish(status, reason)
+            summary, arms = self._finish(status, reason)
+        problem = self._record_reason()
         if self.interrupted:
             code = EXIT_INTERRUPTED
         else:
-            code = EXIT_OK if status == "succeeded" else EXIT_FAILED
-        return RunResult(status, code, self.out_dir, self.results, reason)
+            code = EXIT_OK if status == "succeeded" and problem is None else EXIT_FAILED
+        return RunResult(status, code, self.out_dir, self.results, reason, summary, problem, arms)
 
     def _connect(self) -> None:
         plugin = self.wf.registry.backend(self.wf.backend)
@@ -169,6 +207,8 @@ class Engine:
             self.event("state", arm=name, state=op.state.value, is_homed=op.is_homed)
 
     def _run_all(self) -> tuple[str, str | None]:
+        if self._record_reason() is not None:  # nothing moves, not even homing, unrecorded
+            return "failed", self._record_reason()
         try:
             self._connect()
         except BackendError as exc:
@@ -211,6 +251,10 @@ class Engine:
     # ------------------------------------------------------------------ subtasks
     def _run_one(self, sub: ValidSubtask) -> SubtaskResult:
         self._current = sub
+        unrecorded = self._record_reason()
+        if unrecorded is not None:  # the run stops: every arm to its safe state, the rest skipped
+            self.event("subtask_end", subtask=sub.id, status="failed", reason=unrecorded)
+            return SubtaskResult(sub.id, sub.spec.type or "surgeon", "failed", unrecorded)
         done = {r.id for r in self.results if r.status == "succeeded"}
         missing = [d for d in sub.spec.after if d not in done]
         if missing:
@@ -281,12 +325,26 @@ class Engine:
 
     def _step(self, run, machine, ctx: RunContext, t0: float, limit: float | None, watch: StallWatch) -> None:
         """One tick: the handler, the trigger it chose (or the failure one), and the stall check."""
+        self._stop_if_unrecorded_or_signalled(run, machine, ctx)
         before = run.state
         trigger = self._tick(run, machine, ctx, t0, limit)
         self._fire(run, trigger, ctx)
         stalled = watch.tick(before, trigger, run.state)
         if stalled is not None and run.state in machine_working_states(machine):
             self._fail(run, ctx, stalled)
+
+    def _stop_if_unrecorded_or_signalled(self, run, machine, ctx: RunContext) -> None:
+        """Between two ticks: a record that can no longer be written fails a working machine (it
+        goes through its safe stop); so does a SIGINT/SIGTERM whose KeyboardInterrupt a plugin
+        swallowed."""
+        if run.state not in machine_working_states(machine):
+            return
+        unrecorded = self._record_reason()
+        if unrecorded is not None:
+            self._fail(run, ctx, unrecorded)
+        elif interrupts.received() is not None and not self.interrupted:
+            self.interrupted = True
+            self._interrupt(run, ctx.spec.id)
 
     def _fire(self, run, trigger: str, ctx: RunContext) -> None:
         """Fire ``trigger``; a plugin callback (condition, ``on_enter``...) that raises fails the subtask."""
@@ -343,6 +401,8 @@ class Engine:
                     outcome = ("refused", str(exc))
                 except NoFrame as exc:
                     outcome = ("failed", f"camera: {exc}")
+                except RecordError as exc:
+                    outcome = ("failed", str(exc))
                 except BackendError as exc:
                     outcome = ("failed", f"{type(exc).__name__}: {exc}")
                 except Exception as exc:  # noqa: BLE001 - a plugin bug must still stop safely
@@ -372,11 +432,19 @@ class Engine:
     # ------------------------------------------------------------------ safety
     def _safe_stop_subtask(self, ctx: RunContext, reason: str) -> list[str]:
         arm = ctx.arm
-        return arm.safe_stop(reason) if arm is not None else []
+        if arm is not None:
+            arm.subtask = ctx.spec.id  # the safe stop is this subtask's, even if it never moved the arm
+        with self._safe_stopping():
+            return arm.safe_stop(reason) if arm is not None else []
 
     def _safe_stop_all(self, reason: str, failed: ValidSubtask | None = None) -> None:
         """Every arm to its safe state. ``failed``: the subtask whose failure (``reason``) stops the
-        run: its arm is told ``reason``, every other arm that the run stopped because of it."""
+        run: its arm is told ``reason``, every other arm that the run stopped because of it.
+        Neither a record that cannot be written nor SIGINT/SIGTERM cut it short."""
+        with self._safe_stopping():
+            self._safe_stop_arms(reason, failed)
+
+    def _safe_stop_arms(self, reason: str, failed: ValidSubtask | None) -> None:
         for arm in self.arms.values():
             own = reason if failed is None or arm.name == failed.spec.arm else f"the run stopped because {reason}"
             try:
@@ -406,20 +474,54 @@ class Engine:
         return None
 
     # ------------------------------------------------------------------ end
-    def _finish(self, status: str, reason: str | None) -> None:
+    def _finish(self, status: str, reason: str | None) -> tuple[dict, dict[str, str]]:
+        """``run_end``, the backend stopped, ``summary.json``: the summary (written or not) and,
+        for a run that did not succeed or lost its record, where each arm ended. A signal does not
+        cut it short, nor change the outcome decided by then."""
         assert self.recorder is not None
-        summary = {
-            "status": status,
-            "reason": reason,
-            "procedure": self.wf.procedure.id,
-            "backend": self.wf.backend,
-            "seed": self.seed,
-            "subtasks": [r.to_json() for r in self.results],
+        with self._safe_stopping(honour_signal=False):
+            summary = {
+                "status": status,
+                "reason": reason,
+                "procedure": self.wf.procedure.id,
+                "backend": self.wf.backend,
+                "seed": self.seed,
+                "subtasks": [r.to_json() for r in self.results],
+            }
+            arms: dict[str, str] = {}
+            try:
+                self.event("run_end", status=status, reason=reason)
+                if status != "succeeded" or self.recorder.failure is not None:
+                    arms = self._where_the_arms_are()
+                if self.backend is not None:
+                    self.backend.stop()
+            finally:
+                if self.recorder.failure is not None:
+                    summary["record"] = self._record_state()
+                self.recorder.write_summary(summary)
+                self.recorder.close()
+        return summary, arms
+
+    def _record_state(self) -> dict:
+        """The ``record`` entry of a summary whose events could not all be written."""
+        assert self.recorder is not None and self.recorder.failure is not None
+        return {
+            "complete": False,
+            "problem": self.recorder.failure.describe(),
+            "events_written": self.recorder.events_written,
+            "events_not_written": self.recorder.unwritten,
         }
-        try:
-            self.event("run_end", status=status, reason=reason)
-            if self.backend is not None:
-                self.backend.stop()
-        finally:
-            self.recorder.write_summary(summary)
-            self.recorder.close()
+
+    def _where_the_arms_are(self) -> dict[str, str]:
+        """Each arm's measured distance to its safe pose (and what it holds), asked of the backend:
+        what the operator is told when the record cannot say it."""
+        where: dict[str, str] = {}
+        for name, arm in self.arms.items():
+            try:
+                distance_mm = arm.pose().distance_to(arm.limits.safe_state().pose) * 1000.0
+            except Exception as exc:  # noqa: BLE001 - say so rather than guess
+                where[name] = f"position unknown ({type(exc).__name__}: {exc})"
+                continue
+            text = "at its safe pose" if distance_mm < 1.0 else f"{distance_mm:.1f} mm from its safe pose"
+            where[name] = text + (f", holding {arm.holding}" if arm.holding else "")
+        return where
