@@ -337,12 +337,13 @@ class Engine:
         """Between two ticks: a record that can no longer be written fails a working machine (it
         goes through its safe stop); so does a SIGINT/SIGTERM whose KeyboardInterrupt a plugin
         swallowed."""
-        if run.state not in machine_working_states(machine):
-            return
         unrecorded = self._record_reason()
+        swallowed = interrupts.received() is not None and not self.interrupted
+        if (unrecorded is None and not swallowed) or run.state not in machine_working_states(machine):
+            return
         if unrecorded is not None:
             self._fail(run, ctx, unrecorded)
-        elif interrupts.received() is not None and not self.interrupted:
+        else:
             self.interrupted = True
             self._interrupt(run, ctx.spec.id)
 

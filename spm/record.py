@@ -1,8 +1,14 @@
 """The run record: ``events.jsonl`` (one JSON object per event) and ``summary.json``.
 
-Every event is written and flushed as it happens; the file is fsynced at every state change, fault
-and at close, so a crash of the process loses nothing and a power cut at most the events since the
-last state change.
+Every event is one ``write`` of one complete line, and the file is fsynced at every state change,
+fault and at close, so a crash of the process (even SIGKILL) loses nothing and tears no line, and a
+power cut loses at most the events since the last state change.
+
+Writing the record never raises into the run: the robot's safe stop must not depend on the disk.
+When a write fails (disk full, file too large, I/O error), the recorder truncates the file back to
+its last complete line, writes nothing more to it (so the record has no hole), and keeps the failure
+in :attr:`RunRecorder.failure`; the engine then stops the run through the safe stop of every arm,
+and the command line says what happened. A summary that cannot be written leaves no file behind.
 """
 
 from __future__ import annotations
@@ -10,11 +16,34 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
+from spm.backend import BackendError
+
 FSYNC_EVENTS = frozenset({"state", "fault", "safe_stop", "hand_over", "run_end", "subtask_end", "phase_end"})
+
+
+class RecordError(BackendError):
+    """The run record cannot be written: nothing more may move except a safe stop."""
+
+
+@dataclass(frozen=True)
+class RecordFailure:
+    """Why and where the record stopped being written."""
+
+    file: str
+    """``events.jsonl`` or ``summary.json``."""
+    error: str
+    """The operating system's words, e.g. ``[Errno 28] No space left on device``."""
+    last_seq: int
+    """The last event written whole (0: none)."""
+
+    def describe(self) -> str:
+        where = f"after event {self.last_seq}" if self.last_seq else "before its first event"
+        return f"writing {self.file} failed {where}: {self.error}"
 
 
 def _default(value: Any) -> Any:
@@ -25,20 +54,41 @@ def _default(value: Any) -> Any:
     return str(value)
 
 
+def _os_error(exc: OSError) -> str:
+    return f"[Errno {exc.errno}] {exc.strerror}" if exc.errno is not None else str(exc)
+
+
 class RunRecorder:
-    """Appends events to ``DIR/events.jsonl``; writes ``DIR/summary.json`` atomically."""
+    """Appends events to ``DIR/events.jsonl``; writes ``DIR/summary.json`` atomically.
+
+    Raises :class:`RecordError` only when it is created, if ``DIR/events.jsonl`` cannot be opened
+    (nothing has run yet); afterwards a failure is kept in :attr:`failure`, never raised.
+    """
 
     def __init__(self, out_dir: Path, sim_clock: Callable[[], float] | None = None):
         self.dir = Path(out_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
         self.path = self.dir / "events.jsonl"
-        self._file = self.path.open("a", encoding="utf-8")
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            self._size = os.fstat(self._fd).st_size
+        except OSError as exc:
+            raise RecordError(f"cannot write the run record {self.path}: {_os_error(exc)}") from exc
         self._seq = 0
+        self._written_seq = 0
         self._t0 = time.monotonic()
         self.sim_clock = sim_clock
         self.listeners: list[Callable[[dict], None]] = []
+        self.failure: RecordFailure | None = None
+        self.unwritten = 0
+        """Events not written since :attr:`failure` (they still reached the listeners)."""
+
+    @property
+    def events_written(self) -> int:
+        return self._written_seq
 
     def event(self, type_: str, **fields: Any) -> dict:
+        """Record one event (and hand it to the listeners, whether the write succeeded or not)."""
         sim = self.sim_clock() if self.sim_clock else None
         self._seq += 1
         event = {
@@ -49,27 +99,77 @@ class RunRecorder:
             "wall_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
             **fields,
         }
-        self._file.write(json.dumps(event, default=_default) + "\n")
-        self._file.flush()
-        if type_ in FSYNC_EVENTS:
-            os.fsync(self._file.fileno())
+        line = (json.dumps(event, default=_default) + "\n").encode("utf-8")
+        self._append(line, fsync=type_ in FSYNC_EVENTS)
         for listener in self.listeners:
             listener(event)
         return event
 
-    def write_summary(self, summary: dict) -> Path:
+    def _append(self, line: bytes, fsync: bool) -> None:
+        """One ``write`` of ``line``; a short or failed write is undone (the file is truncated
+        back to its last complete line) and ends the writing of the record."""
+        if self.failure is not None or self._fd is None:
+            self.unwritten += 1
+            return
+        try:
+            view = memoryview(line)
+            while view:  # a regular file takes it in one write, short only when it cannot grow
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            self._undo_partial_line()
+            self._fail("events.jsonl", exc)
+            self.unwritten += 1
+            return
+        self._size += len(line)
+        self._written_seq = self._seq
+        if fsync:
+            self._sync()
+
+    def _undo_partial_line(self) -> None:
+        try:
+            os.ftruncate(self._fd, self._size)
+        except OSError:  # the torn tail stays; a reader names its line
+            pass
+
+    def _sync(self) -> None:
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            self._fail("events.jsonl", exc)
+
+    def _fail(self, file: str, exc: OSError) -> None:
+        if self.failure is None:
+            self.failure = RecordFailure(file, _os_error(exc), self._written_seq)
+
+    def write_summary(self, summary: dict) -> Path | None:
+        """``DIR/summary.json`` written whole (through a temporary file) or not at all; None if it
+        could not be written (then :attr:`failure` says why)."""
         path = self.dir / "summary.json"
         tmp = path.with_suffix(".json.tmp")
-        with tmp.open("w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=2, default=_default)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        text = json.dumps(summary, indent=2, default=_default) + "\n"
+        try:
+            with tmp.open("w", encoding="utf-8") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            self._fail("summary.json", exc)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+            return None
         return path
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            if self.failure is None:
+                os.fsync(fd)
+        except OSError as exc:
+            self._fail("events.jsonl", exc)
+        finally:
+            os.close(fd)
