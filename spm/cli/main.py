@@ -1,4 +1,9 @@
-"""Entry point of the ``spm`` console script."""
+"""Entry point of the ``spm`` console script.
+
+The signal handlers go in before anything heavy is imported (:mod:`spm.interrupts`): SIGINT or
+SIGTERM at any moment of a command, its start-up imports included, ends it with exit 130 and one
+line, never a traceback. The modules of the commands are imported inside :func:`main` for that.
+"""
 
 from __future__ import annotations
 
@@ -6,25 +11,27 @@ import argparse
 import os
 import sys
 
-import pluggy
+from spm import __version__, interrupts
 
-from spm import __version__
-from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, report_cmd, run_cmd, validate_cmd
-from spm.cli.common import UsageError
-from spm.registry import RegistryError
+EXIT_INTERRUPTED = 130
 
 
-BUILTIN_COMMANDS = (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd)
+def builtin_commands() -> tuple:
+    """The modules of the built-in commands (each has ``add_parser(sub)``)."""
+    from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, report_cmd, run_cmd, validate_cmd
+
+    return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The built-in commands, then those that plugins register (``spm_register_commands``)."""
     from spm.plugins import get_registry
+    from spm.registry import RegistryError
 
     parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
     parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in BUILTIN_COMMANDS:
+    for module in builtin_commands():
         module.add_parser(sub)
     builtin = set(sub.choices)
     registry = get_registry()
@@ -39,6 +46,38 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit code. ``argv`` None: this process's command line, and the process
+    ends with it (a signal after the command's end changes nothing); given: an in-process call,
+    whose signal handlers are put back on return."""
+    restore = None
+    try:
+        restore = interrupts.install()
+        code = _command(argv)
+    except KeyboardInterrupt:
+        code = _interrupted()
+    finally:
+        if argv is None or restore is None:
+            interrupts.settle()
+        else:
+            restore()
+    return code
+
+
+def _interrupted() -> int:
+    """Exit 130, saying which signal (later ones were ignored: the command was already stopping)."""
+    name = interrupts.received()
+    later = interrupts.later_signals()
+    more = f"; {later} later signal{'s' if later != 1 else ''} ignored while stopping" if later else ""
+    print(f"spm: interrupted{f' ({name})' if name else ''}{more}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _command(argv: list[str] | None) -> int:
+    import pluggy
+
+    from spm.cli.common import UsageError
+    from spm.registry import RegistryError
+
     try:
         parser = build_parser()
     except (RegistryError, pluggy.PluginValidationError) as exc:
@@ -56,8 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return 0
     except KeyboardInterrupt:
-        print("spm: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted()
     except Exception as exc:  # noqa: BLE001 - a bug must not print a traceback at a user
         if os.environ.get("SPM_DEBUG"):
             raise

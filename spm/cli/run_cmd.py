@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from pathlib import Path
@@ -35,10 +34,12 @@ def add_parser(sub) -> None:
 
 
 class Progress:
-    """One line per subtask as it starts and ends."""
+    """One line per subtask as it starts and ends. A stream that cannot be written (a closed pipe,
+    a full disk) silences it, never the run."""
 
     def __init__(self, stream=sys.stdout):
         self.stream = stream
+        self.broken: OSError | None = None
 
     def __call__(self, event: dict) -> None:
         kind = event["type"]
@@ -64,8 +65,13 @@ class Progress:
             self._line(t, f"  safe stop {event['arm']}: {event['reason']}")
 
     def _line(self, t: float, text: str) -> None:
-        self.stream.write(f"[{t:8.2f} s] {text}\n")
-        self.stream.flush()
+        if self.broken is not None:
+            return
+        try:
+            self.stream.write(f"[{t:8.2f} s] {text}\n")
+            self.stream.flush()
+        except OSError as exc:
+            self.broken = exc
 
 
 def _ask(sub) -> bool:
@@ -80,10 +86,6 @@ def _ask(sub) -> bool:
     return answer.strip().lower() in ("y", "yes")
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     try:
         wf = validate_file(args.workflow, backend=args.backend)
@@ -96,30 +98,30 @@ def run(args: argparse.Namespace) -> int:
             return 2
         wf.backend_options = plugin.with_window(wf.backend_options)
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{wf.procedure.id}"
-    if out.exists() and any(out.iterdir()):
-        print(f"spm: error: {out} already holds files; choose another --out", file=sys.stderr)
+    problem = out_folder_problem(out)
+    if problem:
+        print(f"spm: error: --out {out}: {problem}", file=sys.stderr)
         return 2
     from spm.engine import Engine
+    from spm.record import RecordError
 
+    # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): a KeyboardInterrupt here is the
+    # operator's, and the engine has taken every arm through its safe stop before it gets here
     listeners = [] if (args.quiet or args.json) else [Progress()]
-    previous = signal.signal(signal.SIGTERM, _sigterm)
-    # Ctrl-C must always stop the robot safely, even when the shell that started us ignores SIGINT
-    # (a background job of a non-interactive shell inherits SIGINT ignored)
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
-    report = None
+    report = result = None
     try:
-        try:
-            hand_overs = HandOvers.for_backend(plugin, operator=args.confirm)
-            result = Engine(wf, out, seed=args.seed, hand_overs=hand_overs, confirm=_ask, listeners=listeners).run()
-        finally:
-            report = write_report(out)  # after every run that left a record, whatever happened
+        hand_overs = HandOvers.for_backend(plugin, operator=args.confirm)
+        result = Engine(wf, out, seed=args.seed, hand_overs=hand_overs, confirm=_ask, listeners=listeners).run()
+    except RecordError as exc:  # the record could not even be opened: nothing ran
+        print(f"spm: error: --out {out}: {exc}", file=sys.stderr)
+        return 2
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        signal.signal(signal.SIGINT, previous_int)
+        if (result is None or result.record_problem is None) and _record_is_whole(out):
+            report = write_report(out)  # after every run that left a whole record, whatever happened
+    if result.record_problem is not None:
+        tell_record_problem(result, out)
     if args.json:
-        import json
-
-        print_json(json.loads((out / "summary.json").read_text()))
+        print_json(result.summary)
     elif not args.quiet:
         print(f"{result.status}" + (f": {result.reason}" if result.reason else "") + f"; run record in {out}")
         if report is not None:
@@ -127,6 +129,40 @@ def run(args: argparse.Namespace) -> int:
     elif result.status != "succeeded":
         print(f"{result.status}: {result.reason}", file=sys.stderr)
     return result.exit_code
+
+
+def out_folder_problem(out: Path) -> str | None:
+    """Why ``out`` cannot be the run record's folder (None: it can, and now exists, empty)."""
+    try:
+        if out.exists() and not out.is_dir():
+            return "exists and is not a folder (a run record is a folder of files)"
+        if out.is_dir() and any(out.iterdir()):
+            return "already holds files; choose another --out"
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create the run record folder: {exc.strerror or exc}"
+    return None
+
+
+def _record_is_whole(out: Path) -> bool:
+    """``events.jsonl`` and ``summary.json`` both written (the report is built from them)."""
+    return (out / "events.jsonl").is_file() and (out / "summary.json").is_file()
+
+
+def tell_record_problem(result, out: Path) -> None:
+    """On stderr: what of the record is missing and why, and where each arm ended as the backend
+    measures it (the record cannot say it)."""
+    record = result.summary.get("record", {})
+    lost = record.get("events_not_written", 0)
+    missing = [f"{lost} later event{'s' if lost != 1 else ''}"] if lost else []
+    if not (out / "summary.json").is_file():
+        missing.append("summary.json")
+    what = f"; not written: {' and '.join(missing)}" if missing else ""
+    print(f"spm: error: the run record in {out} is incomplete: {record.get('problem', result.record_problem)}{what}", file=sys.stderr)
+    if result.arms:
+        arms = "; ".join(f"{name} {where}" for name, where in result.arms.items())
+        print(f"spm: after the safe stop, as the backend measures them: {arms}", file=sys.stderr)
+    print(f"spm: no report: `spm report {out}` builds one from what was written", file=sys.stderr)
 
 
 def write_report(out: Path) -> Path | None:
