@@ -54,6 +54,54 @@ def _default(value: Any) -> Any:
     return str(value)
 
 
+def write_whole(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically: it appears with all of ``data`` or not at all. The data goes into
+    an unnamed file (``O_TMPFILE``) that is linked as ``path`` once complete and synced, so neither
+    a failed write nor SIGKILL leaves a temporary file behind; where the file system has no
+    unnamed files, into ``path.tmp``, removed if the write fails, then renamed."""
+    try:
+        fd = os.open(path.parent, os.O_TMPFILE | os.O_WRONLY, 0o644)
+    except (AttributeError, OSError):  # not Linux, or a file system without O_TMPFILE
+        return _write_through_named_tmp(path, data)
+    try:
+        _write_all(fd, data)
+        os.fsync(fd)
+        if path.exists():
+            return _write_through_named_tmp(path, data)
+        folder = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:  # a folder fd makes os.link call linkat(), which follows /proc/self/fd/N to the file
+            os.link(f"/proc/self/fd/{fd}", path.name, dst_dir_fd=folder, follow_symlinks=True)
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+    finally:
+        os.close(fd)
+
+
+def _write_through_named_tmp(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            _write_all(fd, data)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
 def _os_error(exc: OSError) -> str:
     return f"[Errno {exc.errno}] {exc.strerror}" if exc.errno is not None else str(exc)
 
@@ -112,9 +160,7 @@ class RunRecorder:
             self.unwritten += 1
             return
         try:
-            view = memoryview(line)
-            while view:  # a regular file takes it in one write, short only when it cannot grow
-                view = view[os.write(self._fd, view):]
+            _write_all(self._fd, line)  # one write: a regular file is short only when it cannot grow
         except OSError as exc:
             self._undo_partial_line()
             self._fail("events.jsonl", exc)
@@ -142,23 +188,13 @@ class RunRecorder:
             self.failure = RecordFailure(file, _os_error(exc), self._written_seq)
 
     def write_summary(self, summary: dict) -> Path | None:
-        """``DIR/summary.json`` written whole (through a temporary file) or not at all; None if it
-        could not be written (then :attr:`failure` says why)."""
+        """``DIR/summary.json`` written whole or not at all (never a partial or empty file, even
+        after SIGKILL); None if it could not be written (then :attr:`failure` says why)."""
         path = self.dir / "summary.json"
-        tmp = path.with_suffix(".json.tmp")
-        text = json.dumps(summary, indent=2, default=_default) + "\n"
         try:
-            with tmp.open("w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
+            write_whole(path, (json.dumps(summary, indent=2, default=_default) + "\n").encode("utf-8"))
         except OSError as exc:
             self._fail("summary.json", exc)
-            try:
-                tmp.unlink(missing_ok=True)
-            except OSError:
-                pass
             return None
         return path
 

@@ -79,12 +79,7 @@ def _command(argv: list[str] | None) -> int:
     from spm.registry import RegistryError
 
     try:
-        parser = build_parser()
-    except (RegistryError, pluggy.PluginValidationError) as exc:
-        print(f"spm: plugin error: {exc}", file=sys.stderr)
-        return 2
-    args = parser.parse_args(argv)
-    try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except UsageError as exc:
         print(f"spm: error: {exc}", file=sys.stderr)
