@@ -207,8 +207,10 @@ class Engine:
             self.event("state", arm=name, state=op.state.value, is_homed=op.is_homed)
 
     def _run_all(self) -> tuple[str, str | None]:
-        if self._record_reason() is not None:  # nothing moves, not even homing, unrecorded
-            return "failed", self._record_reason()
+        unrecorded = self._record_reason()
+        if unrecorded is not None:  # nothing moves, not even homing, unrecorded
+            self._skip(list(self.wf.subtasks()), f"not run: {unrecorded}")
+            return "failed", unrecorded
         try:
             self._connect()
         except BackendError as exc:

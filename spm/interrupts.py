@@ -106,3 +106,10 @@ def received() -> str | None:
 def later_signals() -> int:
     """How many signals arrived after the one that stopped the process."""
     return _state.later
+
+
+def describe() -> str:
+    """``interrupted (SIGTERM)``, and how many later signals were ignored while stopping."""
+    name, later = received(), later_signals()
+    more = f"; {later} later signal{'s' if later != 1 else ''} ignored while stopping" if later else ""
+    return f"interrupted{f' ({name})' if name else ''}{more}"

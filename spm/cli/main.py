@@ -18,7 +18,7 @@ EXIT_INTERRUPTED = 130
 
 def builtin_commands() -> tuple:
     """The modules of the built-in commands (each has ``add_parser(sub)``)."""
-    from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, report_cmd, run_cmd, validate_cmd
+    from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, replay_cmd, report_cmd, run_cmd, sweep_cmd, validate_cmd
 
     return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd)
 
@@ -65,10 +65,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _interrupted() -> int:
     """Exit 130, saying which signal (later ones were ignored: the command was already stopping)."""
-    name = interrupts.received()
-    later = interrupts.later_signals()
-    more = f"; {later} later signal{'s' if later != 1 else ''} ignored while stopping" if later else ""
-    print(f"spm: interrupted{f' ({name})' if name else ''}{more}", file=sys.stderr)
+    print(f"spm: {interrupts.describe()}", file=sys.stderr)
     return EXIT_INTERRUPTED
 
 

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from spm import interrupts
 from spm.backend import OpensWindow
 from spm.cli.common import print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
@@ -102,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         print(f"spm: error: --out {out}: {problem}", file=sys.stderr)
         return 2
-    from spm.engine import Engine
+    from spm.engine import EXIT_INTERRUPTED, Engine
     from spm.record import RecordError
 
     # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): a KeyboardInterrupt here is the
@@ -128,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"report: {report}")
     elif result.status != "succeeded":
         print(f"{result.status}: {result.reason}", file=sys.stderr)
+    if result.exit_code == EXIT_INTERRUPTED:
+        print(f"spm: {interrupts.describe()}", file=sys.stderr)
     return result.exit_code
 
 
