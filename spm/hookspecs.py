@@ -92,3 +92,23 @@ def spm_register_commands(register: Callable[[object], None]) -> None:
     clear message, never a traceback: raise :class:`spm.cli.common.UsageError`). A command may not
     reuse a built-in name (``validate``, ``plugins``, ``describe``, ``run``, ``disparity``).
     """
+
+
+@hookspec
+def spm_register_sweep_functions(register: Callable[[object], None]) -> None:
+    """Register the named functions an evaluation campaign (``spm sweep``) calls.
+
+    Call ``register(function)`` with an instance of :class:`spm.sweep.functions.SweepFunction`
+    (a value derived from the sampled ones, in a SPEC's ``derive:`` list: the clicks from the
+    scene's true line plus noise, the arm mounts from the distance) or of
+    :class:`spm.sweep.functions.SweepMeasure` (columns read off a finished run, in a SPEC's
+    ``measure:`` list: dissection errors against the simulator's ground truth). ``name`` is how a
+    SPEC calls it; ``Params`` (a pydantic model, units in field names) validates its ``with:``
+    mapping, in which ``$name`` stands for a sampled value. A ``SweepFunction.derive(doc,
+    params)`` gets the sample's workflow document (plain data, not to be changed) and returns
+    ``{dotted path: value}`` to set in it; a ``SweepMeasure`` gets ``start(engine, params)``
+    before the run (returning an engine listener or None) and ``finish(state, engine, result,
+    params)`` after it, returning ``{column: number, string, bool or list of numbers}``. Both run
+    in the worker process (a pool process or a Ray task): they must be importable there and
+    deterministic given their inputs, so that a sample's id names one result.
+    """

@@ -24,6 +24,8 @@ DEFAULT_PLUGINS = (
     "subtasks.retraction.plugin",
     "subtasks.sequence.plugin",
     "spm.perception.plugin",
+    "spm.sweep.functions",
+    "backends.phantom_sweep",
 )
 """Built-in plugins, imported by name so that the core never imports a concrete component."""
 
@@ -35,6 +37,7 @@ _HOOKS = {
     "backend": "spm_register_backends",
     "perception": "spm_register_perception",
     "command": "spm_register_commands",
+    "sweep_function": "spm_register_sweep_functions",
 }
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-KINDS = ("subtask", "primitive", "backend", "perception", "command")
+KINDS = ("subtask", "primitive", "backend", "perception", "command", "sweep_function")
 
 
 class RegistryError(Exception):

@@ -20,7 +20,7 @@ def builtin_commands() -> tuple:
     """The modules of the built-in commands (each has ``add_parser(sub)``)."""
     from spm.cli import calibrate_cmd, describe_cmd, disparity_cmd, plugins_cmd, replay_cmd, report_cmd, run_cmd, sweep_cmd, validate_cmd
 
-    return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd)
+    return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd, sweep_cmd, replay_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
 def _interrupted() -> int:
     """Exit 130, saying which signal (later ones were ignored: the command was already stopping)."""
     print(f"spm: {interrupts.describe()}", file=sys.stderr)
+    # CPython remembers a KeyboardInterrupt that went through an exec() of a string (dataclasses
+    # build their methods so, during the imports) and would end the process by SIGINT instead of
+    # exiting 130, even though it was handled; the next exec() of a string forgets it
+    exec("")  # noqa: S102 - a constant, empty string
     return EXIT_INTERRUPTED
 
 
