@@ -15,7 +15,7 @@ $(BIN)/python:
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,pybullet]'
+	$(BIN)/python -m pip install --quiet -e '.[test,pybullet,sweep,ray]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -29,6 +29,11 @@ class RunContext:
     workflow_dir: Path = Path(".")
     data: dict[str, Any] = field(default_factory=dict)
     iterations: int = 0
+    record_images: str = "decisions"
+    """``setup.record.images``: which stereo pairs :meth:`save_stereo_pair` and :meth:`capture`
+    keep (``decisions``, ``all``, ``none``)."""
+    _saved_pairs: dict[int, dict[str, str]] = field(default_factory=dict, repr=False)
+    _captures: int = field(default=0, repr=False)
 
     @property
     def spec(self):
@@ -133,13 +138,31 @@ class RunContext:
         cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image, flags)
         return f"images/{self.spec.id}_{name}"
 
+    def save_stereo_pair(self, frame: StereoFrame, name: str, decision: bool = True) -> dict[str, str] | None:
+        """Keep ``frame``'s two images losslessly (PNG, ``images/<subtask>_<name>_left.png`` and
+        ``_right.png``) as ``setup.record.images`` says: a ``decision`` pair (one perception decided
+        on) unless it is ``none``, any pair if it is ``all``. Returns ``{"left", "right"}`` paths
+        relative to the record (the same ones again for a frame already kept), or None.
+
+        Cost: two 8-bit PNGs of the camera's size per pair, e.g. about 1 MB for 640 x 480 texture."""
+        kept = self._saved_pairs.get(id(frame))
+        if kept is not None:
+            return kept
+        if self.record_images == "none" or (not decision and self.record_images != "all"):
+            return None
+        kept = {side: self.save_image(f"{name}_{side}.png", getattr(frame, side)) for side in ("left", "right")}
+        self._saved_pairs = {id(frame): kept}  # only the newest frame: an id can be reused once a frame is freed
+        return kept
+
     def capture(self, camera: str | None = None) -> StereoFrame:
         """A stereo frame from ``camera`` (default: the first camera); raises :class:`NoFrame`."""
         if not self.backend.cameras:
             raise NoFrame("the setup has no camera")
         name = camera or next(iter(self.backend.cameras))
         frame = self.backend.cameras[name].get_stereo(self.camera_timeouts.get(name, 2.0))
-        self.record("capture", camera=name, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
+        self._captures += 1
+        pair = self.save_stereo_pair(frame, f"capture_{self._captures:03d}", decision=False) if self.record_images == "all" else None
+        self.record("capture", camera=name, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape), **({"stereo_pair": pair} if pair else {}))
         return frame
 
     def perception(self, name: str):

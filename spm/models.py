@@ -121,6 +121,14 @@ class CameraConfig(StrictModel):
     frame_timeout_s: PositiveFloat = 2.0
 
 
+class RecordSpec(StrictModel):
+    """What the run record keeps beyond its events."""
+
+    images: Literal["decisions", "all", "none"] = "decisions"
+    """Stereo pairs kept losslessly (PNG) in ``images/``: ``decisions`` those perception decided on
+    (what ``spm replay`` re-runs), ``all`` every captured pair, ``none`` none."""
+
+
 class SetupSpec(StrictModel):
     """The robot side: backend, arms, cameras and backend-specific options."""
 
@@ -134,6 +142,7 @@ class SetupSpec(StrictModel):
     the camera-to-arm transform. Simulated backends know theirs when none is given."""
     scene: dict[str, Any] = {}
     """The simulated scene (phantom, arm mounts), validated by a simulating backend's scene model."""
+    record: RecordSpec = Field(default_factory=RecordSpec)
 
 
 class SubtaskSpec(StrictModel):

@@ -58,6 +58,8 @@ class BluntDissectionRun(SubtaskRun):
             perception.stereo.disparity = perception.stereo.disparity.model_copy(update={"min_disparity": lo, "num_disparities": num})
         perception.profile = perception.profile.model_copy(update={"target_depth_mm": p.target_depth_mm, "exposed_fraction": p.exposed_fraction})
         self.pipeline = DissectionPipeline(calib, perception)
+        if ctx.record_images != "none":  # what spm replay needs besides the pairs: the calibration and the params as run
+            ctx.record("perception_setup", camera=p.camera, calibration=calib.model_dump(mode="json"), perception=perception.model_dump(mode="json"), line={"start_px": list(p.line.start_px), "end_px": list(p.line.end_px)})
 
     def _check_retractor(self, moving: bool = False) -> None:
         """No dissection without counter-traction: the retraction must still hold the tissue. Before
@@ -73,6 +75,8 @@ class BluntDissectionRun(SubtaskRun):
 
     # ---------------------------------------------------------------- perception
     def _perceive(self) -> None:
+        recent = list(self.recent_groups)
+        pair = self.ctx.save_stereo_pair(self.frame, f"iter_{self.ctx.iterations:03d}")
         located = self.pipeline.locate(self.frame.left, self.frame.right, self.p.line.start_px, self.p.line.end_px, self.recent_groups)
         self.located = located
         self.perceived_frame = self.frame
@@ -99,6 +103,7 @@ class BluntDissectionRun(SubtaskRun):
             image_views={"left image: line, profile and target": image_view(around_px=line), "disparity": image_view(around_px=line, colour_bar=bar)},
             series={"groove depth along the profile (mm)": doc["groove_depth_mm"]},
             timings_ms={k: round(v, 2) for k, v in located.timings_ms.items()},
+            **({"stereo_pair": pair, "recent_groups": recent} if pair else {}),
         )
         if r.status != "ok":
             raise Refusal(f"perception refused: {r.reason}")
@@ -248,6 +253,14 @@ class BluntDissection(SubtaskPlugin):
     ]
     initial = "capture"
     run_class = BluntDissectionRun
+
+    def replay(self, run_dir, events: list[dict], subtask: str, overrides: dict | None = None) -> list[dict]:
+        """``spm replay``: each recorded perception decision of ``subtask`` against the same one
+        re-run on its kept stereo pair, with the recorded perception params or ``overrides`` of
+        them (see :mod:`subtasks.blunt_dissection.replay`)."""
+        from subtasks.blunt_dissection.replay import replay_decisions
+
+        return replay_decisions(run_dir, events, subtask, overrides)
 
     def requirements(self, ctx: PlanContext) -> list[Requirement]:
         p: BluntDissectionParams = ctx.params
