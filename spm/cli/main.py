@@ -67,8 +67,9 @@ def _interrupted() -> int:
     """Exit 130, saying which signal (later ones were ignored: the command was already stopping)."""
     print(f"spm: {interrupts.describe()}", file=sys.stderr)
     # CPython remembers a KeyboardInterrupt that went through an exec() of a string (dataclasses
-    # build their methods so, during the imports) and would end the process by SIGINT instead of
-    # exiting 130, even though it was handled; the next exec() of a string forgets it
+    # and namedtuples build their methods so, during the imports) and, under `python -m`, ends the
+    # process by SIGINT after SystemExit instead of exiting 130, although it was handled; the next
+    # exec() of a string forgets it
     exec("")  # noqa: S102 - a constant, empty string
     return EXIT_INTERRUPTED
 
