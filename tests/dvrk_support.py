@@ -92,13 +92,13 @@ class Master:
 class Sim:
     """``spm dvrk-sim ARGS`` against ``master``; ready when it has published /dvrk_sim."""
 
-    def __init__(self, master: Master, *args: str, log_dir: Path):
+    def __init__(self, master: Master, *args: str, log_dir: Path, start_timeout_s: float = 60.0):
         self.master = master
         self.err_path = log_dir / f"dvrk-sim-{time.monotonic_ns()}.log"
         self.err = open(self.err_path, "w")
         env = dict(os.environ, **master.env())
         self.proc = subprocess.Popen([sys.executable, "-m", "spm.cli.main", "dvrk-sim", *args], cwd=ROOT, env=env, stdout=self.err, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + start_timeout_s  # it imports the scene twice (arm node, cameras): slow on a loaded machine
         while master.param("/dvrk_sim") is None or master.param("/use_sim_time") is not True:
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"spm dvrk-sim did not start (exit {self.proc.poll()}): {self.log()}")

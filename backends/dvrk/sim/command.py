@@ -53,7 +53,14 @@ class DvrkSim(Command):
         p.add_argument("--marker", metavar="ARM", help="draw the hand-eye tool-tip checkerboard at this arm's tip (with --scene)")
         p.add_argument("--seed", type=int, default=1, help="seed of the camera noise")
         p.add_argument("--truth-out", type=Path, help="write the simulator's ground truth (dissections, exposure) here as JSON at exit")
-        p.add_argument("--nice", type=int, default=-10, help="scheduling priority of the arm node (default -10, as a real-time controller; best effort)")
+        p.add_argument("--nice", type=int, default=-10, help="scheduling priority of the arm node (default -10; best effort)")
+        p.add_argument(
+            "--rt-priority",
+            type=int,
+            default=10,
+            help="real-time priority (SCHED_FIFO, 1-99) of the arm node, as the dVRK console's control loop; 0: none (default 10; "
+            "needs root or CAP_SYS_NICE, else a warning and --nice alone: on a loaded machine the state may then be late)",
+        )
         p.add_argument("--duration-s", type=float, help="stop after this many wall seconds")
 
     def run(self, args: argparse.Namespace) -> int:
@@ -62,6 +69,8 @@ class DvrkSim(Command):
         from backends.dvrk.sim import faults
         from backends.dvrk.sim.psm import SimPSM, home_pose
 
+        if not 0 <= args.rt_priority <= 99:
+            raise UsageError(f"--rt-priority must be 0 (none) to 99, got {args.rt_priority}")
         for name, value in (("--rate", args.rate), ("--state-rate-hz", args.state_rate_hz), ("--fps", args.fps), ("--move-speed-mm-s", args.move_speed_mm_s), ("--angular-speed-deg-s", args.angular_speed_deg_s)):
             if not value > 0:
                 raise UsageError(f"{name} must be positive, got {value:g}")
@@ -123,10 +132,12 @@ class DvrkSim(Command):
                     cameras.start()
                 except RuntimeError as exc:
                     raise UsageError(str(exc)) from None
-            from backends.dvrk.priority import set_nice
+            from backends.dvrk.priority import set_nice, set_realtime
 
-            # after the camera process started: rendering keeps the normal priority
+            # after the camera process started: rendering keeps the normal priority; the arm node's
+            # ROS threads, started by node.start(), inherit this thread's
             set_nice(args.nice, lambda why: log(f"dvrk-sim: warning: --nice {args.nice}: {why}; the state may be late on a loaded machine"))
+            set_realtime(args.rt_priority, lambda why: log(f"dvrk-sim: warning: --rt-priority {args.rt_priority}: {why}; the state may be late on a loaded machine"))
             node = SimNode(psms, rate=args.rate, state_rate_hz=args.state_rate_hz, cp_message=cp_message, cameras=cameras, truth=truth, triggers=triggers, truth_out=args.truth_out, log=log)
             node.start()
         except BackendError as exc:

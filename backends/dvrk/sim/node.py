@@ -7,13 +7,28 @@ simulated time by ``rate / state_rate_hz`` s, then publishes each arm's state st
 ``rate`` 1 that is the dVRK's 100 Hz; faster, the state still comes at 100 Hz of wall time.
 Cameras render in their own process (:mod:`backends.dvrk.sim.cameras`), stamped with the
 simulated time at which rendering started. Ground truth goes to the parameters under ``/dvrk_sim``.
+
+One thread does all the work, as the dVRK console's control loop does: the tick. The ROS receive
+threads only decode a command and queue it (:attr:`SimNode.inbox`); the tick applies the queued
+commands, advances the arms and publishes, each topic written to its subscribers' sockets from the
+tick itself (rospy's synchronous publishing). On a loaded machine this is what keeps the 100 Hz
+state on time (measured under two busy processes on two cores, issue 14): with the commands
+applied under a lock from the receive threads and every message handed to one rospy writer thread
+per subscriber, a tick of 2-5 ms of CPU took 30-225 ms of wall time, waiting for the lock and the
+interpreter lock behind those threads, and its messages left later still or were dropped. After
+set-up the objects that live for the whole run are moved out of the garbage collector's reach
+(``gc.freeze``): a full collection over them paused the tick for 70-160 ms. A subscriber that
+stops reading for :data:`SEND_TIMEOUT_S` is disconnected rather than stalling the tick.
 """
 
 from __future__ import annotations
 
+import gc
 import json
+import queue
 import threading
 import time
+import warnings
 
 from backends.dvrk.pacing import WallPacer
 from backends.dvrk.ros1 import convert
@@ -21,6 +36,9 @@ from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
 from backends.dvrk.sim.faults import parse_inject
 
 NS = "/dvrk_sim"
+SEND_TIMEOUT_S = 2.0
+"""A subscriber whose socket takes no data for this long (wall s) is disconnected (it stopped
+reading: its buffers are full); the tick, which writes to it, waits at most this long."""
 
 
 class SimNode:
@@ -35,8 +53,9 @@ class SimNode:
         self.triggers = list(triggers)
         self.truth_out = truth_out
         self.log = log
-        self.lock = threading.RLock()
-        """Guards every SimPSM: ROS callbacks and the tick run in different threads."""
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        """(arm key, command, value) from the ROS receive threads, applied by the tick in arrival
+        order; only the tick touches the SimPSMs and the publishers."""
         self.sim_t = 0.0
         self.ticks = 0
         self._stop = threading.Event()
@@ -63,25 +82,25 @@ class SimNode:
         from std_msgs.msg import Bool, Empty, String
 
         self.m = {"cp": PoseStamped if self.cp_message == "pose" else TransformStamped, "js": JointState, "Bool": Bool, "String": String}
-        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10, tcp_nodelay=True)
+        P = self._publisher
+        self.clock_pub = P("/clock", Clock)
         self.Clock = Clock
         self.pubs: dict[str, dict] = {}
         self.subs = []
         for key, (ns, psm) in self.psms.items():
             cp, js = self.m["cp"], JointState
-            P = rospy.Publisher
             self.pubs[key] = {
-                "measured_cp": P(f"{ns}/measured_cp", cp, queue_size=1, tcp_nodelay=True),
-                "setpoint_cp": P(f"{ns}/setpoint_cp", cp, queue_size=1, tcp_nodelay=True),
-                "measured_js": P(f"{ns}/measured_js", js, queue_size=1, tcp_nodelay=True),
-                "setpoint_js": P(f"{ns}/setpoint_js", js, queue_size=1, tcp_nodelay=True),
-                "jaw/measured_js": P(f"{ns}/jaw/measured_js", js, queue_size=1, tcp_nodelay=True),
-                "jaw/setpoint_js": P(f"{ns}/jaw/setpoint_js", js, queue_size=1, tcp_nodelay=True),
-                "operating_state": P(f"{ns}/operating_state", OperatingState(), queue_size=10, latch=True, tcp_nodelay=True),
-                "goal_reached": P(f"{ns}/goal_reached", Bool, queue_size=10, tcp_nodelay=True),
-                "error": P(f"{ns}/error", String, queue_size=10, latch=True, tcp_nodelay=True),
-                "warning": P(f"{ns}/warning", String, queue_size=10, latch=True, tcp_nodelay=True),
-                "status": P(f"{ns}/status", String, queue_size=10, latch=True, tcp_nodelay=True),
+                "measured_cp": P(f"{ns}/measured_cp", cp),
+                "setpoint_cp": P(f"{ns}/setpoint_cp", cp),
+                "measured_js": P(f"{ns}/measured_js", js),
+                "setpoint_js": P(f"{ns}/setpoint_js", js),
+                "jaw/measured_js": P(f"{ns}/jaw/measured_js", js),
+                "jaw/setpoint_js": P(f"{ns}/jaw/setpoint_js", js),
+                "operating_state": P(f"{ns}/operating_state", OperatingState(), latch=True),
+                "goal_reached": P(f"{ns}/goal_reached", Bool),
+                "error": P(f"{ns}/error", String, latch=True),
+                "warning": P(f"{ns}/warning", String, latch=True),
+                "status": P(f"{ns}/status", String, latch=True),
             }
             S = rospy.Subscriber
             self.subs += [
@@ -100,25 +119,61 @@ class SimNode:
         rospy.set_param(NS, truth)
         self._publish_clock()
         rospy.set_param("/use_sim_time", True)
+        gc.collect()
+        gc.freeze()  # what lives for the whole run: a full collection no longer walks it
 
-    # -- callbacks (rospy threads) --------------------------------------------------------------
+    def _publisher(self, topic: str, msg_class, latch: bool = False):
+        """A synchronous publisher (no ``queue_size``: the tick writes to the sockets itself) with
+        TCP_NODELAY, whose subscribers' sockets time out after :data:`SEND_TIMEOUT_S`."""
+        import rospy
+
+        listener = _SendTimeout()
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*explicit keyword argument 'queue_size'", category=SyntaxWarning)
+            listener.publisher = rospy.Publisher(topic, msg_class, latch=latch, tcp_nodelay=True, subscriber_listener=listener)
+        return listener.publisher
+
+    # -- callbacks (rospy threads): decode and queue, nothing else -----------------------------
     def _cb(self, msg, args) -> None:
         key, what = args
-        _ns, psm = self.psms[key]
-        with self.lock:
-            now = self.sim_t
-            if what == "move_cp":
-                psm.move_cp(convert.pose_from_msg(msg), now)
-            elif what == "servo_cp":
-                psm.servo_cp(convert.pose_from_msg(msg), now)
-            elif what == "jaw/move_jp":
-                psm.jaw_move_jp(float(msg.position[0]) if msg.position else float("nan"), now)
-            elif what == "jaw/servo_jp":
-                psm.jaw_servo_jp(float(msg.position[0]) if msg.position else float("nan"), now)
-            elif what == "hold":
-                psm.hold(now)
-            elif what == "state_command":
-                psm.state_command(msg.string, now)
+        if what in ("move_cp", "servo_cp"):
+            value = convert.pose_from_msg(msg)
+        elif what in ("jaw/move_jp", "jaw/servo_jp"):
+            value = float(msg.position[0]) if msg.position else float("nan")
+        elif what == "state_command":
+            value = msg.string
+        else:
+            value = None
+        self.inbox.put((key, what, value))
+
+    def _apply(self, key: str, what: str, value) -> None:
+        """One queued command, at the simulated time of the last tick (tick thread)."""
+        psm, now = self.psms[key][1], self.sim_t
+        if what == "move_cp":
+            psm.move_cp(value, now)
+        elif what == "servo_cp":
+            psm.servo_cp(value, now)
+        elif what == "jaw/move_jp":
+            psm.jaw_move_jp(value, now)
+        elif what == "jaw/servo_jp":
+            psm.jaw_servo_jp(value, now)
+        elif what == "hold":
+            psm.hold(now)
+        elif what == "state_command":
+            psm.state_command(value, now)
+        elif what == "inject":
+            psm.inject(value, now)
+            self.log(f"dvrk-sim: injected {value} on {key} at t = {now:.3f} s")
+
+    def _apply_inbox(self) -> None:
+        """Every command queued since the last tick, in arrival order, each arm's events published
+        after its own command (tick thread)."""
+        while True:
+            try:
+                key, what, value = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._apply(key, what, value)
             self._flush(key)
 
     def _find(self, arm: str) -> str | None:
@@ -137,13 +192,10 @@ class SimNode:
         if key is None:
             self.log(f"dvrk-sim: inject {msg.data!r}: no arm {arm!r} ({', '.join(self.psms)})")
             return
-        with self.lock:
-            self.psms[key][1].inject(kind, self.sim_t)
-            self._flush(key)
-        self.log(f"dvrk-sim: injected {kind} on {key} at t = {self.sim_t:.3f} s")
+        self.inbox.put((key, "inject", kind))
 
     def _on_move_command(self, psm) -> None:
-        """Fires ``ARM:KIND@N`` triggers (called with the lock held)."""
+        """Fires ``ARM:KIND@N`` triggers (tick thread)."""
         for trig in self.triggers:
             key = self._find(trig.arm)
             if not trig.fired and trig.at_command is not None and key is not None and self.psms[key][1] is psm and psm.move_commands == trig.at_command:
@@ -157,7 +209,7 @@ class SimNode:
         return msg
 
     def _flush(self, key: str) -> None:
-        """Publish the events of one arm's outbox (lock held)."""
+        """Publish the events of one arm's outbox (tick thread)."""
         _ns, psm = self.psms[key]
         pubs = self.pubs[key]
         for topic, value in psm.outbox:
@@ -190,25 +242,26 @@ class SimNode:
 
     # -- loops ---------------------------------------------------------------------------------
     def _tick(self) -> None:
-        with self.lock:
-            self.sim_t += self.rate * self.period
-            self.ticks += 1
-            for trig in self.triggers:
-                key = self._find(trig.arm)
-                if not trig.fired and trig.after_s is not None and key is not None and self.sim_t >= trig.after_s:
-                    trig.fired = True
-                    self.psms[key][1].inject(trig.kind, self.sim_t)
-                    self.log(f"dvrk-sim: {trig.kind} on {key} at t = {self.sim_t:.3f} s")
+        """Apply the queued commands, advance simulated time and the arms, publish."""
+        self._apply_inbox()
+        self.sim_t += self.rate * self.period
+        self.ticks += 1
+        for trig in self.triggers:
+            key = self._find(trig.arm)
+            if not trig.fired and trig.after_s is not None and key is not None and self.sim_t >= trig.after_s:
+                trig.fired = True
+                self.psms[key][1].inject(trig.kind, self.sim_t)
+                self.log(f"dvrk-sim: {trig.kind} on {key} at t = {self.sim_t:.3f} s")
+        for key, (_ns, psm) in self.psms.items():
+            psm.tick(self.sim_t)
+            self._flush(key)
+            self._publish_state(key)
+        self._publish_clock()
+        if self.cameras is not None:
+            self.cameras.set_time(self.sim_t)
             for key, (_ns, psm) in self.psms.items():
-                psm.tick(self.sim_t)
-                self._flush(key)
-                self._publish_state(key)
-            self._publish_clock()
-            if self.cameras is not None:
-                self.cameras.set_time(self.sim_t)
-                for key, (_ns, psm) in self.psms.items():
-                    if key in self.cameras.arms:
-                        self.cameras.set_tip(key, psm.pose)
+                if key in self.cameras.arms:
+                    self.cameras.set_tip(key, psm.pose)
 
     def run(self, duration_s: float | None = None) -> None:
         """Tick until :meth:`stop` (or ``duration_s`` of wall time)."""
@@ -242,3 +295,21 @@ class SimNode:
             doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "arms": {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}})
             self.truth_out.write_text(json.dumps(doc, indent=1))
         self.rospy.signal_shutdown("dvrk-sim stopped")
+
+
+class _SendTimeout:
+    """rospy ``SubscribeListener`` of one publisher: a new subscriber's socket gets a send timeout
+    of :data:`SEND_TIMEOUT_S`, so that a synchronous publish to a subscriber that stopped reading
+    fails (rospy then drops that connection) instead of blocking the tick for good."""
+
+    publisher = None
+
+    def peer_subscribe(self, topic_name, topic_publish, peer_publish) -> None:
+        impl = getattr(self.publisher, "impl", None)
+        for conn in getattr(impl, "connections", None) or []:
+            sock = getattr(conn, "socket", None)
+            if sock is not None and sock.gettimeout() is None:
+                sock.settimeout(SEND_TIMEOUT_S)
+
+    def peer_unsubscribe(self, topic_name, num_peers) -> None:
+        pass
