@@ -11,15 +11,70 @@ import math
 from typing import Annotated, Any, Literal
 
 from annotated_types import Len
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 Id = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")]
 """Identifier of a procedure, phase, subtask, arm or camera."""
 
-Vec3 = Annotated[list[float], Len(3, 3)]
-Range = Annotated[list[float], Len(2, 2)]
+MAX_COORDINATE = 1e6
+"""The largest magnitude of a vector's component (1 km in mm): far beyond any place an arm, a
+camera or tissue can be, and small enough that sums of squares never overflow (a component of
+1e308 passes ``allow_inf_nan`` but squares to infinity and divides by zero downstream)."""
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+Vec3 = Annotated[list[Coordinate], Len(3, 3)]
+Range = Annotated[list[Coordinate], Len(2, 2)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
+AngleDeg = Annotated[float, Field(ge=-180, le=180)]
+"""An angle in degrees, in [-180, 180]."""
+AngleRangeDeg = Annotated[list[AngleDeg], Len(2, 2)]
+LengthMm = Annotated[float, Field(ge=0, le=1000)]
+"""A length of an arm's motion in mm, in [0, 1000] (a PSM's insertion is about 240 mm)."""
+SpeedMmS = Annotated[float, Field(gt=0, le=1000)]
+"""A linear speed in mm/s, in (0, 1000] (a surgical arm moves at tens of mm/s)."""
+RateDegS = Annotated[float, Field(gt=0, le=3600)]
+"""An angular speed in deg/s, in (0, 3600]."""
+DurationS = Annotated[float, Field(gt=0, le=3600)]
+"""A time limit in s, in (0, 3600]: a limit of days never fires and only hides a stall."""
+IMAGE_SIDE_PX = (16, 8192)
+"""The smallest and largest side of a camera image, in pixels."""
+ImageSizePx = Annotated[list[Annotated[int, Field(ge=IMAGE_SIDE_PX[0], le=IMAGE_SIDE_PX[1])]], Len(2, 2)]
+"""Width and height of an image, each in [16, 8192] px."""
+FIELD_OF_VIEW_DEG = (1.0, 170.0)
+"""The plausible horizontal field of view of a pinhole camera, in degrees."""
+BASELINE_MM = (0.1, 1000.0)
+"""The plausible baseline of a stereo camera, in mm (a stereo laparoscope: 4-5 mm; the paper's rig: 50 mm)."""
+
+
+def field_error(title: str, problems: list[tuple[tuple[str | int, ...], str, Any]]) -> ValidationError:
+    """A :class:`~pydantic.ValidationError` with one error per ``(loc, message, value)``, for a
+    model validator to raise: pydantic puts the model's own place in front of each ``loc``, so the
+    error points at the field at fault rather than at the whole mapping."""
+    return ValidationError.from_exception_data(
+        title, [InitErrorDetails(type=PydanticCustomError("value_error", message), loc=loc, input=value) for loc, message, value in problems]
+    )
+
+
+def camera_model_problems(image_size_px: list[int], focal_px: float, baseline_mm: float) -> list[tuple[str, str]]:
+    """``[(field, message)]``: what makes a rectified pinhole stereo camera implausible. Each side
+    of the image within :data:`IMAGE_SIDE_PX`, a horizontal field of view within
+    :data:`FIELD_OF_VIEW_DEG` (focal length and width together), a baseline within :data:`BASELINE_MM`."""
+    out = []
+    lo, hi = IMAGE_SIDE_PX
+    if not all(lo <= side <= hi for side in image_size_px):
+        out.append(("image_size_px", f"image_size_px {list(image_size_px)}: each side must be in [{lo}, {hi}] px"))
+    elif not (math.isfinite(focal_px) and focal_px > 0):
+        out.append(("focal_px", f"focal_px {focal_px:g} must be a positive number of pixels"))
+    else:
+        fov = math.degrees(2 * math.atan(image_size_px[0] / (2 * focal_px)))
+        if not FIELD_OF_VIEW_DEG[0] <= fov <= FIELD_OF_VIEW_DEG[1]:
+            out.append(("focal_px", f"focal_px {focal_px:g} with a {image_size_px[0]} px wide image is a field of view of {fov:.3g} deg; "
+                        f"a camera's is between {FIELD_OF_VIEW_DEG[0]:g} and {FIELD_OF_VIEW_DEG[1]:g} deg"))
+    if not BASELINE_MM[0] <= baseline_mm <= BASELINE_MM[1]:
+        out.append(("baseline_mm", f"baseline_mm {baseline_mm:g} must be in [{BASELINE_MM[0]:g}, {BASELINE_MM[1]:g}] mm"))
+    return out
 
 
 class StrictModel(BaseModel):
@@ -38,12 +93,12 @@ def _check_range(name: str, r: list[float] | None) -> None:
 class WorkspaceLimits(StrictModel):
     """Where the tool tip may go, around the RCM. Defaults: dVRK PSM with a large needle driver."""
 
-    yaw_deg: Range = [-90.98, 90.98]
-    pitch_deg: Range = [-53.0, 53.0]
-    insertion_mm: Range = [0.0, 240.0]
+    yaw_deg: AngleRangeDeg = [-90.98, 90.98]
+    pitch_deg: AngleRangeDeg = [-53.0, 53.0]
+    insertion_mm: Annotated[list[LengthMm], Len(2, 2)] = [0.0, 240.0]
     box_min_mm: Vec3 | None = None
     box_max_mm: Vec3 | None = None
-    wrist_deg: PositiveFloat = 80.0
+    wrist_deg: float = Field(80.0, gt=0, le=180)
 
     @model_validator(mode="after")
     def _ranges(self) -> "WorkspaceLimits":
@@ -60,9 +115,9 @@ class WorkspaceLimits(StrictModel):
 class SpeedLimits(StrictModel):
     """Upper bounds on commanded speeds."""
 
-    linear_mm_s: PositiveFloat = 50.0
-    jaw_deg_s: PositiveFloat = 120.0
-    angular_deg_s: PositiveFloat = 45.0
+    linear_mm_s: SpeedMmS = 50.0
+    jaw_deg_s: RateDegS = 120.0
+    angular_deg_s: RateDegS = 45.0
     """How fast the tool's orientation may turn: a move lasts the longer of its distance at its
     speed and its rotation at this rate (so a move that mostly turns the wrist is never a jump)."""
 
@@ -70,32 +125,43 @@ class SpeedLimits(StrictModel):
 class JawConfig(StrictModel):
     """Jaw angle range; the dVRK large needle driver: -40..80 deg (-0.698..1.396 rad)."""
 
-    min_deg: float = -40.0
-    max_deg: float = 80.0
-    grasp_deg: float = 0.0
+    min_deg: AngleDeg = -40.0
+    max_deg: AngleDeg = 80.0
+    grasp_deg: AngleDeg = 0.0
+    """The angle a grasp closes the jaws to (and a safe stop with ``jaw: close``)."""
 
     @model_validator(mode="after")
     def _ranges(self) -> "JawConfig":
         _check_range("jaw", [self.min_deg, self.max_deg])
+        if not self.min_deg <= self.grasp_deg <= self.max_deg:
+            raise field_error("JawConfig", [(("grasp_deg",), f"grasp_deg {self.grasp_deg:g} is outside the jaw's range [{self.min_deg:g}, {self.max_deg:g}] deg", self.grasp_deg)])
         return self
+
+    def outside(self, angle_deg: float) -> bool:
+        """True if ``angle_deg`` is outside [min_deg, max_deg]."""
+        return not self.min_deg <= angle_deg <= self.max_deg
 
 
 class ArmPose(StrictModel):
     """A tip position in the arm's base frame and a jaw angle."""
 
     position_mm: Vec3
-    jaw_deg: float = 0.0
+    jaw_deg: AngleDeg = 0.0
 
 
 class SafeStop(StrictModel):
     """What the arm does when its subtask faults, times out or fails a check."""
 
     jaw: Literal["open", "close", "keep"] = "open"
-    withdraw_mm: NonNegativeFloat = 0.0
+    """``open``: to ``jaw_open_deg`` (letting go of what it holds); ``close``: to the jaw's
+    ``grasp_deg``; ``keep``: as it is."""
+    withdraw_mm: LengthMm = 0.0
     """First pull back this far along the tool axis (out of tissue), then retreat."""
     retreat: bool = True
-    speed_mm_s: PositiveFloat = 10.0
+    speed_mm_s: SpeedMmS = 10.0
     jaw_open_deg: float = 30.0
+    """Within the arm's jaw range: ``spm validate`` plans the safe stop and checks its jaw move
+    against the arm's limits (:func:`spm.planning.safe_stop_plan`)."""
 
 
 class ArmConfig(StrictModel):
@@ -107,18 +173,35 @@ class ArmConfig(StrictModel):
     speed_limits: SpeedLimits = Field(default_factory=SpeedLimits)
     safe_pose: ArmPose = Field(default_factory=lambda: ArmPose(position_mm=[0.0, 0.0, -60.0]))
     safe_stop: SafeStop = Field(default_factory=SafeStop)
-    move_timeout_s: PositiveFloat = 30.0
+    move_timeout_s: DurationS = 30.0
+
+    @model_validator(mode="after")
+    def _jaw_angles(self) -> "ArmConfig":
+        """The safe pose's jaw angle is one the jaw can take (the safe stop's own angles are
+        checked with its plan, see :func:`spm.planning.safe_stop_plan`)."""
+        if self.jaw is not None and self.jaw.outside(self.safe_pose.jaw_deg):
+            raise field_error("ArmConfig", [(("safe_pose", "jaw_deg"), f"safe_pose.jaw_deg {self.safe_pose.jaw_deg:g} is outside the jaw's range [{self.jaw.min_deg:g}, {self.jaw.max_deg:g}] deg", self.safe_pose.jaw_deg)])
+        return self
 
 
 class CameraConfig(StrictModel):
     """A stereo camera. Rectified pinhole model unless a calibration file is given."""
 
     kind: Literal["stereo"] = "stereo"
-    image_size_px: Annotated[list[int], Len(2, 2)] = [640, 480]
+    image_size_px: ImageSizePx = [640, 480]
+    """Width and height, each in [16, 8192] px."""
     focal_px: PositiveFloat = 800.0
-    baseline_mm: PositiveFloat = 5.0
+    """With the image width, a horizontal field of view between 1 and 170 deg."""
+    baseline_mm: float = Field(5.0, ge=BASELINE_MM[0], le=BASELINE_MM[1])
     calibration: str | None = None
-    frame_timeout_s: PositiveFloat = 2.0
+    frame_timeout_s: DurationS = 2.0
+
+    @model_validator(mode="after")
+    def _plausible(self) -> "CameraConfig":
+        problems = camera_model_problems(self.image_size_px, self.focal_px, self.baseline_mm)
+        if problems:
+            raise field_error("CameraConfig", [((name,), message, getattr(self, name)) for name, message in problems])
+        return self
 
 
 class RecordSpec(StrictModel):

@@ -492,3 +492,29 @@ def apply_step(step: Step, state: ArmState) -> ArmState:
     if isinstance(step, JawMove):
         return ArmState(state.pose, step.angle_rad, None if step.release else state.holding)
     return state
+
+
+def safe_stop_plan(limits: ArmLimits, state: ArmState) -> MotionPlan:
+    """The steps the arm's safe stop commands from ``state`` (``setup.arms.<arm>.safe_stop``), as
+    :meth:`spm.guarded_arm.GuardedArm.safe_stop` sends them: the jaw to ``jaw_open_deg``
+    (``jaw: open``, letting go) or to the jaw's ``grasp_deg`` (``close``) at half the jaw's speed
+    limit; ``withdraw_mm`` back along the tool axis; then, with ``retreat``, to the safe pose. Both
+    moves at ``speed_mm_s`` capped by the arm's linear speed limit (m/s inside). Labels
+    ``safe_stop_jaw``, ``withdraw`` and ``retreat``, as in the run record."""
+    cfg = limits.config.safe_stop
+    steps: list[Step] = []
+    if limits.jaw is not None and cfg.jaw != "keep":
+        angle = deg(cfg.jaw_open_deg) if cfg.jaw == "open" else limits.grasp_jaw
+        steps.append(JawMove(angle, limits.max_jaw_speed / 2, release=cfg.jaw == "open", label="safe_stop_jaw"))
+    speed = min(limits.max_speed, mm(cfg.speed_mm_s))
+    pose = state.pose
+    if cfg.withdraw_mm > 0:
+        pose = pose.translated(-pose.tool_axis * mm(cfg.withdraw_mm))
+        steps.append(Move(pose, speed, "withdraw"))
+    if cfg.retreat:
+        pose = limits.safe_state().pose
+        steps.append(Move(pose, speed, "retreat"))
+    end = state
+    for step in steps:
+        end = apply_step(step, end)
+    return MotionPlan(steps, end)

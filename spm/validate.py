@@ -20,14 +20,14 @@ from pydantic import BaseModel
 
 from spm.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
-from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
+from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec, camera_model_problems
 from spm.origins import fields_for, origin_of
-from spm.planning import ArmLimits, ArmState, PlanBatch, Violation
+from spm.planning import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plan
 from spm.primitive import PlanInput
 from spm.registry import Registry
 from spm.schema_errors import validate_model
 from spm.subtask import PlanContext, PlanError, PrimitiveCall, SubtaskPlugin
-from spm.yamlio import MarkedDict, MarkedList, read_yaml_file
+from spm.yamlio import MarkedDict, MarkedList, locate, read_yaml_file
 
 
 @dataclass
@@ -159,6 +159,10 @@ class Validator:
         self.primitives = registry.components("primitive")
         self.params_seen: dict[tuple, BaseModel] = {}
         """Plugin params already validated, by model and value (see :meth:`params_once`)."""
+        self.setup_node: Any = None
+        self.safe_stop_starts: dict[str, dict[tuple[bytes, bytes], tuple]] = {}
+        """Per arm, every distinct pose a checked plan moves it to, with where (``(call, plan,
+        step index)``): a safe stop may start from each (see :meth:`check_safe_stops`)."""
         self.scene: BaseModel | None = None
         self.base_dir: Path | None = None
 
@@ -194,6 +198,7 @@ class Validator:
                 load_hand_eye(base / file)
             except ValueError as exc:
                 self.error(mark, ("setup", "hand_eye", arm), str(exc).replace(str(base / file), file))
+        self.setup_node = node
 
     def setup(self, node: Any) -> tuple[SetupSpec | None, str | None, BaseModel | None]:
         spec = validate_model(SetupSpec, node, ("setup",), self.errors)
@@ -215,13 +220,25 @@ class Validator:
         self.scene = None
         plugin = self.registry.backend(backend)
         if plugin is not None:
+            self.against_setup(options, raw, ("setup", "backends", backend), spec)
             raw = bnode.get(backend, MarkedDict(mark=getattr(bnode, "mark", None))) if isinstance(bnode, dict) else {}
             options = validate_model(plugin.Options, raw, ("setup", "backends", backend), self.errors)
             scene_node = node.get("scene") if isinstance(node, MarkedDict) else None
             if getattr(plugin, "Scene", None) is not None:
-                self.scene = validate_model(plugin.Scene, scene_node if scene_node is not None else MarkedDict(mark=node.mark), ("setup", "scene"), self.errors)
+                scene_node = scene_node if scene_node is not None else MarkedDict(mark=node.mark)
+                self.scene = validate_model(plugin.Scene, scene_node, ("setup", "scene"), self.errors)
+                self.against_setup(self.scene, scene_node, ("setup", "scene"), spec)
             elif spec.scene:
                 self.error(node.key_mark_of("scene"), "setup.scene", f"backend '{backend}' simulates no scene; remove setup.scene or use a simulating backend")
+    def against_setup(self, model: BaseModel | None, node: Any, loc: tuple, setup: SetupSpec) -> None:
+        """The problems of a backend's validated options or scene that only the setup shows (an
+        injected fault on an arm or camera the setup does not have, a mount of an unknown arm):
+        the model's ``check_against(setup)``, if it has one, returns ``[(path inside the model,
+        message)]``, each reported at its line."""
+        check = getattr(model, "check_against", None)
+        for path, message in check(setup) if check is not None else []:
+            self.error(locate(node, tuple(path)), loc + tuple(path), message)
+
         return spec, backend, options
 
     # ---------------------------------------------------------------- subtasks
@@ -318,6 +335,7 @@ class Validator:
             self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
             ok = False
         params = self.params_once(plugin.Params, node["params"] if "params" in node else None, loc + ("params",), mark)
+            ctx.invalid.add(spec.id)
         calls = self.primitive_calls(node, spec, loc, limits)
         if params is None or not ok:
             return None
@@ -374,6 +392,8 @@ class Validator:
             elif req.kind == "holding":
                 holder = ctx.holders.get(req.target or "")
                 holder_state = ctx.arm_state.get(holder.spec.arm or "") if holder is not None else None
+                elif holder is None and req.target in ctx.invalid:
+                    pass  # its own errors are reported; that it holds nothing follows from them
                 if holder is not None and (holder_state is None or holder_state.holding != holder.id):
                     self.error(mark, rloc, f"'{req.target}' no longer holds the tissue here (released earlier in the phase)")
                 elif holder is None:
@@ -391,11 +411,30 @@ class Validator:
         """Plan ``calls`` (of the subtask ``written``) in turn from ``state``; their checks are
         queued in the arm's batch."""
         batch = self.batches.get(limits.name)
+        starts = self.safe_stop_starts.setdefault(limits.name, {})
         if batch is None:
             batch = self.batches[limits.name] = PlanBatch(limits)
         for call in calls:
+            for index, step in enumerate(plan.steps):
+                if type(step) is Move:
+                    starts.setdefault((step.target.position.tobytes(), step.target.rotation.tobytes()), (step.target, call, plan, index))
             plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
             state = batch.add(plan, state, (call, plan, written))
+    def check_safe_stops(self, limits: dict[str, ArmLimits]) -> None:
+        """Plan every arm's safe stop (:func:`~spm.planning.safe_stop_plan`) from its safe pose
+        (a fault on the first command stops it there) and from every pose a checked plan moves it
+        to, and check each against the arm's limits: the guarded arm would refuse at run time a step
+        that fails here, and leave the arm where the fault caught it. One problem per arm, step
+        (jaw, withdraw, retreat) and kind, at the ``safe_stop`` field that sets it, with the first
+        pose it starts from and how many others."""
+        for name, lim in limits.items():
+            starts = [(pose, origin) for pose, *origin in self.safe_stop_starts.get(name, {}).values()]
+            for (label, kind), hits in _safe_stop_problems(lim, starts).items():
+                origin, violation = hits[0]
+                loc = ("setup", "arms", name, *_SAFE_STOP_FIELDS.get((label, kind), "safe_stop").split("."))
+                mark = locate(self.setup_node, loc[1:]) if self.setup_node is not None else None
+                self.error(mark, loc, f"the safe stop of {name}{_stop_origin(label, origin, len(hits))} would be refused at run time: {label}: {violation}")
+
         return state
 
     def flush_plan_checks(self) -> None:
@@ -415,6 +454,50 @@ class Validator:
         for (mark, loc, violation), calls in at_params.items():
             self.error(mark, loc, f"{violation} (in {', '.join(dict.fromkeys(calls))})")
         self.batches.clear()
+def _safe_stop_problems(limits: ArmLimits, starts: list[tuple[Any, tuple]]) -> dict[tuple[str, str], list[tuple[tuple | None, Violation]]]:
+    """The safe stop of ``limits``' arm planned from its safe state and from each ``(pose,
+    origin)`` of ``starts``, checked in one batch: ``{(step label, violation kind): [(origin, violation)]}``,
+    origin None for the safe state. A move that starts outside the workspace is left out (the step
+    that got there is the problem)."""
+    batch = PlanBatch(limits)
+    safe = limits.safe_state()
+    for pose, origin in [(safe.pose, None)] + starts:
+        start = ArmState(pose, safe.jaw_rad)
+        stop = safe_stop_plan(limits, start)
+        batch.add(stop, start, (origin, stop))
+    found: dict[tuple[str, str], list] = {}
+    for (origin, stop), index, violation in batch.problems(from_outside=False):
+        found.setdefault((stop.steps[index].label, violation.kind), []).append((origin, violation))
+    return found
+
+
+def _stop_origin(label: str, origin: tuple | None, count: int) -> str:
+    """Where a safe stop that breaks a limit starts, for its message: nothing for the jaw move (the
+    same from every pose), else the safe pose or the planned waypoint, and how many others."""
+    if label == "safe_stop_jaw":
+        return ""
+    if origin is None:
+        where = " from its safe pose"
+    else:
+        call, plan, index = origin
+        where = f" from waypoint {index + 1} ({getattr(plan.steps[index], 'label', 'step')}) of {call.loc}"
+    return where + (f" (and from {count - 1} other planned pose{'s' if count > 2 else ''})" if count > 1 else "")
+
+
+_SAFE_STOP_FIELDS = {
+    ("safe_stop_jaw", "jaw_angle"): "safe_stop.jaw_open_deg",
+    ("withdraw", "workspace"): "safe_stop.withdraw_mm",
+    ("withdraw", "wrist"): "safe_stop.withdraw_mm",
+    ("withdraw", "speed"): "safe_stop.speed_mm_s",
+    ("withdraw", "timeout"): "safe_stop.speed_mm_s",
+    ("retreat", "workspace"): "safe_stop.retreat",
+    ("retreat", "speed"): "safe_stop.speed_mm_s",
+    ("retreat", "timeout"): "safe_stop.speed_mm_s",
+}
+"""The ``setup.arms.<arm>`` field that sets what a safe-stop step breaks, by (step label, violation
+kind); anything else: ``safe_stop``. (``jaw: close`` closes to ``jaw.grasp_deg``, which its model
+keeps inside the jaw's range.)"""
+
 
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
@@ -446,6 +529,8 @@ class _WalkState:
     order: list[str] = field(default_factory=list)
     arm_state: dict[str, ArmState | None] = field(default_factory=dict)
     holders: dict[str, ValidSubtask] = field(default_factory=dict)
+    invalid: set[str] = field(default_factory=set)
+    """Subtasks whose params or arm were refused: a requirement naming one is not reported again."""
     written: dict[str, _Written] = field(default_factory=dict)
     """The holders as written (their release plans are checked at the end of the phase)."""
 
@@ -536,6 +621,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
             v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
         phase_ids.setdefault(pspec.id, pmark)
         walk.holders, walk.written = {}, {}
+    v.check_safe_stops(limits)
         subs: list[ValidSubtask] = []
         snodes = pnode["subtasks"]
         for si, snode in enumerate(snodes):
