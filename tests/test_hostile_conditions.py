@@ -81,6 +81,19 @@ def last_positions_mm(events: list[dict]) -> dict[str, list[float]]:
     return last
 
 
+def assert_safe(events: list[dict], arms: set[str], safe_mm=SAFE_POSITION_MM) -> None:
+    """Each of ``arms`` went through a safe stop and ended at its safe pose: its last measured
+    position is there, or it never moved and its safe stop found it there (``already_safe``)."""
+    positions = last_positions_mm(events)
+    for arm in arms:
+        stops = [e for e in events if e["type"] == "safe_stop" and e["arm"] == arm]
+        assert stops, f"{arm} had no safe stop"
+        if arm in positions:
+            assert np.allclose(positions[arm], safe_mm, atol=0.5), (arm, positions[arm])
+        else:
+            assert all(e.get("already_safe") for e in stops), (arm, stops)
+
+
 # ---------------------------------------------------------------- --out
 @pytest.mark.parametrize(
     "target, words",
@@ -314,8 +327,7 @@ def test_a_signal_mid_run_safe_stops_and_exits_130(write, tmp_path, signame, mom
     assert events[-1]["type"] == "run_end" and events[-1]["status"] == "aborted"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "aborted" and summary["reason"] == "interrupted by the operator"
-    for arm, position in last_positions_mm(events).items():  # an arm that never moved is still at home
-        assert np.allclose(position, SAFE_POSITION_MM, atol=0.5), (arm, position)
+    assert_safe(events, {"psm1", "psm2"} if moment != "homing" else set(last_positions_mm(events)))
 
 
 def test_a_burst_of_signals_does_not_cut_the_safe_stop_short(write, tmp_path):
@@ -331,10 +343,8 @@ def test_a_burst_of_signals_does_not_cut_the_safe_stop_short(write, tmp_path):
     assert re.search(r"; \d+ later signals? ignored while stopping$", err.splitlines()[-1]), err
     events = record_lines(out)
     assert not [e for e in events if e["type"] == "fault" and "safe stop incomplete" in e["reason"]]
-    positions = last_positions_mm(events)
-    assert set(positions) == {"psm1", "psm2"}
-    for arm, position in positions.items():
-        assert np.allclose(position, SAFE_POSITION_MM, atol=0.5), (arm, position)
+    assert_safe(events, {"psm1", "psm2"})
+    assert [e["subtask"] for e in events if e["type"] == "safe_stop" and e["arm"] == "psm2" and not e.get("already_safe")] == ["hold_tissue"]
     assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
 
 
@@ -373,9 +383,7 @@ def test_every_injected_arm_fault_ends_with_every_movable_arm_safe(write, tmp_pa
     assert res.code == 1, res.out + res.err
     events = record_lines(out)
     assert events[-1]["type"] == "run_end" and (out / "summary.json").is_file()
-    positions = last_positions_mm(events)
-    for arm in moving & set(positions):
-        assert np.allclose(positions[arm], SAFE_POSITION_MM, atol=0.5), (arm, positions[arm])
+    assert_safe(events, moving)
     for arm in {"psm1", "psm2"} - moving:
         assert any(e["type"] == "fault" and e.get("arm") == arm and "safe stop incomplete" in e["reason"] for e in events), arm
 
@@ -393,8 +401,6 @@ def test_a_camera_without_frames_ends_with_both_arms_safe(tmp_path):
     assert res.code == 1, res.out + res.err
     assert "camera" in res.err
     events = record_lines(out)
-    positions = last_positions_mm(events)
-    assert set(positions) == {"psm1", "psm2"}
-    for arm, position in positions.items():
-        assert np.allclose(position, [0, 0, -40], atol=0.5), (arm, position)
+    assert_safe(events, {"psm1", "psm2"})
+    assert [e["subtask"] for e in events if e["type"] == "safe_stop" and e["arm"] == "psm2" and not e.get("already_safe")] == ["retract_gallbladder"]
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
