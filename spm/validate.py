@@ -159,12 +159,12 @@ class Validator:
         self.primitives = registry.components("primitive")
         self.params_seen: dict[tuple, BaseModel] = {}
         """Plugin params already validated, by model and value (see :meth:`params_once`)."""
+        self.scene: BaseModel | None = None
+        self.base_dir: Path | None = None
         self.setup_node: Any = None
         self.safe_stop_starts: dict[str, dict[tuple[bytes, bytes], tuple]] = {}
         """Per arm, every distinct pose a checked plan moves it to, with where (``(call, plan,
         step index)``): a safe stop may start from each (see :meth:`check_safe_stops`)."""
-        self.scene: BaseModel | None = None
-        self.base_dir: Path | None = None
 
     def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
         self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))  # Loc too
@@ -198,9 +198,9 @@ class Validator:
                 load_hand_eye(base / file)
             except ValueError as exc:
                 self.error(mark, ("setup", "hand_eye", arm), str(exc).replace(str(base / file), file))
-        self.setup_node = node
 
     def setup(self, node: Any) -> tuple[SetupSpec | None, str | None, BaseModel | None]:
+        self.setup_node = node
         spec = validate_model(SetupSpec, node, ("setup",), self.errors)
         if spec is None:
             return None, None, None
@@ -220,9 +220,9 @@ class Validator:
         self.scene = None
         plugin = self.registry.backend(backend)
         if plugin is not None:
-            self.against_setup(options, raw, ("setup", "backends", backend), spec)
             raw = bnode.get(backend, MarkedDict(mark=getattr(bnode, "mark", None))) if isinstance(bnode, dict) else {}
             options = validate_model(plugin.Options, raw, ("setup", "backends", backend), self.errors)
+            self.against_setup(options, raw, ("setup", "backends", backend), spec)
             scene_node = node.get("scene") if isinstance(node, MarkedDict) else None
             if getattr(plugin, "Scene", None) is not None:
                 scene_node = scene_node if scene_node is not None else MarkedDict(mark=node.mark)
@@ -230,6 +230,8 @@ class Validator:
                 self.against_setup(self.scene, scene_node, ("setup", "scene"), spec)
             elif spec.scene:
                 self.error(node.key_mark_of("scene"), "setup.scene", f"backend '{backend}' simulates no scene; remove setup.scene or use a simulating backend")
+        return spec, backend, options
+
     def against_setup(self, model: BaseModel | None, node: Any, loc: tuple, setup: SetupSpec) -> None:
         """The problems of a backend's validated options or scene that only the setup shows (an
         injected fault on an arm or camera the setup does not have, a mount of an unknown arm):
@@ -238,8 +240,6 @@ class Validator:
         check = getattr(model, "check_against", None)
         for path, message in check(setup) if check is not None else []:
             self.error(locate(node, tuple(path)), loc + tuple(path), message)
-
-        return spec, backend, options
 
     # ---------------------------------------------------------------- subtasks
     def primitive_calls(self, node: MarkedDict, spec: SubtaskSpec, loc: tuple, arm: ArmLimits | None) -> list[PrimitiveCall]:
@@ -335,9 +335,9 @@ class Validator:
             self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
             ok = False
         params = self.params_once(plugin.Params, node["params"] if "params" in node else None, loc + ("params",), mark)
-            ctx.invalid.add(spec.id)
         calls = self.primitive_calls(node, spec, loc, limits)
         if params is None or not ok:
+            ctx.invalid.add(spec.id)
             return None
         pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
         self.requirements(plugin, pctx, node, loc, ctx)
@@ -392,10 +392,10 @@ class Validator:
             elif req.kind == "holding":
                 holder = ctx.holders.get(req.target or "")
                 holder_state = ctx.arm_state.get(holder.spec.arm or "") if holder is not None else None
-                elif holder is None and req.target in ctx.invalid:
-                    pass  # its own errors are reported; that it holds nothing follows from them
                 if holder is not None and (holder_state is None or holder_state.holding != holder.id):
                     self.error(mark, rloc, f"'{req.target}' no longer holds the tissue here (released earlier in the phase)")
+                elif holder is None and req.target in ctx.invalid:
+                    pass  # its own errors are reported; that it holds nothing follows from them
                 elif holder is None:
                     in_phase = [h for h in ctx.holders]
                     self.error(
@@ -411,15 +411,17 @@ class Validator:
         """Plan ``calls`` (of the subtask ``written``) in turn from ``state``; their checks are
         queued in the arm's batch."""
         batch = self.batches.get(limits.name)
-        starts = self.safe_stop_starts.setdefault(limits.name, {})
         if batch is None:
             batch = self.batches[limits.name] = PlanBatch(limits)
+        starts = self.safe_stop_starts.setdefault(limits.name, {})
         for call in calls:
+            plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
+            state = batch.add(plan, state, (call, plan, written))
             for index, step in enumerate(plan.steps):
                 if type(step) is Move:
                     starts.setdefault((step.target.position.tobytes(), step.target.rotation.tobytes()), (step.target, call, plan, index))
-            plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
-            state = batch.add(plan, state, (call, plan, written))
+        return state
+
     def check_safe_stops(self, limits: dict[str, ArmLimits]) -> None:
         """Plan every arm's safe stop (:func:`~spm.planning.safe_stop_plan`) from its safe pose
         (a fault on the first command stops it there) and from every pose a checked plan moves it
@@ -434,8 +436,6 @@ class Validator:
                 loc = ("setup", "arms", name, *_SAFE_STOP_FIELDS.get((label, kind), "safe_stop").split("."))
                 mark = locate(self.setup_node, loc[1:]) if self.setup_node is not None else None
                 self.error(mark, loc, f"the safe stop of {name}{_stop_origin(label, origin, len(hits))} would be refused at run time: {label}: {violation}")
-
-        return state
 
     def flush_plan_checks(self) -> None:
         """Report the problems of every plan queued. A problem traced to a param of its subtask is
@@ -454,6 +454,8 @@ class Validator:
         for (mark, loc, violation), calls in at_params.items():
             self.error(mark, loc, f"{violation} (in {', '.join(dict.fromkeys(calls))})")
         self.batches.clear()
+
+
 def _safe_stop_problems(limits: ArmLimits, starts: list[tuple[Any, tuple]]) -> dict[tuple[str, str], list[tuple[tuple | None, Violation]]]:
     """The safe stop of ``limits``' arm planned from its safe state and from each ``(pose,
     origin)`` of ``starts``, checked in one batch: ``{(step label, violation kind): [(origin, violation)]}``,
@@ -498,8 +500,6 @@ _SAFE_STOP_FIELDS = {
 kind); anything else: ``safe_stop``. (``jaw: close`` closes to ``jaw.grasp_deg``, which its model
 keeps inside the jaw's range.)"""
 
-
-
 _PLAIN = frozenset((str, int, float, bool, type(None)))
 
 
@@ -529,10 +529,10 @@ class _WalkState:
     order: list[str] = field(default_factory=list)
     arm_state: dict[str, ArmState | None] = field(default_factory=dict)
     holders: dict[str, ValidSubtask] = field(default_factory=dict)
-    invalid: set[str] = field(default_factory=set)
-    """Subtasks whose params or arm were refused: a requirement naming one is not reported again."""
     written: dict[str, _Written] = field(default_factory=dict)
     """The holders as written (their release plans are checked at the end of the phase)."""
+    invalid: set[str] = field(default_factory=set)
+    """Subtasks whose params or arm were refused: a requirement naming one is not reported again."""
 
 
 def _all_ids(phases: Any) -> set[str]:
@@ -621,7 +621,6 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
             v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
         phase_ids.setdefault(pspec.id, pmark)
         walk.holders, walk.written = {}, {}
-    v.check_safe_stops(limits)
         subs: list[ValidSubtask] = []
         snodes = pnode["subtasks"]
         for si, snode in enumerate(snodes):
@@ -647,6 +646,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
         phases.append(ValidPhase(pspec, subs, releases, Loc(ploc)))
 
     v.flush_plan_checks()
+    v.check_safe_stops(limits)
     if v.errors or procedure is None or setup is None or backend_name is None or options is None:
         raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
     return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits, v.scene)
