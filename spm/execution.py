@@ -32,7 +32,7 @@ class RunContext:
     record_images: str = "decisions"
     """``setup.record.images``: which stereo pairs :meth:`save_stereo_pair` and :meth:`capture`
     keep (``decisions``, ``all``, ``none``)."""
-    _saved_pairs: dict[int, dict[str, str]] = field(default_factory=dict, repr=False)
+    _saved_pairs: dict[int, tuple[StereoFrame, dict[str, str]]] = field(default_factory=dict, repr=False)
     _captures: int = field(default=0, repr=False)
 
     @property
@@ -145,13 +145,15 @@ class RunContext:
         relative to the record (the same ones again for a frame already kept), or None.
 
         Cost: two 8-bit PNGs of the camera's size per pair, e.g. about 1 MB for 640 x 480 texture."""
-        kept = self._saved_pairs.get(id(frame))
-        if kept is not None:
-            return kept
+        known = self._saved_pairs.get(id(frame))
+        if known is not None and known[0] is frame:
+            return known[1]
         if self.record_images == "none" or (not decision and self.record_images != "all"):
             return None
         kept = {side: self.save_image(f"{name}_{side}.png", getattr(frame, side)) for side in ("left", "right")}
-        self._saved_pairs = {id(frame): kept}  # only the newest frame: an id can be reused once a frame is freed
+        self._saved_pairs[id(frame)] = (frame, kept)  # the frame itself is held, so its id is not reused
+        while len(self._saved_pairs) > 4:
+            self._saved_pairs.pop(next(iter(self._saved_pairs)))
         return kept
 
     def capture(self, camera: str | None = None) -> StereoFrame:

@@ -12,7 +12,7 @@ HOOKS = [name for name, fn in inspect.getmembers(hookspecs, inspect.isfunction) 
 
 
 def test_there_are_hooks():
-    assert set(HOOKS) == {"spm_register_subtasks", "spm_register_primitives", "spm_register_backends", "spm_register_perception", "spm_register_commands"}
+    assert set(HOOKS) == {"spm_register_subtasks", "spm_register_primitives", "spm_register_backends", "spm_register_perception", "spm_register_commands", "spm_register_sweep_functions"}
 
 
 def test_every_hook_has_a_contract_docstring():

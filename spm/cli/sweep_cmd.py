@@ -92,7 +92,7 @@ def _first_variant_valid(spec) -> bool:
 
     import yaml
 
-    from spm.diagnostics import WorkflowError
+    from spm.diagnostics import WorkflowError, format_loc
     from spm.plugins import get_registry
     from spm.sweep.campaign import task_of
     from spm.sweep.sample import build_variant
@@ -108,11 +108,53 @@ def _first_variant_valid(spec) -> bool:
             validate_file(path, backend=spec.model.backend)
         except WorkflowError as exc:
             print(f"spm: error: the first sample's workflow ({spec.model.workflow} with its values) is invalid:", file=sys.stderr)
+            sites = _spec_sites(spec)
             for d in exc.diagnostics:
-                print(f"  {d.loc}: {d.message}" if d.loc else f"  {d.message}", file=sys.stderr)
+                where = _site_of(d.loc, sites)
+                if where is not None:
+                    loc, dotted = where
+                    m = spec.mark(*loc)
+                    print(f"{m.file}:{m.line}:{m.column}: error: {format_loc(loc)}: {dotted}: {d.message}", file=sys.stderr)
+                else:
+                    print(f"  {d.loc}: {d.message}" if d.loc else f"  {d.message}", file=sys.stderr)
             print("nothing was run", file=sys.stderr)
             return False
     return True
+
+
+def _document_path(spec, dotted: str) -> str:
+    """``subtasks.<id>.rest`` as the validator names it: ``procedure.phases.I.subtasks.J.rest``."""
+    parts = dotted.split(".")
+    if parts[0] != "subtasks" or len(parts) < 3:
+        return dotted
+    for i, phase in enumerate((spec.base_doc.get("procedure") or {}).get("phases") or []):
+        for j, item in enumerate((phase or {}).get("subtasks") or []):
+            if isinstance(item, dict) and (item.get("id") == parts[1] or (item.get("id") is None and str(item.get("use", "")).endswith("#" + parts[1]))):
+                return ".".join(["procedure", "phases", str(i), "subtasks", str(j), *parts[2:]])
+    return dotted
+
+
+def _spec_sites(spec) -> list[tuple[tuple, str, str]]:
+    """(SPEC loc, dotted path as written, as the validator names it) of every path the SPEC sets."""
+    out = [(("set", k), k, _document_path(spec, k)) for k in spec.model.set]
+    for name, factor in spec.model.vary.items():
+        for j, dotted in enumerate(factor.paths):
+            loc = ("vary", name, "path") + ((j,) if isinstance(factor.path, list) else ())
+            out.append((loc, dotted, _document_path(spec, dotted)))
+    return out
+
+
+def _site_of(diag_loc: str, sites) -> tuple[tuple, str] | None:
+    """The SPEC entry whose path leads to (or through) the problem at ``diag_loc``."""
+    import re
+
+    at = re.sub(r"\[(\d+)\]", r".\1", diag_loc or "")
+    if not at:
+        return None
+    for loc, dotted, doc_path in sites:
+        if doc_path == at or doc_path.startswith(at + ".") or at.startswith(doc_path + "."):
+            return loc, dotted
+    return None
 
 
 def _summary(outcome, out: Path, where: str) -> None:
