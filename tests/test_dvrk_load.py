@@ -13,7 +13,12 @@ collector, and runs at a real-time priority as the dVRK console does.
 Here the scenario runs with the workflow's own safety margins, the 50 ms watchdog among them,
 against the real simulator over a real ROS master, while two ``while True: pass`` processes keep
 both cores busy. Shortened as in test_dvrk_scenario.py (a shallower exposure target, at most 4
-iterations) and at 5x real time to stay within the CI's time.
+iterations) and at 5x real time to stay within the CI's time. Besides the run's success, the
+simulator's own record of the wall time between its ticks (``tick_gaps`` in its truth file) must
+never exceed the watchdog's 50 ms: the publisher's side of a stale state, measured where it starts.
+With the simulator as it was, on this two-core machine with other work running, the same test
+failed twice out of two (``/PSM1/measured_cp is 65 ms old``; ticks up to 70 ms apart, 4 over
+50 ms); now the longest gap was 12 ms.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+
 import pytest
 
 from conftest import ROOT, events
@@ -84,7 +90,8 @@ def master(tmp_path):
 
 def test_calot_scenario_with_two_busy_processes(master, busy_cores, tmp_path):
     wf = calot_with_the_real_margins(tmp_path)
-    sim = Sim(master, "--scene", wf, "--rate", RATE, log_dir=tmp_path)  # its start-up is not what is measured
+    truth = tmp_path / "truth.json"
+    sim = Sim(master, "--scene", wf, "--rate", RATE, "--truth-out", str(truth), log_dir=tmp_path)  # its start-up is not what is measured
     try:
         busy_cores.start()
         out = tmp_path / "run"
@@ -103,3 +110,5 @@ def test_calot_scenario_with_two_busy_processes(master, busy_cores, tmp_path):
     ev = events(out)
     assert not [e for e in ev if "watchdog" in json.dumps(e)]
     assert {c["arm"] for c in ev if c["type"] == "command"} == {"psm1", "psm2"}
+    gaps = json.loads(truth.read_text())["tick_gaps"]
+    assert gaps["over"] == 0, gaps  # the publisher's side: no state went out later than the watchdog's limit

@@ -58,6 +58,8 @@ class SimNode:
         order; only the tick touches the SimPSMs and the publishers."""
         self.sim_t = 0.0
         self.ticks = 0
+        self.tick_gaps = TickGaps()
+        """The wall time between the starts of consecutive ticks: how late the state went out."""
         self._stop = threading.Event()
         if cameras is not None:
             for key, (_ns, psm) in psms.items():
@@ -269,6 +271,7 @@ class SimNode:
         pacer = WallPacer(self.period, self._stop.wait)
         try:
             while not self._stop.is_set():
+                self.tick_gaps.tick(time.monotonic())
                 self._tick()
                 if t_end is not None and time.monotonic() > t_end:
                     break
@@ -292,9 +295,31 @@ class SimNode:
             self.cameras.stop()  # writes its part of the truth file
         if self.truth_out is not None:
             doc = json.loads(self.truth_out.read_text()) if self.cameras is not None and self.truth_out.is_file() else {}
-            doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "arms": {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}})
+            doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "tick_gaps": self.tick_gaps.summary(), "arms": {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}})
             self.truth_out.write_text(json.dumps(doc, indent=1))
         self.rospy.signal_shutdown("dvrk-sim stopped")
+
+
+class TickGaps:
+    """Wall time between the starts of consecutive ticks (s): the publisher's side of a stale state."""
+
+    LATE_S = 0.05
+    """A gap longer than this is counted (the dVRK backend's default watchdog limit)."""
+
+    def __init__(self) -> None:
+        self.last_s: float | None = None
+        self.max_s = 0.0
+        self.late = 0
+
+    def tick(self, now_s: float) -> None:
+        if self.last_s is not None:
+            gap = now_s - self.last_s
+            self.max_s = max(self.max_s, gap)
+            self.late += gap > self.LATE_S
+        self.last_s = now_s
+
+    def summary(self) -> dict:
+        return {"max_s": round(self.max_s, 4), "over_s": self.LATE_S, "over": self.late}
 
 
 class _SendTimeout:
