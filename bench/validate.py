@@ -1,16 +1,22 @@
-"""Benchmark of ``spm validate``: how long :func:`spm.validate.validate_file` takes as workflows grow.
+"""Benchmark of ``spm validate``, against the goals of issue 16, in one run.
 
 What it measures
-    For workflows of 10, 100, 1,000 and 10,000 subtasks (generated in a temporary directory), the
-    wall time of ``validate_file(path)``: the whole pipeline, i.e. reading and parsing the YAML with
-    marks, ``use`` composition, the schema of every node, the plugins' params, ``after`` references,
-    requirements and the static motion plan of every subtask checked against its arm's limits.
-    The clock stops when ``validate_file`` returns the validated workflow. Freeing that workflow
-    afterwards (a caller keeps it, to run it) is timed separately and reported as "release".
-    Each size is validated N times (default 5; best and median reported). As a baseline measured in the same
-    run, the same file is read and parsed bare with ``yaml.load(text, Loader=yaml.CSafeLoader)``
-    (``SafeLoader`` when PyYAML has no libyaml), so the ratio validate/parse says how much the
-    validation costs beyond YAML parsing.
+    1. Start-up, as a user feels it: ``spm validate -q workflows/cholecystectomy.yaml`` as a whole
+       process (``python -m spm.cli.main``), wall time and peak memory (the child's maximum resident
+       set, from ``os.wait4``), against a process that only imports what any such tool needs,
+       ``python -c "import yaml, pydantic, pluggy, transitions, numpy"``, run alternately in the
+       same loop. Goals: at most 2x the baseline's median time, at most 60 MiB.
+    2. Size: for generated workflows of 10, 100, 1,000 and 10,000 subtasks, the wall time of
+       ``validate_file(path)`` in this process: the whole pipeline (reading and parsing the YAML
+       with marks, ``use`` composition, the schema of every node, the plugins' params, ``after``
+       references, requirements and the static motion plan of every subtask checked against its
+       arm's limits). The clock stops when ``validate_file`` returns. In the same run, the bare
+       libyaml parse of the same file (``yaml._yaml.CParser``, every event read: the part of the
+       loader that is libyaml) is timed as its own row. Goals: 10,000 subtasks in at most 3 s,
+       and linear growth, t(10,000) / t(1,000) at most 12 (medians).
+
+    Garbage collection is in the same state for the project and every baseline: enabled, as
+    Python starts (``spm`` no longer switches it), with a ``gc.collect()`` before each timed call.
 
     The generated workflows look like real ones: phases of 10 subtasks, each a surgeon hand-over,
     a ``retraction`` on psm2 (two phases in three; the third gives psm2 a ``sequence`` instead),
@@ -19,51 +25,50 @@ What it measures
     the phase and in the previous phase) and a closing surgeon check. The setup (psm1, psm2, their
     workspace, speed limits and safe poses, a stereo camera, the dry-run backend) is the one in
     workflows/cholecystectomy.yaml. Every generated workflow must validate without error; the
-    benchmark stops with an AssertionError otherwise.
-
-    Reported per size: subtasks, file size, validate median and best (s), per-subtask time (us,
-    from the median), release median (s), baseline parse median (s) and the ratio validate/parse (medians). Then the
-    linearity check (per-subtask time at 10,000 over that at 1,000; near 1 means linear) and
-    whether 10,000 subtasks validate in under 2 s (median), as ``target_10000_under_2s``.
-
-    One validation of a small workflow runs first and is not timed, so that loading the plugins
-    (cached per process) is not charged to the smallest size.
+    benchmark stops with an AssertionError otherwise. One validation of a small workflow runs
+    first and is not timed, so that loading the plugins is not charged to the smallest size.
 
 How to run
     make bench
     .venv/bin/python bench/validate.py                # table on stderr, one JSON object on stdout
     .venv/bin/python bench/validate.py --json-only    # JSON only
-    .venv/bin/python bench/validate.py --sizes 10,1000 --repeat 7
+    .venv/bin/python bench/validate.py --sizes 10,1000 --repeat 7 --startup-repeat 9
 
-The exit code is 0 whether or not the target is met (this is a benchmark, not a test); the
-verdict is printed. It is non-zero only if a generated workflow fails to validate.
+The exit code is 0 whether or not the goals are met (this is a benchmark, not a test); the
+verdicts are printed. It is non-zero only if a generated workflow fails to validate.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
 import platform
 import random
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import yaml
+from yaml._yaml import CParser
 
 from spm.diagnostics import WorkflowError
 from spm.validate import validate_file
 
-try:
-    BASELINE_LOADER = yaml.CSafeLoader
-except AttributeError:  # PyYAML built without libyaml
-    BASELINE_LOADER = yaml.SafeLoader
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "workflows" / "cholecystectomy.yaml"
+BASELINE_IMPORTS = "import yaml, pydantic, pluggy, transitions, numpy"
 
 DEFAULT_SIZES = (10, 100, 1000, 10000)
 TARGET_SIZE = 10000
-TARGET_S = 2.0
+TARGET_S = 3.0
+LINEARITY_MAX = 12.0
+STARTUP_RATIO_MAX = 2.0
+STARTUP_PEAK_MIB_MAX = 60.0
 PHASE_SIZE = 10
 
 SETUP = """\
@@ -209,7 +214,7 @@ def check_valid(path: Path, n_subtasks: int) -> None:
     try:
         wf = validate_file(path)
     except WorkflowError as exc:
-        shown = "\n".join(str(d) for d in exc.diagnostics[:20]) if hasattr(exc, "diagnostics") else str(exc)
+        shown = "\n".join(str(d) for d in exc.diagnostics[:20])
         raise AssertionError(f"generated workflow {path} does not validate:\n{shown}") from None
     subs = list(wf.subtasks())
     if len(subs) != n_subtasks:
@@ -219,141 +224,177 @@ def check_valid(path: Path, n_subtasks: int) -> None:
         raise AssertionError(f"{path}: robot subtasks without a static plan: {unchecked[:5]}")
 
 
-def timed_validation(path: Path, repeat: int) -> tuple[list[float], list[float]]:
-    """Wall times of ``validate_file(path)``, up to its return of the validated workflow, and of
-    releasing that workflow afterwards (a caller keeps it to run it: freeing its objects is not
-    validation, but it is measured too)."""
-    validate_times, release_times = [], []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        workflow = validate_file(path)
-        t1 = time.perf_counter()
-        del workflow
-        release_times.append(time.perf_counter() - t1)
-        validate_times.append(t1 - t0)
-    return validate_times, release_times
-
-
 def timed(fn, repeat: int) -> list[float]:
+    """Wall times (s) of ``fn()``, each after a full collection, the collector left as it is (on)."""
     times = []
     for _ in range(repeat):
+        gc.collect()
         t0 = time.perf_counter()
-        fn()
+        result = fn()
         times.append(time.perf_counter() - t0)
+        del result
     return times
 
 
-def default_repeat(n_subtasks: int) -> int:
-    return 5
+def libyaml_parse(text: str) -> int:
+    """Read every event libyaml produces for ``text`` (no Python values built); the event count."""
+    parser = CParser(text)
+    count = 0
+    while parser.get_event() is not None:
+        count += 1
+    parser.dispose()
+    return count
 
 
-def bench_size(directory: Path, n_subtasks: int, repeat: int | None) -> dict:
-    path = directory / f"bench_{n_subtasks}.yaml"
-    path.write_text(generate(n_subtasks), encoding="utf-8")
-    check_valid(path, n_subtasks)
-    n = repeat or default_repeat(n_subtasks)
-
-    validate_times, release_times = timed_validation(path, n)
-    parse_times = timed(lambda: yaml.load(path.read_text(encoding="utf-8"), Loader=BASELINE_LOADER), n)
-
-    v_median = statistics.median(validate_times)
-    p_median = statistics.median(parse_times)
+def _row(what: str, n_subtasks: int, file_bytes: int, times: list[float]) -> dict:
+    median = statistics.median(times)
     return {
+        "what": what,
         "subtasks": n_subtasks,
-        "file_bytes": path.stat().st_size,
-        "repeat": n,
-        "validate_median_s": v_median,
-        "validate_best_s": min(validate_times),
-        "release_median_s": statistics.median(release_times),
-        "per_subtask_us": v_median / n_subtasks * 1e6,
-        "parse_median_s": p_median,
-        "parse_best_s": min(parse_times),
-        "ratio_validate_parse": v_median / p_median if p_median > 0 else None,
+        "file_bytes": file_bytes,
+        "repeat": len(times),
+        "median_s": median,
+        "best_s": min(times),
+        "per_subtask_us": median / n_subtasks * 1e6,
     }
 
 
-def run(sizes: list[int], repeat: int | None) -> dict:
+def bench_size(directory: Path, n_subtasks: int, repeat: int) -> list[dict]:
+    """The validate row and the bare libyaml row of a generated workflow of ``n_subtasks``."""
+    path = directory / f"bench_{n_subtasks}.yaml"
+    path.write_text(generate(n_subtasks), encoding="utf-8")
+    check_valid(path, n_subtasks)
+    size = path.stat().st_size
+    validate_times = timed(lambda: validate_file(path), repeat)
+    parse_times = timed(lambda: libyaml_parse(path.read_text(encoding="utf-8")), repeat)
+    return [_row("validate_file", n_subtasks, size, validate_times), _row("libyaml parse", n_subtasks, size, parse_times)]
+
+
+def _run_process(argv: list[str]) -> tuple[float, float, int]:
+    """Wall time (s), peak resident memory (MiB) and exit code of the process ``argv``."""
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        _pid, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = code = os.waitstatus_to_exitcode(status)
+        if code != 0:
+            err.seek(0)
+            raise AssertionError(f"{' '.join(argv)} exited {code}:\n{err.read().decode(errors='replace')}")
+    return wall, usage.ru_maxrss / 1024.0, code  # ru_maxrss is in KiB on Linux
+
+
+def bench_startup(repeat: int) -> dict:
+    """``spm validate`` of the shipped workflow as a whole process, against the baseline imports."""
+    spm = [sys.executable, "-m", "spm.cli.main", "validate", "-q", str(SHIPPED)]
+    baseline = [sys.executable, "-c", BASELINE_IMPORTS]
+    _run_process(spm), _run_process(baseline)  # warm the file cache, untimed
+    spm_runs, base_runs = [], []
+    for _ in range(repeat):  # alternately, so that load on the machine falls on both alike
+        spm_runs.append(_run_process(spm))
+        base_runs.append(_run_process(baseline))
+    spm_s = statistics.median(r[0] for r in spm_runs)
+    base_s = statistics.median(r[0] for r in base_runs)
+    return {
+        "command": "spm validate -q workflows/cholecystectomy.yaml",
+        "baseline": f'python -c "{BASELINE_IMPORTS}"',
+        "repeat": repeat,
+        "spm_median_s": spm_s,
+        "spm_best_s": min(r[0] for r in spm_runs),
+        "baseline_median_s": base_s,
+        "baseline_best_s": min(r[0] for r in base_runs),
+        "ratio": spm_s / base_s,
+        "spm_peak_mib": max(r[1] for r in spm_runs),
+        "baseline_peak_mib": max(r[1] for r in base_runs),
+    }
+
+
+def run(sizes: list[int], repeat: int, startup_repeat: int) -> dict:
+    startup = bench_startup(startup_repeat) if startup_repeat > 0 else None
     with tempfile.TemporaryDirectory(prefix="spm-bench-") as tmp:
         directory = Path(tmp)
         warm = directory / "warmup.yaml"
         warm.write_text(generate(PHASE_SIZE, seed=1), encoding="utf-8")
         check_valid(warm, PHASE_SIZE)  # loads the plugins once, untimed
-        results = [bench_size(directory, n, repeat) for n in sizes]
-
-    by_size = {r["subtasks"]: r for r in results}
-    linearity = None
-    if 1000 in by_size and TARGET_SIZE in by_size:
-        linearity = by_size[TARGET_SIZE]["per_subtask_us"] / by_size[1000]["per_subtask_us"]
-    target = by_size[TARGET_SIZE]["validate_median_s"] < TARGET_S if TARGET_SIZE in by_size else None
+        rows = [row for n in sizes for row in bench_size(directory, n, repeat)]
+    validate = {r["subtasks"]: r for r in rows if r["what"] == "validate_file"}
+    goals: dict = {}
+    if startup is not None:
+        goals["startup_ratio"] = {"value": startup["ratio"], "max": STARTUP_RATIO_MAX, "met": startup["ratio"] <= STARTUP_RATIO_MAX}
+        goals["startup_peak_mib"] = {"value": startup["spm_peak_mib"], "max": STARTUP_PEAK_MIB_MAX, "met": startup["spm_peak_mib"] <= STARTUP_PEAK_MIB_MAX}
+    if TARGET_SIZE in validate:
+        t = validate[TARGET_SIZE]["median_s"]
+        goals["validate_10000_s"] = {"value": t, "max": TARGET_S, "met": t <= TARGET_S}
+        if 1000 in validate:
+            lin = t / validate[1000]["median_s"]
+            goals["linearity_10000_over_1000"] = {"value": lin, "max": LINEARITY_MAX, "met": lin <= LINEARITY_MAX}
     return {
-        "benchmark": "spm.validate.validate_file",
+        "benchmark": "spm validate",
         "python": platform.python_version(),
         "platform": platform.platform(),
         "pyyaml": yaml.__version__,
-        "baseline_loader": BASELINE_LOADER.__name__,
-        "results": results,
-        "linearity_10000_vs_1000": linearity,
-        "target_s": TARGET_S,
-        "target_10000_under_2s": target,
+        "gc": "enabled for the project and the baselines alike, gc.collect() before each timed call",
+        "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "startup": startup,
+        "sizes": rows,
+        "goals": goals,
     }
 
 
 # ------------------------------------------------------------------------------ output
-def table(report: dict) -> str:
-    head = ["subtasks", "file", "validate med (s)", "validate best (s)", "per subtask (us)", "release med (s)", "parse med (s)", "validate/parse"]
-    rows = []
-    for r in report["results"]:
-        ratio = r["ratio_validate_parse"]
-        rows.append(
-            [
-                f"{r['subtasks']:,}",
-                f"{r['file_bytes'] / 1024:,.1f} KiB",
-                f"{r['validate_median_s']:.4f}",
-                f"{r['validate_best_s']:.4f}",
-                f"{r['per_subtask_us']:,.1f}",
-                f"{r['release_median_s']:.4f}",
-                f"{r['parse_median_s']:.4f}",
-                f"{ratio:.1f}x" if ratio is not None else "-",
-            ]
-        )
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
-    out = [
-        f"validate_file benchmark (Python {report['python']}, PyYAML {report['pyyaml']}, baseline {report['baseline_loader']}; "
-        f"N = {', '.join(str(r['repeat']) for r in report['results'])})",
-        "  ".join(h.rjust(w) for h, w in zip(head, widths)),
-        "  ".join("-" * w for w in widths),
-    ]
-    out += ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in rows]
-    lin = report["linearity_10000_vs_1000"]
-    out.append("")
-    out.append(
-        f"linearity (per-subtask time at 10,000 / at 1,000): {lin:.2f} (near 1 = linear)"
-        if lin is not None
-        else "linearity: needs sizes 1000 and 10000"
+    out = ["  ".join(h.rjust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
+    return out + ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in rows]
+
+
+def table(report: dict) -> str:
+    out = [f"spm validate benchmark (Python {report['python']}, PyYAML {report['pyyaml']}; {report['gc']}; load average {report['load_average']:.1f})", ""]
+    s = report["startup"]
+    if s is not None:
+        out += _table(
+            ["process", "median (s)", "best (s)", "peak (MiB)"],
+            [
+                [s["command"], f"{s['spm_median_s']:.3f}", f"{s['spm_best_s']:.3f}", f"{s['spm_peak_mib']:.1f}"],
+                [s["baseline"], f"{s['baseline_median_s']:.3f}", f"{s['baseline_best_s']:.3f}", f"{s['baseline_peak_mib']:.1f}"],
+            ],
+        )
+        out += [f"(N = {s['repeat']} each, alternately)", ""]
+    out += _table(
+        ["what", "subtasks", "file", "median (s)", "best (s)", "per subtask (us)"],
+        [
+            [r["what"], f"{r['subtasks']:,}", f"{r['file_bytes'] / 1024:,.1f} KiB", f"{r['median_s']:.4f}", f"{r['best_s']:.4f}", f"{r['per_subtask_us']:,.1f}"]
+            for r in report["sizes"]
+        ],
     )
-    target = report["target_10000_under_2s"]
-    if target is None:
-        out.append("target (10,000 subtasks in under 2 s): not measured (size 10000 not run)")
-    else:
-        t = next(r for r in report["results"] if r["subtasks"] == TARGET_SIZE)["validate_median_s"]
-        out.append(f"target (10,000 subtasks in under {TARGET_S:g} s, median): {'PASSED' if target else 'MISSED'} ({t:.2f} s)")
+    out += ["", "goals (issue 16):"]
+    labels = {
+        "startup_ratio": ("spm validate of the shipped workflow / the baseline imports", "{:.2f}x"),
+        "startup_peak_mib": ("its peak memory", "{:.1f} MiB"),
+        "validate_10000_s": ("10,000 subtasks validated", "{:.2f} s"),
+        "linearity_10000_over_1000": ("t(10,000) / t(1,000)", "{:.1f}"),
+    }
+    for key, goal in report["goals"].items():
+        label, fmt = labels[key]
+        out.append(f"  {label}: {fmt.format(goal['value'])} (at most {fmt.format(goal['max'])}): {'PASSED' if goal['met'] else 'MISSED'}")
     return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Benchmark spm.validate.validate_file on generated workflows.")
+    ap = argparse.ArgumentParser(description="Benchmark spm validate against the goals of issue 16.")
     ap.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)), help="comma-separated subtask counts (default: %(default)s)")
-    ap.add_argument("--repeat", type=int, default=None, help="runs per size (default: 5)")
+    ap.add_argument("--repeat", type=int, default=5, help="runs per size (default: %(default)s)")
+    ap.add_argument("--startup-repeat", type=int, default=7, help="runs of each process for start-up, 0 to skip (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON object (no table)")
     args = ap.parse_args(argv)
     try:
         sizes = [int(s.replace("_", "")) for s in args.sizes.split(",") if s.strip()]
     except ValueError:
         ap.error("--sizes takes integers, e.g. 10,100,1000")
-    if not sizes or min(sizes) < 1 or (args.repeat is not None and args.repeat < 1):
-        ap.error("sizes and --repeat must be positive")
+    if not sizes or min(sizes) < 1 or args.repeat < 1 or args.startup_repeat < 0:
+        ap.error("sizes and --repeat must be positive, --startup-repeat at least 0")
 
-    report = run(sizes, args.repeat)
+    report = run(sizes, args.repeat, args.startup_repeat)
     if not args.json_only:
         print(table(report), file=sys.stderr)
         sys.stderr.flush()

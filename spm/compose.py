@@ -11,6 +11,8 @@ at the ``use`` line.
 from __future__ import annotations
 
 import copy
+import re
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,16 @@ from spm.diagnostics import Diagnostic, did_you_mean, format_loc
 from spm.yamlio import MarkedDict, MarkedList, read_yaml_file
 
 LIB_KEYS = {"spm", "description", "phases", "subtasks"}
+
+_DECLARES_LIBRARY = re.compile(rb"^spm:[ \t]*1[ \t]*(?:#[^\n]*)?\r?$", re.MULTILINE)
+"""A line ``spm: 1`` at the top level: a file that means to be a library, whose own errors are shown."""
+
+
+class NotALibrary(MarkedDict):
+    """Stands in for a file that is not a workflow library: nothing of it is shown to the user."""
+
+
+NOT_A_LIBRARY = NotALibrary()
 
 
 class Unresolved(MarkedDict):
@@ -62,15 +74,17 @@ class Composer:
         return f"a 'use' path is relative to the folder of the file it is written in, {self._display(file.parent)}/"
 
     def _library(self, path: Path) -> Any:
+        """The parsed library at ``path``; None if it could not be read (its errors reported),
+        :data:`NOT_A_LIBRARY` if it is no workflow library (a mapping with ``spm: 1``), of which
+        nothing is reported: a ``use:`` may name any file, whose content must not leak."""
         if path not in self._files:
             value, errors = read_yaml_file(path, self._display(path))
+            if not _is_library(value):
+                self._files[path] = value = None if errors and _declares_library(path) else NOT_A_LIBRARY
+            if value is NOT_A_LIBRARY:
+                return value
             self.errors.extend(errors)
-            if value is not None and not isinstance(value, MarkedDict):
-                self.errors.append(Diagnostic.at(getattr(value, "mark", None), "", "a library file must be a mapping"))
-                value = None
             if isinstance(value, MarkedDict):
-                if value.get("spm") != 1:
-                    self.errors.append(Diagnostic.at(value.mark_of("spm"), "spm", "a library file needs 'spm: 1'"))
                 for key in value:
                     if key not in LIB_KEYS:
                         self.errors.append(
@@ -111,16 +125,26 @@ class Composer:
             self.errors.append(Diagnostic.at(mark, here, "'use' must be 'PATH#ID' (e.g. lib/calot.yaml#retract_gallbladder)"))
             return UNRESOLVED
         rel, _, wanted = ref.partition("#")
-        target = (file.parent / rel).resolve()
+        target = _target(file, rel)
+        if isinstance(target, str):
+            self.errors.append(Diagnostic.at(mark, here, f"cannot read {rel}: {target}"))
+            return UNRESOLVED
         key = (target, LIST_FOR_KIND[kind], wanted)
         if key in stack:
             chain = " -> ".join(f"{self._display(p)}#{i}" for p, _, i in (*stack, key))
             self.errors.append(Diagnostic.at(mark, here, f"'use' cycle: {chain}"))
             return UNRESOLVED
-        if not target.is_file():
+        unreadable = _not_a_file(target)
+        if unreadable == "missing":
             self.errors.append(Diagnostic.at(mark, here, f"no such file: {rel} (looked for {self._display(target)}: {self._relative_to(file)})"))
             return UNRESOLVED
+        if unreadable:
+            self.errors.append(Diagnostic.at(mark, here, f"cannot read {rel}: {unreadable}"))
+            return UNRESOLVED
         lib = self._library(target)
+        if lib is NOT_A_LIBRARY:
+            self.errors.append(Diagnostic.at(mark, here, f"{rel} is not a workflow library (a YAML mapping with 'spm: 1')"))
+            return UNRESOLVED
         if not isinstance(lib, MarkedDict):
             self.errors.append(Diagnostic.at(mark, here, f"{rel} could not be read (see its errors)"))
             return UNRESOLVED
@@ -184,3 +208,46 @@ class Composer:
                 continue
             sub["params"] = merge(sub.get("params", MarkedDict(mark=overrides.mark_of(sub_id))), params)
         return resolved
+
+
+def _is_library(value: Any) -> bool:
+    """A mapping with ``spm: 1`` (the integer: ``true`` and ``1.0`` are not)."""
+    return isinstance(value, MarkedDict) and type(value.get("spm")) is int and value["spm"] == 1
+
+
+def _declares_library(path: Path) -> bool:
+    """Whether the file at ``path`` has a line ``spm: 1``, so that its errors are its author's
+    to see (they may quote it); any other file's are not shown."""
+    try:
+        with path.open("rb") as f:
+            return _DECLARES_LIBRARY.search(f.read(1 << 20)) is not None
+    except OSError:
+        return False
+
+
+def _target(file: Path, rel: str) -> Path | str:
+    """The file a ``use`` path ``rel`` written in ``file`` names, resolved; or why it cannot be."""
+    if "\0" in rel:
+        return "a path cannot contain a NUL character"
+    try:
+        return (file.parent / rel).resolve()
+    except RuntimeError:  # Python < 3.13 on a symlink loop
+        return "a loop of symbolic links"
+    except (OSError, ValueError) as exc:
+        return getattr(exc, "strerror", None) or str(exc)
+
+
+def _not_a_file(path: Path) -> str | None:
+    """None if ``path`` is a regular file; "missing" if nothing is there (or a folder on the way
+    is missing); else why it cannot be read (a folder, a device, a name too long)."""
+    try:
+        mode = path.stat().st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return "missing"
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    except ValueError as exc:
+        return str(exc)
+    if stat.S_ISDIR(mode):
+        return "it is a folder, not a YAML file"
+    return None if stat.S_ISREG(mode) else "it is not a regular file"

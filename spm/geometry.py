@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spm.frozen import fast_init
 
 
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -31,15 +30,21 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None) -> np.ndarray:
     """A rotation whose z axis is ``direction`` (normalised) and whose x axis is ``x_hint`` made
-    perpendicular to it; without a hint (or a hint along z), x as close to base x as possible."""
+    perpendicular to it; without a hint (or a hint along z), x as close to base x as possible.
+
+    Lengths are taken with :func:`math.hypot`, which does not overflow (a direction of 1e305 m is
+    still a direction). A direction that is zero or not finite has no rotation: the matrix is then
+    all NaN, which the limit checks refuse (:meth:`spm.planning.ArmLimits.orientation_violations`)."""
     zx, zy, zz = _floats(direction)  # scalar maths: this runs for every planned move
-    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    n = math.hypot(zx, zy, zz)
+    if not 0.0 < n < math.inf:
+        return np.full((3, 3), math.nan)
     zx, zy, zz = zx / n, zy / n, zz / n
     if x_hint is not None:
         hx, hy, hz = _floats(x_hint)
         yx, yy, yz = zy * hz - zz * hy, zz * hx - zx * hz, zx * hy - zy * hx  # y = z x hint
-        m = math.sqrt(yx * yx + yy * yy + yz * yz)
-        if m > 1e-6 * math.sqrt(hx * hx + hy * hy + hz * hz) and m > 1e-12:
+        m = math.hypot(yx, yy, yz)
+        if m > 1e-6 * math.hypot(hx, hy, hz) and 1e-12 < m < math.inf:
             yx, yy, yz = yx / m, yy / m, yz / m
             xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
             return _matrix(xx, yx, zx, xy, yy, zy, xz, yz, zz)
@@ -65,8 +70,7 @@ def _matrix(*rows: float) -> np.ndarray:
     return np.array(rows).reshape(3, 3)
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Pose:
     """Position (m) and rotation (3x3) of a frame; the tool axis is the rotation's z column."""
 
@@ -93,8 +97,10 @@ class Pose:
         return Pose(self.position + np.asarray(offset_m, dtype=float), self.rotation)
 
     def distance_to(self, other: "Pose") -> float:
-        a, b = self.position, other.position
-        return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+        """Distance (m) between the two positions (:func:`math.hypot`: no overflow, even at 1e300 m)."""
+        ax, ay, az = self.position.tolist()
+        bx, by, bz = other.position.tolist()
+        return math.hypot(ax - bx, ay - by, az - bz)
 
     def angle_to(self, other: "Pose") -> float:
         """Rotation angle (rad) between the two frames."""

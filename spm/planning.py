@@ -6,6 +6,12 @@ checks every step (each waypoint, the straight path between waypoints, speeds an
 returns readable violations. The same checks guard every command at run time
 (:mod:`spm.guarded_arm`).
 
+Two ways check the same limits. One step, as the run-time guard asks before each command
+(:meth:`ArmLimits.step_violations`), is checked the plain way: every sample of the straight path
+converted to joints and compared with the limits. Validation checks the plans of a whole workflow
+in batches (:class:`PlanBatch`), which first clears with cheaper bounds the paths and points that
+are surely inside; ``tests/test_planning.py`` holds the two equal, result for result.
+
 Everything here is SI: metres, radians, seconds; positions in the arm's base frame (origin at the
 RCM, instrument along -z at zero joints).
 """
@@ -18,13 +24,11 @@ from typing import Union
 
 import numpy as np
 
-from spm.frozen import fast_init
 from spm.geometry import Pose, move_duration, rcm_joints_many
 from spm.models import ArmConfig, deg, mm
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ArmState:
     """What an arm is doing between steps: pose, jaw angle (rad), and which subtask it holds tissue for."""
 
@@ -33,8 +37,7 @@ class ArmState:
     holding: str | None = None
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Move:
     """Straight-line Cartesian move of the tool tip to ``target`` at ``speed_m_s``."""
 
@@ -43,8 +46,7 @@ class Move:
     label: str = "move"
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class JawMove:
     """Jaw to ``angle_rad`` at ``speed_rad_s``; ``grasp`` closes on tissue, ``release`` lets it go."""
 
@@ -55,8 +57,7 @@ class JawMove:
     label: str = "jaw"
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Dwell:
     """Keep still for ``duration_s`` (holding the current pose and jaw)."""
 
@@ -115,11 +116,21 @@ class MotionPlan:
         return total
 
 
+def _mm(value_m: float) -> str:
+    """A length in m as a message shows it in mm: one decimal, or three digits if it is huge."""
+    value = value_m * 1000.0
+    return f"{value:.1f}" if abs(value) < 1e7 else f"{value:.3g}"
+
+
 class ArmLimits:
     """The workspace, speed and jaw limits of one arm, in SI, derived from its :class:`ArmConfig`."""
 
     PATH_SAMPLE_M = 0.001
     """Spacing of the points checked along a straight path (1 mm)."""
+
+    MAX_PATH_M = 10.0
+    """A straight path longer than this (10 m, far beyond any arm's reach) is refused without
+    being sampled (at its end outside the workspace): sampling it would take without bound."""
 
     def __init__(self, name: str, config: ArmConfig):
         ws = config.workspace
@@ -151,18 +162,30 @@ class ArmLimits:
 
     # -- checks ---------------------------------------------------------------------------
     def _bad(self, pts: np.ndarray) -> np.ndarray:
-        """Boolean mask of the points of (N, 3) ``pts`` outside the workspace."""
-        return self._bad_xyz(pts[:, 0], pts[:, 1], pts[:, 2])
+        """Boolean mask of the points of (N, 3) ``pts`` outside the workspace, the plain way:
+        every point's joints (:func:`~spm.geometry.rcm_joints_many`), then the limits (1e-9 of
+        rounding allowed); a point that is not finite is outside."""
+        eps = 1e-9
+        with np.errstate(over="ignore", invalid="ignore"):
+            yaw, pitch, ins = rcm_joints_many(pts).T
+        bad = ~np.isfinite(pts).all(axis=1)
+        bad |= ~((yaw >= self.yaw[0] - eps) & (yaw <= self.yaw[1] + eps) & (pitch >= self.pitch[0] - eps) & (pitch <= self.pitch[1] + eps))
+        bad |= ~((ins >= self.insertion[0] - eps) & (ins <= self.insertion[1] + eps))
+        if self.box is not None:
+            lo, hi = self.box
+            bad |= (pts < lo - eps).any(axis=1) | (pts > hi + eps).any(axis=1)
+        return bad
 
-    def _bad_xyz(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """:meth:`_bad` of the points with coordinates ``x``, ``y``, ``z``.
+    def _bad_xyz_batch(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """:meth:`_bad` of the points with coordinates ``x``, ``y``, ``z``, for validation's batches.
 
         The joints are those of :func:`~spm.geometry.rcm_joints_many`, computed the same way, but
         the two angles (their arcsin and arctan2 cost most) only for the points that
         :meth:`_angles_surely_inside` cannot clear: the mask is the same, point for point.
         """
         eps = 1e-9
-        ins = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm of the rows, bit for bit
+        with np.errstate(over="ignore", invalid="ignore"):
+            ins = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm of the rows, bit for bit
         bad = ~((ins >= self.insertion[0] - eps) & (ins <= self.insertion[1] + eps))  # NaN is outside too
         safe = np.where(ins < 1e-12, 1.0, ins)
         with np.errstate(invalid="ignore"):  # inf / inf: such a point is already bad
@@ -196,10 +219,11 @@ class ArmLimits:
         return sure & (ratio > t_lo) & (ratio < t_hi)
 
     def _explain(self, point: np.ndarray) -> Violation:
-        p_mm = ", ".join(f"{v * 1000:.1f}" for v in point)
+        p_mm = ", ".join(_mm(v) for v in point)
         if not np.isfinite(point).all():
             return Violation(f"position [{p_mm}] mm is not a finite position", "workspace")
-        yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            yaw, pitch, ins = rcm_joints_many(point[None, :])[0]
         eps = 1e-9
         out = []
         if not self.yaw[0] - eps <= yaw <= self.yaw[1] + eps:
@@ -209,7 +233,7 @@ class ArmLimits:
                 f"pitch {math.degrees(pitch):.1f} deg outside [{math.degrees(self.pitch[0]):.1f}, {math.degrees(self.pitch[1]):.1f}] deg"
             )
         if not self.insertion[0] - eps <= ins <= self.insertion[1] + eps:
-            out.append(f"insertion {ins * 1000:.1f} mm outside [{self.insertion[0] * 1000:.1f}, {self.insertion[1] * 1000:.1f}] mm")
+            out.append(f"insertion {_mm(ins)} mm outside [{_mm(self.insertion[0])}, {_mm(self.insertion[1])}] mm")
         if self.box is not None:
             lo, hi = self.box
             if np.any(point < lo - eps) or np.any(point > hi + eps):
@@ -222,26 +246,55 @@ class ArmLimits:
         bad = self._bad(pts)
         return [self._explain(pts[int(np.argmax(bad))])] if bad.any() else []
 
+    def _unsampled(self, start: np.ndarray, end: np.ndarray) -> Violation:
+        """The violation of a segment that is not sampled: one with an end that is not finite
+        (NaN, inf), or longer than :attr:`MAX_PATH_M`; explained at its first end outside."""
+        for point in (start, end):
+            if self._bad(point[None, :])[0]:
+                return self._explain(point)
+        return Violation(f"the straight path is {float(np.linalg.norm(end - start)):.3g} m long: at most {self.MAX_PATH_M:g} m are checked", "workspace")
+
+    def _sampled(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """Which of the (N, 3) segments are sampled: finite ends, at most :attr:`MAX_PATH_M` long."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            lengths = np.linalg.norm(ends - starts, axis=1)
+        return np.isfinite(starts).all(axis=1) & np.isfinite(ends).all(axis=1) & (lengths <= self.MAX_PATH_M)
+
+    def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[Violation]:
+        """Violations along the straight segment from ``start_m`` to ``end_m``, the plain way:
+        every :attr:`PATH_SAMPLE_M` (ends included) checked by :meth:`_bad`, the first bad sample
+        explained (the run-time guard's check of every move)."""
+        start, end = np.asarray(start_m, dtype=float).reshape(1, 3), np.asarray(end_m, dtype=float).reshape(1, 3)
+        if not self._sampled(start, end)[0]:
+            return [self._unsampled(start[0], end[0])]
+        _seg, x, y, z = self._samples(start, end)
+        samples = np.column_stack([x, y, z])
+        bad = self._bad(samples)
+        return [self._explain(samples[int(np.argmax(bad))])] if bad.any() else []
+
     def segments_violations(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, Violation]:
-        """For (N, 3) segment ends, ``{segment index: violation}`` of the segments leaving the workspace.
+        """For (N, 3) segment ends, ``{segment index: violation}`` of the segments leaving the
+        workspace: :meth:`path_violations` of each, for validation's batches.
 
         Each straight segment is sampled every :attr:`PATH_SAMPLE_M` (ends included), all segments
         in one vectorised pass; the first bad sample of a segment is the one explained. Segments
-        that :meth:`_segments_surely_inside` clears are not sampled, and a segment with an end
-        that is not finite (NaN, inf) is a violation without sampling.
+        that :meth:`_segments_surely_inside` clears are not sampled, nor those that are not
+        (:meth:`_unsampled`).
         """
         starts = np.asarray(starts, dtype=float).reshape(-1, 3)
         ends = np.asarray(ends, dtype=float).reshape(-1, 3)
-        finite_start, finite_end = np.isfinite(starts).all(axis=1), np.isfinite(ends).all(axis=1)
-        out = {int(k): self._explain(starts[k] if not finite_start[k] else ends[k]) for k in np.flatnonzero(~(finite_start & finite_end))}
-        finite = np.flatnonzero(finite_start & finite_end)
-        todo = finite[~self._segments_surely_inside(starts[finite], ends[finite])]
+        sampled = self._sampled(starts, ends)
+        out = {int(k): self._unsampled(starts[k], ends[k]) for k in np.flatnonzero(~sampled)}
+        finite = np.flatnonzero(sampled)
+        with np.errstate(over="ignore", invalid="ignore"):  # huge but finite ends: cleared by nothing
+            todo = finite[~self._segments_surely_inside(starts[finite], ends[finite])]
         if todo.size:  # sample only these; report them by their own index
             out.update({int(todo[k]): msg for k, msg in self.segments_violations_sampled(starts[todo], ends[todo]).items()})
         return dict(sorted(out.items()))
 
-    def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, Violation]:
-        """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3), all finite."""
+    def _samples(self, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The points checked along (N, 3) segments (finite, at most :attr:`MAX_PATH_M` long):
+        ``(segment, x, y, z)``, each segment every :attr:`PATH_SAMPLE_M`, both ends included."""
         lengths = np.linalg.norm(ends - starts, axis=1)
         counts = np.maximum(2, np.ceil(lengths / self.PATH_SAMPLE_M).astype(np.int64) + 1)
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -250,10 +303,14 @@ class ArmLimits:
         delta = ends - starts
         # sample i of segment k is starts[k] + delta[k] * t[i], one coordinate at a time
         x, y, z = (np.repeat(starts[:, k], counts) + np.repeat(delta[:, k], counts) * t for k in range(3))
-        bad_idx = np.flatnonzero(self._bad_xyz(x, y, z))
-        if bad_idx.size == 0:
-            return {}
-        out: dict[int, str] = {}
+        return seg, x, y, z
+
+    def segments_violations_sampled(self, starts: np.ndarray, ends: np.ndarray) -> dict[int, Violation]:
+        """:meth:`segments_violations` by sampling every segment, ``starts`` and ``ends`` (N, 3),
+        all finite and at most :attr:`MAX_PATH_M` long."""
+        seg, x, y, z = self._samples(starts, ends)
+        bad_idx = np.flatnonzero(self._bad_xyz_batch(x, y, z))
+        out: dict[int, Violation] = {}
         for i in bad_idx:
             s_i = int(seg[i])
             if s_i not in out:
@@ -273,7 +330,7 @@ class ArmLimits:
         that plane the segment sweeps the angle between its ends' yaws the short way, which stays
         inside the yaw limits when both ends are inside and less than half a turn apart. The box
         is convex. Each bound is required with a margin of 1e-12 (rad or m) against rounding; the
-        samples themselves are allowed 1e-9 beyond the limits (see :meth:`_bad_xyz`)."""
+        samples themselves are allowed 1e-9 beyond the limits (see :meth:`_bad`)."""
         margin = 1e-12
         ra, rb = np.sqrt((a * a).sum(axis=1)), np.sqrt((b * b).sum(axis=1))
         d = b - a
@@ -297,19 +354,16 @@ class ArmLimits:
             sure &= (np.minimum(a, b) > lo).all(axis=1) & (np.maximum(a, b) < hi).all(axis=1)
         return sure
 
-    def path_violations(self, start_m: np.ndarray, end_m: np.ndarray) -> list[Violation]:
-        """Violations along the straight segment from ``start_m`` to ``end_m`` (ends included)."""
-        found = self.segments_violations(np.asarray(start_m)[None, :], np.asarray(end_m)[None, :])
-        return [found[0]] if found else []
-
     def orientation_violations(self, pose: Pose) -> list[Violation]:
         """The wrist can bend the tool axis at most ``wrist`` rad away from the shaft."""
         px, py, pz = pose.position.tolist()  # Python floats: the same maths, without numpy scalars
-        norm = math.sqrt(px * px + py * py + pz * pz)
+        ax, ay, az = pose.rotation[:, 2].tolist()
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
+            return [Violation("the tool axis is not a finite direction", "wrist")]
+        norm = math.hypot(px, py, pz)  # no overflow, even 1e300 m away
         if norm < 1e-9:
             return []
-        ax, ay, az = pose.rotation[:, 2].tolist()
-        cos = (px * ax + py * ay + pz * az) / norm
+        cos = px / norm * ax + py / norm * ay + pz / norm * az
         angle = math.acos(max(-1.0, min(1.0, cos)))
         if angle > self.wrist + 1e-9:
             return [Violation(f"tool axis {math.degrees(angle):.1f} deg off the shaft exceeds the wrist limit {math.degrees(self.wrist):.1f} deg", "wrist")]
@@ -353,9 +407,10 @@ class ArmLimits:
             if step.speed_m_s > 0:
                 nominal = move_duration(state.pose, step.target, step.speed_m_s, self.max_angular_speed)
                 if nominal > self.move_timeout_s:
+                    takes = f"{nominal:.1f}" if nominal < 1e7 else f"{nominal:.3g}"
                     out.append(
                         Violation(
-                            f"the move takes {nominal:.1f} s at {step.speed_m_s * 1000:.1f} mm/s and "
+                            f"the move takes {takes} s at {step.speed_m_s * 1000:.1f} mm/s and "
                             f"{math.degrees(self.max_angular_speed):.0f} deg/s, longer than move_timeout_s {self.move_timeout_s:.1f} s",
                             "timeout",
                         )
@@ -380,7 +435,7 @@ class ArmLimits:
             cos = (x * axes[:, 0] + y * axes[:, 1] + z * axes[:, 2]) / norm
             nominal = np.sqrt(((ends - starts) ** 2).sum(axis=1)) / speeds
         wrist_cos = math.cos(min(self.wrist + 1e-9, math.pi))  # the angle is above the limit iff its cosine is below this
-        suspect |= (norm >= 1e-9) & ~(cos > wrist_cos + 1e-6)
+        suspect |= (norm >= 1e-9) & ~(cos > wrist_cos + 1e-6) | ~np.isfinite(norm)  # overflowed: checked exactly
         # the rotation's share, at most half a turn at the angular speed, bounds the duration too
         nominal = np.maximum(nominal, math.pi / self.max_angular_speed)
         suspect |= (speeds > 0) & ~(nominal <= self.move_timeout_s * (1.0 - 1e-9))
@@ -414,10 +469,16 @@ class ArmLimits:
         return out
 
     def check_plan(self, plan: MotionPlan, start: ArmState) -> tuple[list[tuple[int, Violation]], ArmState]:
-        """Check every step from ``start``. Returns ``[(step index, violation)]`` and the end state."""
-        batch = PlanBatch(self)
-        end = batch.add(plan, start, None)
-        return [(step, msg) for _tag, step, msg in batch.problems()], end
+        """Check every step from ``start``, one by one, the plain way (as :meth:`step_violations`,
+        a move's path first). Returns ``[(step index, violation)]`` and the end state."""
+        problems: list[tuple[int, Violation]] = []
+        state = start
+        for i, step in enumerate(plan.steps):
+            if isinstance(step, Move):
+                problems += [(i, msg) for msg in self.path_violations(state.pose.position, step.target.position)]
+            problems += [(i, msg) for msg in self._scalar_violations(step, state)]
+            state = apply_step(step, state)
+        return problems, plan.end or state
 
 
 class PlanBatch:
@@ -461,6 +522,10 @@ class PlanBatch:
         return plan.end or state
 
     def problems(self, from_outside: bool = True) -> list[tuple[object, int, Violation]]:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # huge or NaN values are violations, not warnings
+            return self._problems(from_outside)
+
+    def _problems(self, from_outside: bool) -> list[tuple[object, int, Violation]]:
         limits = self.limits
         found: list[tuple[int, object, int, Violation]] = []
         moves = self._moves

@@ -11,7 +11,6 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict
 
-from spm.frozen import fast_init
 from spm.models import StrictModel
 from spm.planning import ArmLimits, ArmState, MotionPlan
 
@@ -26,8 +25,7 @@ class PrimitiveParams(StrictModel):
     model_config = ConfigDict(frozen=True)
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PlanInput:
     """What a primitive may use to plan: the arm's state and limits, and which subtask runs it."""
 

@@ -29,7 +29,6 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 from pydantic import BaseModel, ValidationError
 
 from spm.diagnostics import Loc, Mark
-from spm.frozen import fast_init
 from spm.models import SubtaskSpec
 from spm.planning import ArmLimits
 from spm.primitive import PrimitivePlugin
@@ -48,8 +47,7 @@ class SubtaskAbort(Exception):
     """An iteration, time or operator limit ends the subtask (status ``aborted``)."""
 
 
-@fast_init
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PrimitiveCall:
     """A primitive with validated params, and where in the workflow it was written."""
 

@@ -9,9 +9,7 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 
 from __future__ import annotations
 
-import gc
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -140,7 +138,7 @@ class _Written:
 
 def _top_level(doc: MarkedDict, errors: list[Diagnostic]) -> bool:
     version = doc.get("spm", None)
-    if "spm" in doc and version != 1:
+    if "spm" in doc and (type(version) is not int or version != 1):  # true and 1.0 equal 1
         errors.append(
             Diagnostic.at(doc.mark_of("spm"), "spm", f"unsupported schema version {version!r}: this spm reads 'spm: 1'")
         )
@@ -539,39 +537,16 @@ def _all_ids(phases: Any) -> set[str]:
     ids: set[str] = set()
     for phase in phases if isinstance(phases, list) else []:
         if isinstance(phase, dict):
-            for sub in phase.get("subtasks") or []:
+            subtasks = phase.get("subtasks")
+            for sub in subtasks if isinstance(subtasks, list) else []:
                 if isinstance(sub, dict) and isinstance(sub.get("id"), str):
                     ids.add(sub["id"])
     return ids
 
 
-@contextmanager
-def _no_gc_pauses():
-    """Validation allocates millions of small acyclic objects: the cyclic collector only slows it.
-
-    The collector is off while validating. Turned back on as it was, its first (youngest-generation)
-    pass would then walk every object the validation kept, the whole workflow: about a fifth of the
-    validation's time for 10,000 subtasks. So those objects are first moved to the oldest generation
-    (``gc.freeze()`` then ``gc.unfreeze()``, which is what the pair does), where the collector looks
-    as rarely as at any long-lived data. Nothing is kept from collection: it is only not walked now.
-    This is skipped if someone else has frozen objects (``gc.get_freeze_count()``), to leave theirs.
-    """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            if gc.get_freeze_count() == 0:
-                gc.freeze()
-                gc.unfreeze()
-            gc.enable()
-
-
 def validate_file(path: str | Path, registry: Registry | None = None, backend: str | None = None) -> Workflow:
     """Validate the workflow at ``path``; raise :class:`WorkflowError` with every problem found."""
-    with _no_gc_pauses():
-        return _validate_file(path, registry, backend)
+    return _validate_file(path, registry, backend)
 
 
 def _validate_file(path: str | Path, registry: Registry | None, backend: str | None) -> Workflow:
@@ -582,7 +557,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     path = Path(path)
     display = str(path)
     doc, errors = read_yaml_file(path, display)
-    if doc is None:
+    if doc is None and errors:
         raise WorkflowError(errors)
     if not isinstance(doc, MarkedDict):
         raise WorkflowError(errors + [Diagnostic.at(getattr(doc, "mark", Mark(display, 1, 1)), "", "the top level must be a mapping with 'spm', 'procedure' and 'setup'")])

@@ -1,135 +1,57 @@
-"""YAML reading that keeps where every value came from.
+"""YAML reading that keeps where every value came from, on libyaml (PyYAML's C parser).
 
-PyYAML traps avoided here:
+libyaml parses the text into events; :class:`_Builder` turns them into values, each mapping key,
+mapping value and list item keeping its :class:`~spm.diagnostics.Mark`. The rules, stricter than
+PyYAML's:
 
-- duplicate keys are reported (PyYAML keeps the last silently);
 - only ``true``/``false`` are booleans: YAML 1.1's ``on``/``off``/``yes``/``no`` stay strings;
-- every mapping key, mapping value and list item keeps its :class:`~spm.diagnostics.Mark`.
-
-The C parser (libyaml) is used when PyYAML was built with it, for speed.
+- duplicate keys are reported (PyYAML keeps the last silently), the first is kept;
+- only the core tags are read (``!!str``, ``!!int``, ``!!float``, ``!!bool``, ``!!null``,
+  ``!!map``, ``!!seq``), and a tagged value must be what its tag says (``!!int forty`` is an
+  error); no other tag builds anything;
+- what a document may cost is bounded: values produced by aliases (:data:`MAX_ALIAS_VALUES`),
+  nesting (:data:`MAX_DEPTH`) and the length of one scalar (:data:`MAX_SCALAR_CHARS`);
+- control characters are refused as libyaml refuses them, escaped ones in quoted strings too;
+- every error is placed at a real line and column of the file (1-based).
 """
 
 from __future__ import annotations
 
 import copy
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml._yaml import CParser
 
 from spm.diagnostics import Diagnostic, Mark, format_loc
 
-try:
-    from yaml._yaml import CParser as _Parser
-except ImportError:  # pragma: no cover - PyYAML built without libyaml
-    _Parser = None
+MAX_ALIAS_VALUES = 100_000
+"""At most this many values may be produced by aliases (``*name``) in one document, in all: an
+alias copies what its anchor holds, so a few lines could otherwise expand to billions."""
 
+MAX_DEPTH = 100
+"""At most this many nested collections (a workflow needs about ten)."""
 
-class _Resolver(yaml.resolver.BaseResolver):
-    """The YAML 1.1 resolver without its extended booleans, sexagesimals and ``=`` values."""
+MAX_SCALAR_CHARS = 100_000
+"""At most this many characters in one scalar (a name, an id, a number, a string)."""
 
-
-_BOOL = re.compile(r"^(?:true|false)$")
-_INT = re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|0x[0-9a-fA-F_]+)$")
-_FLOAT = re.compile(
-    r"^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?"
-    r"|[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)"
-    r"|\.[0-9_]+(?:[eE][-+]?[0-9]+)?"
-    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
-)
-_NULL = re.compile(r"^(?:~|null|Null|NULL|)$")
-def _fast_resolve(self, kind, value, implicit):
-    """Scalars are resolved for every value parsed: skip PyYAML's generic path machinery."""
-    if kind is yaml.ScalarNode:
-        if implicit[0]:
-            for tag, regexp in self.yaml_implicit_resolvers.get(value[:1] if value else "", ()):
-                if regexp.match(value):
-                    return tag
-        return self.DEFAULT_SCALAR_TAG
-    return yaml.resolver.BaseResolver.resolve(self, kind, value, implicit)
-
-
-_Resolver.resolve = _fast_resolve
-_Resolver.add_implicit_resolver("tag:yaml.org,2002:bool", _BOOL, list("tf"))
-_Resolver.add_implicit_resolver("tag:yaml.org,2002:int", _INT, list("-+0123456789"))
-_Resolver.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
-_Resolver.add_implicit_resolver("tag:yaml.org,2002:null", _NULL, ["~", "n", "N", ""])
-
-
-if _Parser is not None:
-
-    class _Loader(_Parser, yaml.constructor.SafeConstructor, _Resolver):  # type: ignore[misc, valid-type]
-        def __init__(self, stream: str):
-            _Parser.__init__(self, stream)
-            yaml.constructor.SafeConstructor.__init__(self)
-            _Resolver.__init__(self)
-
-else:  # pragma: no cover - PyYAML without libyaml
-
-    class _Loader(  # type: ignore[no-redef]
-        yaml.reader.Reader,
-        yaml.scanner.Scanner,
-        yaml.parser.Parser,
-        yaml.composer.Composer,
-        yaml.constructor.SafeConstructor,
-        _Resolver,
-    ):
-        def __init__(self, stream: str):
-            yaml.reader.Reader.__init__(self, stream)
-            yaml.scanner.Scanner.__init__(self)
-            yaml.parser.Parser.__init__(self)
-            yaml.composer.Composer.__init__(self)
-            yaml.constructor.SafeConstructor.__init__(self)
-            _Resolver.__init__(self)
-
-
-COLUMN_BITS = 20
-"""A packed mark is ``line << COLUMN_BITS | column`` (both 1-based): a plain int, which costs the
-garbage collector nothing, unlike a tuple or an object per key."""
-
-
-COLUMN_MASK = (1 << COLUMN_BITS) - 1
-"""The column part of a packed mark (``packed & COLUMN_MASK``); columns are at most this."""
-_new_mark = tuple.__new__
-"""``_new_mark(Mark, (file, line, column))``: a :class:`Mark` without the Python-level ``__new__``."""
-
+MAX_FILE_BYTES = 64 << 20
+"""At most this many bytes in one file (64 MiB: a workflow of 10,000 subtasks is about 3.5 MB)."""
 
 GENERATED = Mark("<generated>", 0, 0)
 """The mark of a container built in code, not read from a file."""
 
 
-def pack_mark(line: int, column: int) -> int:
-    """The packed form of a 1-based ``line`` and ``column`` (``column`` below ``2**COLUMN_BITS``)."""
-    return line << COLUMN_BITS | column
-
-
-def _as_mark(raw: Any, container: "MarkedDict | MarkedList") -> Mark:
-    """Marks are kept raw until asked for (converting all of them is slow): a packed int from
-    :mod:`spm.yamlblock` (a column alone, below ``2**COLUMN_BITS``, is on the container's own
-    line: the marks inside a flow collection), PyYAML's own 0-based mark from libyaml, or already
-    a :class:`Mark`; None is the container's own mark."""
-    if type(raw) is int:
-        if raw <= COLUMN_MASK:
-            raw |= container._at & ~COLUMN_MASK
-        return _new_mark(Mark, (container._file, raw >> COLUMN_BITS, raw & COLUMN_MASK))
-    if raw is None:
-        return container.mark
-    if type(raw) is Mark:
-        return raw
-    return Mark(container._file, raw.line + 1, raw.column + 1)
-
-
 class MarkedDict(dict):
-    """A dict that knows the :class:`Mark` of itself, of each key and of each value.
+    """A dict that knows the :class:`Mark` of itself, of each key and of each value."""
 
-    Its own mark is kept packed (``_file`` and ``_at``, see :func:`pack_mark`) and made a
-    :class:`Mark` only when asked for: a workflow has tens of thousands of containers, and
-    validation asks for few of their marks."""
-
-    __slots__ = ("_file", "_at", "key_marks", "value_marks")
-    key_marks: dict[str, Mark]
-    value_marks: dict[str, Mark]
+    __slots__ = ("mark", "key_marks", "value_marks")
+    mark: Mark
+    key_marks: dict[Any, Mark]
+    value_marks: dict[Any, Mark]
 
     def __init__(self, mark: Mark | None = None):
         super().__init__()
@@ -137,23 +59,13 @@ class MarkedDict(dict):
         self.key_marks = {}
         self.value_marks = {}
 
-    @property
-    def mark(self) -> Mark:
-        at = self._at
-        if type(at) is not int:
-            return at  # a Mark whose column does not fit in a packed one
-        return _new_mark(Mark, (self._file, at >> COLUMN_BITS, at & COLUMN_MASK))
-
-    @mark.setter
-    def mark(self, mark: Mark) -> None:
-        self._file = mark.file
-        self._at = mark.line << COLUMN_BITS | mark.column if mark.column <= COLUMN_MASK else mark
-
     def mark_of(self, key: Any) -> Mark:
-        return _as_mark(self.value_marks.get(key), self)
+        """Where the value of ``key`` is written (the mapping itself if it has no such key)."""
+        return self.value_marks.get(key, self.mark)
 
     def key_mark_of(self, key: Any) -> Mark:
-        return _as_mark(self.key_marks.get(key), self)
+        """Where ``key`` itself is written (the mapping itself if it has no such key)."""
+        return self.key_marks.get(key, self.mark)
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
         new = MarkedDict(mark=self.mark)
@@ -165,10 +77,10 @@ class MarkedDict(dict):
 
 
 class MarkedList(list):
-    """A list that knows the :class:`Mark` of itself and of each item (its own kept packed, as
-    :class:`MarkedDict` keeps its own)."""
+    """A list that knows the :class:`Mark` of itself and of each item."""
 
-    __slots__ = ("_file", "_at", "item_marks")
+    __slots__ = ("mark", "item_marks")
+    mark: Mark
     item_marks: list[Mark]
 
     def __init__(self, *args: Any, mark: Mark | None = None):
@@ -176,11 +88,10 @@ class MarkedList(list):
         self.mark = mark or GENERATED
         self.item_marks = []
 
-    mark = MarkedDict.mark
-
     def mark_of(self, index: int) -> Mark:
+        """Where item ``index`` is written (the list itself if it has no such item)."""
         if 0 <= index < len(self.item_marks):
-            return _as_mark(self.item_marks[index], self)
+            return self.item_marks[index]
         return self.mark
 
     def __deepcopy__(self, memo: dict) -> "MarkedList":
@@ -216,159 +127,397 @@ def locate(root: Any, path: tuple[str | int, ...]) -> Mark:
     return mark
 
 
-_STR, _INT, _FLT = "tag:yaml.org,2002:str", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
-_BOOL, _NUL = "tag:yaml.org,2002:bool", "tag:yaml.org,2002:null"
-_CORE_TAGS = frozenset((_STR, _INT, _FLT, _BOOL, _NUL))
+# ------------------------------------------------------------------------------ scalars
+_TAG = "tag:yaml.org,2002:"
+_STR, _INT, _FLOAT, _BOOL, _NULL = (_TAG + name for name in ("str", "int", "float", "bool", "null"))
+_MAP, _SEQ = _TAG + "map", _TAG + "seq"
+
+_INT_RE = re.compile(r"[-+]?(?:0|[1-9][0-9_]*)|0x_*[0-9a-fA-F][0-9a-fA-F_]*")
+_FLOAT_RE = re.compile(
+    r"[-+]?[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+"
+    r"|[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?"
+    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN)"
+)
+_NULLS = frozenset(("", "~", "null", "Null", "NULL"))
+_MAYBE_NUMBER = frozenset("-+0123456789.")
+"""The first characters of a plain scalar that may be a number; any other is a string, a bool or null."""
+
+_CONTROL = re.compile("[^\t\n\r\x20-\x7e\x85\xa0-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+"""The characters libyaml refuses in a YAML stream (controls, surrogates, U+FFFE and U+FFFF)."""
 
 
-def construct_core(tag: str, value: str) -> Any:
-    """The value of a scalar whose tag is one of the core schema's (str, int, float, bool, null)."""
-    if tag == _STR:
-        return value
+class _ScalarError(ValueError):
+    """A scalar that is not what its tag says."""
+
+
+def _integer(text: str) -> int:
+    """The value of an integer scalar (``text`` matches :data:`_INT_RE`)."""
+    digits = text.replace("_", "")
+    try:
+        return int(digits, 16) if digits.startswith("0x") else int(digits)
+    except ValueError:  # more digits than Python converts (sys.get_int_max_str_digits)
+        raise _ScalarError(f"an integer of {len(digits.lstrip('+-'))} digits is too long (at most {sys.get_int_max_str_digits():,})") from None
+
+
+def _float(text: str) -> float:
+    """The value of a float scalar (``text`` matches :data:`_FLOAT_RE`)."""
+    low = text.lower()
+    if low.endswith(".inf"):
+        return float("-inf") if low.startswith("-") else float("inf")
+    if low == ".nan":
+        return float("nan")
+    return float(text.replace("_", ""))
+
+
+def _plain(text: str) -> Any:
+    """The value of a plain (unquoted, untagged) scalar: ``3``, ``-2.5``, ``true``, ``~``, else the text."""
+    if text and text[0] in _MAYBE_NUMBER:
+        if _INT_RE.fullmatch(text):
+            return _integer(text)
+        if _FLOAT_RE.fullmatch(text):
+            return _float(text)
+        return text
+    if text in _NULLS:
+        return None
+    if text == "true":
+        return True
+    if text == "false":
+        return False
+    return text
+
+
+def shown_tag(tag: str) -> str:
+    """``tag:yaml.org,2002:int`` as written, ``!!int``; other tags as they are."""
+    return "!!" + tag[len(_TAG) :] if tag.startswith(_TAG) else tag
+
+
+def _tagged(tag: str, text: str) -> Any:
+    """The value of a scalar written with an explicit ``tag``; :class:`_ScalarError` if it is not one."""
+    if tag == _STR or tag == "!":
+        return text
     if tag == _INT:
-        return int(value.replace("_", ""), 0)
-    if tag == _FLT:
-        low = value.lower()
-        if low in (".inf", "+.inf"):
-            return float("inf")
-        if low == "-.inf":
-            return float("-inf")
-        if low == ".nan":
-            return float("nan")
-        return float(value.replace("_", ""))
+        if not _INT_RE.fullmatch(text):
+            raise _ScalarError(f"{text!r} is not an integer (tag !!int)")
+        return _integer(text)
+    if tag == _FLOAT:
+        if _FLOAT_RE.fullmatch(text):
+            return _float(text)
+        if _INT_RE.fullmatch(text):
+            return float(_integer(text))
+        raise _ScalarError(f"{text!r} is not a number (tag !!float)")
     if tag == _BOOL:
-        return value == "true"
-    return None
+        if text not in ("true", "false"):
+            raise _ScalarError(f"{text!r} is not a boolean (tag !!bool): write true or false")
+        return text == "true"
+    if tag == _NULL:
+        if text not in _NULLS:
+            raise _ScalarError(f"{text!r} is not null (tag !!null)")
+        return None
+    raise _ScalarError(f"unsupported tag '{shown_tag(tag)}': a workflow holds plain values, lists and mappings")
 
 
-RESOLVED_FIRST = frozenset(first for first in _Resolver.yaml_implicit_resolvers if first)
-"""The first characters of the plain scalars that may be something else than a string
-(``true``, ``null``, ``~``, numbers): any other plain scalar is its text."""
+# ------------------------------------------------------------------------------ the builder
+class _Stop(Exception):
+    """Reading stops: a bound is exceeded (the error is already recorded)."""
 
 
-def resolve_plain(value: str) -> Any:
-    """The value of a plain (unquoted) scalar under this loader's rules, e.g. ``3``, ``true``,
-    ``~``; ``on`` and ``yes`` stay strings. The same as libyaml's path through :class:`_Resolver`."""
-    for tag, regexp in _Resolver.yaml_implicit_resolvers.get(value[:1], ()):
-        if regexp.match(value):
-            return construct_core(tag, value)
-    return value
+class _Frame:
+    """A mapping or list being built: its value, its size so far (values inside it, itself
+    included), its anchor, and in a mapping the key waiting for its value."""
+
+    __slots__ = ("value", "is_map", "size", "anchor", "key", "key_mark", "has_key")
+
+    def __init__(self, value: MarkedDict | MarkedList, is_map: bool, anchor: str | None):
+        self.value = value
+        self.is_map = is_map
+        self.size = 1
+        self.anchor = anchor
+        self.key: Any = None
+        self.key_mark: Mark | None = None
+        self.has_key = False
 
 
-def _mark(file: str, node: yaml.Node) -> Mark:
-    return Mark(file, node.start_mark.line + 1, node.start_mark.column + 1)
+_SKIP = object()
+"""The key of a mapping entry that is dropped (its key was refused or repeated)."""
 
 
-class _Converter:
-    """Turns a composed YAML node tree into Marked containers, collecting duplicate keys."""
+class _Builder:
+    """Turns libyaml's events for one document into Marked values; collects the problems.
 
-    def __init__(self, file: str, loader: _Loader):
+    ``errors`` holds every problem; ``fatal`` is set if one of them makes the value unusable
+    (anything but a duplicate key, after which the first value is kept)."""
+
+    def __init__(self, file: str):
         self.file = file
-        self.loader = loader
         self.errors: list[Diagnostic] = []
+        self.fatal = False
+        self.stack: list[_Frame] = []
+        self.anchors: dict[str, tuple[Any, int]] = {}
+        """Each anchor's value and size, once its node is complete."""
+        self.open_anchors: set[str] = set()
+        self.alias_values = 0
+        self.root: Any = None
 
-    def convert(self, node: yaml.Node, path: tuple) -> Any:
-        if isinstance(node, yaml.ScalarNode):
-            return self._scalar(node)
-        if isinstance(node, yaml.MappingNode):
-            return self._mapping(node, path)
-        if isinstance(node, yaml.SequenceNode):
-            out = MarkedList(mark=_mark(self.file, node))
-            for i, item in enumerate(node.value):
-                out.append(self.convert(item, path + (i,)))
-                out.item_marks.append(item.start_mark)
-            return out
-        return self.loader.construct_object(node, deep=True)  # pragma: no cover - no other node kinds
+    def mark(self, event: Any) -> Mark:
+        m = event.start_mark
+        return Mark(self.file, m.line + 1, m.column + 1)
 
-    def _scalar(self, node: yaml.ScalarNode) -> Any:
-        """The core-schema scalars directly (fast); any other tag through PyYAML's constructor."""
-        tag, value = node.tag, node.value
-        if tag in _CORE_TAGS:
-            return construct_core(tag, value)
-        return self.loader.construct_object(node, deep=True)
+    def fail(self, mark: Mark, message: str, loc: str = "") -> None:
+        self.errors.append(Diagnostic.at(mark, loc, message))
+        self.fatal = True
 
-    def _mapping(self, node: yaml.MappingNode, path: tuple) -> MarkedDict:
-        out = MarkedDict(mark=_mark(self.file, node))
-        for key_node, value_node in node.value:
-            if isinstance(key_node, (yaml.MappingNode, yaml.SequenceNode)):
-                self.errors.append(
-                    Diagnostic.at(_mark(self.file, key_node), format_loc(path), "a key must be a plain value")
-                )
-                continue
-            key = self._scalar(key_node)
-            if key == "<<" and key_node.tag == "tag:yaml.org,2002:merge":
-                self.errors.append(
-                    Diagnostic.at(_mark(self.file, key_node), format_loc(path), "merge keys (<<) are not supported")
-                )
-                continue
-            if key in out:
-                first = out.key_mark_of(key)
-                key_mark = _mark(self.file, key_node)
-                self.errors.append(
-                    Diagnostic.at(
-                        key_mark,
-                        format_loc(path + (key,)),
-                        f"duplicate key '{key}' (first defined at line {first.line})",
-                    )
-                )
-                continue
-            out[key] = self.convert(value_node, path + (key,))
-            out.key_marks[key] = key_node.start_mark
-            out.value_marks[key] = value_node.start_mark
-        return out
+    def loc(self) -> str:
+        """The path of the node being built, for messages."""
+        parts: list[str | int] = []
+        for frame in self.stack:
+            if frame.is_map:
+                if frame.has_key and frame.key is not _SKIP:
+                    parts.append(frame.key if isinstance(frame.key, str) else str(frame.key))
+            else:
+                parts.append(len(frame.value))
+        return format_loc(parts)
+
+    # -- events -----------------------------------------------------------------------------
+    def scalar(self, event: Any) -> None:
+        text, tag = event.value, event.tag
+        mark = self.mark(event)
+        if len(text) > MAX_SCALAR_CHARS:
+            self.fail(mark, f"a value of {len(text):,} characters is longer than the limit of {MAX_SCALAR_CHARS:,}", self.loc())
+            value: Any = None
+        else:
+            try:
+                if tag is None:
+                    value = _plain(text) if event.style == "" else text
+                else:
+                    value = _tagged(tag, text)
+            except _ScalarError as exc:
+                self.fail(mark, str(exc), self.loc())
+                value = text
+            if type(value) is str and event.style in ('"', "'", "|", ">") and _CONTROL.search(value):
+                bad = _CONTROL.search(value).group()
+                self.fail(mark, f"control character U+{ord(bad):04X} in a string: not allowed", self.loc())
+        if event.anchor is not None:
+            self.anchors[event.anchor] = (value, 1)
+        self.add(value, mark, 1, is_key_candidate=True, style=event.style)
+
+    def alias(self, event: Any) -> None:
+        mark = self.mark(event)
+        name = event.anchor
+        if name in self.open_anchors:
+            self.fail(mark, f"recursive alias '*{name}': it is inside the collection its anchor names", self.loc())
+            raise _Stop
+        if name not in self.anchors:
+            self.fail(mark, f"unknown alias '*{name}': no anchor '&{name}' before it", self.loc())
+            self.add(None, mark, 1)
+            return
+        value, size = self.anchors[name]
+        self.alias_values += size
+        if self.alias_values > MAX_ALIAS_VALUES:
+            self.fail(
+                mark,
+                f"aliases expand to more than {MAX_ALIAS_VALUES:,} values: write the values out, or share them with 'use:'",
+                self.loc(),
+            )
+            raise _Stop
+        self.add(copy.deepcopy(value) if isinstance(value, (MarkedDict, MarkedList)) else value, mark, size, is_key_candidate=True)
+
+    def start(self, event: Any, is_map: bool) -> None:
+        mark = self.mark(event)
+        if len(self.stack) >= MAX_DEPTH:
+            self.fail(mark, f"collections nested deeper than {MAX_DEPTH} levels")
+            raise _Stop
+        tag = event.tag
+        if tag is not None and tag != "!" and tag != (_MAP if is_map else _SEQ):
+            self.fail(mark, f"unsupported tag '{shown_tag(tag)}' on a {'mapping' if is_map else 'list'}: a workflow holds plain values, lists and mappings", self.loc())
+        value = MarkedDict(mark) if is_map else MarkedList(mark=mark)
+        if event.anchor is not None:
+            self.open_anchors.add(event.anchor)
+        self.stack.append(_Frame(value, is_map, event.anchor))
+
+    def end(self) -> None:
+        frame = self.stack.pop()
+        if frame.anchor is not None:
+            self.open_anchors.discard(frame.anchor)
+            self.anchors[frame.anchor] = (frame.value, frame.size)
+        self.add(frame.value, frame.value.mark, frame.size)
+
+    # -- placing a value --------------------------------------------------------------------
+    def add(self, value: Any, mark: Mark, size: int, is_key_candidate: bool = False, style: str | None = None) -> None:
+        """Put ``value`` (written at ``mark``, ``size`` values) into the collection being built."""
+        if not self.stack:
+            self.root = value
+            return
+        frame = self.stack[-1]
+        frame.size += size
+        if not frame.is_map:
+            frame.value.append(value)
+            frame.value.item_marks.append(mark)
+            return
+        if not frame.has_key:
+            frame.has_key, frame.key_mark, frame.key = True, mark, _SKIP  # the key is not in self.loc() yet
+            frame.key = self.key(frame, value, mark, is_key_candidate, style)
+            return
+        key, frame.has_key = frame.key, False
+        if key is not _SKIP:
+            mapping = frame.value
+            mapping[key] = value
+            mapping.key_marks[key] = frame.key_mark
+            mapping.value_marks[key] = mark
+
+    def key(self, frame: _Frame, key: Any, mark: Mark, is_scalar: bool, style: str | None) -> Any:
+        """``key`` if it can be one of ``frame``'s keys, else :data:`_SKIP` with the problem recorded."""
+        mapping = frame.value
+        if not is_scalar or isinstance(key, (MarkedDict, MarkedList)):
+            self.fail(mark, "a key must be a plain value", self.loc())
+            return _SKIP
+        if key == "<<" and style == "":
+            self.fail(mark, "merge keys (<<) are not supported: write the keys out, or share them with 'use:'", self.loc())
+            return _SKIP
+        if key in mapping:
+            first = mapping.key_marks[key]
+            frame.key = key
+            self.errors.append(Diagnostic.at(mark, self.loc(), f"duplicate key '{key}' (first defined at line {first.line})"))
+            return _SKIP
+        return key
+
+
+_START, _END = (yaml.MappingStartEvent, yaml.SequenceStartEvent), (yaml.MappingEndEvent, yaml.SequenceEndEvent)
+
+
+def _build(text: str, file: str) -> tuple[Any, _Builder]:
+    """Read the one document of ``text``; raises :class:`yaml.YAMLError` on a syntax error."""
+    builder = _Builder(file)
+    parser = CParser(text)
+    get_event = parser.get_event
+    scalar, alias, start, end = builder.scalar, builder.alias, builder.start, builder.end
+    ScalarEvent, AliasEvent, MappingStartEvent, SequenceStartEvent = yaml.ScalarEvent, yaml.AliasEvent, yaml.MappingStartEvent, yaml.SequenceStartEvent
+    MappingEndEvent, SequenceEndEvent = yaml.MappingEndEvent, yaml.SequenceEndEvent
+    try:
+        get_event()  # the stream's start
+        first = get_event()
+        if isinstance(first, yaml.StreamEndEvent):
+            builder.fail(Mark(file, 1, 1), "the file is empty")
+            return None, builder
+        while True:
+            event = get_event()
+            kind = type(event)
+            if kind is ScalarEvent:
+                scalar(event)
+            elif kind is MappingEndEvent or kind is SequenceEndEvent:
+                end()
+            elif kind is MappingStartEvent:
+                start(event, True)
+            elif kind is SequenceStartEvent:
+                start(event, False)
+            elif kind is AliasEvent:
+                alias(event)
+            else:  # the document's end
+                break
+        after = get_event()
+        if isinstance(after, yaml.DocumentStartEvent):
+            builder.fail(builder.mark(after), "a second YAML document: a workflow file holds one")
+    except _Stop:
+        pass
+    finally:
+        parser.dispose()
+    return builder.root, builder
+
+
+# ------------------------------------------------------------------------------ errors
+def _line_column(text: str, index: int) -> tuple[int, int]:
+    """The 1-based line and column of character ``index`` of ``text`` (lines end as libyaml ends them)."""
+    before = text[:index].splitlines(keepends=True)
+    if not before:
+        return 1, 1
+    last = before[-1]
+    if last.endswith(("\n", "\r", "\x85", "\u2028", "\u2029")):
+        return len(before) + 1, 1
+    return len(before), len(last) + 1
+
+
+def _clamped(text: str, file: str, line0: int, column0: int) -> Mark:
+    """libyaml's 0-based mark as a :class:`Mark` on a real line: libyaml puts the end of the
+    stream on a line past the last, which is placed at the end of the last line instead."""
+    lines = text.splitlines()
+    if lines and line0 >= len(lines):
+        return Mark(file, len(lines), len(lines[-1]) + 1)
+    return Mark(file, line0 + 1, column0 + 1)
+
+
+def _where(text: str, file: str, mark: Any) -> Mark:
+    return _clamped(text, file, mark.line, mark.column)
+
+
+_CONTEXT = re.compile(r"while (?:parsing|scanning) (.+)")
+
+
+def _syntax_message(text: str, file: str, exc: yaml.MarkedYAMLError) -> str:
+    """libyaml's problem, and where the construct it was in began (``exc.context_mark``)."""
+    problem = exc.problem or "invalid YAML"
+    context = _CONTEXT.fullmatch(exc.context or "")
+    if context is None or exc.context_mark is None:
+        return f"YAML syntax error: {problem}"
+    thing = context.group(1)
+    began = _where(text, file, exc.context_mark)
+    where = f"line {began.line}, column {began.column}"
+    thing = thing[2:] if thing.startswith("a ") else thing[3:] if thing.startswith("an ") else thing
+    if problem.startswith("did not find expected ',' or") or problem == "found unexpected end of stream":
+        expected = problem[len("did not find ") :] if problem.startswith("did not find") else "the file ends first"
+        return f"YAML syntax error: the {thing} that began at {where} is never closed ({expected})"
+    return f"YAML syntax error: {problem} (in the {thing} that began at {where})"
+
+
+def _control_character(text: str, file: str) -> Diagnostic | None:
+    """The first character libyaml refuses in ``text``, at its line and column."""
+    found = _CONTROL.search(text)
+    if found is None:
+        return None
+    line, column = _line_column(text, found.start())
+    code = ord(found.group())
+    what = "a surrogate" if 0xD800 <= code <= 0xDFFF else "a non-character" if code in (0xFFFE, 0xFFFF) else "a control character"
+    return Diagnostic.at(Mark(file, line, column), "", f"{what} (U+{code:04X}) is not allowed in YAML")
 
 
 def parse_yaml(text: str, file: str) -> tuple[Any, list[Diagnostic]]:
-    """Parse one YAML document. Returns ``(value, diagnostics)``; value is None on a syntax error.
-
-    Block-style YAML as workflows are written is read by :mod:`spm.yamlblock` (same values and
-    marks, several times faster); whatever it declines, errors included, is read here by libyaml.
-    """
-    from spm.yamlblock import parse_block
-
-    value = parse_block(text, file)
-    if value is not None:
-        return value, []
-    return _parse_with_libyaml(text, file)
-
-
-def _parse_with_libyaml(text: str, file: str) -> tuple[Any, list[Diagnostic]]:
-    """:func:`parse_yaml` through libyaml's node tree: any YAML, every error reported."""
-    loader = _Loader(text)
+    """Parse one YAML document. Returns ``(value, diagnostics)``; value is None if the document
+    cannot be used (a syntax error, a refused value, a bound exceeded, an empty file)."""
+    bad = _control_character(text, file)
+    if bad is not None:
+        return None, [bad]
     try:
-        node = loader.get_single_node()
+        value, builder = _build(text, file)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
-        where = Mark(file, mark.line + 1, mark.column + 1) if mark else Mark(file, 1, 1)
-        problem = exc.problem or "invalid YAML"
-        if exc.context:
-            problem = f"{exc.context}: {problem}"
-        return None, [Diagnostic.at(where, "", f"YAML syntax error: {problem}")]
-    except yaml.YAMLError as exc:
-        return None, [Diagnostic.at(Mark(file, 1, 1), "", f"YAML error: {exc}")]
-    finally:
-        loader.dispose()
-    if node is None:
-        return None, [Diagnostic.at(Mark(file, 1, 1), "", "the file is empty")]
-    converter = _Converter(file, loader)
-    try:
-        value = converter.convert(node, ())
-    except yaml.constructor.ConstructorError as exc:
-        mark = exc.problem_mark
-        where = Mark(file, mark.line + 1, mark.column + 1) if mark else Mark(file, 1, 1)
-        return None, [Diagnostic.at(where, "", f"YAML error: {exc.problem}")]
-    return value, converter.errors
+        where = _where(text, file, mark) if mark is not None else Mark(file, 1, 1)
+        return None, [Diagnostic.at(where, "", _syntax_message(text, file, exc))]
+    except yaml.YAMLError as exc:  # a reader error: the characters are checked above, so rare
+        position = getattr(exc, "position", None)
+        where = Mark(file, *_line_column(text, len(text.encode("utf-8")[:position].decode("utf-8", "replace")))) if isinstance(position, int) else Mark(file, 1, 1)
+        return None, [Diagnostic.at(where, "", f"YAML error: {getattr(exc, 'reason', None) or exc}")]
+    if builder.fatal:
+        return None, builder.errors
+    return value, builder.errors
 
 
 def read_yaml_file(path: Path, display: str | None = None) -> tuple[Any, list[Diagnostic]]:
     """Read and parse ``path``; ``display`` is the file name used in diagnostics."""
     name = display or str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         return None, [Diagnostic.at(Mark(name, 0, 0), "", "no such file")]
     except IsADirectoryError:
         return None, [Diagnostic.at(Mark(name, 0, 0), "", "is a directory, not a YAML file")]
-    except (OSError, UnicodeDecodeError) as exc:
-        return None, [Diagnostic.at(Mark(name, 0, 0), "", f"cannot read: {exc}")]
+    except (OSError, ValueError) as exc:
+        return None, [Diagnostic.at(Mark(name, 0, 0), "", f"cannot read: {getattr(exc, 'strerror', None) or exc}")]
+    if len(data) > MAX_FILE_BYTES:
+        return None, [Diagnostic.at(Mark(name, 0, 0), "", f"larger than {MAX_FILE_BYTES >> 20} MiB: not a workflow")]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        start = data[: exc.start].decode("utf-8")
+        line, column = _line_column(start, len(start))
+        return None, [Diagnostic.at(Mark(name, line, column), "", f"not UTF-8 text (byte 0x{data[exc.start]:02x}): save the file as UTF-8")]
     return parse_yaml(text, name)

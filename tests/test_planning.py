@@ -1,6 +1,8 @@
 """Plans and limits: RCM kinematics, workspace, speed, jaw and path checks, primitive plans."""
 
+import dataclasses
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -9,8 +11,9 @@ from primitives.jaw import Grasp, OpenJaw, Release
 from primitives.motion import MoveRelative, MoveTo, PullOut, Penetrate, Retreat
 from spm.geometry import Pose, rcm_joints, rcm_joints_many, rcm_position
 from spm.models import ArmConfig, WorkspaceLimits
-from spm.planning import ArmLimits, ArmState, Move
+from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, MotionPlan, PlanBatch
 from spm.primitive import PlanInput
+from spm.subtask import PrimitiveCall
 
 
 def limits(**ws) -> ArmLimits:
@@ -134,6 +137,7 @@ def test_a_batch_reports_what_each_step_checked_alone_reports():
 
         batch = PlanBatch(lim)
         expected = []
+        plain = []
         for order in range(40):
             state = ArmState(Pose.from_position(rng.uniform([-0.05, -0.05, -0.15], [0.05, 0.05, -0.05])), 0.0)
             steps = []
@@ -141,12 +145,13 @@ def test_a_batch_reports_what_each_step_checked_alone_reports():
                 steps.append(random_step(ArmState(steps[-1].target, 0.0) if steps and isinstance(steps[-1], Move) else state))
             plan = MotionPlan(steps)
             batch.add(plan, state, order)
+            plain += [(order, i, msg) for i, msg in lim.check_plan(plan, state)[0]]
             for i, step in enumerate(plan.steps):
                 if isinstance(step, Move):
                     expected += [(order, i, msg) for msg in lim.path_violations(state.pose.position, step.target.position)]
                 expected += [(order, i, msg) for msg in lim._scalar_violations(step, state)]
                 state = ArmState(step.target, state.jaw_rad) if isinstance(step, Move) else state
-        assert batch.problems() == expected
+        assert batch.problems() == expected == plain
         assert len(expected) > 40
 
 
@@ -190,6 +195,7 @@ def test_the_workspace_mask_skips_no_point(ws):
                     pts.append(rcm_position(yaw, pitch + delta, ins)[None, :])
     pts = np.vstack(pts)
     assert np.array_equal(lim._bad(pts), _reference_bad(lim, pts))
+    assert np.array_equal(lim._bad_xyz_batch(pts[:, 0], pts[:, 1], pts[:, 2]), lim._bad(pts))
     starts, ends = pts[:-1:2][:800], pts[1::2][:800]
     found = lim.segments_violations(starts, ends)
     lengths = np.linalg.norm(ends - starts, axis=1)
@@ -198,6 +204,7 @@ def test_the_workspace_mask_skips_no_point(ws):
         samples = starts[k] + (ends[k] - starts[k]) * (np.arange(n) / (n - 1))[:, None]
         bad = _reference_bad(lim, samples)
         assert found.get(k) == (lim._explain(samples[int(np.argmax(bad))]) if bad.any() else None)
+        assert lim.path_violations(starts[k], ends[k]) == ([found[k]] if k in found else [])
 
 
 def test_a_move_that_mostly_turns_the_wrist_is_timed_by_its_rotation():
@@ -263,3 +270,58 @@ def test_a_position_that_is_not_finite_is_outside_the_workspace():
         for a, b in ((inside, np.array(bad)), (np.array(bad), inside)):
             found = lim.segments_violations(np.array([inside, a]), np.array([inside + 0.001, b]))
             assert list(found) == [1] and "not a finite position" in found[1]
+
+
+def test_the_run_time_guard_checks_the_plain_way(monkeypatch):
+    """step_violations, which the guarded arm asks before every command, samples the path and
+    converts every sample to joints: the batch filters (which clear points and segments from
+    bounds) are not on its way, and it finds what they find."""
+    lim = limits(yaw_deg=[-30, 30], pitch_deg=[-20, 20], insertion_mm=[25, 200])
+    start = ArmState(Pose.from_position([0.0, 0.0, -0.1]), 0.0)
+    through_cannula = Move(Pose.from_position([0.08, 0.0, -0.015]), 0.01)
+    inside = Move(Pose.from_position([0.01, 0.01, -0.12]), 0.01)
+    expected = [lim.step_violations(step, start) for step in (through_cannula, inside)]
+
+    def refuse(*args):
+        raise AssertionError("a batch filter on the run-time guard's way")
+
+    for name in ("_segments_surely_inside", "_angles_surely_inside", "_bad_xyz_batch", "segments_violations"):
+        monkeypatch.setattr(lim, name, refuse)
+    assert [lim.step_violations(step, start) for step in (through_cannula, inside)] == expected
+    assert expected[1] == [] and any("insertion" in v or "outside" in v for v in expected[0])
+
+
+@pytest.mark.parametrize("target_m", [[0.045, -0.015, -1e305], [1e300, 1e300, 1e300], [0.0, 0.0, -20.0]])
+def test_a_path_to_a_point_far_away_is_refused_at_once(target_m):
+    """A target written as -1e308 mm is finite, but its path cannot be sampled every millimetre:
+    it is refused at its end, the same way one step at a time and in a batch, without a warning."""
+    lim = limits()
+    start = ArmState(Pose.from_position([0.0, 0.0, -0.1]), 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        step = Move(Pose.from_position(np.array(target_m)), 0.01)
+        plain = lim.step_violations(step, start)
+        batch = PlanBatch(lim)
+        batch.add(MotionPlan([step]), start, "t")
+        batched = [msg for _tag, _i, msg in batch.problems()]
+    workspace = [v for v in plain if v.kind == "workspace"]
+    assert len(workspace) == 1 and "outside the workspace" in workspace[0]
+    assert sorted(plain) == sorted(batched)
+    assert all(len(v) < 300 for v in plain)  # a huge number is written short
+
+
+def test_the_planning_value_classes():
+    """Poses, steps, arm states and primitive calls are frozen values with defaults."""
+    pose = Pose(np.zeros(3))
+    assert np.array_equal(pose.rotation, np.eye(3))
+    assert Move(pose, 0.01).label == "move" and JawMove(0.1, 1.0).label == "jaw" and not JawMove(0.1, 1.0).grasp
+    assert Dwell(1.0).label == "hold" and ArmState(pose, 0.2).holding is None
+    state = ArmState(pose, 0.2, "s")
+    assert dataclasses.replace(state, jaw_rad=0.5) == ArmState(pose, 0.5, "s")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.jaw_rad = 1.0
+    given = PlanInput(state, None, "x")
+    assert (given.state, given.limits, given.subtask_id) == (state, None, "x")
+    call = PrimitiveCall("n", None, None, ("a",), None)
+    assert call.name == "n" and call == PrimitiveCall("n", None, None, ("a",), None)
+    assert hash(call) == hash(PrimitiveCall("n", None, None, ("a",), None))  # frozen + eq: hashed by value
