@@ -227,3 +227,46 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
     statuses = {s["id"]: s["status"] for s in summary["subtasks"]}
     assert statuses == {"look": "aborted", "hold_tissue": "skipped", "probe": "skipped", "check": "skipped", "later": "skipped"}
     assert events(out)[-1]["type"] == "run_end"
+
+
+RECORD_LIMIT_DRIVER = """
+import json, resource, signal, sys
+from pathlib import Path
+from spm.engine import Engine
+from spm.validate import validate_file
+
+wf = validate_file(sys.argv[1])
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[3]), int(sys.argv[3])))  # files only: stdout is a pipe
+seen = lambda event: print(json.dumps(event, default=str), flush=True)
+result = Engine(wf, Path(sys.argv[2]), listeners=[seen]).run()
+print(json.dumps({"exit_code": result.exit_code, "record_problem": result.record_problem, "arms": result.arms}))
+"""
+
+
+def test_once_the_record_cannot_be_written_only_safe_stops_move(write, tmp_path):
+    """events.jsonl may not grow past 6000 bytes (RLIMIT_FSIZE, a real EFBIG from the kernel). The
+    engine's listeners still see every event, on a pipe: after the last event written, the only
+    commands sent are those of the safe stops, and psm1's probe never commands anything."""
+    import subprocess
+    import sys
+
+    driver = tmp_path / "driver.py"
+    driver.write_text(RECORD_LIMIT_DRIVER)
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, str(driver), str(write(workflow(TWO_ARM))), str(out), "6000"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    *seen, result = [json.loads(line) for line in proc.stdout.splitlines()]
+    written = events(out)
+    assert (out / "events.jsonl").read_bytes().endswith(b"\n") and (out / "events.jsonl").stat().st_size <= 6000
+    assert written == [json.loads(json.dumps(e, default=str)) for e in seen[: len(written)]]  # what was written is what happened
+    assert result["exit_code"] == 1
+    assert result["record_problem"] == f"the run record could not be written (writing events.jsonl failed after event {len(written)}: [Errno 27] File too large)"
+    assert result["arms"] == {"psm1": "at its safe pose", "psm2": "at its safe pose"}
+    unwritten = seen[len(written):]
+    commands = [e for e in unwritten if e["type"] == "command"]
+    assert commands and all(c["primitive"] == "safe_stop" for c in commands), commands
+    assert not [e for e in seen if e["type"] == "command" and e["subtask"] == "probe"]
+    ends = {e["subtask"]: e["status"] for e in unwritten if e["type"] == "subtask_end"}
+    assert ends["hold_tissue"] == "failed" and ends["probe"] == "skipped" and ends["later"] == "skipped"
+    assert json.loads((out / "summary.json").read_text())["record"]["events_written"] == len(written)
