@@ -54,7 +54,6 @@ class ArmFeed:
         self.cp_repeats = 0
         """``measured_cp`` messages received since then whose stamp did not advance."""
         self.setpoint_cp: Stamped | None = None
-        self.measured_js: Stamped | None = None
         self.jaw_js: Stamped | None = None
         self.op_state: Stamped | None = None
         self.events: deque[tuple[str, Stamped]] = deque(maxlen=HISTORY)
@@ -84,10 +83,6 @@ class ArmFeed:
     def put_setpoint_cp(self, pose: Pose, stamp_s: float) -> None:
         with self.cond:
             self.setpoint_cp = self._stamp(pose, stamp_s)
-
-    def put_measured_js(self, position: tuple[float, ...], stamp_s: float) -> None:
-        with self.cond:
-            self.measured_js = self._stamp(position, stamp_s)
 
     def put_jaw_js(self, position: tuple[float, ...], stamp_s: float) -> None:
         with self.cond:

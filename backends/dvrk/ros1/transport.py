@@ -1,9 +1,13 @@
 """The ROS 1 implementation of :class:`backends.dvrk.link.Transport` (rospy).
 
-Per arm namespace it subscribes to ``measured_cp``, ``setpoint_cp``, ``measured_js``,
-``jaw/measured_js``, ``operating_state``, ``goal_reached``, ``error``, ``warning`` and ``status``,
-and advertises ``move_cp``, ``servo_cp``, ``jaw/move_jp``, ``jaw/servo_jp``, ``hold`` and
-``state_command``. Subscriptions ask for TCP_NODELAY (small state messages at 100 Hz).
+Per arm namespace it subscribes to ``measured_cp``, ``setpoint_cp``, ``jaw/measured_js``,
+``operating_state``, ``goal_reached``, ``error``, ``warning`` and ``status``, and advertises
+``move_cp``, ``servo_cp``, ``jaw/move_jp``, ``jaw/servo_jp``, ``hold`` and ``state_command``.
+Subscriptions ask for TCP_NODELAY (small state messages at 100 Hz). The arm's ``measured_js`` is
+not subscribed: nothing reads the joints, and rospy gives every subscription a receive thread of
+its own, each 100 Hz one more thread for ``measured_cp``'s to wait behind for the interpreter lock
+(on a loaded machine the backend read ``measured_cp`` 40-100 ms late with the messages already in
+its socket, issue 14).
 """
 
 from __future__ import annotations
@@ -45,7 +49,6 @@ class Ros1ArmLink:
         self._subs = [
             sub(t("measured_cp"), self._cp_type, self._on_measured_cp, tcp_nodelay=True, queue_size=1),
             sub(t("setpoint_cp"), self._cp_type, self._on_setpoint_cp, tcp_nodelay=True, queue_size=1),
-            sub(t("measured_js"), JointState, self._on_measured_js, tcp_nodelay=True, queue_size=1),
             sub(t("operating_state"), OperatingState(), self._on_op_state, tcp_nodelay=True),
             sub(t("goal_reached"), Bool, self._on_goal_reached, tcp_nodelay=True),
         ]
@@ -72,9 +75,6 @@ class Ros1ArmLink:
 
     def _on_setpoint_cp(self, msg) -> None:
         self.feed.put_setpoint_cp(convert.pose_from_msg(msg), convert.stamp_s(msg.header))
-
-    def _on_measured_js(self, msg) -> None:
-        self.feed.put_measured_js(tuple(msg.position), convert.stamp_s(msg.header))
 
     def _on_jaw_js(self, msg) -> None:
         self.feed.put_jaw_js(tuple(msg.position), convert.stamp_s(msg.header))
