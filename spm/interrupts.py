@@ -16,22 +16,22 @@ from __future__ import annotations
 
 import signal
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Callable, Iterator
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# no dataclasses here: this module is imported before the handlers go in, so it must be quick
 
 
-@dataclass
 class _State:
-    installed: bool = False
-    raised: str | None = None
-    """The name of the signal that raised the KeyboardInterrupt, once one did."""
-    later: int = 0
-    """Signals received after that one (not raised)."""
-    deferring: int = 0
-    pending: str | None = None
-    """A signal received inside :func:`deferred`, not yet taken."""
+    def __init__(self) -> None:
+        self.installed = False
+        self.raised: str | None = None
+        """The name of the signal that raised the KeyboardInterrupt, once one did."""
+        self.later = 0
+        """Signals received after that one (not raised)."""
+        self.deferring = 0
+        self.pending: str | None = None
+        """A signal received inside :func:`deferred`, not yet taken."""
 
 
 _state = _State()
@@ -73,11 +73,11 @@ def settle() -> None:
         _state.pending = None
 
 
-@dataclass
 class Kept:
     """What :func:`deferred` kept: the name of the signal received inside it, or None."""
 
-    signal: str | None = None
+    def __init__(self) -> None:
+        self.signal: str | None = None
 
 
 @contextmanager

@@ -7,7 +7,6 @@ line, never a traceback. The modules of the commands are imported inside :func:`
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
@@ -23,8 +22,10 @@ def builtin_commands() -> tuple:
     return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd, sweep_cmd, replay_cmd)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> "argparse.ArgumentParser":  # noqa: F821 - imported here, after the handlers
     """The built-in commands, then those that plugins register (``spm_register_commands``)."""
+    import argparse
+
     from spm.plugins import get_registry
     from spm.registry import RegistryError
 
