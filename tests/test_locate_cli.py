@@ -99,7 +99,7 @@ def test_locate_on_the_real_heart_phantom_gives_a_profile_or_a_reasoned_refusal(
         (["--start", "10,10", "--end", "50,10"], "give --focal-px and --baseline-mm"),
         (["--start", "10;10", "--end", "50,10", "--focal-px", "500", "--baseline-mm", "5"], "expected U,V"),
         (["--start", "10,10", "--end", "50,10", "--focal-px", "500", "--baseline-mm", "5", "--params", "{BADPARAMS}"], "profile.group_size"),
-        (["--start", "10,10", "--end", "50,10", "--calib", "{MISSING}"], "cannot read"),
+        (["--start", "10,10", "--end", "50,10", "--calib", "{MISSING}"], "none.yaml: no such file"),
     ],
 )
 def test_locate_bad_input_exits_2(tmp_path, extra, words):

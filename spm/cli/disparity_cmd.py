@@ -14,7 +14,7 @@ from pathlib import Path
 from collections.abc import Callable, Set
 from typing import TYPE_CHECKING
 
-from spm.cli.common import UsageError, print_json
+from spm.cli.common import UsageError, input_file, output_file, output_image, positive_float, print_json, write_image, writing
 from spm.perception.colour_map import colourise
 
 if TYPE_CHECKING:
@@ -29,12 +29,12 @@ def add_parser(sub) -> None:
     p = sub.add_parser("disparity", help="dense disparity of a stereo pair (float32 px, NaN invalid, left-aligned)")
     p.add_argument("left", type=Path)
     p.add_argument("right", type=Path)
-    p.add_argument("-o", "--out", type=Path, required=True, help="output .npy (float32 H x W, NaN where invalid)")
-    p.add_argument("--calib", type=Path, help="calibration YAML: rectify the pair first (else it is taken as rectified)")
-    p.add_argument("--focal-px", type=float, help="focal length of a rectified pair, px (without --calib; for --depth-range-mm)")
-    p.add_argument("--baseline-mm", type=float, help="baseline of a rectified pair, mm (without --calib; for --depth-range-mm)")
+    p.add_argument("-o", "--out", type=output_file, required=True, help="output .npy (float32 H x W, NaN where invalid)")
+    p.add_argument("--calib", type=input_file, help="calibration YAML: rectify the pair first (else it is taken as rectified)")
+    p.add_argument("--focal-px", type=positive_float, help="focal length of a rectified pair, px (without --calib; for --depth-range-mm)")
+    p.add_argument("--baseline-mm", type=positive_float, help="baseline of a rectified pair, mm (without --calib; for --depth-range-mm)")
     add_search_range_arguments(p)
-    p.add_argument("--preview", type=Path, help="write a colour-mapped PNG of the disparity")
+    p.add_argument("--preview", type=output_image, help="write a colour-mapped image of the disparity (.png, .jpg, ...)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
 
@@ -140,6 +140,8 @@ def choose_search_range(
             warnings.append("--depth-range-mm needs the focal length and baseline (--focal-px/--baseline-mm or --calib) to become a disparity range: the coarse pass set it instead")
     if chosen is None:
         chosen = explicit_range(args, base, fields_set)
+    if chosen is not None:
+        check_range_fits(args, chosen, width_px)
     if chosen is None:
         chosen, coarse_warnings, coarse_ms = coarse_or_default(run_coarse, base)
         warnings += coarse_warnings
@@ -152,20 +154,61 @@ def choose_search_range(
     return RangeChoice(chosen, params, warnings, coarse_ms)
 
 
+def check_range_fits(args: argparse.Namespace, search_range: SearchRange, width_px: int) -> None:
+    """Refuse an explicit search range that no pixel of an image ``width_px`` wide can match in: a
+    disparity is below the width in magnitude, so ``|min_disparity|`` must be, and
+    ``num_disparities`` need not exceed it (rounded up to 16); a wider range only costs time and
+    memory (SGBM's cost volume grows with it: 1,048,576 px did not finish in 2 min). The message
+    names the flag, or the parameter file's field, that set the value."""
+    from spm.perception.disparity import round_up_to_16
+
+    if search_range.source != "explicit":
+        return
+    lo, num = search_range.min_disparity, search_range.num_disparities
+    if abs(lo) >= width_px:
+        where = f"--min-disparity {lo}" if args.min_disparity is not None else f"--params stereo.disparity.min_disparity {lo}"
+        raise UsageError(f"{where}: beyond the {width_px} px image width, no pixel can match; {RANGE_FIX}")
+    widest = round_up_to_16(width_px)
+    if num > widest:
+        where = f"--num-disparities {num}" if args.num_disparities is not None else f"--params stereo.disparity.num_disparities {num}"
+        raise UsageError(f"{where}: a search range wider than the {width_px} px image (at most {widest} px, the width rounded up to 16); {RANGE_FIX}")
+
+
 def print_warnings(warnings: list[str]) -> None:
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
 
 
-def checked_rig(focal_px: float | None, baseline_mm: float | None) -> tuple[float, float] | None:
-    """``--focal-px`` and ``--baseline-mm`` together (positive), or None when neither is given."""
+def checked_rig(focal_px: float | None, baseline_mm: float | None, image_size_px: tuple[int, int], cx: float | None = None, cy: float | None = None) -> tuple[float, float] | None:
+    """``--focal-px`` and ``--baseline-mm`` together, or None when neither is given: a plausible
+    rig for images of ``image_size_px`` (width, height): the field of view, the principal point
+    ``--cx``/``--cy`` (px, default the image centre) inside the image, the baseline (see
+    :mod:`spm.perception.calibration`). The argparse types already made them finite and positive."""
+    from spm.perception.calibration import baseline_problem, pinhole_problems
+
     if focal_px is None and baseline_mm is None:
         return None
     if focal_px is None or baseline_mm is None:
         raise UsageError("give both --focal-px and --baseline-mm")
-    if not (focal_px > 0 and baseline_mm > 0 and math.isfinite(focal_px) and math.isfinite(baseline_mm)):
-        raise UsageError("--focal-px and --baseline-mm must be positive")
+    w, h = image_size_px
+    flags = {"focal": "--focal-px", "principal point": "--cx/--cy"}
+    problems = [f"{flags[what]}: {problem}" for what, problem in pinhole_problems(w, h, focal_px, (w - 1) / 2.0 if cx is None else cx, (h - 1) / 2.0 if cy is None else cy)]
+    if baseline_problem(baseline_mm):
+        problems.append(f"--baseline-mm: {baseline_problem(baseline_mm)}")
+    if problems:
+        raise UsageError("; ".join(problems))
     return focal_px, baseline_mm
+
+
+def load_calibration(path: Path, flag: str = "--calib"):
+    """The :class:`~spm.perception.calibration.StereoCalibration` in ``path``; a
+    :class:`UsageError` naming ``flag``, the file and the problem otherwise."""
+    from spm.perception.calibration import StereoCalibration
+
+    try:
+        return StereoCalibration.load(path)
+    except ValueError as exc:
+        raise UsageError(f"{flag} {exc}") from None
 
 
 # ------------------------------------------------------------------------------- images
@@ -183,10 +226,8 @@ def read_image(path: Path):
 
 # ------------------------------------------------------------------------------- the command
 def run(args: argparse.Namespace) -> int:
-    import cv2
     import numpy as np
 
-    from spm.perception.calibration import StereoCalibration
     from spm.perception.disparity import check_search_range, coarse_search_range, compute_disparity
     from spm.perception.params import DisparityParams
     from spm.perception.rectify import Rectifier
@@ -194,15 +235,15 @@ def run(args: argparse.Namespace) -> int:
     left, right = read_image(args.left), read_image(args.right)
     if left.shape != right.shape:
         raise UsageError(f"{args.left} is {left.shape[1]}x{left.shape[0]} but {args.right} is {right.shape[1]}x{right.shape[0]}: not a stereo pair")
-    rig = checked_rig(args.focal_px, args.baseline_mm)
+    rig = checked_rig(args.focal_px, args.baseline_mm, (left.shape[1], left.shape[0]))
     if args.calib is not None:
         if rig is not None:
             raise UsageError("give either --calib or --focal-px/--baseline-mm, not both")
+        rectifier = Rectifier(load_calibration(args.calib))
         try:
-            rectifier = Rectifier(StereoCalibration.load(args.calib))
             left, right = rectifier.rectify(left, right)
         except ValueError as exc:
-            raise UsageError(str(exc)) from None
+            raise UsageError(f"--calib {args.calib}: {exc}") from None
         rig = (rectifier.rect.focal_px, rectifier.rect.baseline_mm)
     base = DisparityParams()
     choice = choose_search_range(args, base, rig, left.shape[1], lambda: coarse_search_range(left, right, base))
@@ -211,12 +252,10 @@ def run(args: argparse.Namespace) -> int:
     warning = check_search_range(disparity, choice.search_range).warning(RANGE_FIX)
     warnings = choice.warnings + ([warning] if warning else [])
     out = args.out if args.out.suffix == ".npy" else args.out.with_suffix(args.out.suffix + ".npy")
-    if not out.parent.exists():
-        raise UsageError(f"{out.parent}: no such folder")
-    np.save(out, disparity.astype(np.float32))
+    with writing("-o", out):
+        np.save(out, disparity.astype(np.float32))
     if args.preview is not None:
-        if not cv2.imwrite(str(args.preview), colourise(disparity)):
-            raise UsageError(f"{args.preview}: cannot write a PNG there")
+        write_image("--preview", args.preview, colourise(disparity))
     print_warnings(warnings)
     valid = np.isfinite(disparity)
     timings = {k: round(v, 2) for k, v in result.timings_ms.items()}

@@ -8,13 +8,14 @@ at +x, T_mm[0] is negative). Camera frames: x right, y down, z forward (mm).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
 import yaml
 from annotated_types import Len
-from pydantic import ConfigDict
+from pydantic import ConfigDict, model_validator
 
 from spm.models import StrictModel
 
@@ -22,10 +23,69 @@ Matrix3 = Annotated[list[Annotated[list[float], Len(3, 3)]], Len(3, 3)]
 Matrix34 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(3, 3)]
 Matrix4 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(4, 4)]
 
+IMAGE_SIDE_PX = (16, 8192)
+"""The smallest and largest side of a calibrated image, px."""
+FIELD_OF_VIEW_DEG = (1.0, 170.0)
+"""The plausible horizontal field of view of a camera, deg (2 atan(w / 2 fx))."""
+BASELINE_MM = (0.1, 1000.0)
+"""The plausible baseline of a stereo rig, mm (a stereo laparoscope: 4-5 mm; the paper's rig: 50 mm)."""
+ROTATION_TOLERANCE = 1e-3
+"""Largest entry of R R^T - I for R to count as a rotation (a YAML of 6-digit decimals is within 1e-5)."""
+
+
+def field_of_view_deg(width_px: float, focal_px: float) -> float:
+    """Horizontal field of view, deg, of a pinhole ``width_px`` wide with focal length ``focal_px``."""
+    return math.degrees(2.0 * math.atan(width_px / (2.0 * focal_px)))
+
+
+def rotation_problem(R: np.ndarray) -> str | None:
+    """Why the 3x3 ``R`` is not a rotation (None: it is one)."""
+    off = float(np.abs(R @ R.T - np.eye(3)).max())
+    if off > ROTATION_TOLERANCE:
+        return f"not a rotation (R R^T differs from the identity by up to {off:.3g})"
+    if np.linalg.det(R) < 0:
+        return "a reflection, not a rotation (its determinant is -1)"
+    return None
+
+
+def pinhole_problems(width_px: float, height_px: float, focal_px: float, cx: float, cy: float) -> list[tuple[str, str]]:
+    """``[(what, problem)]`` of a pinhole camera of an image ``width_px`` x ``height_px``: the focal
+    length (px) a plausible field of view (:data:`FIELD_OF_VIEW_DEG`), the principal point ``cx``,
+    ``cy`` (px) inside the image."""
+    out = []
+    if not focal_px > 0:
+        out.append(("focal", f"{focal_px:g} px must be positive"))
+    else:
+        fov = field_of_view_deg(width_px, focal_px)
+        if not FIELD_OF_VIEW_DEG[0] <= fov <= FIELD_OF_VIEW_DEG[1]:
+            lo, hi = FIELD_OF_VIEW_DEG
+            out.append(("focal", f"{focal_px:g} px with a {width_px:g} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"))
+    if not (0 <= cx <= width_px and 0 <= cy <= height_px):
+        out.append(("principal point", f"({cx:g}, {cy:g}) px is outside the {width_px:g}x{height_px:g} image"))
+    return out
+
+
+def baseline_problem(baseline_mm: float) -> str | None:
+    """Why ``baseline_mm`` is not a plausible stereo baseline (None: it is)."""
+    lo, hi = BASELINE_MM
+    if not lo <= baseline_mm <= hi:
+        return f"{baseline_mm:.4g} mm is outside a stereo rig's plausible range, [{lo:g}, {hi:g}] mm"
+    return None
+
 
 class CameraModel(StrictModel):
     K: Matrix3
+    """[[fx, s, cx], [0, fy, cy], [0, 0, 1]], px."""
     dist: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
+
+    @model_validator(mode="after")
+    def _camera_matrix(self) -> "CameraModel":
+        K = np.array(self.K, float)
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise ValueError(f"K: the focal lengths fx {K[0, 0]:g} and fy {K[1, 1]:g} px must be positive (a singular camera matrix)")
+        if K[1, 0] != 0 or list(K[2]) != [0.0, 0.0, 1.0]:
+            raise ValueError(f"K: not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: its lower rows are {K[1:].tolist()}")
+        return self
 
 
 class CalibrationPair(StrictModel):
@@ -57,6 +117,31 @@ class StereoCalibration(StrictModel):
     pairs: list[CalibrationPair] = []
     board: dict[str, Any] | None = None
     date: str | None = None
+
+    @model_validator(mode="after")
+    def _a_rig(self) -> "StereoCalibration":
+        """A rig the perception can use: plausible image size, cameras and baseline; R a rotation;
+        the rectification (if given) with positive focal lengths."""
+        w, h = self.image_size
+        lo, hi = IMAGE_SIDE_PX
+        if not (lo <= w <= hi and lo <= h <= hi):
+            raise ValueError(f"image_size {w}x{h} px: each side must be in [{lo}, {hi}] px")
+        for name, cam in (("left", self.left), ("right", self.right)):
+            K = cam.K
+            problems = pinhole_problems(w, h, K[0][0], K[0][2], K[1][2])
+            if problems:
+                raise ValueError("; ".join(f"{name}.K: {what} {problem}" for what, problem in problems))
+        problem = rotation_problem(np.array(self.R, float))
+        if problem:
+            raise ValueError(f"R: {problem}")
+        problem = baseline_problem(self.baseline_mm)
+        if problem:
+            raise ValueError(f"T_mm: the baseline (|T_mm|) {problem}")
+        for name in ("P1", "P2"):
+            P = getattr(self, name)
+            if P is not None and not (P[0][0] > 0 and P[1][1] > 0):
+                raise ValueError(f"{name}: the rectified focal lengths {P[0][0]:g} and {P[1][1]:g} px must be positive")
+        return self
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -110,8 +195,9 @@ class StereoCalibration(StrictModel):
             return cls.model_validate(data)
         except ValidationError as exc:
             first = exc.errors()[0]
-            where = ".".join(str(p) for p in first["loc"])
-            raise ValueError(f"{path}: {where}: {first['msg']} ({len(exc.errors())} problem(s))") from None
+            where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in first["loc"]).lstrip(".")
+            more = f" (and {len(exc.errors()) - 1} more problem(s))" if len(exc.errors()) > 1 else ""
+            raise ValueError(f"{path}: {where + ': ' if where else ''}{first['msg'].removeprefix('Value error, ')}{more}") from None
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(yaml.safe_dump(self.model_dump(exclude_none=True), sort_keys=False, default_flow_style=None), encoding="utf-8")

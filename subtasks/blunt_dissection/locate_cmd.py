@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from spm.cli.command import Command
-from spm.cli.common import UsageError, print_json
+from spm.cli.common import UsageError, finite_float, input_file, output_image, positive_float, print_json, write_image
 from spm.cli.disparity_cmd import add_search_range_arguments
 
 if TYPE_CHECKING:
@@ -27,10 +27,11 @@ if TYPE_CHECKING:
 
 
 def _point(text: str) -> tuple[float, float]:
-    try:
-        u, v = (float(p) for p in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected U,V in pixels, got {text!r}") from None
+    """argparse type of ``--start``/``--end``: ``U,V`` in px, both finite."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected U,V in pixels, got {text!r}")
+    u, v = (finite_float(p) for p in parts)
     return u, v
 
 
@@ -43,20 +44,18 @@ class Locate(Command):
         p.add_argument("right", type=Path)
         p.add_argument("--start", type=_point, required=True, metavar="U,V", help="start of the dissection line, left-image px")
         p.add_argument("--end", type=_point, required=True, metavar="U,V", help="end of the dissection line, left-image px")
-        p.add_argument("--calib", type=Path, help="calibration YAML; the pair is rectified and --start/--end mapped")
-        p.add_argument("--focal-px", type=float, help="focal length of a rectified pair (without --calib)")
-        p.add_argument("--baseline-mm", type=float, help="baseline of a rectified pair (without --calib)")
-        p.add_argument("--cx", type=float, help="principal point x (default: the image centre)")
-        p.add_argument("--cy", type=float, help="principal point y (default: the image centre)")
-        p.add_argument("--params", type=Path, help="perception parameters YAML (stereo: ..., profile: ...)")
+        p.add_argument("--calib", type=input_file, help="calibration YAML; the pair is rectified and --start/--end mapped")
+        p.add_argument("--focal-px", type=positive_float, help="focal length of a rectified pair, px (without --calib)")
+        p.add_argument("--baseline-mm", type=positive_float, help="baseline of a rectified pair, mm (without --calib)")
+        p.add_argument("--cx", type=finite_float, help="principal point x, px (default: the image centre)")
+        p.add_argument("--cy", type=finite_float, help="principal point y, px (default: the image centre)")
+        p.add_argument("--params", type=input_file, help="perception parameters YAML (stereo: ..., profile: ...)")
         add_search_range_arguments(p)
         p.add_argument("--json", action="store_true", help="print exactly one JSON object")
-        p.add_argument("--preview", type=Path, help="write the left image with the line, profile and target")
+        p.add_argument("--preview", type=output_image, help="write the left image with the line, profile and target (.png, .jpg, ...)")
 
     def run(self, args: argparse.Namespace) -> int:
-        import cv2
-
-        from spm.cli.disparity_cmd import RANGE_FIX, choose_search_range, print_warnings, read_image
+        from spm.cli.disparity_cmd import RANGE_FIX, checked_rig, choose_search_range, load_calibration, print_warnings, read_image
         from spm.perception.calibration import StereoCalibration
         from spm.perception.disparity import check_search_range
         from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline
@@ -72,20 +71,16 @@ class Locate(Command):
             raise UsageError("--start and --end are the same point: a dissection line needs two")
         params = self._params(args.params, BluntDissectionPerceptionParams)
         if args.calib is not None:
-            if args.focal_px or args.baseline_mm:
+            if args.focal_px is not None or args.baseline_mm is not None:
                 raise UsageError("give either --calib or --focal-px/--baseline-mm, not both")
-            try:
-                calib = StereoCalibration.load(args.calib)
-            except ValueError as exc:
-                raise UsageError(str(exc)) from None
+            calib = load_calibration(args.calib)
             if calib.image_size != [w, h]:
-                raise UsageError(f"{args.calib} is for {calib.image_size[0]}x{calib.image_size[1]} images, the pair is {w}x{h}")
+                raise UsageError(f"--calib {args.calib} is for {calib.image_size[0]}x{calib.image_size[1]} images, the pair is {w}x{h}")
             rectify = True
         else:
             if args.focal_px is None or args.baseline_mm is None:
                 raise UsageError("without --calib, give --focal-px and --baseline-mm of the rectified pair")
-            if args.focal_px <= 0 or args.baseline_mm <= 0:
-                raise UsageError("--focal-px and --baseline-mm must be positive")
+            checked_rig(args.focal_px, args.baseline_mm, (w, h), args.cx, args.cy)
             calib = StereoCalibration.rectified_pinhole((w, h), args.focal_px, args.baseline_mm, args.cx, args.cy)
             rectify = False
         pipeline = DissectionPipeline(calib, params, rectify=rectify)
@@ -102,8 +97,8 @@ class Locate(Command):
         warning = check.warning(RANGE_FIX)
         warnings = choice.warnings + ([warning] if warning else [])
         result = blame_search_range(located.result, check)
-        if args.preview is not None and not cv2.imwrite(str(args.preview), result.draw(located.left_rectified)):
-            raise UsageError(f"{args.preview}: cannot write an image there")
+        if args.preview is not None:
+            write_image("--preview", args.preview, result.draw(located.left_rectified))
         print_warnings(warnings)
         doc = {**result.to_json(), "search_range_px": choice.search_range.to_json(), "search_range_source": choice.search_range.source, "warnings": warnings}
         if args.json:
@@ -125,14 +120,16 @@ class Locate(Command):
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
         except OSError as exc:
-            raise UsageError(f"{path}: cannot read: {exc}") from None
+            raise UsageError(f"--params {path}: cannot read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise UsageError(f"--params {path}: not a YAML text file (not UTF-8: byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
         except yaml.YAMLError as exc:
-            raise UsageError(f"{path}: not YAML: {exc}") from None
+            raise UsageError(f"--params {path}: not YAML: {exc}") from None
         try:
             return model.model_validate(data)
         except ValidationError as exc:
-            problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise UsageError(f"{path}: {problems}") from None
+            problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'the file'}: {e['msg'].removeprefix('Value error, ')}" for e in exc.errors())
+            raise UsageError(f"--params {path}: {problems}") from None
 
 
 def coarse_pass_on_band(pipeline: DissectionPipeline, left: np.ndarray, right: np.ndarray, start_px: tuple[float, float], end_px: tuple[float, float]) -> CoarseRange:
