@@ -1,6 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   creates .venv, installs, runs the Calot-triangle scenario on the dry-run backend
 #   make test   creates .venv, installs with the test extras, runs the tests
+#   make sweep  a 200-sample campaign of the Calot-triangle scenario (runs/sweep-calot200/sweep.html)
 #   make ros    installs ROS 1 from Debian (rospy, rosmaster, genpy, the msgs) for the dVRK backend
 #   make browser installs Chromium from Debian, for the tests that lay pages out in a real browser
 PYTHON ?= python3
@@ -8,7 +9,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench validate clean ros browser
+.PHONY: demo test bench sweep validate clean ros browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,12 +26,18 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# 200 samples of the Calot-triangle SPEC on the dry run, on all cores; run again to resume.
+# The page: runs/sweep-calot200/sweep.html
+sweep: $(STAMP)
+	$(BIN)/spm sweep bench/sweeps/calot.yaml --samples 200 -o runs/sweep-calot200
+
 bench: $(STAMP)
 	$(BIN)/python bench/validate.py
 	$(BIN)/python bench/render.py
 	$(BIN)/python bench/perception.py
 	$(BIN)/python bench/accuracy.py
-	$(BIN)/python bench/scenario.py
+	$(BIN)/spm sweep bench/sweeps/calot.yaml -o runs/bench-calot-$$(date +%Y%m%d-%H%M%S)
+	$(BIN)/python bench/sweep.py
 	$(BIN)/python bench/pybullet_backend.py
 
 # ROS 1 from Debian's archive (bookworm: rospy 1.15), made importable in the venv by one .pth line

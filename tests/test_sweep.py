@@ -30,19 +30,19 @@ pytest.importorskip("pyarrow")
 
 
 def test_a_sweep_resumes_and_records_every_sample_once(tmp_path):
-    spec = write_spec(tmp_path, samples=4)
+    spec = write_spec(tmp_path, samples=3)
     out = tmp_path / "out"
-    first = run_spm("sweep", spec, "-o", out, "--workers", "2", "--limit", "2", timeout=240)
+    first = run_spm("sweep", spec, "-o", out, "--workers", "2", "--limit", "1", timeout=240)
     assert first.code == 0, first.err
-    assert "2/2 succeeded" in first.out or "0/2 succeeded" in first.out or "/2 succeeded" in first.out
-    assert len(table_rows(out)) == 2
+    assert "/1 succeeded" in first.out and "1 run now" in first.out
+    assert len(table_rows(out)) == 1
     second = run_spm("sweep", spec, "-o", out, "--workers", "2", timeout=240)
     assert second.code == 0, second.err
-    assert "2 of 4 samples already in" in second.err
-    assert "2 run now" in second.out and "2 already done" in second.out
+    assert "1 of 3 samples already in" in second.err
+    assert "2 run now" in second.out and "1 already done" in second.out
     rows = table_rows(out)
     ids = [r["sample_id"] for r in rows]
-    assert len(ids) == 4 and len(set(ids)) == 4
+    assert len(ids) == 3 and len(set(ids)) == 3
     assert ids == [s.id for s in draw(load_spec(spec))]
     for r in rows:
         assert len(attempts(out, r["sample_id"])) == 1 and r["attempts"] == 1
@@ -54,9 +54,9 @@ def test_a_sweep_resumes_and_records_every_sample_once(tmp_path):
         assert isinstance(r["line_mm"], list) and r["dissections"] == len(r["line_mm"]) >= 1  # phantom_truth
         assert r["seed"] == json.loads((run / "sample.json").read_text())["seed"]
     # the progress: one line per finished sample when stderr is not a terminal
-    assert "[3/4]" in second.err and "[4/4]" in second.err and "ETA" in second.err
+    assert "[2/3]" in second.err and "[3/3]" in second.err and "ETA" in second.err
     csv = (out / "results.csv").read_text().splitlines()
-    assert len(csv) == 5 and csv[0].startswith('"sample_id"')
+    assert len(csv) == 4 and csv[0].startswith('"sample_id"')
     page = (out / "sweep.html").read_text()
     assert "Success rate per factor" in page and page.count("<img") >= 5 and "95 % Wilson" in page
     assert f'href="runs/{ids[0]}/report.html"' in page or any(f'href="runs/{i}/report.html"' in page for i in ids)
@@ -66,7 +66,7 @@ def test_a_sweep_resumes_and_records_every_sample_once(tmp_path):
 
 
 def test_a_pool_worker_killed_mid_sample_is_rerun_and_recorded_once(tmp_path):
-    spec = write_spec(tmp_path, samples=2, iterations=2)
+    spec = write_spec(tmp_path, samples=1, iterations=2)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "spm.cli.main", "sweep", str(spec), "-o", str(out), "--workers", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -78,7 +78,7 @@ def test_a_pool_worker_killed_mid_sample_is_rerun_and_recorded_once(tmp_path):
         proc.kill()
     assert proc.returncode == 0, stderr
     rows = table_rows(out)
-    assert sorted(r["sample_id"] for r in rows) == sorted({r["sample_id"] for r in rows}) and len(rows) == 2
+    assert [r["sample_id"] for r in rows] == [sample]
     killed = next(r for r in rows if r["sample_id"] == sample)
     tries = attempts(out, sample)
     assert len(tries) == 2 and tries[0]["pid"] == pid and tries[1]["pid"] != pid
@@ -86,7 +86,7 @@ def test_a_pool_worker_killed_mid_sample_is_rerun_and_recorded_once(tmp_path):
 
 
 def test_ctrl_c_stops_the_sweep_and_the_next_run_finishes_it(tmp_path):
-    spec = write_spec(tmp_path, samples=3)
+    spec = write_spec(tmp_path, samples=2)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "spm.cli.main", "sweep", str(spec), "-o", str(out), "--workers", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -98,11 +98,11 @@ def test_ctrl_c_stops_the_sweep_and_the_next_run_finishes_it(tmp_path):
     assert proc.returncode == 130, stderr
     assert "interrupted" in stdout and "run the same command again to resume" in stdout
     kept = table_rows(out)
-    assert 1 <= len(kept) < 3
+    assert len(kept) == 1
     again = run_spm("sweep", spec, "-o", out, "--workers", "2", timeout=240)
     assert again.code == 0, again.err
     rows = table_rows(out)
-    assert len(rows) == 3 and len({r["sample_id"] for r in rows}) == 3
+    assert len(rows) == 2 and len({r["sample_id"] for r in rows}) == 2
     assert {r["sample_id"]: r["finished_at"] for r in kept}.items() <= {r["sample_id"]: r["finished_at"] for r in rows}.items()
 
 

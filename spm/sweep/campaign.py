@@ -95,8 +95,9 @@ def task_of(spec: Spec, sample: Sample, out: Path, reports: bool = True) -> dict
     }
 
 
-def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: bool = False, on_row=None) -> SweepOutcome:
-    """Run the samples of ``spec`` not yet in ``out``'s table (the first ``limit`` only, if given)."""
+def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: bool = False, on_row=None, reports: bool = True) -> SweepOutcome:
+    """Run the samples of ``spec`` not yet in ``out``'s table (the first ``limit`` only, if given;
+    ``reports`` False: no ``report.html`` per run, ``spm report DIR/runs/<id>`` builds one later)."""
     from spm.sweep.progress import SweepProgress
 
     out = Path(out)
@@ -127,7 +128,7 @@ def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: 
 
     try:
         if todo:
-            executor.run([task_of(spec, s, out) for s in todo], record)
+            executor.run([task_of(spec, s, out, reports) for s in todo], record)
     except KeyboardInterrupt:
         interrupted = True
     finally:
