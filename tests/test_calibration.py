@@ -121,7 +121,7 @@ def test_hand_eye_cli_with_metres_and_bad_input(tmp_path):
     [
         ("nothing*.jpg", "{B}/right*.jpg", "no files match"),
         ("{B}/left0*.jpg", "{B}/right*.jpg", "9 left images but 13 right images"),
-        ("{T}/*.jpg", "{T}/*.jpg", "not an image"),
+        ("{T}/*.jpg", "{B}/right01.jpg", "not an image"),
         ("{B}/left01.jpg", "{B}/right01.jpg", "no 7x4 board found"),
     ],
 )

@@ -7,22 +7,33 @@
    larger RMS on the OpenCV samples), giving R, T (mm), E, F and a per-pair RMS.
 4. Outlier rule: a pair whose RMS exceeds both 2 x the median pair RMS and the median + 3 robust
    sigmas (1.4826 x MAD) is rejected, and steps 2-3 are repeated once without it.
-5. Rectification: ``stereoRectify`` (alpha 0) gives R1, R2, P1, P2, Q; the check is the mean row
+5. Degenerate results are refused with the reason: a baseline that gives less than
+   ``MIN_BOARD_DISPARITY_PX`` of disparity at the boards' median distance (the left images given
+   as the right ones give 0.00 mm), and any rig :class:`StereoCalibration` refuses (a singular
+   camera matrix, R not a rotation, an implausible baseline or field of view).
+6. Rectification: ``stereoRectify`` (alpha 0) gives R1, R2, P1, P2, Q; the check is the mean row
    mismatch of the rectified corners of every used pair.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from spm.perception.calibration import CalibrationPair, StereoCalibration
+from pydantic import ValidationError
+
+from spm.calibration import BOARD_CORNERS, SQUARE_MM
+from spm.perception.calibration import CalibrationPair, StereoCalibration, first_problem
 
 CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6)
+MIN_BOARD_DISPARITY_PX = 1.0
+"""A rig whose baseline gives less disparity than this at the boards' median distance cannot
+measure depth there: refused as degenerate."""
 
 
 class CalibrationError(ValueError):
@@ -31,9 +42,18 @@ class CalibrationError(ValueError):
 
 @dataclass
 class Board:
+    """A checkerboard: ``cols`` x ``rows`` inner corners, squares of ``square_mm``."""
+
     cols: int
     rows: int
     square_mm: float
+
+    def __post_init__(self) -> None:
+        lo, hi = BOARD_CORNERS
+        if not (lo <= self.cols <= hi and lo <= self.rows <= hi):
+            raise CalibrationError(f"a {self.cols}x{self.rows} board: each side needs {lo} to {hi} inner corners")
+        if not (math.isfinite(self.square_mm) and SQUARE_MM[0] <= self.square_mm <= SQUARE_MM[1]):
+            raise CalibrationError(f"a board square of {self.square_mm:g} mm: it must be in [{SQUARE_MM[0]:g}, {SQUARE_MM[1]:g}] mm")
 
     def object_points(self) -> np.ndarray:
         grid = np.zeros((self.rows * self.cols, 3), np.float32)
@@ -94,10 +114,46 @@ def _pair_rms(obj, ip_l, ip_r, K1, d1, K2, d2, R, T) -> float:
 
 
 def _solve(obj, pts_l, pts_r, size):
-    rms_l, K1, d1, _, _ = cv2.calibrateCamera(obj, pts_l, size, None, None, criteria=CRITERIA)
-    rms_r, K2, d2, _, _ = cv2.calibrateCamera(obj, pts_r, size, None, None, criteria=CRITERIA)
-    rms, K1, d1, K2, d2, R, T, E, F = cv2.stereoCalibrate(obj, pts_l, pts_r, K1, d1, K2, d2, size, flags=cv2.CALIB_FIX_INTRINSIC, criteria=CRITERIA)
+    try:
+        rms_l, K1, d1, _, _ = cv2.calibrateCamera(obj, pts_l, size, None, None, criteria=CRITERIA)
+        rms_r, K2, d2, _, _ = cv2.calibrateCamera(obj, pts_r, size, None, None, criteria=CRITERIA)
+        rms, K1, d1, K2, d2, R, T, E, F = cv2.stereoCalibrate(obj, pts_l, pts_r, K1, d1, K2, d2, size, flags=cv2.CALIB_FIX_INTRINSIC, criteria=CRITERIA)
+    except cv2.error as exc:  # OpenCV asserts on degenerate views (all alike, a board seen edge-on)
+        raise CalibrationError(f"OpenCV cannot calibrate from these {len(obj)} views (degenerate: {_cv_reason(exc)}); take views of the board at several angles and distances") from None
     return rms, rms_l, rms_r, K1, d1, K2, d2, R, T, E, F
+
+
+def _cv_reason(exc: cv2.error) -> str:
+    """The condition OpenCV reports, without its source path."""
+    return getattr(exc, "err", None) or str(exc).strip().splitlines()[-1]
+
+
+def board_depths_mm(obj: np.ndarray, views: list[np.ndarray], K: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Camera-z (mm) of the board's centre in each of ``views`` (its corners in one camera of
+    matrix ``K``, distortion ``d``)."""
+    centre = obj.mean(axis=0).reshape(3, 1).astype(np.float64)
+    depths = []
+    for corners in views:
+        _, rvec, tvec = cv2.solvePnP(obj, corners, K, d)
+        R, _ = cv2.Rodrigues(rvec)
+        depths.append(float((R @ centre + tvec)[2, 0]))
+    return np.array(depths)
+
+
+def degenerate_rig_problem(K1: np.ndarray, T: np.ndarray, depths_mm: np.ndarray) -> str | None:
+    """Why the solved rig cannot measure depth at the boards (None: it can): a baseline |T| (mm)
+    that gives less than :data:`MIN_BOARD_DISPARITY_PX` at the boards' median camera-z
+    ``depths_mm``, with focal length ``K1[0, 0]`` (px)."""
+    baseline_mm = float(np.linalg.norm(T))
+    z_mm = float(np.median(depths_mm))
+    if not (math.isfinite(baseline_mm) and math.isfinite(z_mm) and z_mm > 0):
+        return f"the solve gave a baseline of {baseline_mm:g} mm and boards at {z_mm:g} mm"
+    disparity_px = float(K1[0, 0]) * baseline_mm / z_mm
+    if disparity_px < MIN_BOARD_DISPARITY_PX:
+        return (f"the baseline came out at {baseline_mm:.2f} mm: at the boards' median distance of {z_mm:.0f} mm that is a disparity of "
+                f"{disparity_px:.2f} px (less than {MIN_BOARD_DISPARITY_PX:g} px), so the two cameras see the boards from the same place: "
+                "are the left images given as the right ones?")
+    return None
 
 
 def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> StereoCalibrationReport:
@@ -105,6 +161,9 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
         raise CalibrationError("no left images match")
     if len(lefts) != len(rights):
         raise CalibrationError(f"{len(lefts)} left images but {len(rights)} right images: pairs must match one to one")
+    same = [lp for lp, rp in zip(lefts, rights) if Path(lp).resolve() == Path(rp).resolve()]
+    if same:
+        raise CalibrationError(f"{same[0]} is given as both a left and a right image ({len(same)} of the {len(lefts)} pairs): a pair is two cameras' views")
     size = None
     detected, no_board, corners = [], [], {}
     for lp, rp in zip(lefts, rights):
@@ -140,7 +199,15 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
             break
         rejected += [(str(u[0]), str(u[1]), pair_rms[(str(u[0]), str(u[1]))]) for u in bad]
         used = [u for u in used if u not in bad]
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, d1, K2, d2, size, R, T, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    problem = degenerate_rig_problem(K1, T, board_depths_mm(obj, [u[2] for u in used], K1, d1))
+    if problem:
+        raise CalibrationError(f"degenerate calibration, not written: {problem}")
+    try:
+        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, d1, K2, d2, size, R, T, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    except cv2.error as exc:
+        raise CalibrationError(f"degenerate calibration, not written: OpenCV cannot rectify the rig ({_cv_reason(exc)})") from None
+    if not all(np.isfinite(m).all() for m in (R1, R2, P1, P2, Q)):
+        raise CalibrationError("degenerate calibration, not written: the rectification is not finite (a singular rig)")
     mismatch = []
     for lp, rp, cl, cr in used:
         ul = cv2.undistortPoints(cl, K1, d1, R=R1, P=P1).reshape(-1, 2)
@@ -150,11 +217,14 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
     pairs = [CalibrationPair(left=str(u[0]), right=str(u[1]), rms_px=round(pair_rms[(str(u[0]), str(u[1]))], 4), used=True) for u in used]
     pairs += [CalibrationPair(left=a, right=b, rms_px=round(e, 4), used=False) for a, b, e in rejected]
     pairs += [CalibrationPair(left=a, right=b, rms_px=None, used=False) for a, b in no_board]
-    calib = StereoCalibration.from_arrays(
-        size, K1, d1, K2, d2, R, T.ravel(), E=E, F=F, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q,
-        rms_px=float(rms), pairs=pairs, board={"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm},
-        date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-    )
+    try:
+        calib = StereoCalibration.from_arrays(
+            size, K1, d1, K2, d2, R, T.ravel(), E=E, F=F, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q,
+            rms_px=float(rms), pairs=pairs, board={"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm},
+            date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        )
+    except ValidationError as exc:
+        raise CalibrationError(f"degenerate calibration, not written: {first_problem(exc)}") from None
     return StereoCalibrationReport(
         calib, [(str(u[0]), str(u[1])) for u in used], rejected, no_board, float(rms), float(rms_l), float(rms_r), row_mismatch,
         {k: v for k, v in pair_rms.items()}, corners,

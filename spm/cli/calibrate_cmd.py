@@ -9,7 +9,8 @@ import signal
 import sys
 from pathlib import Path
 
-from spm.cli.common import UsageError, print_json
+from spm.calibration import BOARD_CORNERS, SQUARE_MM
+from spm.cli.common import UsageError, counted, finite_float, float_in, input_file, output_file, output_folder, positive_float, print_json, writing
 
 
 def add_parser(sub) -> None:
@@ -18,15 +19,15 @@ def add_parser(sub) -> None:
     s = cs.add_parser("stereo", help="stereo calibration from checkerboard pairs")
     s.add_argument("--left", required=True, help="glob of the left images (quote it)")
     s.add_argument("--right", required=True, help="glob of the right images")
-    s.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
-    s.add_argument("--square-mm", type=float, required=True, help="side of a board square in mm")
-    s.add_argument("-o", "--out", type=Path, required=True, help="calib.yaml to write")
-    s.add_argument("--preview", type=Path, help="folder for corner and rectification previews")
+    s.add_argument("--board", type=board_arg, required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    s.add_argument("--square-mm", type=square_mm_arg, required=True, help="side of a board square in mm")
+    s.add_argument("-o", "--out", type=output_file, required=True, help="calib.yaml to write")
+    s.add_argument("--preview", type=output_folder, help="folder for corner and rectification previews")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=run_stereo)
     h = cs.add_parser("hand-eye", help="camera-to-robot registration from corresponding points")
-    h.add_argument("--pairs", type=Path, required=True, help="CSV camera_x_mm,...,robot_z_mm (or _m)")
-    h.add_argument("-o", "--out", type=Path, required=True, help="handeye.yaml to write")
+    h.add_argument("--pairs", type=input_file, required=True, help="CSV camera_x_mm,...,robot_z_mm (or _m); UTF-8 (with or without a byte-order mark), UTF-16 with a byte-order mark, or Windows-1252; separated by commas, semicolons or tabs")
+    h.add_argument("-o", "--out", type=output_file, required=True, help="handeye.yaml to write")
     h.add_argument("--json", action="store_true")
     h.set_defaults(func=run_hand_eye)
     c = cs.add_parser(
@@ -42,29 +43,52 @@ def add_parser(sub) -> None:
     c.add_argument("workflow")
     c.add_argument("--arm", required=True, help="the arm carrying the marker (a key of setup.arms)")
     c.add_argument("--poses", type=int, required=True, metavar="N", help="number of poses (at least 3; 10 or more recommended)")
-    c.add_argument("-o", "--out", type=Path, required=True, help="pairs CSV to write")
+    c.add_argument("-o", "--out", type=output_file, required=True, help="pairs CSV to write")
     c.add_argument("--camera", help="a key of setup.cameras (default: the first)")
-    c.add_argument("--board", default="3x3", help="inner corners COLSxROWS of the tool-tip board (default 3x3)")
-    c.add_argument("--square-mm", type=float, default=2.5, help="side of a board square in mm (default 2.5)")
+    c.add_argument("--board", type=board_arg, default=(3, 3), help="inner corners COLSxROWS of the tool-tip board (default 3x3)")
+    c.add_argument("--square-mm", type=square_mm_arg, default=2.5, help="side of a board square in mm (default 2.5)")
     c.add_argument("--seed", type=int, help="seed of the poses and of simulated noise")
-    c.add_argument("--speed-mm-s", type=float, help="speed of the moves (default 20 mm/s or the arm's limit if lower)")
-    c.add_argument("--depth-mm", help="NEAR,FAR: camera-z range of the poses (default: in front of the scene, as a simulator reports it)")
+    c.add_argument("--speed-mm-s", type=positive_float, help="speed of the moves (default 20 mm/s or the arm's limit if lower)")
+    c.add_argument("--depth-mm", type=depth_mm_arg, help="NEAR,FAR: camera-z range of the poses (default: in front of the scene, as a simulator reports it)")
     c.add_argument("--backend", help="override setup.backend")
-    c.add_argument("--record", type=Path, help="folder for a run record of the session (events.jsonl, summary.json)")
+    c.add_argument("--record", type=output_folder, help="folder for a run record of the session (events.jsonl, summary.json)")
     c.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=run_collect_hand_eye)
 
 
-def _board(text: str, square_mm: float):
+def board_arg(text: str) -> tuple[int, int]:
+    """argparse type of ``--board``: ``COLSxROWS`` inner corners, each within :data:`BOARD_CORNERS`."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    lo, hi = BOARD_CORNERS
+    if not m:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected inner corners COLSxROWS, e.g. 9x6")
+    cols, rows = (int(d) if len(d) <= 6 else hi + 1 for d in m.groups())  # int() of 4,301 digits raises
+    if not (lo <= cols <= hi and lo <= rows <= hi):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected inner corners COLSxROWS, each {lo} to {hi}, e.g. 9x6")
+    return cols, rows
+
+
+square_mm_arg = float_in(*SQUARE_MM, "mm")
+"""argparse type of ``--square-mm``: a finite side in :data:`SQUARE_MM`."""
+
+
+def depth_mm_arg(text: str) -> tuple[float, float]:
+    """argparse type of ``--depth-mm``: ``NEAR,FAR`` in mm, finite, with 0 < NEAR < FAR."""
+    parts = text.split(",")
+    try:
+        near, far = (finite_float(p) for p in parts)
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NEAR,FAR in mm with 0 < NEAR < FAR") from None
+    if not 0 < near < far:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NEAR,FAR in mm with 0 < NEAR < FAR")
+    return near, far
+
+
+def _board(size: tuple[int, int], square_mm: float):
     from spm.calibration.stereo import Board
 
-    m = re.fullmatch(r"(\d+)[xX](\d+)", text)
-    if not m or int(m.group(1)) < 2 or int(m.group(2)) < 2:
-        raise UsageError(f"--board {text!r}: expected inner corners COLSxROWS, e.g. 9x6")
-    if not square_mm > 0:
-        raise UsageError("--square-mm must be positive")
-    return Board(int(m.group(1)), int(m.group(2)), square_mm)
+    return Board(size[0], size[1], square_mm)
 
 
 def run_stereo(args: argparse.Namespace) -> int:
@@ -76,13 +100,17 @@ def run_stereo(args: argparse.Namespace) -> int:
         raise UsageError(f"--left {args.left!r}: no files match")
     if not rights:
         raise UsageError(f"--right {args.right!r}: no files match")
+    if lefts == rights:
+        raise UsageError(f"--left {args.left!r} and --right {args.right!r} match the same {counted(len(lefts), 'file')}: give each camera's images")
     try:
         report = calibrate_stereo([Path(p) for p in lefts], [Path(p) for p in rights], board)
     except CalibrationError as exc:
         raise UsageError(str(exc)) from None
-    report.calibration.save(args.out)
+    with writing("-o", args.out):
+        report.calibration.save(args.out)
     if args.preview is not None:
-        write_previews(report, board, args.preview)
+        with writing("--preview", args.preview):
+            write_previews(report, board, args.preview)
     doc = {"out": str(args.out), **report.to_json()}
     if args.json:
         print_json(doc)
@@ -102,15 +130,14 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     from spm.calibration.hand_eye import read_pairs, register
     from spm.calibration.stereo import CalibrationError
 
-    if not args.pairs.is_file():
-        raise UsageError(f"{args.pairs}: no such file")
     try:
         cam, rob = read_pairs(args.pairs)
         result = register(cam, rob)
     except CalibrationError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"--pairs {exc}") from None
     doc = result.to_yaml_dict()
-    args.out.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
+    with writing("-o", args.out):
+        args.out.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None), encoding="utf-8")
     if args.json:
         print_json({"out": str(args.out), **doc})
     else:
@@ -132,18 +159,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
     board = _board(args.board, args.square_mm)
     if args.poses < 3:
         raise UsageError(f"--poses {args.poses}: at least 3 poses are needed (10 or more recommended)")
-    depth = None
-    if args.depth_mm is not None:
-        try:
-            depth = tuple(float(v) for v in args.depth_mm.split(","))
-        except ValueError:
-            depth = ()
-        if len(depth) != 2 or not 0 < depth[0] < depth[1]:
-            raise UsageError(f"--depth-mm {args.depth_mm!r}: expected NEAR,FAR in mm with 0 < NEAR < FAR")
-    if args.out.is_dir():
-        raise UsageError(f"-o {args.out}: is a folder; give the CSV file to write")
-    if not args.out.parent.is_dir():
-        raise UsageError(f"-o {args.out}: no folder {args.out.parent}")
+    depth = args.depth_mm
     if args.record is not None and args.record.exists() and any(args.record.iterdir()):
         raise UsageError(f"--record {args.record}: already holds files; choose another folder")
     try:
@@ -183,7 +199,8 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
                 summary.update(result.to_json())
             recorder.write_summary(summary)
             recorder.close()
-    result.write_csv(args.out)
+    with writing("-o", args.out):
+        result.write_csv(args.out)
     doc = {"out": str(args.out), **result.to_json()}
     if args.json:
         print_json(doc)
