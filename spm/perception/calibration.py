@@ -15,7 +15,7 @@ from typing import Annotated, Any
 import numpy as np
 import yaml
 from annotated_types import Len
-from pydantic import ConfigDict, model_validator
+from pydantic import ConfigDict, ValidationError, model_validator
 
 from spm.models import StrictModel
 
@@ -189,15 +189,10 @@ class StereoCalibration(StrictModel):
             raise ValueError(f"{path}: not YAML: {exc}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{path}: a calibration file is a mapping (image_size, left, right, R, T_mm, ...)")
-        from pydantic import ValidationError
-
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in first["loc"]).lstrip(".")
-            more = f" (and {len(exc.errors()) - 1} more problem(s))" if len(exc.errors()) > 1 else ""
-            raise ValueError(f"{path}: {where + ': ' if where else ''}{first['msg'].removeprefix('Value error, ')}{more}") from None
+            raise ValueError(f"{path}: {first_problem(exc)}") from None
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(yaml.safe_dump(self.model_dump(exclude_none=True), sort_keys=False, default_flow_style=None), encoding="utf-8")
@@ -216,6 +211,14 @@ class StereoCalibration(StrictModel):
     @property
     def baseline_mm(self) -> float:
         return float(np.linalg.norm(self.T_mm))
+
+
+def first_problem(exc: ValidationError) -> str:
+    """``where: what`` of the first error of a calibration's validation, and how many more."""
+    errors = exc.errors()
+    where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in errors[0]["loc"]).lstrip(".")
+    more = f" (and {len(errors) - 1} more problem(s))" if len(errors) > 1 else ""
+    return f"{where + ': ' if where else ''}{errors[0]['msg'].removeprefix('Value error, ')}{more}"
 
 
 def pinhole_q(focal_px: float, baseline_mm: float, cx: float, cy: float, cx_right: float | None = None) -> np.ndarray:
