@@ -3,12 +3,21 @@
 p_robot = R p_camera + t, in mm. Outlier rule: a point whose residual exceeds both 3 x the median
 residual and the median + 3 robust sigmas (1.4826 x MAD), and at least 1 mm, is rejected and the
 fit repeated once without it (at least 3 points must remain).
+
+The pairs CSV is read as spreadsheets write it: UTF-8 with or without a byte-order mark, UTF-16
+or UTF-32 with one, else Windows-1252 (a superset of Latin-1's printable characters: the columns
+read are ASCII, so any text in other columns cannot change a number); separated by commas,
+semicolons or tabs (sniffed from the header). A file with control characters (binary data) is
+refused, as is a value that is not a finite number.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import datetime as _dt
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,17 +28,64 @@ from spm.calibration.stereo import CalibrationError
 
 COLUMNS = ("camera_x", "camera_y", "camera_z", "robot_x", "robot_y", "robot_z")
 UNITS = {"mm": 1.0, "m": 1000.0}
+MAX_POINT_MM = 10_000.0
+"""The largest coordinate of a point pair, mm (10 m): no point a camera sees or an arm reaches on
+a patient is farther from either's origin."""
+BYTE_ORDER_MARKS = (
+    (codecs.BOM_UTF32_LE, "utf-32"),  # before UTF-16 LE: its mark starts with UTF-16 LE's
+    (codecs.BOM_UTF32_BE, "utf-32"),
+    (codecs.BOM_UTF8, "utf-8-sig"),
+    (codecs.BOM_UTF16_LE, "utf-16"),
+    (codecs.BOM_UTF16_BE, "utf-16"),
+)
+FALLBACK_ENCODING = "cp1252"
+"""Text that is not UTF-8 and has no byte-order mark: what Excel writes as "CSV" on Windows in
+western locales (its printable characters include Latin-1's)."""
+CONTROL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
+"""Characters no CSV text holds (tab, newline and carriage return excepted)."""
+
+
+def decode_csv(path: Path, data: bytes) -> tuple[str, str]:
+    """The text of a CSV file's ``data`` and the encoding it was read in (see the module doc); a
+    :class:`CalibrationError` naming ``path`` for data that is not text."""
+    encoding = next((enc for bom, enc in BYTE_ORDER_MARKS if data.startswith(bom)), None)
+    try:
+        if encoding is not None:
+            text = data.decode(encoding)
+        else:
+            try:
+                text, encoding = data.decode("utf-8"), "utf-8"
+            except UnicodeDecodeError:
+                text, encoding = data.decode(FALLBACK_ENCODING), FALLBACK_ENCODING
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f"{path}: not a text CSV (not valid {encoding or f'UTF-8 or {FALLBACK_ENCODING}'}: byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
+    text = text.removeprefix("\ufeff")
+    bad = CONTROL.search(text)
+    if bad:
+        line = text.count("\n", 0, bad.start()) + 1
+        raise CalibrationError(f"{path}:{line}: not a text CSV (control character {ord(bad.group()):#04x}, read as {encoding}): binary data?")
+    return text, encoding
+
+
+def _delimiter(header_line: str) -> str:
+    """``,``, ``;`` or a tab: the one the header is separated by (``,`` if it cannot tell)."""
+    try:
+        return csv.Sniffer().sniff(header_line, delimiters=",;\t").delimiter
+    except csv.Error:
+        return ","
 
 
 def read_pairs(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Camera and robot points (N x 3, mm) from a CSV whose columns carry their unit (_mm or _m)."""
     try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
+        data = path.read_bytes()
     except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read: {exc}") from None
-    if not rows:
+        raise CalibrationError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    text, _ = decode_csv(path, data)
+    lines = text.splitlines()
+    if not lines:
         raise CalibrationError(f"{path}: empty file")
+    rows = list(csv.reader(lines, delimiter=_delimiter(lines[0])))
     header = [h.strip() for h in rows[0]]
     index, scale = [], []
     for col in COLUMNS:
@@ -38,16 +94,35 @@ def read_pairs(path: Path) -> tuple[np.ndarray, np.ndarray]:
             raise CalibrationError(f"{path}:1: missing column {col}_mm (or {col}_m); the header is {','.join(header)}")
         index.append(found[0][0])
         scale.append(found[0][1])
-    data = []
+    points = []
     for line_no, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
-        try:
-            data.append([float(row[i]) * s for i, s in zip(index, scale)])
-        except (ValueError, IndexError):
-            raise CalibrationError(f"{path}:{line_no}: expected six numbers, got {','.join(row)}") from None
-    pts = np.array(data, float).reshape(-1, 6)
+        points.append(_row_mm(path, line_no, row, index, scale, [header[i] for i in index]))
+    pts = np.array(points, float).reshape(-1, 6)
     return pts[:, :3], pts[:, 3:]
+
+
+def _row_mm(path: Path, line_no: int, row: list[str], index: list[int], scale: list[float], names: list[str]) -> list[float]:
+    """The six coordinates (mm) of one CSV row; a :class:`CalibrationError` at ``path:line_no``
+    naming the column for a value that is missing, not a number, not finite or beyond
+    :data:`MAX_POINT_MM`."""
+    out = []
+    for i, s, name in zip(index, scale, names):
+        if i >= len(row):
+            raise CalibrationError(f"{path}:{line_no}: no value for {name} (the row has {len(row)} fields)")
+        text = row[i].strip()
+        try:
+            value = float(text) * s
+        except ValueError:
+            comma = " (a decimal comma? write numbers with a point)" if re.fullmatch(r"[-+]?\d+,\d+", text) else ""
+            raise CalibrationError(f"{path}:{line_no}: {name} {text!r} is not a number{comma}") from None
+        if not math.isfinite(value):
+            raise CalibrationError(f"{path}:{line_no}: {name} is {text}: every value must be a finite number")
+        if abs(value) > MAX_POINT_MM:
+            raise CalibrationError(f"{path}:{line_no}: {name} {text} is {abs(value):.3g} mm from the origin, beyond {MAX_POINT_MM:g} mm")
+        out.append(value)
+    return out
 
 
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +162,11 @@ class HandEyeResult:
 
 
 def register(camera_mm: np.ndarray, robot_mm: np.ndarray) -> HandEyeResult:
+    """The rigid transform p_robot = R p_camera + t from the point pairs (N x 3 each, mm), with the
+    outlier rule of the module doc."""
     n = len(camera_mm)
+    if not (np.isfinite(camera_mm).all() and np.isfinite(robot_mm).all()):
+        raise CalibrationError("the points must be finite numbers (a NaN or an infinity was given)")
     if n < 3:
         raise CalibrationError(f"{n} point pair(s): at least 3 non-collinear points are needed")
     s = np.linalg.svd(camera_mm - camera_mm.mean(axis=0), compute_uv=False)
