@@ -14,6 +14,8 @@ from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
+from spm.diagnostics import did_you_mean
+
 Id = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")]
 """Identifier of a procedure, phase, subtask, arm or camera."""
 
@@ -57,24 +59,14 @@ def field_error(title: str, problems: list[tuple[tuple[str | int, ...], str, Any
     )
 
 
-def camera_model_problems(image_size_px: list[int], focal_px: float, baseline_mm: float) -> list[tuple[str, str]]:
-    """``[(field, message)]``: what makes a rectified pinhole stereo camera implausible. Each side
-    of the image within :data:`IMAGE_SIDE_PX`, a horizontal field of view within
-    :data:`FIELD_OF_VIEW_DEG` (focal length and width together), a baseline within :data:`BASELINE_MM`."""
-    out = []
-    lo, hi = IMAGE_SIDE_PX
-    if not all(lo <= side <= hi for side in image_size_px):
-        out.append(("image_size_px", f"image_size_px {list(image_size_px)}: each side must be in [{lo}, {hi}] px"))
-    elif not (math.isfinite(focal_px) and focal_px > 0):
-        out.append(("focal_px", f"focal_px {focal_px:g} must be a positive number of pixels"))
-    else:
-        fov = math.degrees(2 * math.atan(image_size_px[0] / (2 * focal_px)))
-        if not FIELD_OF_VIEW_DEG[0] <= fov <= FIELD_OF_VIEW_DEG[1]:
-            out.append(("focal_px", f"focal_px {focal_px:g} with a {image_size_px[0]} px wide image is a field of view of {fov:.3g} deg; "
-                        f"a camera's is between {FIELD_OF_VIEW_DEG[0]:g} and {FIELD_OF_VIEW_DEG[1]:g} deg"))
-    if not BASELINE_MM[0] <= baseline_mm <= BASELINE_MM[1]:
-        out.append(("baseline_mm", f"baseline_mm {baseline_mm:g} must be in [{BASELINE_MM[0]:g}, {BASELINE_MM[1]:g}] mm"))
-    return out
+def field_of_view_problem(width_px: int, focal_px: float) -> str | None:
+    """Why a pinhole camera ``width_px`` wide with focal length ``focal_px`` is implausible: a
+    horizontal field of view outside :data:`FIELD_OF_VIEW_DEG` (None: it is plausible)."""
+    fov = math.degrees(2 * math.atan(width_px / (2 * focal_px)))
+    lo, hi = FIELD_OF_VIEW_DEG
+    if not lo <= fov <= hi:
+        return f"focal_px {focal_px:g} with a {width_px} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"
+    return None
 
 
 class StrictModel(BaseModel):
@@ -198,9 +190,9 @@ class CameraConfig(StrictModel):
 
     @model_validator(mode="after")
     def _plausible(self) -> "CameraConfig":
-        problems = camera_model_problems(self.image_size_px, self.focal_px, self.baseline_mm)
-        if problems:
-            raise field_error("CameraConfig", [((name,), message, getattr(self, name)) for name, message in problems])
+        problem = field_of_view_problem(self.image_size_px[0], self.focal_px)
+        if problem:
+            raise field_error("CameraConfig", [(("focal_px",), problem, self.focal_px)])
         return self
 
 
@@ -287,3 +279,16 @@ def mm(value_mm: float) -> float:
 def deg(value_deg: float) -> float:
     """Degrees to radians."""
     return math.radians(value_deg)
+
+
+def unknown_devices(items: list[Any], setup: SetupSpec, path: str = "faults") -> list[tuple[tuple, str]]:
+    """``[(loc, message)]`` for each of ``items`` (injected faults, say) whose ``arm`` or ``camera``
+    is not one of ``setup``'s: what names a device the run does not have never acts. For a
+    backend's ``check_against(setup)`` (see :meth:`spm.validate.Validator.against_setup`)."""
+    out = []
+    for i, item in enumerate(items):
+        for field, known in (("arm", setup.arms), ("camera", setup.cameras)):
+            name = getattr(item, field, None)
+            if name is not None and name not in known:
+                out.append(((path, i, field), f"unknown {field} '{name}'{did_you_mean(name, known)}: it is not in setup.{field}s, so this never fires"))
+    return out

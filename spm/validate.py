@@ -18,7 +18,7 @@ from pydantic import BaseModel
 
 from spm.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
-from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec, camera_model_problems
+from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
 from spm.origins import fields_for, origin_of
 from spm.planning import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plan
 from spm.primitive import PlanInput

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backends.dryrun.options import FaultSpec
+from backends.dryrun.options import CAMERA_FAULTS, FaultSpec
 
 
 class FaultBook:
@@ -11,10 +11,12 @@ class FaultBook:
         self.fired: list[FaultSpec] = []
 
     def take(self, arm: str | None = None, camera: str | None = None, index: int = 0) -> str | None:
-        """The kind of the fault due on command ``index`` of this arm or camera, consumed; or None."""
+        """The kind of the fault due on command ``index`` of this arm or camera, consumed; or None.
+        A fault without an arm (camera) fires on whichever arm (camera) reaches its command first."""
         for fault in self.pending:
-            device_matches = (arm is not None and fault.arm in (None, arm) and fault.kind != "camera_no_frame") or (
-                camera is not None and fault.camera in (None, camera) and fault.kind == "camera_no_frame"
+            on_camera = fault.kind in CAMERA_FAULTS
+            device_matches = (arm is not None and not on_camera and fault.arm in (None, arm)) or (
+                camera is not None and on_camera and fault.camera in (None, camera)
             )
             if device_matches and fault.at_command == index:
                 self.pending.remove(fault)

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel
+from spm.models import Id, StrictModel, field_error, unknown_devices
+
+if TYPE_CHECKING:
+    from spm.models import SetupSpec
+
+CAMERA_FAULTS = frozenset({"camera_no_frame"})
+"""The fault kinds that fire on a camera's captures; the others fire on an arm's commands."""
 
 
 class FaultSpec(StrictModel):
@@ -16,20 +22,34 @@ class FaultSpec(StrictModel):
     ``arm_fault``: the arm goes to FAULT during the move;
     ``goal_refused``: the arm refuses the goal (as the dVRK does on an IK failure);
     ``camera_no_frame``: the camera returns no frame.
-    Commands count ``move_cp`` and ``jaw.move_jp`` for an arm, captures for a camera.
+    Commands count ``move_cp`` and ``jaw.move_jp`` for an arm, captures for a camera. Without
+    ``arm`` (or ``camera``) the fault fires on the first arm (camera) to reach ``at_command``.
     """
 
     kind: Literal["move_timeout", "arm_fault", "goal_refused", "camera_no_frame"]
     arm: Id | None = None
     camera: Id | None = None
-    at_command: int = Field(default=1, ge=1)
+    at_command: int = Field(default=1, ge=1, le=1_000_000)
+
+    @model_validator(mode="after")
+    def _one_kind_of_device(self) -> "FaultSpec":
+        """An arm fault names no camera and a camera fault no arm: the other would be ignored."""
+        wrong = "arm" if self.kind in CAMERA_FAULTS else "camera"
+        if getattr(self, wrong) is not None:
+            device = "a camera" if wrong == "arm" else "an arm"
+            raise field_error("FaultSpec", [((wrong,), f"a {self.kind} fault fires on {device}'s commands; it takes no '{wrong}'", getattr(self, wrong))])
+        return self
 
 
 class DryRunOptions(StrictModel):
     faults: list[FaultSpec] = []
-    tracking_noise_mm: NonNegativeFloat = 0.0
+    tracking_noise_mm: float = Field(0.0, ge=0, le=10)
     """Standard deviation of the measured tip position around the commanded one."""
-    control_period_s: PositiveFloat = 0.001
+    control_period_s: float = Field(0.001, gt=0, le=1)
     """Simulated time the arm needs to acknowledge a command."""
-    scene_distance_mm: PositiveFloat = 350.0
+    scene_distance_mm: float = Field(350.0, ge=10, le=10_000)
     """Distance of the rendered textured plane from the camera."""
+
+    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+        """Each fault's arm and camera exist in ``setup`` (see :meth:`spm.validate.Validator.against_setup`)."""
+        return unknown_devices(self.faults, setup)

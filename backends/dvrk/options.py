@@ -7,11 +7,15 @@ simulator's ``/clock`` when ``/use_sim_time`` is set, else wall time), since the
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, StringConstraints
 
-from spm.models import Id, PositiveFloat, StrictModel
+from spm.diagnostics import did_you_mean
+from spm.models import Id, StrictModel
+
+if TYPE_CHECKING:
+    from spm.models import SetupSpec
 
 Topic = Annotated[str, StringConstraints(pattern=r"^/[A-Za-z0-9_/]*$")]
 """An absolute ROS name."""
@@ -42,7 +46,7 @@ class CameraOptions(StrictModel):
     rectified: bool = True
     """The images are already rectified (``image_rect``; the calibration is then the rectified
     pinhole of the P matrices); false: raw images, calibrated from K, D, R, P."""
-    sync_tolerance_s: Annotated[float, Field(ge=0)] = 0.005
+    sync_tolerance_s: Annotated[float, Field(ge=0, le=1)] = 0.005
     """Left and right images whose header stamps differ by at most this much form a pair."""
     left_device: int | str | None = None
     """OpenCV device index or path/URL of the left view (``source: opencv``)."""
@@ -70,17 +74,17 @@ class DvrkOptions(StrictModel):
     home: bool = False
     """Enable and home the arms at start (the robot moves!). False: refuse to start unless every arm
     is already ENABLED and homed (from the dVRK console)."""
-    watchdog_max_age_s: PositiveFloat = 0.05
+    watchdog_max_age_s: Annotated[float, Field(gt=0, le=10)] = 0.05
     """``measured_cp`` older than this (wall time since it arrived) is a fault."""
-    ack_timeout_s: PositiveFloat = 0.5
+    ack_timeout_s: Annotated[float, Field(gt=0, le=60)] = 0.5
     """A move command must be acknowledged by a busy state within this (wall) time."""
-    connect_timeout_s: PositiveFloat = 5.0
+    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = 5.0
     """Every arm must have published its state within this (wall) time of start."""
-    servo_rate_hz: PositiveFloat = 100.0
+    servo_rate_hz: Annotated[float, Field(ge=1, le=10_000)] = 100.0
     """Rate (wall) of the interpolated setpoints streamed on ``servo_cp`` / ``jaw/servo_jp``."""
-    goal_tolerance_mm: PositiveFloat = 1.0
+    goal_tolerance_mm: Annotated[float, Field(gt=0, le=100)] = 1.0
     """A completed move must end within this distance of its goal."""
-    jaw_tolerance_deg: PositiveFloat = 2.0
+    jaw_tolerance_deg: Annotated[float, Field(gt=0, le=90)] = 2.0
     cameras: dict[Id, CameraOptions] = {}
     """Per camera of ``setup.cameras``; cameras not listed read the default ROS topics."""
     simulator_ns: Topic | None = "/dvrk_sim"
@@ -93,6 +97,16 @@ class DvrkOptions(StrictModel):
     start; e.g. -10 (needs root or CAP_SYS_NICE; best effort) keeps the 50 ms watchdog from tripping on a loaded
     machine's scheduling delays. None: unchanged."""
     node_name: Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]*$")] = "spm"
+
+    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+        """Every arm and camera configured here is one of ``setup``'s (a misspelt one would leave
+        the real one on the defaults; see :meth:`spm.validate.Validator.against_setup`)."""
+        return [
+            ((field, name), f"unknown {field[:-1]} '{name}'{did_you_mean(name, known)}: not in setup.{field}")
+            for field, known in (("arms", setup.arms), ("cameras", setup.cameras))
+            for name in getattr(self, field)
+            if name not in known
+        ]
 
     def cp_message(self) -> Literal["pose", "transform"]:
         major, minor = (int(p) for p in self.dvrk_version.split("."))

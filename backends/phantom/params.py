@@ -19,6 +19,8 @@ from backends.phantom.photos import TEXTURES
 from spm.models import StrictModel
 
 Vec2 = Annotated[list[float], Len(2, 2)]
+Seed = Annotated[int, Field(ge=0)]
+"""A random generator's seed: numpy's take a non-negative integer."""
 TextureKind = Literal["checkerboard", "kraft", "tissue", "plain", "specular"]
 """The procedural textures (:mod:`backends.phantom.textures`); :data:`TextureName` adds the photos."""
 
@@ -71,7 +73,7 @@ class DuctParams(StrictModel):
     depth_mm: float = Field(5.0, gt=0)
     """Depth of the duct's top below the phantom surface."""
     diameter_mm: float = Field(3.0, gt=0, le=10)
-    color_bgr: Annotated[list[int], Len(3, 3)] = [70, 180, 170]
+    color_bgr: Annotated[list[Annotated[int, Field(ge=0, le=255)]], Len(3, 3)] = [70, 180, 170]
     """Yellow-green (bile-duct like), distinct from every texture."""
 
 
@@ -122,7 +124,7 @@ class PhantomParams(StrictModel):
     dissection: DissectionParams = Field(default_factory=DissectionParams)
     texel_mm: float = Field(0.2, ge=0.05, le=0.5)
     """Resolution of the texture and of the height field."""
-    seed: int = 0
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _consistent(self) -> "PhantomParams":
@@ -192,7 +194,7 @@ class StereoRigParams(StrictModel):
     """Fraction of the brightness lost at the image corners: both images are scaled by
     ``1 - vignetting * (r / r_corner)**2``, ``r`` the distance (px) from the principal point and
     ``r_corner`` that of the farthest image corner. 0: none."""
-    seed: int = 0
+    seed: Seed = 0
 
     @model_validator(mode="after")
     def _size(self) -> "StereoRigParams":

@@ -8,7 +8,7 @@ backends report follows from it: p_base = R p_camera + t.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 from annotated_types import Len
@@ -16,7 +16,15 @@ from pydantic import Field
 
 from backends.phantom.params import PhantomParams
 from spm.geometry import rotation_rpy
-from spm.models import Id, PositiveFloat, StrictModel, Vec3
+from spm.diagnostics import did_you_mean
+from spm.models import Id, StrictModel
+
+if TYPE_CHECKING:
+    from spm.models import SetupSpec
+
+MOUNT_REACH_MM = 5000.0
+"""An arm's mount lies within this distance (mm, per axis) of the camera: a surgical robot's
+RCM is a few hundred mm from its endoscope; farther, no arm could reach what the camera sees."""
 
 # Default mounts: both RCMs about 120 mm in front of the phantom (at 350 mm), left and right of
 # the viewing axis; each base frame is the camera frame turned 180 deg about x, so the instrument
@@ -30,8 +38,8 @@ DEFAULT_MOUNTS = {
 class ArmMount(StrictModel):
     """Pose of an arm's base frame (origin: its RCM) in the left camera frame."""
 
-    position_mm: Vec3
-    rpy_deg: Vec3 = [180.0, 0.0, 0.0]
+    position_mm: Annotated[list[Annotated[float, Field(ge=-MOUNT_REACH_MM, le=MOUNT_REACH_MM)]], Len(3, 3)]
+    rpy_deg: Annotated[list[Annotated[float, Field(ge=-360, le=360)]], Len(3, 3)] = [180.0, 0.0, 0.0]
     """Roll, pitch, yaw (deg) of the base frame in the camera frame, R = Rz(yaw) Ry(pitch) Rx(roll)."""
 
     def rotation(self) -> np.ndarray:
@@ -59,7 +67,7 @@ class ToolMarkerSpec(StrictModel):
     arm: Id
     board: Annotated[list[Annotated[int, Field(ge=2, le=15)]], Len(2, 2)] = [3, 3]
     """Inner corners (columns, rows), as ``--board COLSxROWS``: (cols + 1) x (rows + 1) squares."""
-    square_mm: PositiveFloat = 2.5
+    square_mm: float = Field(2.5, ge=0.1, le=100)
 
 
 class SceneSpec(StrictModel):
@@ -74,6 +82,18 @@ class SceneSpec(StrictModel):
     surface (along the phantom normal) — i.e. touching it or inside the tissue."""
     tool_marker: ToolMarkerSpec | None = None
     """A checkerboard target drawn at an arm's tool tip (None: no marker)."""
+
+    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+        """Every mount is of an arm of ``setup`` (a misspelt one leaves the arm on its default
+        mount, or none), and the tool marker's arm is one, with a mount (see
+        :meth:`spm.validate.Validator.against_setup`)."""
+        out = [(("arms", name), f"a mount for unknown arm '{name}'{did_you_mean(name, setup.arms)}") for name in self.arms if name not in setup.arms]
+        marker = self.tool_marker
+        if marker is not None and marker.arm not in setup.arms:
+            out.append((("tool_marker", "arm"), f"unknown arm '{marker.arm}'{did_you_mean(marker.arm, setup.arms)}"))
+        elif marker is not None and self.mount(marker.arm) is None:
+            out.append((("tool_marker", "arm"), f"arm '{marker.arm}' has no mount: give it one in setup.scene.arms"))
+        return out
 
     def mount(self, arm: str) -> ArmMount | None:
         if arm in self.arms:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from backends.phantom.params import Vec2
-from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel
+from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, unknown_devices
+
+if TYPE_CHECKING:
+    from spm.models import SetupSpec
 
 
 class PyBulletFault(StrictModel):
@@ -24,9 +27,18 @@ class PyBulletFault(StrictModel):
     arm: Id | None = None
     camera: Id | None = None
     joint: Literal["outer_yaw", "outer_pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw"] = "outer_pitch"
-    at_command: int = Field(default=1, ge=1)
-    at_s: NonNegativeFloat = 0.0
-    grip_force_n: NonNegativeFloat = 0.05
+    at_command: int = Field(default=1, ge=1, le=1_000_000)
+    at_s: float = Field(0.0, ge=0, le=86_400)
+    grip_force_n: float = Field(0.05, ge=0, le=100)
+
+    @model_validator(mode="after")
+    def _one_kind_of_device(self) -> "PyBulletFault":
+        """A camera fault names no arm, an arm's fault no camera: the other would be ignored."""
+        wrong = "arm" if self.kind == "camera_no_frame" else "camera"
+        if getattr(self, wrong) is not None:
+            device = "a camera" if wrong == "arm" else "an arm"
+            raise field_error("PyBulletFault", [((wrong,), f"a {self.kind} fault acts on {device}; it takes no '{wrong}'", getattr(self, wrong))])
+        return self
 
 
 class TissueOptions(StrictModel):
@@ -80,3 +92,7 @@ class PyBulletOptions(StrictModel):
     """TinyRenderer (headless, default) or the OpenGL renderer of the GUI window."""
     tissue: TissueOptions = Field(default_factory=TissueOptions)
     faults: list[PyBulletFault] = []
+
+    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+        """Each fault's arm and camera exist in ``setup`` (see :meth:`spm.validate.Validator.against_setup`)."""
+        return unknown_devices(self.faults, setup)

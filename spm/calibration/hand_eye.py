@@ -185,14 +185,24 @@ def register(camera_mm: np.ndarray, robot_mm: np.ndarray) -> HandEyeResult:
     return HandEyeResult(R, t, res, used)
 
 
+MAX_HAND_EYE_T_MM = 10_000.0
+"""The camera-to-arm translation of a hand-eye file is at most this long (10 m): a camera and a
+robot arm working on the same patient are a few hundred mm apart."""
+
+
 def load_hand_eye(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t_mm) from a ``handeye.yaml``; raises ValueError naming the file."""
+    """(R, t_mm) from a ``handeye.yaml``; raises ValueError naming the file and the field: R a 3x3
+    rotation of finite numbers, t_mm 3 finite numbers no farther than :data:`MAX_HAND_EYE_T_MM`."""
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         R = np.array(data["R"], float)
         t = np.array(data["t_mm"], float)
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"{path}: not a hand-eye file (R, t_mm): {exc}") from None
-    if R.shape != (3, 3) or t.shape != (3,) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise ValueError(f"{path}: R must be a 3x3 rotation and t_mm 3 numbers")
+    if R.shape != (3, 3) or not np.isfinite(R).all() or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        raise ValueError(f"{path}: R must be a 3x3 rotation (finite, orthonormal, determinant +1)")
+    if t.shape != (3,) or not np.isfinite(t).all():
+        raise ValueError(f"{path}: t_mm must be 3 finite numbers (mm), got {data['t_mm']!r}")
+    if float(np.linalg.norm(t)) > MAX_HAND_EYE_T_MM:
+        raise ValueError(f"{path}: t_mm {t.tolist()} puts the arm {np.linalg.norm(t):.3g} mm from the camera; at most {MAX_HAND_EYE_T_MM:g} mm is plausible")
     return R, t

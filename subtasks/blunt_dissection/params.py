@@ -4,15 +4,24 @@ tool axis)."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
+import numpy as np
 from annotated_types import Len
 from pydantic import Field, model_validator
 
 from spm.models import Id, PositiveFloat, StrictModel
+from spm.perception.disparity import disparity_range
+from subtasks.blunt_dissection.perception import _BAND_SUPPORT_PX
 from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 
-Px = Annotated[list[float], Len(2, 2)]
+if TYPE_CHECKING:
+    from spm.models import CameraConfig
+
+Px = Annotated[list[Annotated[float, Field(ge=-1e5, le=1e5)]], Len(2, 2)]
+"""A point in an image, [u, v] px."""
+DepthMm = Annotated[float, Field(ge=1, le=10_000)]
+"""A depth in front of the camera, in mm: 1 mm to 10 m."""
 
 
 class DissectionLine(StrictModel):
@@ -51,7 +60,7 @@ class BluntDissectionParams(StrictModel):
     max_iterations: int = Field(default=60, ge=1)
     timeout_s: PositiveFloat = 1800.0
     """Simulated or robot time; one iteration takes about 20 s with the default speeds."""
-    depth_range_mm: Annotated[list[float], Len(2, 2)] = [250.0, 500.0]
+    depth_range_mm: Annotated[list[DepthMm], Len(2, 2)] = [250.0, 500.0]
     """Nearest and farthest depth the camera may see the tissue at; sets the stereo search range
     (unless perception.stereo.disparity sets min_disparity itself)."""
     perception: BluntDissectionPerceptionParams = Field(default_factory=BluntDissectionPerceptionParams)
@@ -62,3 +71,66 @@ class BluntDissectionParams(StrictModel):
         if not 0 < lo < hi:
             raise ValueError(f"depth_range_mm {self.depth_range_mm}: need 0 < near < far")
         return self
+
+
+def band_reach_px(perception: BluntDissectionPerceptionParams) -> float:
+    """How far (px) either side of the line the profile finder reads the image: its cross window
+    (``profile.cross_half_width_px``), the surface beyond it (``profile.surface_gap_px``) and the
+    support of its bilinear sampling (:func:`~subtasks.blunt_dissection.perception.locate_dissection`)."""
+    return perception.profile.cross_half_width_px + perception.profile.surface_gap_px + _BAND_SUPPORT_PX
+
+
+def line_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraConfig") -> list[tuple[str, str]]:
+    """``[(param field, message)]``: what makes the dissection line unusable on ``camera``, seen
+    before the run. Each end inside the image; the band the profile is read in (the line and
+    :func:`band_reach_px` either side of it) inside it too; and, for a rectified pinhole camera
+    (no calibration file: its ``focal_px`` and ``baseline_mm`` are the ones the run uses), each
+    end far enough from the left border for the right camera to see it from somewhere in
+    ``depth_range_mm``, and a stereo search range narrower than the image."""
+    w, h = camera.image_size_px
+    ends = {"start_px": np.array(p.line.start_px, float), "end_px": np.array(p.line.end_px, float)}
+    out = [
+        ("line", f"line.{name} [{u:g}, {v:g}] is outside the {w}x{h} image of camera {camera_name}")
+        for name, (u, v) in ends.items()
+        if not (0 <= u <= w - 1 and 0 <= v <= h - 1)
+    ]
+    if out:
+        return out
+    start, end = ends["start_px"], ends["end_px"]
+    along = (end - start) / np.linalg.norm(end - start)
+    normal = np.array([-along[1], along[0]])
+    reach = band_reach_px(p.perception)
+    corners = [a + s * _BAND_SUPPORT_PX * along + k * reach * normal for a, s in ((start, -1), (end, 1)) for k in (-1, 1)]
+    if not all(0 <= x <= w - 1 and 0 <= y <= h - 1 for x, y in corners):
+        out.append(("line", f"the band the profile is read in, {reach:g} px either side of the line (perception.profile.cross_half_width_px "
+                            f"+ surface_gap_px + {_BAND_SUPPORT_PX:g}), leaves the {w}x{h} image of camera {camera_name}: draw the line farther inside"))
+    if camera.calibration is None:
+        out += _stereo_problems(p, camera_name, camera)
+    return out
+
+
+def _stereo_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraConfig") -> list[tuple[str, str]]:
+    """The stereo side of :func:`line_problems` for a rectified pinhole camera: a point at x px in
+    the left image is at x - d in the right one, d = f B / Z."""
+    w = camera.image_size_px[0]
+    f, b = camera.focal_px, camera.baseline_mm
+    near, far = p.depth_range_mm
+    out = []
+    nearest_px = f * b / far  # the least disparity in the range
+    for name in ("start_px", "end_px"):
+        x = getattr(p.line, name)[0]
+        if x < nearest_px:
+            out.append(("line", f"line.{name} at x = {x:g} px: even at the far end of depth_range_mm ({far:g} mm) a point there is "
+                                f"{nearest_px:.0f} px to the left in the right image of camera {camera_name}, outside it; no depth in the range is seen by both cameras"))
+    disparity = p.perception.stereo.disparity
+    if "min_disparity" in disparity.model_fields_set:  # the run searches this range as given
+        if disparity.min_disparity + disparity.num_disparities > w:
+            out.append(("perception", f"perception.stereo.disparity: min_disparity + num_disparities = {disparity.min_disparity + disparity.num_disparities} px "
+                                      f"exceeds the {w} px width of the image of camera {camera_name}"))
+    else:
+        lo, num = disparity_range(f, b, near, far)
+        if lo + num > w:
+            out.append(("depth_range_mm", f"at the near end of depth_range_mm ({near:g} mm) a point is {f * b / near:.0f} px apart in the two images "
+                                          f"of camera {camera_name} (focal_px {f:g}, baseline_mm {b:g}): the search range {lo}..{lo + num} px reaches "
+                                          f"beyond the {w} px wide image, where no point is seen by both cameras"))
+    return out

@@ -23,7 +23,7 @@ from spm.backend import LimitViolation
 from spm.perception.colour_map import colourise, display_range
 from spm.report.views import ColourBar, image_view
 from spm.subtask import PlanContext, Refusal, Requirement, SubtaskAbort, SubtaskPlugin, SubtaskRun
-from subtasks.blunt_dissection.params import BluntDissectionParams
+from subtasks.blunt_dissection.params import BluntDissectionParams, line_problems
 
 
 class BluntDissectionRun(SubtaskRun):
@@ -272,10 +272,7 @@ class BluntDissection(SubtaskPlugin):
         out = []
         cam = setup.cameras.get(p.camera)
         if cam is not None:
-            w, h = cam.image_size_px
-            for name, (u, v) in (("start_px", p.line.start_px), ("end_px", p.line.end_px)):
-                if not (0 <= u <= w - 1 and 0 <= v <= h - 1):
-                    out.append(("line", f"line.{name} [{u:g}, {v:g}] is outside the {w}x{h} image of camera {p.camera}"))
+            out += line_problems(p, p.camera, cam)
         if ctx.limits is not None:
             lim = ctx.limits
             for field, speed in (("speed_mm_s", p.speed_mm_s), ("contact_speed_mm_s", p.contact_speed_mm_s), ("penetration_speed_mm_s", p.penetration_speed_mm_s), ("pull_out_speed_mm_s", p.pull_out_speed_mm_s)):
