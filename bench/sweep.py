@@ -2,7 +2,7 @@
 of 2 workers and on a local Ray cluster of 2 CPUs, in one run.
 
 What it measures
-    N samples (default 16) of the Calot workflow on 320 x 240 images with ``--iterations`` (2)
+    N samples (default 24) of the Calot workflow on 320 x 240 images with ``--iterations`` (4)
     dissection iterations each (the tests' small SPEC, ``tests/sweep_support.py``): a few seconds
     of one CPU per sample. Each executor runs the same samples into a fresh folder through
     :func:`spm.sweep.campaign.run_sweep` (no page, no report per run: ``reports`` off, so the
@@ -107,8 +107,8 @@ class LocalRay:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("-n", "--samples", type=int, default=16)
-    ap.add_argument("--iterations", type=int, default=2, help="dissection iterations per sample (max_iterations)")
+    ap.add_argument("-n", "--samples", type=int, default=24)
+    ap.add_argument("--iterations", type=int, default=4, help="dissection iterations per sample (max_iterations)")
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--json-only", action="store_true")
     args = ap.parse_args(argv)

@@ -137,6 +137,12 @@ def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: 
     from spm.sweep.page import build_page
 
     table.export()
-    page = build_page(out)
+    try:
+        page = build_page(out)
+    except Exception as exc:  # noqa: BLE001 - the results stand; the page can be built again
+        import sys
+
+        print(f"spm: warning: {out / 'sweep.html'} was not written: {type(exc).__name__}: {exc}; build it with `spm sweep --report {out}`", file=sys.stderr)
+        page = None
     rows = [r for r in table.rows() if r["sample_id"] in {s.id for s in wanted}]
     return SweepOutcome(len(wanted), skipped, ran, interrupted, wall, rows, page)

@@ -116,8 +116,8 @@ def rate_figure(name: str, groups: list[tuple[str, list[dict]]]) -> str | None:
         a, b = wilson_interval(k, len(rows))
         p = k / len(rows)
         rates.append(p)
-        lo.append(p - a)
-        hi.append(b - p)
+        lo.append(max(0.0, p - a))  # rounding can put an end a hair past p
+        hi.append(max(0.0, b - p))
     ax.bar(xs, rates, color="#8fd19e", edgecolor="#1b5e20")
     ax.errorbar(xs, rates, yerr=[lo, hi], fmt="none", ecolor="#333", capsize=4)
     for x, (_, rows), p in zip(xs, shown, rates):
