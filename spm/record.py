@@ -21,6 +21,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
+from spm import interrupts
 from spm.backend import BackendError
 
 FSYNC_EVENTS = frozenset({"state", "fault", "safe_stop", "hand_over", "run_end", "subtask_end", "phase_end"})
@@ -136,10 +137,23 @@ class RunRecorder:
         return self._written_seq
 
     def event(self, type_: str, **fields: Any) -> dict:
-        """Record one event (and hand it to the listeners, whether the write succeeded or not)."""
+        """Record one event (and hand it to the listeners, whether the write succeeded or not).
+        SIGINT/SIGTERM do not tear it from its number: a signal received while it is written
+        interrupts once the listeners have it."""
+        with interrupts.deferred() as kept:
+            event = self._numbered(type_, fields)
+            line = (json.dumps(event, default=_default) + "\n").encode("utf-8")
+            self._append(line, fsync=type_ in FSYNC_EVENTS)
+        for listener in self.listeners:
+            listener(event)
+        if kept.signal is not None:
+            raise KeyboardInterrupt(kept.signal)
+        return event
+
+    def _numbered(self, type_: str, fields: dict) -> dict:
         sim = self.sim_clock() if self.sim_clock else None
         self._seq += 1
-        event = {
+        return {
             "seq": self._seq,
             "type": type_,
             "t_sim_s": round(sim, 6) if sim is not None else None,
@@ -147,11 +161,6 @@ class RunRecorder:
             "wall_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
             **fields,
         }
-        line = (json.dumps(event, default=_default) + "\n").encode("utf-8")
-        self._append(line, fsync=type_ in FSYNC_EVENTS)
-        for listener in self.listeners:
-            listener(event)
-        return event
 
     def _append(self, line: bytes, fsync: bool) -> None:
         """One ``write`` of ``line``; a short or failed write is undone (the file is truncated

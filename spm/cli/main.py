@@ -61,17 +61,17 @@ def main(argv: list[str] | None = None) -> int:
             interrupts.settle()
         else:
             restore()
+        # CPython remembers a KeyboardInterrupt that went through an exec() of a string (dataclasses
+        # and namedtuples build their methods so, in the imports, at start-up or mid-run) and, under
+        # `python -m`, ends the process by SIGINT after SystemExit instead of with our exit code,
+        # although it was handled; the next exec() of a string forgets it
+        exec("")  # noqa: S102 - a constant, empty string
     return code
 
 
 def _interrupted() -> int:
     """Exit 130, saying which signal (later ones were ignored: the command was already stopping)."""
     print(f"spm: {interrupts.describe()}", file=sys.stderr)
-    # CPython remembers a KeyboardInterrupt that went through an exec() of a string (dataclasses
-    # and namedtuples build their methods so, during the imports) and, under `python -m`, ends the
-    # process by SIGINT after SystemExit instead of exiting 130, although it was handled; the next
-    # exec() of a string forgets it
-    exec("")  # noqa: S102 - a constant, empty string
     return EXIT_INTERRUPTED
 
 
