@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, Validation
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from spm.diagnostics import did_you_mean
+from spm.field_docs import describe_fields
 
 Id = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")]
 """Identifier of a procedure, phase, subtask, arm or camera."""
@@ -74,7 +75,7 @@ class StrictModel(BaseModel):
     ``.nan`` or ``.inf`` (YAML floats) where a number is expected: a position or speed that is not
     finite would pass every comparison with a limit."""
 
-    model_config = ConfigDict(strict=True, extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False)
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields)  # field docs: see spm.field_docs
 
 
 def _check_range(name: str, r: list[float] | None) -> None:
@@ -291,4 +292,29 @@ def unknown_devices(items: list[Any], setup: SetupSpec, path: str = "faults") ->
             name = getattr(item, field, None)
             if name is not None and name not in known:
                 out.append(((path, i, field), f"unknown {field} '{name}'{did_you_mean(name, known)}: it is not in setup.{field}s, so this never fires"))
+    return out
+
+
+def limits_beyond_hardware(setup: SetupSpec, hardware: str, yaw_rad: tuple[float, float], pitch_rad: tuple[float, float],
+                           insertion_m: tuple[float, float], jaw_rad: tuple[float, float] | None) -> list[tuple[tuple, str]]:
+    """``[(loc from the document's root, message)]`` for each arm of ``setup`` whose configured
+    workspace (yaw, pitch, insertion) or jaw range reaches beyond what the ``hardware`` can do (its
+    joint limits, SI, allowed 5e-4 beyond them: they are written to 3 decimals, -0.698 rad for the
+    -40 deg of a large needle driver's jaw): validation would pass a goal there that the arm refuses
+    at run time. For a backend's ``check_against(setup)``; the loc is the setup's own field."""
+    tol_deg, tol_mm = math.degrees(5e-4), 0.5
+    out = []
+    for name, arm in setup.arms.items():
+        ws = arm.workspace
+        pairs = [("workspace", "yaw_deg", ws.yaw_deg, [math.degrees(v) for v in yaw_rad], "deg", tol_deg),
+                 ("workspace", "pitch_deg", ws.pitch_deg, [math.degrees(v) for v in pitch_rad], "deg", tol_deg),
+                 ("workspace", "insertion_mm", ws.insertion_mm, [v * 1000.0 for v in insertion_m], "mm", tol_mm)]
+        if arm.jaw is not None and jaw_rad is not None:
+            pairs.append(("jaw", "min_deg", [arm.jaw.min_deg, arm.jaw.max_deg], [math.degrees(v) for v in jaw_rad], "deg", tol_deg))
+        for group, field, (lo, hi), (hw_lo, hw_hi), unit, tol in pairs:
+            if lo < hw_lo - tol or hi > hw_hi + tol:
+                what = f"{group}.{field}" if group == "workspace" else "jaw [min_deg, max_deg]"
+                out.append((("setup", "arms", name, group, field if group == "workspace" else ("min_deg" if lo < hw_lo - tol else "max_deg")),
+                            f"{what} [{lo:g}, {hi:g}] {unit} reaches beyond the {hardware}'s joint limits [{hw_lo:.1f}, {hw_hi:.1f}] {unit}: "
+                            f"the arm would refuse a goal there at run time"))
     return out

@@ -232,12 +232,17 @@ class Validator:
 
     def against_setup(self, model: BaseModel | None, node: Any, loc: tuple, setup: SetupSpec) -> None:
         """The problems of a backend's validated options or scene that only the setup shows (an
-        injected fault on an arm or camera the setup does not have, a mount of an unknown arm):
-        the model's ``check_against(setup)``, if it has one, returns ``[(path inside the model,
-        message)]``, each reported at its line."""
+        injected fault on an arm or camera the setup does not have, a mount of an unknown arm, a
+        workspace beyond the simulated arm's joints): the model's ``check_against(setup)``, if it
+        has one, returns ``[(path, message)]``, each reported at its line; a path is inside the
+        model, or the setup's own field if it starts with ``"setup"``."""
         check = getattr(model, "check_against", None)
         for path, message in check(setup) if check is not None else []:
-            self.error(locate(node, tuple(path)), loc + tuple(path), message)
+            path = tuple(path)
+            if path[:1] == ("setup",):
+                self.error(locate(self.setup_node, path[1:]), path, message)
+            else:
+                self.error(locate(node, path), loc + path, message)
 
     # ---------------------------------------------------------------- subtasks
     def primitive_calls(self, node: MarkedDict, spec: SubtaskSpec, loc: tuple, arm: ArmLimits | None) -> list[PrimitiveCall]:

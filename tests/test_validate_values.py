@@ -33,10 +33,10 @@ def mutated(old: str, new: str, text: str = CHOLECYSTECTOMY) -> str:
     return text.replace(old, new)
 
 
-def refused(write, text: str, loc: str, *words: str) -> dict:
-    """Validate ``text``: exit 2, and an error at the marked line whose loc is ``loc`` and whose
-    message contains every one of ``words``. Returns that error."""
-    res = run_spm("validate", "--json", write(text))
+def refused(write, text: str, loc: str, *words: str, backend: str | None = None) -> dict:
+    """Validate ``text`` (on ``backend``, default its own): exit 2, and an error at the marked line
+    whose loc is ``loc`` and whose message contains every one of ``words``. Returns that error."""
+    res = run_spm("validate", "--json", write(text), *(("--backend", backend) if backend else ()))
     assert res.code == 2, res.out + res.err
     assert "Traceback" not in res.err and "internal error" not in res.err, res.err
     errors = res.json()["errors"]
@@ -102,6 +102,27 @@ def test_a_dry_run_fault_on_a_device_that_does_not_exist(library, write, fault, 
     refused(write, text, "setup.backends.dry-run." + loc, *words)
 
 
+def test_dvrk_options_for_an_arm_the_setup_does_not_have(library, write):
+    """The real psm1 would be left on the default namespace."""
+    text = mutated("        psm1: {namespace: /PSM1}\n", "        psm7: {namespace: /PSM1}  #!\n")
+    refused(write, text, "setup.backends.dvrk.arms.psm7", "unknown arm 'psm7'", "not in setup.arms", backend="dvrk")
+
+
+# ------------------------------------------------------------------ the arms against the simulated arm
+@pytest.mark.parametrize("backend, name", [(None, "dry-run PSM"), ("pybullet", "PyBullet PSM")])
+def test_a_workspace_beyond_the_simulated_arm(library, write, backend, name):
+    """Validation would pass a move to 250 mm of insertion that the simulated PSM refuses."""
+    old = "        insertion_mm: [25, 200]\n      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40], jaw_deg: 0}\n      safe_stop: {jaw: close"
+    text = mutated(old, old.replace("[25, 200]", "[25, 300]  #!"))
+    refused(write, text, "setup.arms.psm1.workspace.insertion_mm", f"[25, 300] mm reaches beyond the {name}'s joint limits [0.0, 240.0] mm", backend=backend)
+
+
+def test_a_jaw_range_beyond_the_simulated_arm(library, write):
+    old = "      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40], jaw_deg: 0}\n      safe_stop: {jaw: open"
+    text = mutated(old, "      jaw: {min_deg: -40, max_deg: 95}  #!\n" + old)
+    refused(write, text, "setup.arms.psm2.jaw.max_deg", "[-40, 95] deg reaches beyond the dry-run PSM's joint limits [-40.0, 80.0] deg")
+
+
 # ------------------------------------------------------------------ the camera model
 CAMERA = "      image_size_px: [640, 480]\n      focal_px: 1200\n      baseline_mm: 50\n"
 
@@ -154,6 +175,13 @@ def test_an_arm_mounted_1e300_mm_away(library, write):
 def test_a_mount_of_an_arm_the_setup_does_not_have(library, write):
     text = mutated("      psm2: {position_mm: [-55, -30, 240], rpy_deg: [180, 0, 0]}\n", "      psm3: {position_mm: [-55, -30, 240], rpy_deg: [180, 0, 0]}  #!\n")
     refused(write, text, "setup.scene.arms.psm3", "a mount for unknown arm 'psm3'")
+
+
+def test_a_tool_marker_on_an_arm_the_setup_does_not_have(library, write):
+    """The dry run refused it only when the backend was created."""
+    text = mutated("  scene:                       # what the simulated camera sees, and where the arms stand\n",
+                   "  scene:                       # what the simulated camera sees, and where the arms stand\n    tool_marker: {arm: psm3}  #!\n")
+    refused(write, text, "setup.scene.tool_marker.arm", "unknown arm 'psm3'")
 
 
 def test_a_negative_scene_seed(library, write):

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, model_validator
 
-from spm.models import Id, StrictModel, field_error, unknown_devices
+from spm.models import Id, StrictModel, field_error, limits_beyond_hardware, unknown_devices
 
 if TYPE_CHECKING:
     from spm.models import SetupSpec
@@ -51,5 +51,8 @@ class DryRunOptions(StrictModel):
     """Distance of the rendered textured plane from the camera."""
 
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
-        """Each fault's arm and camera exist in ``setup`` (see :meth:`spm.validate.Validator.against_setup`)."""
-        return unknown_devices(self.faults, setup)
+        """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
+        the simulated PSM's joint limits (see :meth:`spm.validate.Validator.against_setup`)."""
+        from backends.dryrun.arm import INSERTION, JAW, PITCH, YAW  # the arm module imports this one
+
+        return unknown_devices(self.faults, setup) + limits_beyond_hardware(setup, "dry-run PSM", YAW, PITCH, INSERTION, JAW)

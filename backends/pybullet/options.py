@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import Field, model_validator
 
 from backends.phantom.params import Vec2
-from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, unknown_devices
+from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, limits_beyond_hardware, unknown_devices
 
 if TYPE_CHECKING:
     from spm.models import SetupSpec
@@ -94,5 +94,8 @@ class PyBulletOptions(StrictModel):
     faults: list[PyBulletFault] = []
 
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
-        """Each fault's arm and camera exist in ``setup`` (see :meth:`spm.validate.Validator.against_setup`)."""
-        return unknown_devices(self.faults, setup)
+        """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
+        the simulated PSM's joint limits (see :meth:`spm.validate.Validator.against_setup`)."""
+        from backends.psm_kinematics import LIMITS
+
+        return unknown_devices(self.faults, setup) + limits_beyond_hardware(setup, "PyBullet PSM", LIMITS["yaw"], LIMITS["pitch"], LIMITS["insertion"], LIMITS["jaw"])
