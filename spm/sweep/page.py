@@ -138,7 +138,7 @@ def histogram_figure(series: dict[str, list[float]], xlabel: str, goal: float | 
     plt, fig, ax = _figure(6.4, 2.8)
     lo, hi = min(values), max(values)
     if integer:
-        bins = [b - 0.5 for b in range(int(lo), int(hi) + 2)] if hi - lo <= 60 else 30
+        bins = [b - 0.5 for b in range(int(lo), int(hi) + 2)] if hi - lo <= 30 else 20
     else:
         bins = 30 if hi > lo else 1
     colours = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e"]
@@ -282,7 +282,7 @@ def _worst(rows: list[dict], error: str | None, count: int, factors: list[str]) 
     chosen = sorted(rows, key=key)[:count]
     if not chosen:
         return ""
-    shown = [f for f in factors if all(fmt.is_compact(r.get(f), 40) for r in chosen)]
+    shown = [f for f in factors if all(not isinstance(r.get(f), list) and fmt.is_compact(r.get(f), 40) for r in chosen)]
     head = "<tr><th>sample</th>" + "".join(f"<th>{esc(f)}</th>" for f in shown) + "<th>status</th><th>reason</th><th>iterations</th>" + (f"<th>worst {esc(error)}</th>" if error else "") + "<th>wall</th></tr>"
     lines = []
     for r in chosen:
