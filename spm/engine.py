@@ -23,6 +23,7 @@ from spm import interrupts
 from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
 from spm.execution import RunContext
 from spm.guarded_arm import GuardedArm
+from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
 from spm.handover import HandOvers
 from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
 from spm.record import RecordError, RunRecorder
@@ -84,6 +85,7 @@ class Engine:
         hand_overs: HandOvers | None = None,
         confirm: Confirm | None = None,
         listeners: list[Callable[[dict], None]] | None = None,
+        operator: Operator | None = None,
     ):
         """``hand_overs``: whether surgeon hand-overs wait for the operator (None: the backend's
         default, :meth:`HandOvers.for_backend`: on real hardware they do); ``confirm(subtask)``
@@ -95,11 +97,15 @@ class Engine:
         self.hand_overs = hand_overs if hand_overs is not None else HandOvers.for_backend(workflow.registry.backend(workflow.backend))
         self.confirm = confirm
         self.listeners = listeners or []
+        self.operator = operator
+        """The console's operator (``spm run --console``): pause, resume, stop, marks, hand-overs."""
         self.backend: Backend | None = None
         self.recorder: RunRecorder | None = None
         self.arms: dict[str, GuardedArm] = {}
         self.results: list[SubtaskResult] = []
         self.interrupted = False
+        self.result: RunResult | None = None
+        """Set once the run has ended and its summary is written (even if a signal lands then)."""
         self._stopping = 0
         """Depth of safe stops (and of the run's end) in progress: commands go on without a record."""
         self._current: ValidSubtask | None = None
@@ -163,29 +169,26 @@ class Engine:
             )
             status, reason = self._run_all()
         except KeyboardInterrupt:
-            self.interrupted = True
-            status, reason = "aborted", "interrupted by the operator"
-            self.event("fault", reason=reason)
-            self._safe_stop_all(reason)
-            seen = {r.id for r in self.results}
-            current = self._current
-            if current is not None and current.id not in seen:
-                self.results.append(SubtaskResult(current.id, current.spec.type or "surgeon", "aborted", reason))
-                self.event("subtask_end", subtask=current.id, status="aborted", reason=reason)
-                seen.add(current.id)
-            self._skip([s for s in self.wf.subtasks() if s.id not in seen], "not run: the run was interrupted")
+            with self._safe_stopping():  # a signal does not cut short the handling of a signal
+                self.interrupted = True
+                status, reason = "aborted", "interrupted by the operator"
+                self.event("fault", reason=reason)
+                self._safe_stop_all(reason)
+                seen = {r.id for r in self.results}
+                current = self._current
+                if current is not None and current.id not in seen:
+                    self.results.append(SubtaskResult(current.id, current.spec.type or "surgeon", "aborted", reason))
+                    self.event("subtask_end", subtask=current.id, status="aborted", reason=reason)
+                    seen.add(current.id)
+                self._skip([s for s in self.wf.subtasks() if s.id not in seen], "not run: the run was interrupted")
         except Exception as exc:  # noqa: BLE001 - the run record must survive any fault
-            status, reason = "failed", f"internal error: {exc}"
-            self.event("fault", reason=reason, traceback=traceback.format_exc())
-            self._safe_stop_all(reason)
+            with self._safe_stopping():  # nor of a fault
+                status, reason = "failed", f"internal error: {exc}"
+                self.event("fault", reason=reason, traceback=traceback.format_exc())
+                self._safe_stop_all(reason)
         finally:
-            summary, arms = self._finish(status, reason)
-        problem = self._record_reason()
-        if self.interrupted:
-            code = EXIT_INTERRUPTED
-        else:
-            code = EXIT_OK if status == "succeeded" and problem is None else EXIT_FAILED
-        return RunResult(status, code, self.out_dir, self.results, reason, summary, problem, arms)
+            self.result = self._finish(status, reason)
+        return self.result
 
     def _connect(self) -> None:
         plugin = self.wf.registry.backend(self.wf.backend)
@@ -275,6 +278,8 @@ class Engine:
         self.event("hand_over", subtask=sub.id, name=what, confirm=policy.confirm, why=policy.why)
         if not policy.confirm:
             ok, reason = True, f"performed by the surgeon (confirmation skipped: {policy.why})"
+        elif self.operator is not None:
+            ok, reason = self._hand_over_on_console(sub, what, policy.why)
         elif self.confirm is None:
             ok, reason = False, f"the hand-over needs the operator's confirmation ({policy.why}) and nobody can be asked"
         else:
@@ -290,7 +295,60 @@ class Engine:
         assert self.backend is not None and self.recorder is not None and sub.plan_ctx is not None
         timeouts = {name: cam.frame_timeout_s for name, cam in self.wf.setup.cameras.items()}
         setup = self.wf.setup
-        return RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent)
+        ctx = RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent)
+        if self.operator is not None:
+            ctx.operator, ctx.pause_point = self.operator, self._pause_point
+        return ctx
+
+    # ------------------------------------------------------------------ the operator (spm run --console)
+    def _record_operator_actions(self) -> None:
+        """Each action the operator took on the console since the last call, as an ``operator`` event."""
+        if self.operator is not None:
+            for action in self.operator.take_actions():
+                self.event("operator", **action)
+
+    def _hold_while_paused(self) -> None:
+        """At a safe point between motions: while the operator has paused the run, every arm holds
+        where it is (the backend's clock does not run on) until resume or stop."""
+        op = self.operator
+        self._record_operator_actions()
+        if op is None or not op.paused or op.stop_reason is not None:
+            return
+        for arm in self.arms.values():
+            arm.arm.hold()
+        self.event("paused", subtask=self._current.id if self._current else None, arms=sorted(self.arms))
+        while op.paused and op.stop_reason is None:
+            time.sleep(WAIT_SLICE_S)
+            self._record_operator_actions()
+        self._record_operator_actions()
+        if op.stop_reason is None:
+            self.event("resumed", subtask=self._current.id if self._current else None)
+
+    def _pause_point(self) -> None:
+        """Called by :meth:`RunContext.execute` before each motion step: pause holds here; the
+        operator's stop aborts the subtask (its safe stop runs at once)."""
+        self._hold_while_paused()
+        if self.operator is not None and self.operator.stop_reason is not None:
+            raise SubtaskAbort(self.operator.stop_reason)
+
+    def _hand_over_on_console(self, sub: ValidSubtask, what: str, why: str) -> tuple[bool, str]:
+        """Wait (every arm holding) until the operator confirms or declines the hand-over on the
+        console, or stops the run."""
+        assert self.operator is not None and self.backend is not None
+        for arm in self.arms.values():
+            arm.arm.hold()
+        self.operator.ask_hand_over(sub.id, what)
+        answer = None
+        while answer is None and self.operator.stop_reason is None:
+            wait_a_slice(self.backend.clock)
+            self._record_operator_actions()
+            answer = self.operator.hand_over_answer()
+        self._record_operator_actions()
+        if answer is None:
+            return False, self.operator.stop_reason or "stopped"
+        if answer:
+            return True, f"performed by the surgeon (confirmed by the operator on the console: {why})"
+        return False, f"the operator declined the hand-over on the console ({why})"
 
     def _run_machine(self, sub: ValidSubtask) -> SubtaskResult:
         assert sub.plugin is not None and self.backend is not None and self.recorder is not None
@@ -328,6 +386,7 @@ class Engine:
     def _step(self, run, machine, ctx: RunContext, t0: float, limit: float | None, watch: StallWatch) -> None:
         """One tick: the handler, the trigger it chose (or the failure one), and the stall check."""
         self._stop_if_unrecorded_or_signalled(run, machine, ctx)
+        self._stop_if_the_operator_says(run, machine, ctx)
         before = run.state
         trigger = self._tick(run, machine, ctx, t0, limit)
         self._fire(run, trigger, ctx)
@@ -348,6 +407,21 @@ class Engine:
         else:
             self.interrupted = True
             self._interrupt(run, ctx.spec.id)
+
+    def _stop_if_the_operator_says(self, run, machine, ctx: RunContext) -> None:
+        """Between two ticks: hold while paused; the operator's stop sends a working machine to
+        its safe stop as ``aborted``."""
+        if self.operator is None or run.state not in machine_working_states(machine):
+            return
+        self._hold_while_paused()
+        reason = self.operator.stop_reason
+        if reason is None:
+            return
+        run.outcome = ("aborted", reason)
+        self.event("fault", subtask=ctx.spec.id, state=run.state, status="aborted", reason=reason)
+        before = run.state
+        run.trigger(FAILURE_TRIGGERS["aborted"])
+        self.event("state", subtask=ctx.spec.id, source=before, trigger=FAILURE_TRIGGERS["aborted"], state=run.state)
 
     def _fire(self, run, trigger: str, ctx: RunContext) -> None:
         """Fire ``trigger``; a plugin callback (condition, ``on_enter``...) that raises fails the subtask."""
@@ -477,10 +551,10 @@ class Engine:
         return None
 
     # ------------------------------------------------------------------ end
-    def _finish(self, status: str, reason: str | None) -> tuple[dict, dict[str, str]]:
-        """``run_end``, the backend stopped, ``summary.json``: the summary (written or not) and,
-        for a run that did not succeed or lost its record, where each arm ended. A signal does not
-        cut it short, nor change the outcome decided by then."""
+    def _finish(self, status: str, reason: str | None) -> RunResult:
+        """``run_end``, the backend stopped, ``summary.json`` (written or not), and the result: it
+        says, for a run that did not succeed or lost its record, where each arm ended. A signal
+        does not cut it short, nor change the outcome decided by then."""
         assert self.recorder is not None
         with self._safe_stopping(honour_signal=False):
             summary = {
@@ -503,7 +577,12 @@ class Engine:
                     summary["record"] = self._record_state()
                 self.recorder.write_summary(summary)
                 self.recorder.close()
-        return summary, arms
+            problem = self._record_reason()
+            if self.interrupted:
+                code = EXIT_INTERRUPTED
+            else:
+                code = EXIT_OK if status == "succeeded" and problem is None else EXIT_FAILED
+            return RunResult(status, code, self.out_dir, self.results, reason, summary, problem, arms)
 
     def _record_state(self) -> dict:
         """The ``record`` entry of a summary whose events could not all be written."""

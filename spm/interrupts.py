@@ -67,10 +67,14 @@ def install() -> Callable[[], None]:
 
 
 def settle() -> None:
-    """From now on no signal raises: the command's work is done and its exit code known."""
+    """The process ends now, with its command's exit code: SIGINT and SIGTERM are ignored from
+    here on (the interpreter's shutdown would otherwise put their default back, and a late
+    SIGTERM would kill the process instead of letting it exit)."""
     if _state.raised is None:
         _state.raised = _state.pending or "none"
         _state.pending = None
+    for sig in SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
 
 
 class Kept:

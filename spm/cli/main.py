@@ -31,6 +31,7 @@ def build_parser() -> "argparse.ArgumentParser":  # noqa: F821 - imported here, 
 
     parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
     parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
+    parser.add_argument("--trace-hooks", action="store_true", help="print pluggy's trace of every plugin hook call to stderr (or SPM_TRACE_HOOKS=1)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in builtin_commands():
         module.add_parser(sub)
@@ -48,8 +49,8 @@ def build_parser() -> "argparse.ArgumentParser":  # noqa: F821 - imported here, 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; its exit code. ``argv`` None: this process's command line, and the process
-    ends with it (a signal after the command's end changes nothing); given: an in-process call,
-    whose signal handlers are put back on return."""
+    ends with it (a signal after the command's end is ignored: the exit code stands); given: an
+    in-process call, whose signal handlers are put back on return."""
     restore = None
     try:
         restore = interrupts.install()
@@ -82,6 +83,10 @@ def _command(argv: list[str] | None) -> int:
     from spm.registry import RegistryError
 
     try:
+        if _trace_hooks_requested(sys.argv[1:] if argv is None else argv):
+            from spm.plugins import request_hook_trace
+
+            request_hook_trace()
         args = build_parser().parse_args(argv)
         return args.func(args)
     except UsageError as exc:
@@ -99,6 +104,17 @@ def _command(argv: list[str] | None) -> int:
             raise
         print(f"spm: internal error: {type(exc).__name__}: {exc} (set SPM_DEBUG=1 for the traceback)", file=sys.stderr)
         return 3
+
+
+def _trace_hooks_requested(argv: list[str]) -> bool:
+    """``--trace-hooks`` before the command: read before parsing, since the plugins (whose hook
+    calls it traces) load to build the parser."""
+    for token in argv:
+        if token == "--trace-hooks":
+            return True
+        if not token.startswith("-"):
+            return False
+    return False
 
 
 if __name__ == "__main__":

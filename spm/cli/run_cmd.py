@@ -106,31 +106,41 @@ def run(args: argparse.Namespace) -> int:
     from spm.engine import EXIT_INTERRUPTED, Engine
     from spm.record import RecordError
 
-    # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): a KeyboardInterrupt here is the
-    # operator's, and the engine has taken every arm through its safe stop before it gets here
+    # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): the engine takes every arm through
+    # its safe stop; a KeyboardInterrupt that leaves it came before the run started or as it ended
     listeners = [] if (args.quiet or args.json) else [Progress()]
-    report = result = None
+    engine = Engine(wf, out, seed=args.seed, hand_overs=HandOvers.for_backend(plugin, operator=args.confirm), confirm=_ask, listeners=listeners)
     try:
-        hand_overs = HandOvers.for_backend(plugin, operator=args.confirm)
-        result = Engine(wf, out, seed=args.seed, hand_overs=hand_overs, confirm=_ask, listeners=listeners).run()
+        result = engine.run()
     except RecordError as exc:  # the record could not even be opened: nothing ran
         print(f"spm: error: --out {out}: {exc}", file=sys.stderr)
         return 2
-    finally:
-        if (result is None or result.record_problem is None) and _record_is_whole(out):
-            report = write_report(out)  # after every run that left a whole record, whatever happened
-    if result.record_problem is not None:
-        tell_record_problem(result, out)
-    if args.json:
-        print_json(result.summary)
-    elif not args.quiet:
-        print(f"{result.status}" + (f": {result.reason}" if result.reason else "") + f"; run record in {out}")
-        if report is not None:
-            print(f"report: {report}")
-    elif result.status != "succeeded":
-        print(f"{result.status}: {result.reason}", file=sys.stderr)
-    if result.exit_code == EXIT_INTERRUPTED:
-        print(f"spm: {interrupts.describe()}", file=sys.stderr)
+    except KeyboardInterrupt:
+        if engine.result is None:
+            raise  # before the run started: nothing moved
+        result = engine.result  # as the run ended: its outcome, written in the summary, stands
+    return after_the_run(result, out, args, EXIT_INTERRUPTED)
+
+
+def after_the_run(result, out: Path, args: argparse.Namespace, exit_interrupted: int) -> int:
+    """The report and what the operator is told; the run's exit code. A signal now (the first
+    one: the run was not interrupted) cuts this short, never the outcome."""
+    try:
+        report = write_report(out) if result.record_problem is None and _record_is_whole(out) else None
+        if result.record_problem is not None:
+            tell_record_problem(result, out)
+        if args.json:
+            print_json(result.summary)
+        elif not args.quiet:
+            print(f"{result.status}" + (f": {result.reason}" if result.reason else "") + f"; run record in {out}")
+            if report is not None:
+                print(f"report: {report}")
+        elif result.status != "succeeded":
+            print(f"{result.status}: {result.reason}", file=sys.stderr)
+        if result.exit_code == exit_interrupted:
+            print(f"spm: {interrupts.describe()}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"spm: warning: {interrupts.describe()} after the run ended: its outcome stands ({result.status}, run record in {out})", file=sys.stderr)
     return result.exit_code
 
 
