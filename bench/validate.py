@@ -5,7 +5,9 @@ What it measures
        process (``python -m spm.cli.main``), wall time and peak memory (the child's maximum resident
        set, from ``os.wait4``), against a process that only imports what any such tool needs,
        ``python -c "import yaml, pydantic, pluggy, transitions, numpy"``, run alternately in the
-       same loop. Goals: at most 2x the baseline's median time, at most 60 MiB.
+       same loop. Goals: at most 2x the baseline's median time, at most 60 MiB. Both run as
+       installed code runs, from byte code: ``PYTHONDONTWRITEBYTECODE`` is unset for them and an
+       untimed first run of each writes what is missing (the libraries' was written by pip).
     2. Size: for generated workflows of 10, 100, 1,000 and 10,000 subtasks, the wall time of
        ``validate_file(path)`` in this process: the whole pipeline (reading and parsing the YAML
        with marks, ``use`` composition, the schema of every node, the plugins' params, ``after``
@@ -270,25 +272,26 @@ def bench_size(directory: Path, n_subtasks: int, repeat: int) -> list[dict]:
     return [_row("validate_file", n_subtasks, size, validate_times), _row("libyaml parse", n_subtasks, size, parse_times)]
 
 
-def _run_process(argv: list[str]) -> tuple[float, float, int]:
-    """Wall time (s), peak resident memory (MiB) and exit code of the process ``argv``."""
+def _run_process(argv: list[str]) -> tuple[float, float, float]:
+    """Wall time (s), peak resident memory (MiB) and CPU time (user + system, s) of the process ``argv``."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}  # as installed: from byte code
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
         _pid, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
         proc.returncode = code = os.waitstatus_to_exitcode(status)
         if code != 0:
             err.seek(0)
             raise AssertionError(f"{' '.join(argv)} exited {code}:\n{err.read().decode(errors='replace')}")
-    return wall, usage.ru_maxrss / 1024.0, code  # ru_maxrss is in KiB on Linux
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # ru_maxrss is in KiB on Linux
 
 
 def bench_startup(repeat: int) -> dict:
     """``spm validate`` of the shipped workflow as a whole process, against the baseline imports."""
     spm = [sys.executable, "-m", "spm.cli.main", "validate", "-q", str(SHIPPED)]
     baseline = [sys.executable, "-c", BASELINE_IMPORTS]
-    _run_process(spm), _run_process(baseline)  # warm the file cache, untimed
+    _run_process(spm), _run_process(baseline)  # untimed: the file cache warm, the byte code written
     spm_runs, base_runs = [], []
     for _ in range(repeat):  # alternately, so that load on the machine falls on both alike
         spm_runs.append(_run_process(spm))
@@ -304,6 +307,8 @@ def bench_startup(repeat: int) -> dict:
         "baseline_median_s": base_s,
         "baseline_best_s": min(r[0] for r in base_runs),
         "ratio": spm_s / base_s,
+        "spm_cpu_median_s": statistics.median(r[2] for r in spm_runs),
+        "baseline_cpu_median_s": statistics.median(r[2] for r in base_runs),
         "spm_peak_mib": max(r[1] for r in spm_runs),
         "baseline_peak_mib": max(r[1] for r in base_runs),
     }
@@ -353,13 +358,14 @@ def table(report: dict) -> str:
     s = report["startup"]
     if s is not None:
         out += _table(
-            ["process", "median (s)", "best (s)", "peak (MiB)"],
+            ["process", "median (s)", "best (s)", "CPU median (s)", "peak (MiB)"],
             [
-                [s["command"], f"{s['spm_median_s']:.3f}", f"{s['spm_best_s']:.3f}", f"{s['spm_peak_mib']:.1f}"],
-                [s["baseline"], f"{s['baseline_median_s']:.3f}", f"{s['baseline_best_s']:.3f}", f"{s['baseline_peak_mib']:.1f}"],
+                [s["command"], f"{s['spm_median_s']:.3f}", f"{s['spm_best_s']:.3f}", f"{s['spm_cpu_median_s']:.3f}", f"{s['spm_peak_mib']:.1f}"],
+                [s["baseline"], f"{s['baseline_median_s']:.3f}", f"{s['baseline_best_s']:.3f}", f"{s['baseline_cpu_median_s']:.3f}", f"{s['baseline_peak_mib']:.1f}"],
             ],
         )
-        out += [f"(N = {s['repeat']} each, alternately)", ""]
+        ratio_cpu = s["spm_cpu_median_s"] / s["baseline_cpu_median_s"]
+        out += [f"(N = {s['repeat']} each, alternately; wall-time ratio {s['ratio']:.2f}x, CPU-time ratio {ratio_cpu:.2f}x)", ""]
     out += _table(
         ["what", "subtasks", "file", "median (s)", "best (s)", "per subtask (us)"],
         [

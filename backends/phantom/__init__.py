@@ -24,23 +24,36 @@ Frames: camera frame = the LEFT camera, OpenCV axes (x right, y down, z forward)
 plane (u, v) mm from its centre, w into the phantom (see :mod:`backends.phantom.geometry`).
 """
 
-from backends.phantom.params import DEFAULT_FOCAL_PX, DissectionParams, DuctParams, LineParams, PhantomParams, StereoRigParams
-from backends.phantom.phantom import Phantom
-from backends.phantom.photos import HELD_OUT_TEXTURES, PHOTO_TEXTURES, PROCEDURAL_TEXTURES, TEXTURES, TUNE_TEXTURES
-from backends.phantom.progress import DissectionStep, GrooveProfile
-from backends.phantom.renderer import StereoRender, StereoRenderer, render
-from backends.phantom.rig import (
-    LAPAROSCOPE_DISTANCE_MM,
-    LAPAROSCOPE_HD_RIG,
-    LAPAROSCOPE_RIG,
-    PAPER_DISTANCE_MM,
-    PAPER_RIG_650,
-    PAPER_RIG_1200,
-    camera_matrix,
-    project,
-    q_matrix,
-)
-from backends.phantom.worlds import phantom_for_rig
+import importlib
+
+_HOME = {
+    **dict.fromkeys(("DEFAULT_FOCAL_PX", "DissectionParams", "DuctParams", "LineParams", "PhantomParams", "StereoRigParams"), "params"),
+    "Phantom": "phantom",
+    **dict.fromkeys(("HELD_OUT_TEXTURES", "PHOTO_TEXTURES", "PROCEDURAL_TEXTURES", "TEXTURES", "TUNE_TEXTURES"), "photos"),
+    **dict.fromkeys(("DissectionStep", "GrooveProfile"), "progress"),
+    **dict.fromkeys(("StereoRender", "StereoRenderer", "render"), "renderer"),
+    **dict.fromkeys(
+        ("LAPAROSCOPE_DISTANCE_MM", "LAPAROSCOPE_HD_RIG", "LAPAROSCOPE_RIG", "PAPER_DISTANCE_MM", "PAPER_RIG_650", "PAPER_RIG_1200", "camera_matrix", "project", "q_matrix"),
+        "rig",
+    ),
+    "phantom_for_rig": "worlds",
+}
+"""The module of each name below: imported when the name is first used (PEP 562), so that a
+backend's scene model (:mod:`backends.phantom.params`), which ``spm validate`` needs, does not
+import the renderer and the textures, which only a run needs."""
+
+
+def __getattr__(name: str):
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOME))
+
 
 __all__ = [
     "DEFAULT_FOCAL_PX",

@@ -23,8 +23,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from spm.lazy import lazy_import
+
+cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
 
 def rotation_matrix(rotation_deg: float, tilt_deg: float) -> np.ndarray:

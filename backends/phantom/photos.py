@@ -29,11 +29,13 @@ import functools
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from backends.phantom.geometry import PlaneGrid
 from backends.phantom.textures import GENERATORS, Material, Texture, make_texture
+from spm.lazy import lazy_import
+
+cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
 PHOTO_DIR = Path(__file__).resolve().parents[2] / "tests" / "data" / "photo_textures"
 """Where the photo files are (in this repository, beside their README with source and licence)."""

@@ -19,10 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from backends.phantom.geometry import PlaneGrid
+from spm.lazy import lazy_import
+
+cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
 CHECKER_MM = 5.0
 

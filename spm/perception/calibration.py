@@ -98,7 +98,7 @@ class CalibrationPair(StrictModel):
 class StereoCalibration(StrictModel):
     """Intrinsics of both cameras, the left-to-right transform, and optionally the rectification."""
 
-    model_config = ConfigDict(strict=False, extra="forbid", use_attribute_docstrings=True)
+    model_config = ConfigDict(strict=False, extra="forbid")
 
     image_size: Annotated[list[int], Len(2, 2)]
     """[width, height] in pixels."""

@@ -28,16 +28,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cv2
 import numpy as np
+from spm.lazy import lazy_import
 from spm.perception.params import DisparityParams
 
-_MODES = {
-    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
-    "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    "hh": cv2.STEREO_SGBM_MODE_HH,
-    "hh4": cv2.STEREO_SGBM_MODE_HH4,
-}
+cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
+
+_MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "sgbm_3way": "STEREO_SGBM_MODE_SGBM_3WAY", "hh": "STEREO_SGBM_MODE_HH", "hh4": "STEREO_SGBM_MODE_HH4"}
+"""OpenCV's name of each SGBM mode (looked up when used: OpenCV loads lazily)."""
 
 
 @dataclass
@@ -72,7 +70,7 @@ def matcher(params: DisparityParams) -> cv2.StereoSGBM:
         uniquenessRatio=params.uniqueness_ratio,
         speckleWindowSize=params.speckle_window,
         speckleRange=params.speckle_range,
-        mode=_MODES[params.mode],
+        mode=getattr(cv2, _MODES[params.mode]),
     )
 
 

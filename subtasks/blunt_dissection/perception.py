@@ -59,10 +59,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
+from spm.lazy import lazy_import
 from spm.models import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.perception import PerceptionResult
 from subtasks.blunt_dissection.curve import fit_line_curve
@@ -74,6 +74,8 @@ from subtasks.blunt_dissection.signal import (
     nanmedian_rows,
     rolling_median_sigma,
 )
+
+cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
 _ENDPOINT_MIN_VALID = 0.25
 """Share of an endpoint patch that must hold valid disparity for its depth to count."""

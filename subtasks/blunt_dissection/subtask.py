@@ -21,7 +21,6 @@ import numpy as np
 
 from spm.backend import LimitViolation
 from spm.perception.colour_map import colourise, display_range
-from spm.report.views import ColourBar, image_view
 from spm.subtask import PlanContext, Refusal, Requirement, SubtaskAbort, SubtaskPlugin, SubtaskRun
 from subtasks.blunt_dissection.params import BluntDissectionParams, line_problems
 
@@ -75,6 +74,8 @@ class BluntDissectionRun(SubtaskRun):
 
     # ---------------------------------------------------------------- perception
     def _perceive(self) -> None:
+        from spm.report.views import ColourBar, image_view  # here: the report's drawing (OpenCV) is no concern of spm validate
+
         recent = list(self.recent_groups)
         pair = self.ctx.save_stereo_pair(self.frame, f"iter_{self.ctx.iterations:03d}")
         located = self.pipeline.locate(self.frame.left, self.frame.right, self.p.line.start_px, self.p.line.end_px, self.recent_groups)
