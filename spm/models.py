@@ -11,7 +11,7 @@ import math
 from typing import Annotated, Any, Literal
 
 from annotated_types import Len
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from spm.diagnostics import did_you_mean
@@ -25,9 +25,24 @@ MAX_COORDINATE = 1e6
 camera or tissue can be, and small enough that sums of squares never overflow (a component of
 1e308 passes ``allow_inf_nan`` but squares to infinity and divides by zero downstream)."""
 
-Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
-Vec3 = Annotated[list[Coordinate], Len(3, 3)]
-Range = Annotated[list[Coordinate], Len(2, 2)]
+
+
+def components_within(limit: float, why: str) -> AfterValidator:
+    """A validator of a list of numbers: each within [-limit, limit], else an error at the
+    component that is not, saying ``why`` no such value makes sense. (A validator rather than a
+    bound on each item keeps ``spm describe`` showing ``[number, number, number]``.)"""
+
+    def check(values: list[float]) -> list[float]:
+        bad = [(i, v) for i, v in enumerate(values) if not -limit <= v <= limit]
+        if bad:
+            raise field_error("components", [((i,), f"{v:g} is beyond {limit:g} in magnitude: {why}", v) for i, v in bad])
+        return values
+
+    return AfterValidator(check)
+
+
+Vec3 = Annotated[list[float], Len(3, 3), components_within(MAX_COORDINATE, "no position, offset or axis is that long (1 km in mm)")]
+"""Three numbers: a position or offset in mm, or a direction; each within :data:`MAX_COORDINATE`."""
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 AngleDeg = Annotated[float, Field(ge=-180, le=180)]

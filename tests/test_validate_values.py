@@ -213,6 +213,18 @@ def test_a_depth_range_too_near_for_the_rig(library, write):
     refused(write, text, "procedure.phases[1].subtasks[2].params.depth_range_mm", "1200 px apart in the two images", "reaches beyond the 640 px wide image")
 
 
+def test_a_depth_range_that_starts_at_1e_300_mm(library, write):
+    """f B / 1e-300 is no search range (it overflowed at run time)."""
+    text = mutated("            depth_range_mm: [290, 420]\n", "            depth_range_mm: [1e-300, 420]  #!\n")
+    refused(write, text, "procedure.phases[1].subtasks[2].params.depth_range_mm", "need 1 <= near < far <= 10000 mm")
+
+
+def test_an_approach_offset_longer_than_the_workspace_is_wide(library, write):
+    """Every iteration's approach pose would be refused before motion, at run time."""
+    text = mutated("            approach_offset_mm: 40\n", "            approach_offset_mm: 450  #!\n")
+    refused(write, text, "procedure.phases[1].subtasks[2].params.approach_offset_mm", "approach_offset_mm 450 is more than the workspace of psm1 is wide (2 x 200 mm")
+
+
 def test_a_grasp_point_of_minus_1e308(library, write):
     """It passed as finite and divided by zero in the planner (exit 3)."""
     text = mutated("        - use: lib/calot.yaml#retract_gallbladder\n", "        - use: lib/calot.yaml#retract_gallbladder\n          with: {grasp_point_mm: [45, -15, -1e308]}  #!\n")
@@ -220,7 +232,7 @@ def test_a_grasp_point_of_minus_1e308(library, write):
     errors = res.json()["errors"]
     assert res.code == 2 and len(errors) == 1, errors  # not a second one for the retractor it no longer is
     assert errors[0]["loc"] == "procedure.phases[1].subtasks[1].params.grasp_point_mm[2]"
-    assert errors[0]["line"] == marked_line(text) and "greater than or equal to -1000000" in errors[0]["message"]
+    assert errors[0]["line"] == marked_line(text) and "-1e+308 is beyond 1e+06 in magnitude" in errors[0]["message"]
 
 
 # ------------------------------------------------------------------ the safe stop, planned and checked

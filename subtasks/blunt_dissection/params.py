@@ -10,7 +10,7 @@ import numpy as np
 from annotated_types import Len
 from pydantic import Field, model_validator
 
-from spm.models import Id, PositiveFloat, StrictModel
+from spm.models import Id, SpeedMmS, StrictModel, components_within, field_error
 from spm.perception.disparity import disparity_range
 from subtasks.blunt_dissection.perception import _BAND_SUPPORT_PX
 from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
@@ -18,10 +18,12 @@ from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 if TYPE_CHECKING:
     from spm.models import CameraConfig
 
-Px = Annotated[list[Annotated[float, Field(ge=-1e5, le=1e5)]], Len(2, 2)]
+Px = Annotated[list[float], Len(2, 2), components_within(1e5, "no image is that large")]
 """A point in an image, [u, v] px."""
-DepthMm = Annotated[float, Field(ge=1, le=10_000)]
-"""A depth in front of the camera, in mm: 1 mm to 10 m."""
+MotionMm = Annotated[float, Field(gt=0, le=1000)]
+"""A length of the dissector's motion, mm: positive, at most 1 m (an arm reaches about 240 mm)."""
+DEPTH_MM = (1.0, 10_000.0)
+"""The depths a camera may see tissue at, mm: 1 mm to 10 m."""
 
 
 class DissectionLine(StrictModel):
@@ -42,25 +44,25 @@ class BluntDissectionParams(StrictModel):
     retractor: Id
     """The retraction subtask that must be holding the top layer (an earlier subtask of the phase)."""
     camera: Id = "stereo"
-    approach_offset_mm: PositiveFloat = 40.0
+    approach_offset_mm: MotionMm = 40.0
     """The approach pose lies this far back from the target along the tool axis."""
-    penetration_depth_mm: PositiveFloat = 3.0
-    penetration_speed_mm_s: PositiveFloat = 2.0
+    penetration_depth_mm: MotionMm = 3.0
+    penetration_speed_mm_s: SpeedMmS = 2.0
     jaw_open_deg: float = Field(default=45.0, gt=0, le=80)
-    pull_out_mm: PositiveFloat = 6.0
-    pull_out_speed_mm_s: PositiveFloat = 5.0
-    speed_mm_s: PositiveFloat = 20.0
+    pull_out_mm: MotionMm = 6.0
+    pull_out_speed_mm_s: SpeedMmS = 5.0
+    speed_mm_s: SpeedMmS = 20.0
     """Speed of the free moves (approach, retreat)."""
-    contact_speed_mm_s: PositiveFloat = 5.0
+    contact_speed_mm_s: SpeedMmS = 5.0
     """Speed of the last approach move, from the approach pose to the tissue."""
-    target_depth_mm: PositiveFloat = 5.0
+    target_depth_mm: float = Field(default=5.0, gt=0, le=100)
     """The target structure counts as exposed where the groove is at least this deep ..."""
     exposed_fraction: float = Field(default=0.9, gt=0, le=1)
     """... along at least this share of the dissection profile."""
     max_iterations: int = Field(default=60, ge=1)
-    timeout_s: PositiveFloat = 1800.0
+    timeout_s: float = Field(default=1800.0, gt=0, le=86_400)
     """Simulated or robot time; one iteration takes about 20 s with the default speeds."""
-    depth_range_mm: Annotated[list[DepthMm], Len(2, 2)] = [250.0, 500.0]
+    depth_range_mm: Annotated[list[float], Len(2, 2)] = [250.0, 500.0]
     """Nearest and farthest depth the camera may see the tissue at; sets the stereo search range
     (unless perception.stereo.disparity sets min_disparity itself)."""
     perception: BluntDissectionPerceptionParams = Field(default_factory=BluntDissectionPerceptionParams)
@@ -68,8 +70,8 @@ class BluntDissectionParams(StrictModel):
     @model_validator(mode="after")
     def _ranges(self) -> "BluntDissectionParams":
         lo, hi = self.depth_range_mm
-        if not 0 < lo < hi:
-            raise ValueError(f"depth_range_mm {self.depth_range_mm}: need 0 < near < far")
+        if not DEPTH_MM[0] <= lo < hi <= DEPTH_MM[1]:
+            raise field_error("BluntDissectionParams", [(("depth_range_mm",), f"depth_range_mm {self.depth_range_mm}: need {DEPTH_MM[0]:g} <= near < far <= {DEPTH_MM[1]:g} mm", self.depth_range_mm)])
         return self
 
 

@@ -278,6 +278,9 @@ class BluntDissection(SubtaskPlugin):
             lim = ctx.limits
             for field, speed in (("speed_mm_s", p.speed_mm_s), ("contact_speed_mm_s", p.contact_speed_mm_s), ("penetration_speed_mm_s", p.penetration_speed_mm_s), ("pull_out_speed_mm_s", p.pull_out_speed_mm_s)):
                 out += [(field, v) for v in lim.speed_violations(speed / 1000.0)]
+            if p.approach_offset_mm / 1000.0 > 2 * lim.insertion[1]:  # two points of the workspace are at most this far apart
+                out.append(("approach_offset_mm", f"approach_offset_mm {p.approach_offset_mm:g} is more than the workspace of {ctx.arm} is wide "
+                                                  f"(2 x {lim.insertion[1] * 1000:g} mm of insertion): every approach pose would be outside it"))
             if lim.jaw is not None and math.radians(p.jaw_open_deg) > lim.jaw[1] + 1e-9:
                 out.append(("jaw_open_deg", f"jaw_open_deg {p.jaw_open_deg:g} exceeds the jaw limit {math.degrees(lim.jaw[1]):.1f} deg of {ctx.arm}"))
         return out
