@@ -4,8 +4,9 @@
   for anyone): the arms still go through their safe stop, the process says what is missing and
   where each arm ended (measured on the backend, since the record cannot say it), exits 1; what was
   written is whole lines, and no empty or temporary summary is left;
-- SIGINT and SIGTERM during the start-up imports, right after the handlers are in, and mid-run:
-  exit 130, one line, no traceback; a burst of signals does not cut the safe stop short;
+- SIGINT and SIGTERM during the start-up imports, right after the handlers are in, mid-run and at
+  random moments: exit 130, one line, no traceback (or, as the run ends, the run's own outcome);
+  a burst of signals does not cut the safe stop short;
 - SIGKILL at random moments: every line of ``events.jsonl`` is one whole event;
 - every fault the dry run injects: every arm that can still move ends at its safe pose;
 - ``--out`` onto a file, a device or a folder that cannot be created: exit 2 naming it.
@@ -346,6 +347,31 @@ def test_a_burst_of_signals_does_not_cut_the_safe_stop_short(write, tmp_path):
     assert_safe(events, {"psm1", "psm2"})
     assert [e["subtask"] for e in events if e["type"] == "safe_stop" and e["arm"] == "psm2" and not e.get("already_safe")] == ["hold_tissue"]
     assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
+
+
+def test_signals_at_random_moments_end_safe_and_consistent(write, tmp_path):
+    """SIGINT or SIGTERM at random moments of a run: 130 with the run aborted and both arms at their
+    safe pose, or, when it lands as the run ends, the run's own exit code with the summary agreeing.
+    Never a traceback, always a whole record."""
+    wf = write(workflow(TWO_ARM))
+    rng = random.Random(130)
+    for i in range(6):
+        signame, delay_s = rng.choice(["SIGINT", "SIGTERM"]), rng.uniform(0.0, 0.8)
+        out = tmp_path / f"run{i}"
+        proc = start_spm("run", wf, "--out", out, "-q")
+        wait_until(lambda: (out / "events.jsonl").is_file(), proc, "the record")
+        time.sleep(delay_s)
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err, (signame, delay_s, err)
+        events = record_lines(out)
+        summary = json.loads((out / "summary.json").read_text())
+        assert events[-1]["type"] == "run_end" and events[-1]["status"] == summary["status"], (signame, delay_s)
+        if proc.returncode == 130:
+            assert summary["status"] == "aborted" and err.splitlines()[-1] == f"spm: interrupted ({signame})", (signame, delay_s, err)
+            assert_safe(events, {e["arm"] for e in events if e["type"] == "state" and e.get("state") == "ENABLED" and "subtask" not in e})  # every arm enabled and homed
+        else:
+            assert (proc.returncode, summary["status"]) == (0, "succeeded"), (signame, delay_s, proc.returncode, err)
 
 
 def test_sigkill_at_random_moments_leaves_only_whole_events(write, tmp_path):
