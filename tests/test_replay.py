@@ -131,3 +131,26 @@ def test_stereo_pairs_are_kept_as_the_setting_says(tmp_path, mode):
         assert np.array_equal(cv2.imread(str(tmp_path / mode / kept[side]), cv2.IMREAD_UNCHANGED), getattr(frame, side))  # lossless
     assert len(files) == (4 if mode == "all" else 2)
     ctx.recorder.close()
+
+
+def test_a_sweep_varies_perception_params_over_recorded_runs(recorded, tmp_path):
+    spec = tmp_path / "replay.yaml"
+    spec.write_text(f"""sweep: 1
+replay: {recorded}
+samples: 1
+vary:
+  target_in_group: {{path: profile.target_in_group, grid: [shallowest, centre, nowhere]}}
+""")
+    out = tmp_path / "out"
+    r = run_spm("sweep", spec, "-o", out, "--workers", "2", timeout=300)
+    assert r.code == 0, r.err
+    import pyarrow.parquet as pq
+
+    rows = {row["target_in_group"]: row for row in pq.read_table(out / "results.parquet").to_pylist()}
+    decisions = len(perception_events(recorded))
+    assert rows["shallowest"]["status"] == "unchanged" and rows["shallowest"]["success"] and rows["shallowest"]["decisions"] == decisions
+    assert rows["centre"]["status"] == "changed" and rows["centre"]["changed"] >= 1 and rows["centre"]["changed_target"] >= 1
+    assert rows["nowhere"]["status"] == "invalid" and "profile.target_in_group" in rows["nowhere"]["reason"]
+    assert all(row["run"] == str(recorded.resolve()) for row in rows.values())
+    assert json.loads((out / rows["centre"]["run_dir"] / "replay.json").read_text())["overrides"] == {"profile": {"target_in_group": "centre"}}
+    assert "replayed run" in (out / "sweep.html").read_text()

@@ -276,3 +276,13 @@ def test_plugins_register_sweep_functions():
     pm.register(Clash(), name="other")
     with pytest.raises(RegistryError, match="sweep_function 'set_number' is registered twice"):
         build_registry(pm)
+
+
+def test_a_bad_replay_spec_is_exit_2_at_its_line(tmp_path, capsys):
+    spec = tmp_path / "replay.yaml"
+    spec.write_text("sweep: 1\nreplay: nowhere/*\nvary:\n  g: {path: profile.target_in_group, grid: [centre]}\n")
+    code, err = spm_in_process(capsys, "sweep", spec, "-o", tmp_path / "out")
+    assert code == 2 and f"{spec}:2:" in err and "'nowhere/*' names no run record folder" in err
+    spec.write_text(f"sweep: 1\nreplay: nowhere/*\nworkflow: {ROOT / 'workflows' / 'cholecystectomy.yaml'}\n")
+    code, err = spm_in_process(capsys, "sweep", spec, "-o", tmp_path / "out")
+    assert code == 2 and f"{spec}:1:" in err and "give either workflow (a workflow to run) or replay" in err

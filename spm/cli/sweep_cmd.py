@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             print(d, file=sys.stderr)
         print(f"{counted(len(exc.diagnostics), 'error')} in the SPEC; nothing was run", file=sys.stderr)
         return 2
-    if not _first_variant_valid(spec):
+    if spec.runs is None and not _first_variant_valid(spec):
         return 2
     executor = _executor(args, spec)
     from spm.sweep.campaign import run_sweep

@@ -45,7 +45,11 @@ def meta_of(spec: Spec, total: int) -> dict:
         "backend": m.backend,
         "seed": m.seed,
         "samples_in_spec": total,
-        "factors": {name: {"kind": f.kind, "paths": f.paths, "numeric": f.kind in ("uniform", "log_uniform", "normal", "integers") and not f.shape} for name, f in m.vary.items()},
+        "factors": {
+            **({"run": {"kind": "replayed run", "paths": [], "numeric": False}} if spec.runs else {}),
+            **{name: {"kind": f.kind, "paths": f.paths, "numeric": f.kind in ("uniform", "log_uniform", "normal", "integers") and not f.shape} for name, f in m.vary.items()},
+        },
+        "mode": "replay" if spec.runs else "run",
         "report": m.report.model_dump(),
         "measures": [c.fn for c in m.measure],
     }
@@ -92,6 +96,7 @@ def task_of(spec: Spec, sample: Sample, out: Path, reports: bool = True) -> dict
         "backend": m.backend,
         "spec": str(spec.path.resolve()),
         "reports": reports,
+        "mode": "replay" if spec.runs else "run",
     }
 
 

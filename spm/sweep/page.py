@@ -228,7 +228,7 @@ def render_page(meta: dict, rows: list[dict]) -> str:
     body = [f"<header><h1>Sweep: {esc(Path(meta.get('spec', '?')).name)}</h1>"]
     facts = [
         ("SPEC", esc(meta.get("spec"))),
-        ("workflow", esc(meta.get("workflow"))),
+        ("workflow", esc(meta.get("workflow"))) if meta.get("mode") != "replay" else ("replayed", "the kept stereo pairs of recorded runs, with each sample's perception params; succeeded: no decision changed"),
         ("backend", esc(meta.get("backend") or "the workflow's")),
         ("samples", f"{n} in the table of {meta.get('samples_in_spec')} in the SPEC (seed {esc(meta.get('seed'))})"),
         ("succeeded", esc(_pct(ok, n))),

@@ -92,6 +92,10 @@ def run_sample(task: dict) -> dict:
     from spm.plugins import get_registry
 
     cv2.setNumThreads(1)
+    if task.get("mode") == "replay":
+        from spm.sweep.replay_sample import run_replay_sample
+
+        return run_replay_sample(task)
     t_start = time.perf_counter()
     sweep_dir = Path(task["dir"])
     attempts = note_attempt(sweep_dir, task["id"])

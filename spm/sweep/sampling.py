@@ -109,10 +109,14 @@ def draw(spec) -> list[Sample]:
     """Every sample of ``spec`` (a :class:`spm.sweep.spec.Spec`), in order."""
     m = spec.model
     grids = {name: f.grid for name, f in m.vary.items() if f.kind == "grid"}
+    if getattr(spec, "runs", None):
+        grids = {"run": spec.runs, **grids}  # a replay sweep: every run with every draw
     cells = list(itertools.product(*grids.values())) if grids else [()]
     n = len(cells) * m.samples
     rng = np.random.default_rng(m.seed)
     columns: dict[str, list[Any]] = {}
+    if "run" in grids and "run" not in m.vary:
+        columns["run"] = [cells[i // m.samples][0] for i in range(n)]
     for name, factor in m.vary.items():
         if factor.kind == "grid":
             pos = list(grids).index(name)

@@ -148,7 +148,13 @@ class SweepSpec(StrictModel):
     """The top level of a SPEC."""
 
     sweep: Literal[1]
-    workflow: str
+    workflow: str | None = None
+    """The base workflow (relative to the SPEC); or ``replay``."""
+    replay: str | list[str] | None = None
+    """Instead of a workflow: run record folders (globs relative to the SPEC, e.g.
+    ``../runs/sweep-calot/runs/*``) whose kept stereo pairs are replayed (``spm replay``) with the
+    varied perception params: every run with every draw; ``vary``/``set`` paths are then dotted
+    into the subtask's ``perception`` params (``profile.target_in_group``)."""
     backend: str | None = None
     seed: int = 0
     samples: int = Field(default=1, ge=1)
@@ -159,6 +165,18 @@ class SweepSpec(StrictModel):
     derive: list[Call] = Field(default_factory=list)
     measure: list[Call] = Field(default_factory=list)
     report: ReportSpec = Field(default_factory=ReportSpec)
+
+    @model_validator(mode="after")
+    def _workflow_or_replay(self) -> "SweepSpec":
+        if (self.workflow is None) == (self.replay is None):
+            raise ValueError("give either workflow (a workflow to run) or replay (run records to replay)")
+        if self.replay is not None and (self.derive or self.measure or self.backend):
+            raise ValueError("a replay sweep takes no derive, measure or backend: it re-runs perception only")
+        return self
+
+    @property
+    def replay_globs(self) -> list[str]:
+        return [] if self.replay is None else [self.replay] if isinstance(self.replay, str) else list(self.replay)
 
 
 class SpecError(WorkflowError):
@@ -175,6 +193,8 @@ class Spec:
     workflow_path: Path
     base_doc: dict
     workflow_sha: str
+    runs: list[str] | None = None
+    """A replay sweep's run record folders (absolute), in order."""
 
     def mark(self, *loc: str | int) -> Mark:
         from spm.yamlio import locate
@@ -209,6 +229,8 @@ def load_spec(path: str | Path, samples: int | None = None) -> Spec:
     model = SweepSpec.model_validate(json.loads(json.dumps(node)))  # plain lists and dicts inside (the marked ones do not pickle or dump)
     if samples is not None:
         model = model.model_copy(update={"samples": samples})
+    if model.replay is not None:
+        return _replay_spec(path, node, model)
     wf_path = (path.parent / model.workflow).resolve()
     spec = Spec(model, path, node, wf_path, {}, "")
     if not wf_path.is_file():
@@ -225,6 +247,33 @@ def load_spec(path: str | Path, samples: int | None = None) -> Spec:
     spec.base_doc = json.loads(json.dumps(base, default=str))
     spec.workflow_sha = hashlib.sha256(text.encode()).hexdigest()
     problems = check_spec(spec)
+    if problems:
+        raise SpecError(problems)
+    return spec
+
+
+def _replay_spec(path: Path, node: Any, model: SweepSpec) -> Spec:
+    """A replay sweep: the run folders its globs name (each with kept pairs), hashed by their events."""
+    import glob
+
+    spec = Spec(model, path, node, Path(path).resolve(), {}, "")
+    runs: list[str] = []
+    for i, pattern in enumerate(model.replay_globs):
+        loc = ("replay",) + ((i,) if isinstance(model.replay, list) else ())
+        found = sorted(p for p in glob.glob(str(path.parent / pattern)) if (Path(p) / "events.jsonl").is_file())
+        if not found:
+            raise SpecError([spec.error(loc, f"'{pattern}' names no run record folder (none with an events.jsonl, relative to {path.parent})")])
+        runs += [str(Path(p).resolve()) for p in found if str(Path(p).resolve()) not in runs]
+    digest = hashlib.sha256()
+    for run in runs:
+        digest.update(run.encode())
+        digest.update(hashlib.sha256((Path(run) / "events.jsonl").read_bytes()).digest())
+    spec.runs = runs
+    spec.workflow_sha = digest.hexdigest()
+    problems = []
+    for name in model.vary:
+        if not COLUMN.match(name) or (name in RESERVED and name != "seed") or name == "run":
+            problems.append(spec.error(("vary", name), f"factor name '{name}' must match {COLUMN.pattern} and not be a column every sample has (or 'run')"))
     if problems:
         raise SpecError(problems)
     return spec
