@@ -32,6 +32,11 @@ class RunContext:
     record_images: str = "decisions"
     """``setup.record.images``: which stereo pairs :meth:`save_stereo_pair` and :meth:`capture`
     keep (``decisions``, ``all``, ``none``)."""
+    operator: Any = None
+    """The console's :class:`~spm.console.operator.Operator` (``spm run --console``), else None:
+    a handler that needs the operator's mark asks it (:meth:`wait_for_operator`)."""
+    pause_point: Callable[[], None] | None = None
+    """The engine's safe point between motions: holds while paused, raises on the operator's stop."""
     _saved_pairs: dict[int, tuple[StereoFrame, dict[str, str]]] = field(default_factory=dict, repr=False)
     _captures: int = field(default=0, repr=False)
 
@@ -93,6 +98,8 @@ class RunContext:
         self.record("primitive", arm=arm.name, primitive=call.name, params=call.params.model_dump())
         state = start
         for step in plan.steps:
+            if self.pause_point is not None:
+                self.pause_point()
             arm.run_step(step, call.name)
             state = apply_step(step, state)
             if state.holding is not None:  # a grasp the backend senses must still hold after each step
@@ -104,6 +111,15 @@ class RunContext:
         if plan.end is not None:
             arm.holding = plan.end.holding
         return arm.state()
+
+    def wait_for_operator(self) -> None:
+        """One slice of a handler's wait for the operator (its state loops on it): the engine's
+        pause and stop apply, and the backend's clock runs on, so the wait is no stall."""
+        from spm.console.operator import wait_a_slice
+
+        if self.pause_point is not None:
+            self.pause_point()
+        wait_a_slice(self.clock)
 
     def camera_calibration(self, camera: str):
         """The camera's calibration: ``setup.cameras.<camera>.calibration`` if set, else the backend's
@@ -163,6 +179,8 @@ class RunContext:
         name = camera or next(iter(self.backend.cameras))
         frame = self.backend.cameras[name].get_stereo(self.camera_timeouts.get(name, 2.0))
         self._captures += 1
+        if self.operator is not None:
+            self.operator.show_frame(frame.left)
         pair = self.save_stereo_pair(frame, f"capture_{self._captures:03d}", decision=False) if self.record_images == "all" else None
         self.record("capture", camera=name, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape), **({"stereo_pair": pair} if pair else {}))
         return frame

@@ -31,6 +31,10 @@ def add_parser(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--gui", action="store_true", help="open the backend's window (a backend plugin that has one, e.g. pybullet; needs a display)")
+    p.add_argument("--console", action="store_true", help="serve the surgeon's console, a page for a browser: the live run, the operator's marks "
+                   "(line: operator, grasp_point: operator), hand-over confirmations, pause, resume and stop (needs the console extra)")
+    p.add_argument("--port", type=_port, default=0, help="the console's TCP port (default: any free one; the URL is printed)")
+    p.add_argument("--console-host", default="127.0.0.1", help="the interface the console listens on (default 127.0.0.1, this machine only)")
     p.set_defaults(func=run)
 
 
@@ -98,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"spm: error: --gui: backend '{wf.backend}' has no window", file=sys.stderr)
             return 2
         wf.backend_options = plugin.with_window(wf.backend_options)
+    refused = console_problem(args, wf)
+    if refused:
+        print(f"spm: error: {refused}", file=sys.stderr)
+        return 2
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{wf.procedure.id}"
     problem = out_folder_problem(out)
     if problem:
@@ -109,7 +117,15 @@ def run(args: argparse.Namespace) -> int:
     # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): the engine takes every arm through
     # its safe stop; a KeyboardInterrupt that leaves it came before the run started or as it ended
     listeners = [] if (args.quiet or args.json) else [Progress()]
-    engine = Engine(wf, out, seed=args.seed, hand_overs=HandOvers.for_backend(plugin, operator=args.confirm), confirm=_ask, listeners=listeners)
+    hand_overs, console, operator = HandOvers.for_backend(plugin, operator=args.confirm), None, None
+    if args.console:
+        console, operator, problem = start_console(args, out)
+        if problem:
+            print(f"spm: error: {problem}", file=sys.stderr)
+            return 2
+        listeners.append(console.on_event)
+        hand_overs = HandOvers(True, "--console given: the operator confirms each hand-over on the console")
+    engine = Engine(wf, out, seed=args.seed, hand_overs=hand_overs, confirm=_ask, listeners=listeners, operator=operator)
     try:
         result = engine.run()
     except RecordError as exc:  # the record could not even be opened: nothing ran
@@ -119,7 +135,11 @@ def run(args: argparse.Namespace) -> int:
         if engine.result is None:
             raise  # before the run started: nothing moved
         result = engine.result  # as the run ended: its outcome, written in the summary, stands
-    return after_the_run(result, out, args, EXIT_INTERRUPTED)
+    try:
+        return after_the_run(result, out, args, EXIT_INTERRUPTED)
+    finally:
+        if console is not None:
+            console.stop()
 
 
 def after_the_run(result, out: Path, args: argparse.Namespace, exit_interrupted: int) -> int:
@@ -142,6 +162,52 @@ def after_the_run(result, out: Path, args: argparse.Namespace, exit_interrupted:
     except KeyboardInterrupt:
         print(f"spm: warning: {interrupts.describe()} after the run ended: its outcome stands ({result.status}, run record in {out})", file=sys.stderr)
     return result.exit_code
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a TCP port (0-65535; 0: any free one)")
+    return port
+
+
+def console_problem(args: argparse.Namespace, wf) -> str | None:
+    """Why this run cannot go ahead as asked: a console given --yes (a console is for a human),
+    or marks the operator must give (``operator`` params) and no console to give them on."""
+    from spm.console.operator import marks_needed
+
+    if args.console and args.confirm is False:
+        return "--console with --yes: the console is for a human who confirms each hand-over; give one or the other"
+    needed = marks_needed(wf)
+    if needed and not args.console:
+        names = ", ".join(f"{sub}.params.{param}" for sub, param in needed)
+        return f"{wf.path}: {names} set to 'operator': the operator marks them at run time on the console: run with --console"
+    return None
+
+
+def start_console(args: argparse.Namespace, out: Path):
+    """``(server, operator, problem)``: the console served (stopped when the process ends), its
+    URL printed on stdout for the operator to open, or why it cannot be."""
+    from spm.console.operator import Operator
+
+    try:
+        from spm.console.server import ConsoleServer
+    except ImportError as exc:
+        return None, None, f"--console needs the console extra (pip install 'spm-automation[console]'): {exc}"
+    operator = Operator()
+    server = ConsoleServer(operator, out, host=args.console_host, port=args.port)
+    try:
+        url = server.start()
+    except OSError as exc:
+        return None, None, f"--console: cannot listen on {args.console_host}:{args.port}: {exc}"
+    if args.console_host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"spm: WARNING: the console listens on {args.console_host}, not only on this machine: anyone who reaches it "
+              "with the URL's token commands the robot", file=sys.stderr)
+    print(f"console: {url}", flush=True)
+    return server, operator, None
 
 
 def out_folder_problem(out: Path) -> str | None:

@@ -4,7 +4,7 @@ tool axis)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 from annotated_types import Len
@@ -40,7 +40,12 @@ class DissectionLine(StrictModel):
 
 
 class BluntDissectionParams(StrictModel):
-    line: DissectionLine
+    line: DissectionLine | Literal["operator"]
+    """The line in pixels, or ``operator``: marked by the operator on the console
+    (``spm run --console``) on the first frame, then tracked from frame to frame."""
+    track_max_jump_px: float = Field(default=25.0, gt=0, le=1000)
+    """An operator's line whose end moves more than this between two frames (or whose track is
+    lost) is not guessed: the operator marks it again."""
     retractor: Id
     """The retraction subtask that must be holding the top layer (an earlier subtask of the phase)."""
     camera: Id = "stereo"
@@ -89,6 +94,8 @@ def line_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraCon
     (no calibration file: its ``focal_px`` and ``baseline_mm`` are the ones the run uses), each
     end far enough from the left border for the right camera to see it from somewhere in
     ``depth_range_mm``, and a stereo search range narrower than the image."""
+    if p.line == "operator":  # checked when the operator has marked it (the await_line state)
+        return []
     w, h = camera.image_size_px
     ends = {"start_px": np.array(p.line.start_px, float), "end_px": np.array(p.line.end_px, float)}
     out = [

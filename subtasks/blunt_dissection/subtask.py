@@ -38,6 +38,10 @@ class BluntDissectionRun(SubtaskRun):
         self.calls = []
         self.target: dict | None = None
         self.before_depth: float | None = None
+        self.line = None if self.p.line == "operator" else (self.p.line.start_px, self.p.line.end_px)
+        """(start_px, end_px) the profile is read along; None until the operator has marked it."""
+        self.operator_line = None
+        self._setup = None
 
     # ---------------------------------------------------------------- set-up
     def _prepare(self) -> None:
@@ -57,8 +61,35 @@ class BluntDissectionRun(SubtaskRun):
             perception.stereo.disparity = perception.stereo.disparity.model_copy(update={"min_disparity": lo, "num_disparities": num})
         perception.profile = perception.profile.model_copy(update={"target_depth_mm": p.target_depth_mm, "exposed_fraction": p.exposed_fraction})
         self.pipeline = DissectionPipeline(calib, perception)
-        if ctx.record_images != "none":  # what spm replay needs besides the pairs: the calibration and the params as run
-            ctx.record("perception_setup", camera=p.camera, calibration=calib.model_dump(mode="json"), perception=perception.model_dump(mode="json"), line={"start_px": list(p.line.start_px), "end_px": list(p.line.end_px)})
+        self._setup = (calib, perception)
+        if self.line is not None:
+            self._record_setup()
+
+    def _record_setup(self) -> None:
+        calib, perception = self._setup
+        if self.ctx.record_images != "none":  # what spm replay needs besides the pairs: the calibration and the params as run
+            self.ctx.record("perception_setup", camera=self.p.camera, calibration=calib.model_dump(mode="json"), perception=perception.model_dump(mode="json"), line={"start_px": list(self.line[0]), "end_px": list(self.line[1])})
+
+    def _follow_operator_line(self, previous) -> bool:
+        """``line: operator``: ask for the line on the first frame; later, track it into the new
+        frame, or ask again if the track is lost. True: the operator must mark it now."""
+        from subtasks.blunt_dissection.operator_line import OperatorLine, track_line
+
+        if self.operator_line is None:
+            self.operator_line = OperatorLine(self.ctx, self.p)
+        if self.line is None:
+            self.operator_line.ask(self.frame)
+            return True
+        if previous is None:
+            return False
+        line, problem = track_line(previous.left, self.frame.left, self.line, self.p.track_max_jump_px)
+        if problem is not None:
+            self.ctx.record("line_lost", reason=problem, pixels=[list(self.line[0]), list(self.line[1])])
+            self.operator_line.ask(self.frame, f"{problem}: mark the line again")
+            return True
+        self.line = line
+        self.ctx.record("line_tracked", pixels=[line[0], line[1]])
+        return False
 
     def _check_retractor(self, moving: bool = False) -> None:
         """No dissection without counter-traction: the retraction must still hold the tissue. Before
@@ -78,7 +109,7 @@ class BluntDissectionRun(SubtaskRun):
 
         recent = list(self.recent_groups)
         pair = self.ctx.save_stereo_pair(self.frame, f"iter_{self.ctx.iterations:03d}")
-        located = self.pipeline.locate(self.frame.left, self.frame.right, self.p.line.start_px, self.p.line.end_px, self.recent_groups)
+        located = self.pipeline.locate(self.frame.left, self.frame.right, self.line[0], self.line[1], self.recent_groups)
         self.located = located
         self.perceived_frame = self.frame
         r = located.result
@@ -110,12 +141,24 @@ class BluntDissectionRun(SubtaskRun):
             raise Refusal(f"perception refused: {r.reason}")
 
     # ---------------------------------------------------------------- states
-    def do_capture(self) -> Literal["first_frame", "new_frame"]:
+    def do_capture(self) -> Literal["first_frame", "new_frame", "needs_line"]:
         if self.pipeline is None:
             self._prepare()
         self._check_retractor()
-        self.frame = self.ctx.capture(self.p.camera)
+        previous, self.frame = self.frame, self.ctx.capture(self.p.camera)
+        if self.p.line == "operator" and self._follow_operator_line(previous):
+            return "needs_line"
         return "new_frame" if self.ctx.iterations else "first_frame"
+
+    def do_await_line(self) -> Literal["waiting", "line_marked", "line_remarked"]:
+        """Every arm holds until the operator has marked and confirmed the line on the console."""
+        line = self.operator_line.answer()
+        if line is None:
+            return "waiting"
+        first, self.line = self.line is None, line
+        if first:
+            self._record_setup()
+        return "line_remarked" if self.ctx.iterations else "line_marked"
 
     def do_check_exposed(self) -> Literal["exposed", "not_exposed"]:
         self._perceive()
@@ -238,10 +281,14 @@ class BluntDissection(SubtaskPlugin):
     name = "blunt_dissection"
     summary = "the paper's blunt-dissection loop: locate the shallowest groove point, push, open, pull out, repeat until exposed"
     Params = BluntDissectionParams
-    states = ["capture", "locate", "approach", "penetrate", "open_jaws", "pull_out", "close_jaws", "retreat", "check_exposed"]
+    states = ["capture", "await_line", "locate", "approach", "penetrate", "open_jaws", "pull_out", "close_jaws", "retreat", "check_exposed"]
     transitions = [
         {"trigger": "first_frame", "source": "capture", "dest": "locate"},
         {"trigger": "new_frame", "source": "capture", "dest": "check_exposed"},
+        {"trigger": "needs_line", "source": "capture", "dest": "await_line"},
+        {"trigger": "waiting", "source": "await_line", "dest": "await_line"},
+        {"trigger": "line_marked", "source": "await_line", "dest": "locate"},
+        {"trigger": "line_remarked", "source": "await_line", "dest": "check_exposed"},
         {"trigger": "exposed", "source": ["locate", "check_exposed"], "dest": "done"},
         {"trigger": "not_exposed", "source": "check_exposed", "dest": "locate"},
         {"trigger": "target_found", "source": "locate", "dest": "approach"},
