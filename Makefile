@@ -9,7 +9,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench sweep validate clean ros browser
+.PHONY: demo test bench sweep fuzz validate clean ros browser
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ test: $(STAMP)
 
 # 200 samples of the Calot-triangle SPEC on the dry run, on all cores; run again to resume.
 # The page: runs/sweep-calot200/sweep.html
+# the long fuzz campaign (the bounded one runs in make test): cases tried and findings, as JSON and a table
+fuzz: $(STAMP)
+	$(BIN)/python bench/fuzz.py
+
 sweep: $(STAMP)
 	$(BIN)/spm sweep bench/sweeps/calot.yaml --samples 200 -o runs/sweep-calot200
 
