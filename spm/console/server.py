@@ -73,7 +73,7 @@ class ConsoleServer:
             Mount("/static", StaticFiles(directory=STATIC)),
             WebSocketRoute("/ws", self._socket),
         ])
-        config = uvicorn.Config(TokenGate(app, self.token), host=host, port=port, log_level="warning", ws="websockets", lifespan="off")
+        config = uvicorn.Config(TokenGate(app, self.token), host=host, port=port, log_level="warning", ws="websockets-sansio", lifespan="off")
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._serve, name="spm-console", daemon=True)
 
