@@ -6,24 +6,47 @@ default, third-party plugins through the ``spm`` entry-point group of their dist
     [project.entry-points.spm]
     my_plugin = "my_package.plugin"
 
-Every hook receives a ``register`` callable and calls it once per component it provides. A name
-may be registered by one plugin only: two plugins registering the same name is an error naming
-both. Hooks must not import heavy optional dependencies at module import time (do it lazily in the
+Every hook receives a ``register`` callable (a :class:`Register` of the hook's component type)
+and calls it once per component it provides. pluggy calls the hooks, one plugin at a time in
+pluggy's order (``tryfirst``/``trylast``, else the last registered first), so that each component
+is known by the plugin that registered it; ``SPM_TRACE_HOOKS=1`` (or ``spm --trace-hooks``) prints
+pluggy's trace of every call to stderr. A name may be registered by one plugin only: two plugins
+registering the same name is an error naming both. Hooks must not import heavy optional dependencies at module import time (do it lazily in the
 component), so that ``spm plugins`` and ``spm validate`` stay fast and work without them.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
 import pluggy
+
+if TYPE_CHECKING:  # the component types, for type checkers only: importing them here would be slow
+    from spm.backend import BackendPlugin
+    from spm.cli.command import Command
+    from spm.perception import PerceptionPlugin
+    from spm.primitive import PrimitivePlugin
+    from spm.subtask import SubtaskPlugin
+    from spm.sweep.functions import SweepFunction
 
 hookspec = pluggy.HookspecMarker("spm")
 hookimpl = pluggy.HookimplMarker("spm")
 
+Component = TypeVar("Component", contravariant=True)
+
+
+class Register(Protocol[Component]):
+    """The ``register`` callable a hook receives: ``register(component)`` adds one component, on
+    behalf of the plugin whose hook is being called. Annotate a hook implementation's argument
+    with it (``register: Register[SubtaskPlugin]``) and a type checker refuses a component of the
+    wrong kind; at run time the registry refuses one without a ``name`` or ``summary``, a name
+    registered twice, and a subtask whose state machine breaks the contract."""
+
+    def __call__(self, component: Component, /) -> None: ...
+
 
 @hookspec
-def spm_register_subtasks(register: Callable[[object], None]) -> None:
+def spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:
     """Register subtask plugins.
 
     Call ``register(plugin)`` with an instance of :class:`spm.subtask.SubtaskPlugin` for each
@@ -35,7 +58,7 @@ def spm_register_subtasks(register: Callable[[object], None]) -> None:
 
 
 @hookspec
-def spm_register_primitives(register: Callable[[object], None]) -> None:
+def spm_register_primitives(register: Register[PrimitivePlugin]) -> None:
     """Register motion primitives.
 
     Call ``register(primitive)`` with an instance of :class:`spm.primitive.PrimitivePlugin`.
@@ -46,7 +69,7 @@ def spm_register_primitives(register: Callable[[object], None]) -> None:
 
 
 @hookspec
-def spm_register_backends(register: Callable[[object], None]) -> None:
+def spm_register_backends(register: Register[BackendPlugin]) -> None:
     """Register execution backends.
 
     Call ``register(backend)`` with an instance of :class:`spm.backend.BackendPlugin`.
@@ -72,7 +95,7 @@ def spm_register_backends(register: Callable[[object], None]) -> None:
 
 
 @hookspec
-def spm_register_perception(register: Callable[[object], None]) -> None:
+def spm_register_perception(register: Register[PerceptionPlugin]) -> None:
     """Register perception components.
 
     Call ``register(component)`` with an instance of :class:`spm.perception.PerceptionPlugin`.
@@ -83,7 +106,7 @@ def spm_register_perception(register: Callable[[object], None]) -> None:
 
 
 @hookspec
-def spm_register_commands(register: Callable[[object], None]) -> None:
+def spm_register_commands(register: Register[Command]) -> None:
     """Register command-line commands.
 
     Call ``register(command)`` with an instance of :class:`spm.cli.command.Command`:
@@ -95,7 +118,7 @@ def spm_register_commands(register: Callable[[object], None]) -> None:
 
 
 @hookspec
-def spm_register_sweep_functions(register: Callable[[object], None]) -> None:
+def spm_register_sweep_functions(register: Register[SweepFunction]) -> None:
     """Register the named functions an evaluation campaign (``spm sweep``) calls.
 
     Call ``register(function)`` with an instance of :class:`spm.sweep.functions.SweepFunction`

@@ -1,4 +1,5 @@
-"""``spm plugins [--json]``: every plugin, its distribution and what it registers."""
+"""``spm plugins [--json]``: every plugin, its distribution (pluggy's ``list_plugin_distinfo``),
+the hooks it implements and what it registers."""
 
 from __future__ import annotations
 
@@ -18,12 +19,14 @@ def run(args: argparse.Namespace) -> int:
     pm, registry = load()
     rows = []
     for info in plugin_infos(pm):
+        callers = pm.get_hookcallers(pm.get_plugin(info.name)) or []
         rows.append(
             {
                 "name": info.name,
                 "distribution": info.distribution,
                 "version": info.version,
                 "builtin": info.builtin,
+                "hooks": sorted(caller.name for caller in callers),
                 "registers": registry.by_plugin(info.name),
             }
         )

@@ -1,6 +1,6 @@
 """The blunt-dissection plugin: the ``blunt_dissection`` subtask, its perception component and the
-``spm locate`` command. Loaded through the ``spm`` entry-point group (see pyproject.toml), exactly
-as a third-party plugin would be.
+``spm locate`` command. A built-in, loaded like the others (``spm.plugins.DEFAULT_PLUGINS``); the
+entry-point path of third-party plugins is proven by ``tests/example_plugin``.
 """
 
 from __future__ import annotations
