@@ -178,3 +178,19 @@ def test_hook_calls_are_traced_to_stderr_on_request(how):
 def test_no_trace_unless_asked():
     res = run_spm("plugins", unset=("SPM_TRACE_HOOKS",))
     assert res.code == 0 and "[hook]" not in res.err and res.err == ""
+
+
+# --------------------------------------------------------------------------- typing
+
+
+@pytest.mark.slow
+def test_a_type_checker_refuses_a_component_of_the_wrong_kind(tmp_path):
+    """``register: Register[SubtaskPlugin]`` accepts a subtask and refuses a primitive (mypy, about 15 s of CPU)."""
+    mypy = pytest.importorskip("mypy.api")
+    head = "from primitives.motion import MoveTo\nfrom spm.hookspecs import Register, hookimpl\nfrom spm.subtask import SubtaskPlugin\nfrom subtasks.sequence.plugin import Sequence\n\n\n@hookimpl\ndef spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:\n"
+    (tmp_path / "good.py").write_text(head + "    register(Sequence())\n")
+    (tmp_path / "bad.py").write_text(head + "    register(MoveTo())\n")
+    out, err, code = mypy.run(["--no-incremental", "--follow-imports=silent", "--ignore-missing-imports", str(tmp_path / "good.py"), str(tmp_path / "bad.py")])
+    assert code == 1, out + err
+    assert 'bad.py:9: error: Argument 1 to "__call__" of "Register" has incompatible type "MoveTo"; expected "SubtaskPlugin"' in out
+    assert "good.py" not in out
