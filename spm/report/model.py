@@ -7,6 +7,7 @@ terminal states, ``run_end``): a crashed run's record is still reported.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from numbers import Real
@@ -24,16 +25,43 @@ LOG_HEAD = 20
 """Events of one type (per subtask) listed from the start ..."""
 LOG_TAIL = 5
 """... and from the end; the ones in between are counted, not kept."""
+MAX_ITERATION = 2**53
+"""The largest iteration index taken as one (every whole number up to it is exact as a float)."""
 
 
 def number(value) -> float | None:
-    """``value`` as a float if it is a real number (not a bool), else None."""
+    """``value`` as a float if it is a finite real number (not a bool), else None: a record may
+    hold NaN or Infinity (JSON from Python), and no time, duration or count of the page is one."""
     kind = type(value)
-    if kind is float or kind is int:  # the common case, without the slower ABC check
-        return float(value)
+    if kind is float:  # the common case, without the slower ABC check
+        return value if math.isfinite(value) else None
+    if kind is int:
+        return float(value) if abs(value) < 1e308 else None
     if isinstance(value, Real) and not isinstance(value, bool):
-        return float(value)
+        f = float(value)
+        return f if math.isfinite(f) else None
     return None
+
+
+def iteration_index(value) -> int | None:
+    """``value`` as an iteration index (a whole number in [0, :data:`MAX_ITERATION`]), else None."""
+    f = number(value)
+    if f is None or not f.is_integer() or not 0 <= f <= MAX_ITERATION:
+        return None
+    return int(f)
+
+
+def _with_checked_iteration(event: dict) -> dict:
+    """``event``, or a copy whose ``iteration`` is its text when it is not an iteration index (NaN,
+    -1, 1e30): the page then shows it as written, and numbers no row or plot point by it."""
+    if "iteration" not in event or event["iteration"] is None or iteration_index(event["iteration"]) is not None:
+        return event
+    return {**event, "iteration": str(event["iteration"])}
+
+
+def _items(value) -> list:
+    """``value`` if it is a list, else ``[]`` (a record's field that should hold a list)."""
+    return value if isinstance(value, list) else []
 
 
 @dataclass
@@ -152,11 +180,11 @@ def build_run(record: Record) -> Run:
         run.workflow = _text(start.get("workflow"))
         run.backend = _text(start.get("backend"))
         run.seed = start.get("seed")
-        for ph in start.get("phases") or []:
+        for ph in _items(start.get("phases")):
             if not isinstance(ph, dict):
                 continue
             subs = []
-            for s in ph.get("subtasks") or []:
+            for s in _items(ph.get("subtasks")):
                 if isinstance(s, dict) and isinstance(s.get("id"), str) and s["id"] not in by_id:
                     sub = Subtask(s["id"], _text(s.get("name")), _text(s.get("type")), _text(s.get("arm")), _text(ph.get("id")))
                     by_id[sub.id] = sub
@@ -174,12 +202,13 @@ def build_run(record: Record) -> Run:
     phases = {ph.id: ph for ph in run.phases}
     for ev in events:
         kind = ev["type"]
+        ev = _with_checked_iteration(ev)
         sid = ev.get("subtask") if isinstance(ev.get("subtask"), str) else None
         sub = subtask(sid) if sid is not None else current
         t = number(ev.get("t_sim_s"))
         if kind == "backend":
             run.backend = run.backend or _text(ev.get("name"))
-            run.capabilities = [str(c) for c in ev.get("capabilities") or []]
+            run.capabilities = [str(c) for c in _items(ev.get("capabilities"))]
         elif kind in ("subtask_start", "hand_over") and sub is not None:
             sub.started, sub.t_start = True, t
             sub.type = sub.type or _text(ev.get("subtask_type"))
@@ -188,7 +217,7 @@ def build_run(record: Record) -> Run:
         elif kind == "state" and sid is not None and isinstance(ev.get("state"), str):
             if not sub.started:
                 sub.started, sub.t_start = True, t
-            sub.transitions.append(Transition(int(ev.get("seq") or 0), t, _text(ev.get("source")), _text(ev.get("trigger")), ev["state"]))
+            sub.transitions.append(Transition(_int(ev.get("seq")) or 0, t, _text(ev.get("source")), _text(ev.get("trigger")), ev["state"]))
             current = sub
         elif kind == "subtask_end" and sub is not None:
             sub.ended, sub.t_end = True, t
@@ -241,7 +270,7 @@ def _apply_summary(run: Run, summary: dict | None, subtask) -> None:
     run.backend = run.backend or _text(summary.get("backend"))
     if run.seed is None:
         run.seed = summary.get("seed")
-    for item in summary.get("subtasks") or []:
+    for item in _items(summary.get("subtasks")):
         if not isinstance(item, dict) or not isinstance(item.get("id"), str):
             continue
         sub = subtask(item["id"])
