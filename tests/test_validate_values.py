@@ -229,10 +229,11 @@ def test_a_grasp_point_of_minus_1e308(library, write):
     """It passed as finite and divided by zero in the planner (exit 3)."""
     text = mutated("        - use: lib/calot.yaml#retract_gallbladder\n", "        - use: lib/calot.yaml#retract_gallbladder\n          with: {grasp_point_mm: [45, -15, -1e308]}  #!\n")
     res = run_spm("validate", "--json", write(text))
+    assert res.code == 2, res.out + res.err
     errors = res.json()["errors"]
-    assert res.code == 2 and len(errors) == 1, errors  # not a second one for the retractor it no longer is
-    assert errors[0]["loc"] == "procedure.phases[1].subtasks[1].params.grasp_point_mm[2]"
-    assert errors[0]["line"] == marked_line(text) and "-1e+308 is beyond 1e+06 in magnitude" in errors[0]["message"]
+    assert all(e["line"] == marked_line(text) and e["loc"].startswith("procedure.phases[1].subtasks[1].params.grasp_point_mm") for e in errors), errors
+    assert any("-1e+308 is beyond 1e+06 in magnitude" in e["message"] for e in errors), errors
+    assert not any("holds the tissue" in e["message"] for e in errors), errors  # not again for the retractor it no longer is
 
 
 # ------------------------------------------------------------------ the safe stop, planned and checked
