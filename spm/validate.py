@@ -359,6 +359,8 @@ class Validator:
             state = ctx.arm_state.get(spec.arm) or limits.safe_state()
             if plan is None:
                 ctx.arm_state[spec.arm] = None  # unknown until run time; assume the safe pose next
+                if plugin.holds_tissue and _marked_by_the_operator(params):  # holds from run time on, at the operator's point
+                    ctx.holders[spec.id], ctx.written[spec.id], ctx.marked[spec.id] = sub, written, spec.arm
             else:
                 ctx.arm_state[spec.arm] = self.check_calls(plan, state, limits, spec.id, written)
                 end = ctx.arm_state[spec.arm]
@@ -395,7 +397,8 @@ class Validator:
             elif req.kind == "holding":
                 holder = ctx.holders.get(req.target or "")
                 holder_state = ctx.arm_state.get(holder.spec.arm or "") if holder is not None else None
-                if holder is not None and (holder_state is None or holder_state.holding != holder.id):
+                held_from_run_time = holder is not None and ctx.marked.get(holder.id) == holder.spec.arm and holder_state is None
+                if holder is not None and not held_from_run_time and (holder_state is None or holder_state.holding != holder.id):
                     self.error(mark, rloc, f"'{req.target}' no longer holds the tissue here (released earlier in the phase)")
                 elif holder is None and req.target in ctx.invalid:
                     pass  # its own errors are reported; that it holds nothing follows from them
@@ -532,6 +535,9 @@ class _WalkState:
     order: list[str] = field(default_factory=list)
     arm_state: dict[str, ArmState | None] = field(default_factory=dict)
     holders: dict[str, ValidSubtask] = field(default_factory=dict)
+    marked: dict[str, str] = field(default_factory=dict)
+    """Holders whose grasp point the operator marks at run time (``operator`` params), by id: their
+    arm. Their plan and release are checked at run time, once the mark is given."""
     written: dict[str, _Written] = field(default_factory=dict)
     """The holders as written (their release plans are checked at the end of the phase)."""
     invalid: set[str] = field(default_factory=set)
@@ -600,7 +606,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
         if pspec.id in phase_ids:
             v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
         phase_ids.setdefault(pspec.id, pmark)
-        walk.holders, walk.written = {}, {}
+        walk.holders, walk.written, walk.marked = {}, {}, {}
         subs: list[ValidSubtask] = []
         snodes = pnode["subtasks"]
         for si, snode in enumerate(snodes):
@@ -612,7 +618,8 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
         releases = []
         for holder in walk.holders.values():
             arm = holder.spec.arm
-            if arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id:
+            marked = walk.marked.get(holder.id) == arm and walk.arm_state.get(arm) is None  # its release is checked at run time
+            if not marked and (arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id):
                 continue
             assert holder.plugin is not None and holder.plan_ctx is not None
             written = walk.written[holder.id]
@@ -621,7 +628,8 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
             except PlanError as exc:
                 v.plan_error(exc, written)
                 continue
-            walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id, written)
+            if not marked:
+                walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id, written)
             releases.append((holder, calls))
         phases.append(ValidPhase(pspec, subs, releases, Loc(ploc)))
 
@@ -630,3 +638,10 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     if v.errors or procedure is None or setup is None or backend_name is None or options is None:
         raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
     return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits, v.scene)
+
+
+def _marked_by_the_operator(params) -> bool:
+    """Whether any of a subtask's params is ``operator``: given by the operator at run time."""
+    from spm.console.operator import OPERATOR_VALUE
+
+    return any(getattr(params, name, None) == OPERATOR_VALUE for name in type(params).model_fields)

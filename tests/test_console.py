@@ -24,6 +24,10 @@ playwright_api = pytest.importorskip("playwright.sync_api", reason="the console 
 
 GOOD_LINE = [(219, 241), (420, 238)]
 """Where the phantom's dissection line lies in the 640x480 left image (as in workflows/cholecystectomy.yaml)."""
+GRASP = (285, 188)
+"""Where the lib's grasp point [45, -15, -110] mm (psm2 base) is seen: (-10, -15, 350) mm in the camera."""
+NO_DEPTH = (20, 20)
+"""Black background outside the phantom: no stereo depth."""
 BAD_LINE = [(4, 240), (60, 240)]
 """Too near the left border: the right camera cannot see it, the profile's band leaves the image."""
 
@@ -37,7 +41,7 @@ def small_workflow(tmp: Path) -> Path:
     body = text[:start] + head + text[calot:clip] + text[setup:]
     body = body.replace("- use: lib/calot.yaml#", f"- use: {ROOT / 'workflows' / 'lib' / 'calot.yaml'}#")
     body = body.replace("target_depth_mm: 5 ", "target_depth_mm: 2.5 ").replace("exposed_fraction: 0.85", "exposed_fraction: 0.15")
-    assert "line: operator" in body and "target_depth_mm: 2.5" in body
+    assert "line: operator" in body and "grasp_point_mm: operator" in body and "target_depth_mm: 2.5" in body
     path = tmp / "operator.yaml"
     path.write_text(body)
     return path
@@ -77,9 +81,11 @@ def browser():
         b.close()
 
 
-def _mark(page, points) -> None:
+def _mark(page, kind: str, points) -> None:
+    """Click ``points`` on the frame the run asks ``kind`` to be marked on, once it is shown, and confirm."""
     page.wait_for_selector("#mark:not([hidden])")
-    page.wait_for_function("() => window.spmConsole.image && window.spmConsole.image.naturalWidth === 640 && document.getElementById('view').dataset.loaded.includes('record/images/')")
+    page.wait_for_function("""(kind) => { const s = window.spmConsole; return s.request && s.request.kind === kind && s.image
+        && s.image.naturalWidth === 640 && document.getElementById('view').dataset.loaded.includes(s.request.frame); }""", arg=kind)
     for u, v in points:
         page.click("#view", position={"x": u, "y": v})
     page.click("#mark-confirm")
@@ -130,9 +136,11 @@ def test_console_marks_confirms_pauses_and_the_run_succeeds(browser, tmp_path):
         viewer.wait_for_function("() => document.getElementById('answer').textContent.includes('read-only')")
         page.click("#hand-over-confirm")
         _confirm_hand_over(page, "identify_calot")
+        _mark(page, "grasp_point", [GRASP])
+        page.wait_for_selector("#st-retract_gallbladder[data-status=succeeded]")
 
         # the live image, the line clicked on it and confirmed
-        _mark(page, GOOD_LINE)
+        _mark(page, "line", GOOD_LINE)
         page.wait_for_selector("#mark", state="hidden")
         viewer.click("#pause")
         viewer.wait_for_function("() => document.getElementById('answer').textContent.includes('refused: this page is read-only')")
@@ -160,7 +168,11 @@ def test_console_marks_confirms_pauses_and_the_run_succeeds(browser, tmp_path):
         run.kill()
     assert code == 0, err
     evs = events(run.out)
-    mark = next(e for e in evs if e["type"] == "operator_mark")
+    grasp = next(e for e in evs if e["type"] == "operator_mark" and e["kind"] == "grasp_point")
+    assert grasp["base_mm"] == pytest.approx([45, -15, -110], abs=3), "the clicked pixel, through stereo depth and the hand-eye, is the grasp point"
+    to_grasp = next(e for e in evs if e["type"] == "command" and e.get("subtask") == "retract_gallbladder" and e["seq"] > grasp["seq"])
+    assert to_grasp["seq"] > grasp["seq"] and not any(e["type"] == "command" and e.get("subtask") == "retract_gallbladder" and e["seq"] < grasp["seq"] for e in evs)
+    mark = next(e for e in evs if e["type"] == "operator_mark" and e["kind"] == "line")
     clicked = [list(map(float, p)) for p in GOOD_LINE]  # a click lands within a pixel of where it was aimed
     assert mark["pixels"][0] == pytest.approx(clicked[0], abs=1) and mark["pixels"][1] == pytest.approx(clicked[1], abs=1)
     assert mark["who"] == "page-1" and mark["frame"].startswith("images/")
@@ -185,10 +197,13 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
         page.goto(run.url)
         for subtask in ("dock_robot", "identify_calot"):
             _confirm_hand_over(page, subtask)
-        _mark(page, BAD_LINE)
+        _mark(page, "grasp_point", [NO_DEPTH])
+        page.wait_for_function("() => document.getElementById('mark-problem').textContent.includes('no valid stereo depth')")
+        _mark(page, "grasp_point", [GRASP])
+        _mark(page, "line", BAD_LINE)
         page.wait_for_function("() => document.getElementById('mark-problem').textContent.includes('refused')")
         assert "mark it again" in page.inner_text("#mark-problem")
-        _mark(page, GOOD_LINE)
+        _mark(page, "line", GOOD_LINE)
         page.wait_for_function("() => document.getElementById('current').dataset.state === 'penetrate'")
         page.click("#stop")
         page.wait_for_selector("#run-status[data-status]", timeout=60_000)
@@ -200,7 +215,9 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
         run.kill()
     assert code == 1, err
     evs = events(run.out)
-    refused = next(e for e in evs if e["type"] == "operator_mark_refused")
+    no_depth = next(e for e in evs if e["type"] == "operator_mark_refused" and e["kind"] == "grasp_point")
+    assert "no valid stereo depth" in no_depth["reason"]
+    refused = next(e for e in evs if e["type"] == "operator_mark_refused" and e["kind"] == "line")
     assert refused["pixels"][0] == pytest.approx(list(BAD_LINE[0]), abs=1) and "line.start_px" in refused["reason"]
     stop = next(e for e in evs if e["type"] == "operator" and e["action"] == "stop")
     fault = next(e for e in evs if e["type"] == "fault" and e["seq"] > stop["seq"])

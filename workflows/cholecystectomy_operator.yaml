@@ -28,6 +28,7 @@ procedure:
           name: Identify the Calot triangle and the dissection line
           performed_by: surgeon
         - use: lib/calot.yaml#retract_gallbladder
+          with: {grasp_point_mm: operator}   # the surgeon clicks it on the console
         - id: dissect_calot_triangle
           name: Blunt dissection along the line between the two layers until the duct is exposed
           type: blunt_dissection
