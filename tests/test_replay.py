@@ -15,6 +15,7 @@ from conftest import ROOT, run_spm
 
 from backends.phantom_sweep import true_line_px
 from spm.backend import StereoFrame
+from spm.cli.main import main
 from spm.execution import RunContext
 from spm.record import RunRecorder
 
@@ -78,24 +79,28 @@ def test_new_params_change_the_decisions_and_say_where(recorded, tmp_path):
     assert "→" in (tmp_path / "rp" / "replay.html").read_text()
 
 
-def test_bad_inputs(recorded, tmp_path):
+def test_bad_inputs(recorded, tmp_path, capsys):
+    def replay(*args):  # the real CLI, in this process
+        code = main(["replay", *map(str, args)])
+        return code, capsys.readouterr().err
+
     bad = tmp_path / "bad.yaml"
     bad.write_text("profile: {target_in_grup: centre}\n")
-    r = run_spm("replay", recorded, "--params", bad, "-o", tmp_path / "x")
-    assert r.code == 2 and str(bad) in r.err and "profile.target_in_grup: Extra inputs are not permitted" in r.err
+    code, err = replay(recorded, "--params", bad, "-o", tmp_path / "x")
+    assert code == 2 and str(bad) in err and "profile.target_in_grup: Extra inputs are not permitted" in err
     bad.write_text("profile: [1,\n")
-    r = run_spm("replay", recorded, "--params", bad, "-o", tmp_path / "x")
-    assert r.code == 2 and f"{bad}:" in r.err and "not YAML" in r.err
-    r = run_spm("replay", tmp_path, "-o", tmp_path / "x")
-    assert r.code == 2 and "not a run record (no events.jsonl)" in r.err
-    r = run_spm("replay", recorded, "--subtask", "nope", "-o", tmp_path / "x")
-    assert r.code == 2 and "--subtask nope: not a subtask of the record" in r.err
+    code, err = replay(recorded, "--params", bad, "-o", tmp_path / "x")
+    assert code == 2 and f"{bad}:" in err and "not YAML" in err
+    code, err = replay(tmp_path, "-o", tmp_path / "x")
+    assert code == 2 and "not a run record (no events.jsonl)" in err
+    code, err = replay(recorded, "--subtask", "nope", "-o", tmp_path / "x")
+    assert code == 2 and "--subtask nope: not a subtask of the record" in err
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "events.jsonl").write_text((recorded / "events.jsonl").read_text())
-    r = run_spm("replay", broken, "-o", tmp_path / "x")
+    code, err = replay(broken, "-o", tmp_path / "x")
     first = perception_events(recorded)[0]["stereo_pair"]["left"]
-    assert r.code == 2 and str(broken / first) in r.err and "is missing" in r.err and "Traceback" not in r.err
+    assert code == 2 and str(broken / first) in err and "is missing" in err and "Traceback" not in err
 
 
 def test_a_bad_record_setting_is_refused_at_its_line(tmp_path):
@@ -142,7 +147,7 @@ vary:
   target_in_group: {{path: profile.target_in_group, grid: [shallowest, centre, nowhere]}}
 """)
     out = tmp_path / "out"
-    r = run_spm("sweep", spec, "-o", out, "--workers", "2", timeout=300)
+    r = run_spm("sweep", spec, "-o", out, "--workers", "1", timeout=300)
     assert r.code == 0, r.err
     import pyarrow.parquet as pq
 

@@ -99,7 +99,7 @@ def test_ctrl_c_stops_the_sweep_and_the_next_run_finishes_it(tmp_path):
     assert "interrupted" in stdout and "run the same command again to resume" in stdout
     kept = table_rows(out)
     assert len(kept) == 1
-    again = run_spm("sweep", spec, "-o", out, "--workers", "2", timeout=240)
+    again = run_spm("sweep", spec, "-o", out, "--workers", "1", timeout=240)
     assert again.code == 0, again.err
     rows = table_rows(out)
     assert len(rows) == 2 and len({r["sample_id"] for r in rows}) == 2
