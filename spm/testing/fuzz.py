@@ -78,10 +78,14 @@ def judge(code: int, out: str, seconds: float) -> list[str]:
 
 
 def _lines_of(path: Path) -> int:
+    """Lines of a file as YAML counts them (``\\r\\n``, ``\\r``, ``\\n``, NEL, LS and PS break lines)."""
+    import re
+
     try:
-        return path.read_bytes().count(b"\n") + 1
+        text = path.read_bytes().decode("utf-8", errors="replace")
     except OSError:
         return 1
+    return len(re.findall("\r\n|[\r\n\x85\u2028\u2029]", text)) + 1
 
 
 def lineless_errors(report: dict, lines: dict[str, int]) -> list[str]:
