@@ -240,3 +240,7 @@ def test_operator_marks_need_the_console_and_a_console_refuses_yes(tmp_path):
     yes = run_spm("run", workflow, "--console", "--yes", "--out", tmp_path / "b")
     assert yes.code == 2 and "--console with --yes" in yes.err
     assert not (tmp_path / "b").exists()
+    port = run_spm("run", workflow, "--console", "--port", "70000", "--out", tmp_path / "c")
+    assert port.code == 2 and "--port" in port.err and "70000 is not a TCP port" in port.err
+    host = run_spm("run", workflow, "--console", "--console-host", "203.0.113.7", "--out", tmp_path / "d")
+    assert host.code == 2 and "--console: cannot listen on 203.0.113.7" in host.err and "Traceback" not in host.err
