@@ -191,7 +191,7 @@ def test_sigterm_mid_collection_safe_stops_and_exits_130(tmp_path):
     "args, words",
     [
         (["--arm", "ecm", "--poses", "12"], "unknown arm 'ecm' (known: psm1, psm2)"),
-        (["--arm", "psm1", "--poses", "2"], "--poses 2: at least 3 poses are needed"),
+        (["--arm", "psm1", "--poses", "2"], "argument --poses: '2': expected a whole number in [3, 1000] poses"),
         (["--arm", "psm1", "--poses", "12", "--camera", "stereo2"], "unknown camera 'stereo2'"),
         (["--arm", "psm1", "--poses", "12", "--board", "1x3"], "argument --board: '1x3': expected inner corners COLSxROWS"),
         (["--arm", "psm1", "--poses", "12", "--square-mm", "0"], "argument --square-mm: '0' must be in [0.1, 1000] mm"),

@@ -103,9 +103,11 @@ def test_locate_refuses_a_singular_calibration(tmp_path, change, words):
         (["--focal-px", "nan", "--baseline-mm", "5"], ["argument --focal-px", "'nan' is not a finite number"]),
         (["--preview", "{T}/p.xyz"], ["argument --preview", "'.xyz' is not an image format OpenCV can write"]),
         (["--calib", "{T}/none.yaml"], ["argument --calib", "none.yaml: no such file"]),
+        (["--calib", "{T}/binary.yaml"], ["--calib", "binary.yaml: not a YAML text file (not UTF-8"]),
     ],
 )
 def test_disparity_refuses_bad_flags(tmp_path, flags, words):
+    (tmp_path / "binary.yaml").write_bytes(bytes(range(128, 256)))
     res = run_spm("disparity", LEFT, RIGHT, "-o", tmp_path / "d.npy", *[f.replace("{T}", str(tmp_path)) for f in flags])
     refused(res, *words)
     assert not (tmp_path / "d.npy").exists()
@@ -171,6 +173,32 @@ def test_copies_of_the_left_images_as_the_right_ones_are_a_degenerate_calibratio
         shutil.copy(BOARD_DIR / f"left{i}.jpg", tmp_path / f"R{i}.jpg")
     res = stereo(tmp_path, left=f"{tmp_path}/L*.jpg", right=f"{tmp_path}/R*.jpg")
     refused(res, "degenerate calibration, not written", "the baseline came out at 0.00 mm", "disparity of 0.00 px", "left images given as the right ones")
+    assert not (tmp_path / "calib.yaml").exists()
+
+
+@pytest.mark.parametrize(
+    "flags, words",
+    [
+        (["--poses", "99999999999"], ["argument --poses", "'99999999999': expected a whole number in [3, 1000] poses"]),
+        (["--poses", "12", "--speed-mm-s", "inf"], ["argument --speed-mm-s", "'inf' is not a finite number"]),
+        (["--poses", "12", "--depth-mm", "nan,400"], ["argument --depth-mm", "'nan,400': expected NEAR,FAR in mm"]),
+        (["--poses", "12", "--record", "{T}/a_file"], ["argument --record", "is a file, not a folder"]),
+        (["--poses", "12", "-o", "{T}/missing/p.csv"], ["argument -o/--out", "no folder"]),
+    ],
+)
+def test_collect_hand_eye_refuses_bad_flags(tmp_path, flags, words):
+    """Before the fix ``--poses 99999999999`` was a MemoryError (146 TiB of candidate poses)."""
+    (tmp_path / "a_file").write_text("x")
+    out = [] if "-o" in flags else ["-o", str(tmp_path / "p.csv")]
+    res = run_spm("calibrate", "collect-hand-eye", "workflows/cholecystectomy.yaml", "--arm", "psm1", *out, *[f.replace("{T}", str(tmp_path)) for f in flags])
+    refused(res, *words)
+
+
+def test_a_wrong_square_size_is_an_implausible_baseline(tmp_path):
+    """The baseline scales with the square size: 1000 mm squares (the board's are about 25 mm)
+    make a rig of metres, refused with the hint."""
+    res = stereo(tmp_path, {"--square-mm": "1000"}, left=f"{BOARD_DIR}/left0[1-3].jpg", right=f"{BOARD_DIR}/right0[1-3].jpg")
+    refused(res, "degenerate calibration, not written", "outside a stereo rig's plausible range", "is 1000 mm the board's?")
     assert not (tmp_path / "calib.yaml").exists()
 
 

@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from spm.backend import CalibrationSource, DrawsToolMarker, NoFrame, SimulatorTruth, capability_names
+from spm.calibration import POSES
 from spm.calibration.stereo import CRITERIA, Board, CalibrationError
 from spm.geometry import Pose
 from spm.guarded_arm import GuardedArm
@@ -376,8 +377,8 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
     t_start = time.perf_counter()
     if settings.arm not in wf.limits:
         raise CollectError(f"unknown arm '{settings.arm}'{did_you_mean(settings.arm, wf.limits)}")
-    if settings.poses < 3:
-        raise CollectError(f"--poses {settings.poses}: at least 3 poses are needed (10 or more recommended)")
+    if not POSES[0] <= settings.poses <= POSES[1]:
+        raise CollectError(f"--poses {settings.poses}: {POSES[0]} to {POSES[1]} poses (10 or more recommended)")
     cameras = wf.setup.cameras
     if not cameras:
         raise CollectError("the setup has no camera (setup.cameras)")

@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from spm.calibration import BOARD_CORNERS, SQUARE_MM
-from spm.perception.calibration import CalibrationPair, StereoCalibration, first_problem
+from spm.perception.calibration import CalibrationPair, StereoCalibration, baseline_problem, first_problem
 
 CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6)
 MIN_BOARD_DISPARITY_PX = 1.0
@@ -200,6 +200,8 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
         rejected += [(str(u[0]), str(u[1]), pair_rms[(str(u[0]), str(u[1]))]) for u in bad]
         used = [u for u in used if u not in bad]
     problem = degenerate_rig_problem(K1, T, board_depths_mm(obj, [u[2] for u in used], K1, d1))
+    if problem is None and baseline_problem(float(np.linalg.norm(T))):
+        problem = f"the baseline {baseline_problem(float(np.linalg.norm(T)))} (it scales with the square size: is {board.square_mm:g} mm the board's?)"
     if problem:
         raise CalibrationError(f"degenerate calibration, not written: {problem}")
     try:

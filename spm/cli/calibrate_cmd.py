@@ -9,8 +9,8 @@ import signal
 import sys
 from pathlib import Path
 
-from spm.calibration import BOARD_CORNERS, SQUARE_MM
-from spm.cli.common import UsageError, counted, finite_float, float_in, input_file, output_file, output_folder, positive_float, print_json, writing
+from spm.calibration import BOARD_CORNERS, POSES, SQUARE_MM
+from spm.cli.common import UsageError, counted, finite_float, float_in, input_file, int_in, output_file, output_folder, positive_float, print_json, writing
 
 
 def add_parser(sub) -> None:
@@ -42,7 +42,7 @@ def add_parser(sub) -> None:
     )
     c.add_argument("workflow")
     c.add_argument("--arm", required=True, help="the arm carrying the marker (a key of setup.arms)")
-    c.add_argument("--poses", type=int, required=True, metavar="N", help="number of poses (at least 3; 10 or more recommended)")
+    c.add_argument("--poses", type=int_in(*POSES, "poses"), required=True, metavar="N", help=f"number of poses ({POSES[0]} to {POSES[1]}; 10 or more recommended)")
     c.add_argument("-o", "--out", type=output_file, required=True, help="pairs CSV to write")
     c.add_argument("--camera", help="a key of setup.cameras (default: the first)")
     c.add_argument("--board", type=board_arg, default=(3, 3), help="inner corners COLSxROWS of the tool-tip board (default 3x3)")
@@ -157,8 +157,6 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
     from spm.validate import validate_file
 
     board = _board(args.board, args.square_mm)
-    if args.poses < 3:
-        raise UsageError(f"--poses {args.poses}: at least 3 poses are needed (10 or more recommended)")
     depth = args.depth_mm
     if args.record is not None and args.record.exists() and any(args.record.iterdir()):
         raise UsageError(f"--record {args.record}: already holds files; choose another folder")

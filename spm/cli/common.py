@@ -74,6 +74,22 @@ def float_in(lo: float, hi: float, unit: str) -> Callable[[str], float]:
     return convert
 
 
+def int_in(lo: int, hi: int, unit: str) -> Callable[[str], int]:
+    """The type of a whole number in [``lo``, ``hi``] ``unit``."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text) if len(text) <= 30 else None  # int() of 4,301 digits raises
+        except ValueError:
+            value = None
+        if value is None or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number in [{lo}, {hi}] {unit}")
+        return value
+
+    convert.__name__ = f"whole number in [{lo}, {hi}] {unit}"
+    return convert
+
+
 def input_file(text: str) -> Path:
     """An existing file to read (not a folder)."""
     path = Path(text)

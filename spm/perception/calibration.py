@@ -183,8 +183,10 @@ class StereoCalibration(StrictModel):
         path = Path(path)
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read: {exc}") from None
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not a YAML text file (not UTF-8: byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
         except yaml.YAMLError as exc:
             raise ValueError(f"{path}: not YAML: {exc}") from None
         if not isinstance(data, dict):
