@@ -566,20 +566,30 @@ def safe_stop_plan(limits: ArmLimits, state: ArmState) -> MotionPlan:
     limit; ``withdraw_mm`` back along the tool axis; then, with ``retreat``, to the safe pose. Both
     moves at ``speed_mm_s`` capped by the arm's linear speed limit (m/s inside). Labels
     ``safe_stop_jaw``, ``withdraw`` and ``retreat``, as in the run record."""
+    return safe_stop_plans(limits, [state])[0]
+
+
+def safe_stop_plans(limits: ArmLimits, states: list[ArmState]) -> list[MotionPlan]:
+    """:func:`safe_stop_plan` from each of ``states``; the steps that do not depend on the state
+    (the jaw move, the retreat) are made once and shared."""
     cfg = limits.config.safe_stop
-    steps: list[Step] = []
+    jaw = None
     if limits.jaw is not None and cfg.jaw != "keep":
         angle = deg(cfg.jaw_open_deg) if cfg.jaw == "open" else limits.grasp_jaw
-        steps.append(JawMove(angle, limits.max_jaw_speed / 2, release=cfg.jaw == "open", label="safe_stop_jaw"))
+        jaw = JawMove(angle, limits.max_jaw_speed / 2, release=cfg.jaw == "open", label="safe_stop_jaw")
     speed = min(limits.max_speed, mm(cfg.speed_mm_s))
-    pose = state.pose
-    if cfg.withdraw_mm > 0:
-        pose = pose.translated(-pose.tool_axis * mm(cfg.withdraw_mm))
-        steps.append(Move(pose, speed, "withdraw"))
-    if cfg.retreat:
-        pose = limits.safe_state().pose
-        steps.append(Move(pose, speed, "retreat"))
-    end = state
-    for step in steps:
-        end = apply_step(step, end)
-    return MotionPlan(steps, end)
+    retreat = Move(limits.safe_state().pose, speed, "retreat") if cfg.retreat else None
+    withdraw_m = mm(cfg.withdraw_mm)
+    plans = []
+    for state in states:
+        steps: list[Step] = [jaw] if jaw is not None else []
+        pose = state.pose
+        if withdraw_m > 0:
+            pose = pose.translated(pose.rotation[:, 2] * -withdraw_m)  # back along the tool axis
+            steps.append(Move(pose, speed, "withdraw"))
+        if retreat is not None:
+            pose = retreat.target
+            steps.append(retreat)
+        holding = None if jaw is not None and jaw.release else state.holding
+        plans.append(MotionPlan(steps, ArmState(pose, jaw.angle_rad if jaw is not None else state.jaw_rad, holding)))
+    return plans

@@ -20,7 +20,7 @@ from spm.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
 from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
 from spm.origins import fields_for, origin_of
-from spm.planning import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plan
+from spm.planning import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plans
 from spm.primitive import PlanInput
 from spm.registry import Registry
 from spm.schema_errors import validate_model
@@ -469,9 +469,9 @@ def _safe_stop_problems(limits: ArmLimits, starts: list[tuple[Any, tuple]]) -> d
     that got there is the problem)."""
     batch = PlanBatch(limits)
     safe = limits.safe_state()
-    for pose, origin in [(safe.pose, None)] + starts:
-        start = ArmState(pose, safe.jaw_rad)
-        stop = safe_stop_plan(limits, start)
+    origins = [None] + [origin for _pose, origin in starts]
+    states = [safe] + [ArmState(pose, safe.jaw_rad) for pose, _origin in starts]
+    for start, origin, stop in zip(states, origins, safe_stop_plans(limits, states)):
         batch.add(stop, start, (origin, stop))
     found: dict[tuple[str, str], list] = {}
     for (origin, stop), index, violation in batch.problems(from_outside=False):
