@@ -76,3 +76,12 @@ def test_a_sweep_on_ray_survives_a_killed_worker(tmp_path, ray_cluster):
     killed = next(r for r in rows if r["sample_id"] == sample)
     assert killed["attempts"] == 2 and killed["status"] != "crashed" and (out / killed["run_dir"] / "summary.json").is_file()
     assert all(r["attempts"] == 1 for r in rows if r["sample_id"] != sample)
+
+
+def test_a_cluster_that_does_not_answer_is_exit_2(tmp_path):
+    spec = write_spec(tmp_path, samples=1)
+    port = _free_port()
+    r = subprocess.run([sys.executable, "-m", "spm.cli.main", "sweep", str(spec), "-o", str(tmp_path / "out"), "--ray", f"127.0.0.1:{port}"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert f"--ray 127.0.0.1:{port}: nothing answers there" in r.stderr and "ray start --head" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists()

@@ -108,6 +108,8 @@ def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: 
     out = Path(out)
     samples = draw(spec)
     total = len(samples)
+    if hasattr(executor, "connect"):
+        executor.connect()  # before the folder is made: a cluster that cannot be joined leaves nothing
     claim_folder(out, meta_of(spec, total))
     wanted = samples[:limit] if limit is not None else samples
     table = ResultTable(out)
@@ -117,8 +119,6 @@ def run_sweep(spec: Spec, out: Path, executor, limit: int | None = None, quiet: 
     t0 = time.monotonic()
     interrupted = False
     ran = 0
-    if todo and hasattr(executor, "connect"):
-        executor.connect()
     progress = SweepProgress(len(wanted), skipped, executor.slots, quiet=quiet)
     if not quiet and skipped:
         progress.console.print(f"{skipped} of {len(wanted)} samples already in {out / 'table'}: skipped")

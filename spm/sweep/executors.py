@@ -106,11 +106,25 @@ class RayExecutor:
         self.name = f"Ray cluster at {address}"
 
     def connect(self) -> None:
+        """Join the cluster; a :class:`~spm.sweep.campaign.SweepError` if it cannot be reached (a
+        ``HOST:PORT`` where nothing listens is found out in 5 s: Ray itself would wait minutes)."""
         import logging
+        import socket
 
         import ray
 
-        ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING, configure_logging=True)
+        from spm.sweep.campaign import SweepError
+
+        host, sep, port = self.address.rpartition(":")
+        if sep and host and port.isdigit() and "://" not in self.address:
+            try:
+                socket.create_connection((host, int(port)), timeout=5).close()
+            except OSError as exc:
+                raise SweepError(f"--ray {self.address}: nothing answers there ({exc.strerror or exc}); start the head with `ray start --head --port {port}`") from None
+        try:
+            ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING, configure_logging=True)
+        except Exception as exc:  # noqa: BLE001 - Ray raises several kinds (ConnectionError, AuthenticationError, ...)
+            raise SweepError(f"--ray {self.address}: cannot join the Ray cluster: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
         total = ray.cluster_resources().get("CPU", 1.0)
         self.slots = max(1, int(total // self.cpus))
         self.name = f"Ray cluster at {self.address} ({total:g} CPUs)"
