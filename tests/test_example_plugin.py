@@ -188,6 +188,7 @@ def test_autoload_disabled_loads_only_the_builtins(plugin_site, tmp_path):
     assert not any(row["distribution"] == DIST for row in rows)
     assert any("retraction" in row["registers"].get("subtask", []) for row in rows)
     assert any("move_to" in row["registers"].get("primitive", []) for row in rows)
+    assert any("blunt_dissection" in row["registers"].get("subtask", []) for row in rows)  # a built-in too
 
     missing = spm_cli("describe", "palpation", site=plugin_site, cwd=tmp_path, autoload=False)
     assert missing.code == 2
