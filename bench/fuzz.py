@@ -61,6 +61,7 @@ def main() -> int:
     scratch = Path(tempfile.mkdtemp(prefix="spm-fuzz-"))
     shutil.copytree(ROOT / "workflows" / "lib", scratch / "lib")
     files = fuzz.hostile_files(scratch / "files")
+    fuzz.warm_up()
     shipped = (ROOT / "workflows" / "cholecystectomy.yaml").read_text()
     tally: dict = {}
     half = args.workflow_cases // 2

@@ -25,6 +25,7 @@ FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthChe
 def scratch():
     folder = Path(tempfile.mkdtemp(prefix="spm-fuzz-"))
     shutil.copytree(ROOT / "workflows" / "lib", folder / "lib")  # the shipped workflow's use: lines resolve
+    fuzz.warm_up()
     yield folder
     shutil.rmtree(folder, ignore_errors=True)
 

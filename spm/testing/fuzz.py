@@ -61,6 +61,13 @@ def run_cli(argv: list[str]) -> tuple[int, str, float]:
     return code, buffer.getvalue(), time.perf_counter() - t0
 
 
+def warm_up() -> None:
+    """Load the plugins and import what validation imports once, so that the first case's time
+    measures the case and not the process's start-up."""
+    run_cli(["validate", "--help"])
+    run_cli(["plugins"])
+
+
 def judge(code: int, out: str, seconds: float) -> list[str]:
     """The findings of one command's outcome (empty: the command behaved)."""
     found = []
