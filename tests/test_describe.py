@@ -29,7 +29,7 @@ def test_a_subtask_docstring_is_dedented():
 def test_params_show_their_constraints():
     out = run_spm("describe", "retraction").out
     params = _section(out, "params:\n", "\n\n")
-    assert "  grasp_point_mm: [number, number, number] (required)" in params
+    assert '  grasp_point_mm: [number, number, number] | "operator" (required)' in params
     assert "  speed_mm_s: number > 0 (default 10.0)" in params
     assert "  release_at: phase_end | never (default \"phase_end\")" in params
     out = run_spm("describe", "blunt_dissection").out
@@ -37,8 +37,8 @@ def test_params_show_their_constraints():
     assert "  exposed_fraction: number > 0, <= 1 (default 0.9)" in params
     assert "  max_iterations: integer >= 1 (default 60)" in params
     assert "  depth_range_mm: [number, number] (default [250.0, 500.0])" in params
-    at = params.index("  line: DissectionLine (required)")
-    assert params[at + 2 : at + 4] == ["    start_px: [number, number] (required)", "    end_px: [number, number] (required)"]  # a nested model's fields under it
+    at = params.index('  line: DissectionLine | "operator" (required)')
+    assert params[at + 3 : at + 5] == ["    start_px: [number, number] (required)", "    end_px: [number, number] (required)"]  # a nested model's fields under it
 
 
 def test_a_multi_line_param_description_stays_indented():

@@ -81,7 +81,7 @@ def type_text(prop: dict) -> str:
 def _model_of(prop: dict, defs: dict) -> dict | None:
     """The model (a ``$defs`` entry) a property is, or holds a list or mapping of, alone or as
     the only non-null choice: its fields are shown under the property."""
-    choices = [p for p in prop.get("anyOf", prop.get("allOf", [prop])) if p.get("type") != "null"]
+    choices = [p for p in prop.get("anyOf", prop.get("allOf", [prop])) if p.get("type") != "null" and "const" not in p and "enum" not in p]  # a model or a keyword (line: operator): the model's fields
     if len(choices) != 1:
         return None
     (choice,) = choices
