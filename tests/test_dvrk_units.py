@@ -300,13 +300,13 @@ def _ros_camera(feed: StereoFeed):
     from backends.dvrk.clock import TransportClock
     from backends.dvrk.options import CameraOptions
 
-    return RosStereoCamera("stereo", SimpleNamespace(feed=feed), CameraConfig(image_size_px=[4, 3]), CameraOptions(), TransportClock())
+    return RosStereoCamera("stereo", SimpleNamespace(feed=feed), CameraConfig(image_size_px=[32, 24]), CameraOptions(), TransportClock())
 
 
 def _put_pair(feed: StereoFeed, value: int, stamp_s: float, delay_s: float = 0.0) -> None:
     time.sleep(delay_s)
     for side in ("left", "right"):
-        feed.put_image(side, np.full((3, 4, 3), value, np.uint8), stamp_s)
+        feed.put_image(side, np.full((24, 32, 3), value, np.uint8), stamp_s)
 
 
 @pytest.mark.parametrize("stamps", [(50.0, 50.0, 50.1), (0.0, 0.0, 0.0)], ids=["camera-clock-behind-ours", "unstamped"])
