@@ -27,8 +27,18 @@ def crashed_row(task: dict, attempts: int, why: str) -> dict:
     return row
 
 
-def _ignore_sigint() -> None:
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""One CPU per sample: numpy's BLAS single-threaded in a pool worker, as Ray sets it for a task of
+one CPU (OpenCV's threads are set in :func:`~spm.sweep.sample.run_sample`). Set before numpy is
+imported in the worker: a spawned worker has not imported it yet when its initializer runs."""
+
+
+def _worker_init() -> None:
+    """A pool worker: Ctrl-C is the parent's to handle; one thread per library."""
+    import os
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ.update(ONE_THREAD)
 
 
 class PoolExecutor:
@@ -49,7 +59,7 @@ class PoolExecutor:
         pending = {t["id"]: t for t in tasks}
         context = multiprocessing.get_context("spawn")
         while pending:
-            pool = ProcessPoolExecutor(max_workers=min(self.workers, len(pending)), mp_context=context, initializer=_ignore_sigint)
+            pool = ProcessPoolExecutor(max_workers=min(self.workers, len(pending)), mp_context=context, initializer=_worker_init)
             futures = {pool.submit(run_sample, t): t for t in pending.values()}
             broken = None
             try:
