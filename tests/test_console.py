@@ -205,11 +205,16 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
         assert "mark it again" in page.inner_text("#mark-problem")
         _mark(page, "line", GOOD_LINE)
         page.wait_for_function("() => document.getElementById('current').dataset.state === 'penetrate'")
+        page.click("#pause")  # held at the next motion step (the dry run moves faster than a page can click)
+        deadline = time.monotonic() + 10
+        while not any(e["type"] == "paused" for e in events(run.out)):
+            assert time.monotonic() < deadline, "the engine did not hold at a safe point"
+            time.sleep(0.05)
         page.click("#stop")
         page.wait_for_selector("#run-status[data-status]", timeout=60_000)
         assert page.get_attribute("#run-status", "data-status") == "aborted"
         page.wait_for_function("() => document.getElementById('faults').textContent.includes('stopped by the operator')")
-        assert "safe stop psm1" in page.inner_text("#faults")
+        assert "safe stop psm2: the run stopped because dissect_calot_triangle aborted" in page.inner_text("#faults")
         code, err = run.wait()
     finally:
         run.kill()
@@ -222,8 +227,12 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
     stop = next(e for e in evs if e["type"] == "operator" and e["action"] == "stop")
     fault = next(e for e in evs if e["type"] == "fault" and e["seq"] > stop["seq"])
     assert fault["subtask"] == "dissect_calot_triangle" and "stopped by the operator" in fault["reason"]
-    safe = [e for e in evs if e["type"] == "safe_stop" and e["seq"] > stop["seq"]]
-    assert {e["arm"] for e in safe} >= {"psm1", "psm2"}
+    paused = next(e for e in evs if e["type"] == "paused")
+    assert not any(e["type"] == "command" and paused["seq"] < e["seq"] < stop["seq"] for e in evs), "an arm moved while paused"
+    safe = {e["arm"]: e for e in evs if e["type"] == "safe_stop" and e["seq"] > stop["seq"]}
+    assert set(safe) == {"psm1", "psm2"} and not safe["psm2"].get("already_safe"), "the retractor lets go and retreats"
+    moves = [e for e in evs if e["type"] == "command" and e.get("arm") == "psm1" and e["seq"] > stop["seq"]]
+    assert safe["psm1"].get("already_safe") or moves, "psm1 stopped away from its safe pose must be taken there"
     end = next(e for e in evs if e["type"] == "subtask_end" and e["subtask"] == "dissect_calot_triangle")
     assert end["status"] == "aborted" and "stopped by the operator" in end["reason"]
     summary = json.loads((run.out / "summary.json").read_text())
