@@ -47,8 +47,7 @@ def merge(base: Any, override: Any) -> Any:
         for key, value in override.items():
             out[key] = merge(out[key], value) if key in out else copy.deepcopy(value)
             if isinstance(out, MarkedDict) and isinstance(override, MarkedDict):
-                out.key_marks[key] = override.key_mark_of(key)
-                out.value_marks[key] = override.mark_of(key)
+                out.set_marks(key, override.key_mark_of(key), override.mark_of(key))
         return out
     return copy.deepcopy(override)
 
@@ -110,11 +109,11 @@ class Composer:
                         expanded = copy.copy(item)
                         expanded["subtasks"] = subtasks
             if expanded is not item and out is None:  # the first change: copy what came before
-                out = MarkedList(items[:i], mark=items.mark)
-                out.item_marks = [items.mark_of(j) for j in range(i)]
+                out = MarkedList(mark=items.mark)
+                for j in range(i):
+                    out.add(items[j], items.mark_of(j))
             if out is not None:
-                out.append(expanded)
-                out.item_marks.append(items.mark_of(i))
+                out.add(expanded, items.mark_of(i))
         return items if out is None else out
 
     def _resolve(self, item: MarkedDict, kind: str, file: Path, loc: tuple, stack: tuple) -> Any:
@@ -176,9 +175,7 @@ class Composer:
         for k, v in item.items():
             if k in ("use", "with"):
                 continue
-            resolved[k] = copy.deepcopy(v)
-            resolved.key_marks[k] = item.key_mark_of(k)
-            resolved.value_marks[k] = item.mark_of(k)
+            resolved.set(k, copy.deepcopy(v), item.key_mark_of(k), item.mark_of(k))
         overrides = item.get("with")
         if overrides is None:
             return resolved
@@ -188,7 +185,8 @@ class Composer:
             return resolved
         if kind == "subtask":
             resolved["params"] = merge(resolved.get("params", MarkedDict(mark=wmark)), overrides)
-            resolved.value_marks.setdefault("params", wmark)
+            if not resolved.has_marks("params"):
+                resolved.set_marks("params", resolved.mark, wmark)
             return resolved
         subtasks = resolved.get("subtasks")
         by_id = {s["id"]: s for s in subtasks or [] if isinstance(s, MarkedDict) and isinstance(s.get("id"), str)}

@@ -93,7 +93,7 @@ RATE_KINDS = frozenset(("speed", "timeout", "jaw_speed"))
 """The kinds a speed param sets (a move too slow to finish in time included)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class MotionPlan:
     """Steps of one primitive and the state the arm is in afterwards."""
 
@@ -481,6 +481,34 @@ class ArmLimits:
         return problems, plan.end or state
 
 
+class _Queued:
+    """Queued steps, ``(plan order, tag, step index, step, state before it)`` each, kept in five
+    lists rather than one tuple per step: a workflow queues tens of thousands of steps, and every
+    full garbage collection would walk each tuple."""
+
+    __slots__ = ("orders", "tags", "indices", "steps", "states")
+
+    def __init__(self) -> None:
+        self.orders: list[int] = []
+        self.tags: list[object] = []
+        self.indices: list[int] = []
+        self.steps: list[Step] = []
+        self.states: list[ArmState] = []
+
+    def append(self, order: int, tag: object, index: int, step: Step, state: ArmState) -> None:
+        self.orders.append(order)
+        self.tags.append(tag)
+        self.indices.append(index)
+        self.steps.append(step)
+        self.states.append(state)
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def __getitem__(self, k: int) -> tuple[int, object, int, Step, ArmState]:
+        return self.orders[k], self.tags[k], self.indices[k], self.steps[k], self.states[k]
+
+
 class PlanBatch:
     """Checks many plans of one arm at once, with vectorised passes over all their steps.
 
@@ -499,10 +527,10 @@ class PlanBatch:
 
     def __init__(self, limits: ArmLimits):
         self.limits = limits
-        self._moves: list[tuple[int, object, int, Move, ArmState]] = []
-        """``(plan order, tag, step index, step, state before it)`` of every straight move."""
-        self._others: list[tuple[int, object, int, Step, ArmState]] = []
-        """The same for jaw moves and holds."""
+        self._moves = _Queued()
+        """Every straight move queued."""
+        self._others = _Queued()
+        """The jaw moves and holds queued."""
         self._order = 0
 
     def add(self, plan: MotionPlan, start: ArmState, tag: object) -> ArmState:
@@ -512,11 +540,11 @@ class PlanBatch:
         steps = plan.steps
         if len(steps) == 1 and plan.end is not None:  # most primitives: one step
             step = steps[0]
-            (self._moves if isinstance(step, Move) else self._others).append((order, tag, 0, step, state))
+            (self._moves if isinstance(step, Move) else self._others).append(order, tag, 0, step, state)
             return plan.end
         last = len(steps) - 1
         for i, step in enumerate(steps):
-            (self._moves if isinstance(step, Move) else self._others).append((order, tag, i, step, state))
+            (self._moves if isinstance(step, Move) else self._others).append(order, tag, i, step, state)
             if i < last or plan.end is None:  # the state after the last step is the plan's end
                 state = apply_step(step, state)
         return plan.end or state
@@ -530,8 +558,8 @@ class PlanBatch:
         found: list[tuple[int, object, int, Violation]] = []
         moves = self._moves
         if moves:
-            steps = [move[3] for move in moves]
-            starts = np.array([move[4].pose.position for move in moves], dtype=float)
+            steps = moves.steps
+            starts = np.array([state.pose.position for state in moves.states], dtype=float)
             ends = np.array([step.target.position for step in steps], dtype=float)
             bad = limits.segments_violations(starts, ends)
             if bad and not from_outside:
@@ -543,7 +571,7 @@ class PlanBatch:
             candidates = [moves[k] for k in limits.move_candidates(starts, ends, axes, speeds)]
         else:
             candidates = []
-        candidates += [self._others[k] for k in limits.scalar_candidates([other[3] for other in self._others])]
+        candidates += [self._others[k] for k in limits.scalar_candidates(self._others.steps)]
         for order, tag, i, step, state in candidates:
             found.extend((order, tag, i, msg) for msg in limits._scalar_violations(step, state))
         found.sort(key=lambda r: (r[0], r[2]))  # stable: a step's path problem stays first

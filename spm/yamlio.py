@@ -18,6 +18,7 @@ PyYAML's:
 from __future__ import annotations
 
 import copy
+import functools
 import re
 import sys
 from pathlib import Path
@@ -45,58 +46,107 @@ GENERATED = Mark("<generated>", 0, 0)
 """The mark of a container built in code, not read from a file."""
 
 
-class MarkedDict(dict):
-    """A dict that knows the :class:`Mark` of itself, of each key and of each value."""
+_as_mark = functools.partial(tuple.__new__, Mark)
+"""``_as_mark((file, line, column))``: the :class:`Mark` of a stored mark."""
 
-    __slots__ = ("mark", "key_marks", "value_marks")
-    mark: Mark
-    key_marks: dict[Any, Mark]
-    value_marks: dict[Any, Mark]
+
+class MarkedDict(dict):
+    """A dict that knows the :class:`Mark` of itself, of each key and of each value.
+
+    The marks are kept as plain tuples ``(file, line, column)``, which the garbage collector
+    stops tracking (it never does for a tuple subclass such as :class:`Mark`: a workflow has tens
+    of thousands of marks, and every full collection would walk them), and handed out as a
+    :class:`Mark`."""
+
+    __slots__ = ("_mark", "_marks")
+    _mark: tuple[str, int, int]
+    _marks: dict[Any, tuple[tuple[str, int, int], tuple[str, int, int]]]
+    """Each key's ``(key mark, value mark)``."""
 
     def __init__(self, mark: Mark | None = None):
         super().__init__()
-        self.mark = mark or GENERATED
-        self.key_marks = {}
-        self.value_marks = {}
+        self._mark = tuple(mark or GENERATED)
+        self._marks = {}
+
+    @property
+    def mark(self) -> Mark:
+        """Where the mapping itself is written."""
+        return _as_mark(self._mark)
 
     def mark_of(self, key: Any) -> Mark:
         """Where the value of ``key`` is written (the mapping itself if it has no such key)."""
-        return self.value_marks.get(key, self.mark)
+        marks = self._marks.get(key)
+        return _as_mark(marks[1] if marks is not None else self._mark)
 
     def key_mark_of(self, key: Any) -> Mark:
         """Where ``key`` itself is written (the mapping itself if it has no such key)."""
-        return self.key_marks.get(key, self.mark)
+        marks = self._marks.get(key)
+        return _as_mark(marks[0] if marks is not None else self._mark)
+
+    def has_marks(self, key: Any) -> bool:
+        """Whether ``key`` was written (it has marks of its own)."""
+        return key in self._marks
+
+    def set(self, key: Any, value: Any, key_mark: Mark, value_mark: Mark) -> None:
+        """``self[key] = value``, ``key`` written at ``key_mark`` and the value at ``value_mark``."""
+        self[key] = value
+        self._marks[key] = (tuple(key_mark), tuple(value_mark))
+
+    def set_marks(self, key: Any, key_mark: Mark, value_mark: Mark) -> None:
+        """Where ``key`` (already in the mapping) and its value are written."""
+        self._marks[key] = (tuple(key_mark), tuple(value_mark))
+
+    def __copy__(self) -> "MarkedDict":
+        new = type(self).__new__(type(self))
+        dict.update(new, self)
+        new._mark, new._marks = self._mark, dict(self._marks)
+        return new
 
     def __deepcopy__(self, memo: dict) -> "MarkedDict":
-        new = MarkedDict(mark=self.mark)
+        new = MarkedDict()
         for k, v in self.items():
             new[k] = copy.deepcopy(v, memo)
-        new.key_marks = dict(self.key_marks)
-        new.value_marks = dict(self.value_marks)
+        new._mark, new._marks = self._mark, dict(self._marks)
         return new
 
 
 class MarkedList(list):
-    """A list that knows the :class:`Mark` of itself and of each item."""
+    """A list that knows the :class:`Mark` of itself and of each item (kept as
+    :class:`MarkedDict` keeps them)."""
 
-    __slots__ = ("mark", "item_marks")
-    mark: Mark
-    item_marks: list[Mark]
+    __slots__ = ("_mark", "_item_marks")
+    _mark: tuple[str, int, int]
+    _item_marks: list[tuple[str, int, int]]
 
     def __init__(self, *args: Any, mark: Mark | None = None):
         super().__init__(*args)
-        self.mark = mark or GENERATED
-        self.item_marks = []
+        self._mark = tuple(mark or GENERATED)
+        self._item_marks = []
+
+    @property
+    def mark(self) -> Mark:
+        """Where the list itself is written."""
+        return _as_mark(self._mark)
 
     def mark_of(self, index: int) -> Mark:
         """Where item ``index`` is written (the list itself if it has no such item)."""
-        if 0 <= index < len(self.item_marks):
-            return self.item_marks[index]
-        return self.mark
+        if 0 <= index < len(self._item_marks):
+            return _as_mark(self._item_marks[index])
+        return _as_mark(self._mark)
+
+    def add(self, value: Any, mark: Mark) -> None:
+        """Append ``value``, written at ``mark``."""
+        self.append(value)
+        self._item_marks.append(tuple(mark))
+
+    def __copy__(self) -> "MarkedList":
+        new = MarkedList(self)
+        new._mark, new._item_marks = self._mark, list(self._item_marks)
+        return new
 
     def __deepcopy__(self, memo: dict) -> "MarkedList":
-        new = MarkedList((copy.deepcopy(v, memo) for v in self), mark=self.mark)
-        new.item_marks = list(self.item_marks)
+        new = MarkedList(copy.deepcopy(v, memo) for v in self)
+        new._mark, new._item_marks = self._mark, list(self._item_marks)
         return new
 
 
@@ -116,7 +166,7 @@ def locate(root: Any, path: tuple[str | int, ...]) -> Mark:
         if isinstance(node, MarkedDict) and part in node:
             mark = node.mark_of(part)
             node = node[part]
-        elif isinstance(node, MarkedDict) and isinstance(part, str) and part in node.key_marks:
+        elif isinstance(node, MarkedDict) and isinstance(part, str) and node.has_marks(part):
             mark = node.key_mark_of(part)
             break
         elif isinstance(node, MarkedList) and isinstance(part, int) and 0 <= part < len(node):
@@ -234,7 +284,7 @@ class _Frame:
         self.size = 1
         self.anchor = anchor
         self.key: Any = None
-        self.key_mark: Mark | None = None
+        self.key_mark: tuple[str, int, int] | None = None
         self.has_key = False
 
 
@@ -259,12 +309,13 @@ class _Builder:
         self.alias_values = 0
         self.root: Any = None
 
-    def mark(self, event: Any) -> Mark:
+    def mark(self, event: Any) -> tuple[str, int, int]:
+        """Where ``event`` begins, as the containers keep it: ``(file, line, column)``, 1-based."""
         m = event.start_mark
-        return Mark(self.file, m.line + 1, m.column + 1)
+        return (self.file, m.line + 1, m.column + 1)
 
-    def fail(self, mark: Mark, message: str, loc: str = "") -> None:
-        self.errors.append(Diagnostic.at(mark, loc, message))
+    def fail(self, mark: tuple[str, int, int], message: str, loc: str = "") -> None:
+        self.errors.append(Diagnostic.at(_as_mark(mark), loc, message))
         self.fatal = True
 
     def loc(self) -> str:
@@ -340,10 +391,10 @@ class _Builder:
         if frame.anchor is not None:
             self.open_anchors.discard(frame.anchor)
             self.anchors[frame.anchor] = (frame.value, frame.size)
-        self.add(frame.value, frame.value.mark, frame.size)
+        self.add(frame.value, frame.value._mark, frame.size)
 
     # -- placing a value --------------------------------------------------------------------
-    def add(self, value: Any, mark: Mark, size: int, is_key_candidate: bool = False, style: str | None = None) -> None:
+    def add(self, value: Any, mark: tuple[str, int, int], size: int, is_key_candidate: bool = False, style: str | None = None) -> None:
         """Put ``value`` (written at ``mark``, ``size`` values) into the collection being built."""
         if not self.stack:
             self.root = value
@@ -352,7 +403,7 @@ class _Builder:
         frame.size += size
         if not frame.is_map:
             frame.value.append(value)
-            frame.value.item_marks.append(mark)
+            frame.value._item_marks.append(mark)
             return
         if not frame.has_key:
             frame.has_key, frame.key_mark, frame.key = True, mark, _SKIP  # the key is not in self.loc() yet
@@ -362,10 +413,9 @@ class _Builder:
         if key is not _SKIP:
             mapping = frame.value
             mapping[key] = value
-            mapping.key_marks[key] = frame.key_mark
-            mapping.value_marks[key] = mark
+            mapping._marks[key] = (frame.key_mark, mark)
 
-    def key(self, frame: _Frame, key: Any, mark: Mark, is_scalar: bool, style: str | None) -> Any:
+    def key(self, frame: _Frame, key: Any, mark: tuple[str, int, int], is_scalar: bool, style: str | None) -> Any:
         """``key`` if it can be one of ``frame``'s keys, else :data:`_SKIP` with the problem recorded."""
         mapping = frame.value
         if not is_scalar or isinstance(key, (MarkedDict, MarkedList)):
@@ -375,43 +425,86 @@ class _Builder:
             self.fail(mark, "merge keys (<<) are not supported: write the keys out, or share them with 'use:'", self.loc())
             return _SKIP
         if key in mapping:
-            first = mapping.key_marks[key]
+            first_line = mapping._marks[key][0][1]
             frame.key = key
-            self.errors.append(Diagnostic.at(mark, self.loc(), f"duplicate key '{key}' (first defined at line {first.line})"))
+            self.errors.append(Diagnostic.at(_as_mark(mark), self.loc(), f"duplicate key '{key}' (first defined at line {first_line})"))
             return _SKIP
         return key
 
 
-_START, _END = (yaml.MappingStartEvent, yaml.SequenceStartEvent), (yaml.MappingEndEvent, yaml.SequenceEndEvent)
+_UNSEEN = object()
 
 
 def _build(text: str, file: str) -> tuple[Any, _Builder]:
-    """Read the one document of ``text``; raises :class:`yaml.YAMLError` on a syntax error."""
+    """Read the one document of ``text``; raises :class:`yaml.YAMLError` on a syntax error.
+
+    The events of most nodes (an untagged scalar or collection without an anchor, a key that is
+    a new plain string) are placed here, inline: this loop runs for every node of the file. Any
+    other goes through :class:`_Builder`'s methods, which check everything."""
     builder = _Builder(file)
     parser = CParser(text)
     get_event = parser.get_event
-    scalar, alias, start, end = builder.scalar, builder.alias, builder.start, builder.end
+    stack = builder.stack
+    plain_values: dict[str, Any] = {}
+    """Each plain scalar's value, by its text, resolved once (workflows repeat most of them)."""
     ScalarEvent, AliasEvent, MappingStartEvent, SequenceStartEvent = yaml.ScalarEvent, yaml.AliasEvent, yaml.MappingStartEvent, yaml.SequenceStartEvent
     MappingEndEvent, SequenceEndEvent = yaml.MappingEndEvent, yaml.SequenceEndEvent
     try:
         get_event()  # the stream's start
-        first = get_event()
-        if isinstance(first, yaml.StreamEndEvent):
-            builder.fail(Mark(file, 1, 1), "the file is empty")
+        if isinstance(get_event(), yaml.StreamEndEvent):
+            builder.fail((file, 1, 1), "the file is empty")
             return None, builder
         while True:
             event = get_event()
             kind = type(event)
             if kind is ScalarEvent:
-                scalar(event)
+                value, style = event.value, event.style
+                if event.tag is not None or event.anchor is not None or len(value) > MAX_SCALAR_CHARS:
+                    builder.scalar(event)
+                    continue
+                if style == "":
+                    resolved = plain_values.get(value, _UNSEEN)
+                    if resolved is _UNSEEN:
+                        try:
+                            resolved = plain_values[value] = _plain(value)
+                        except _ScalarError:
+                            builder.scalar(event)
+                            continue
+                    value = resolved
+                elif _CONTROL.search(value) is not None:
+                    builder.scalar(event)
+                    continue
+                m = event.start_mark
+                mark = (file, m.line + 1, m.column + 1)
+                frame = stack[-1] if stack else None
+                if frame is None or (frame.is_map and not frame.has_key and (type(value) is not str or value == "<<" or value in frame.value)):
+                    builder.add(value, mark, 1, is_key_candidate=True, style=style)  # the root, or a key to check
+                    continue
+                frame.size += 1
+                container = frame.value
+                if not frame.is_map:
+                    container.append(value)
+                    container._item_marks.append(mark)
+                elif not frame.has_key:  # a new plain string key
+                    frame.has_key, frame.key, frame.key_mark = True, value, mark
+                else:
+                    frame.has_key = False
+                    key = frame.key
+                    if key is not _SKIP:
+                        container[key] = value
+                        container._marks[key] = (frame.key_mark, mark)
             elif kind is MappingEndEvent or kind is SequenceEndEvent:
-                end()
-            elif kind is MappingStartEvent:
-                start(event, True)
-            elif kind is SequenceStartEvent:
-                start(event, False)
+                builder.end()
+            elif kind is MappingStartEvent or kind is SequenceStartEvent:
+                is_map = kind is MappingStartEvent
+                if event.tag is not None or event.anchor is not None or len(stack) >= MAX_DEPTH:
+                    builder.start(event, is_map)
+                    continue
+                m = event.start_mark
+                mark = (file, m.line + 1, m.column + 1)
+                stack.append(_Frame(MarkedDict(mark) if is_map else MarkedList(mark=mark), is_map, None))
             elif kind is AliasEvent:
-                alias(event)
+                builder.alias(event)
             else:  # the document's end
                 break
         after = get_event()
