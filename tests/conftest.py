@@ -72,6 +72,27 @@ setup:
 """
 
 
+TWO_ARM = """
+id: proc
+phases:
+  - id: p
+    subtasks:
+      - id: hold_tissue
+        type: retraction
+        arm: psm2
+        params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
+      - id: probe
+        type: sequence
+        arm: psm1
+        after: [hold_tissue]
+        primitives:
+          - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}
+          - penetrate: {depth_mm: 3, speed_mm_s: 2}
+          - retreat: {speed_mm_s: 20}
+"""
+"""A procedure body: psm2 retracts and holds, then psm1 probes and penetrates (for ``workflow``)."""
+
+
 def workflow(body: str, setup: str = SETUP) -> str:
     """``spm: 1`` + a procedure body (indented under ``procedure:``) + the standard two-arm setup."""
     return "spm: 1\nprocedure:\n" + textwrap.indent(textwrap.dedent(body).strip("\n"), "  ") + "\n" + setup.lstrip("\n")

@@ -31,26 +31,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, SETUP, run_spm, workflow
+from conftest import ROOT, SETUP, TWO_ARM, run_spm, workflow
 
-TWO_ARM = """
-id: proc
-phases:
-  - id: p
-    subtasks:
-      - id: hold_tissue
-        type: retraction
-        arm: psm2
-        params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
-      - id: probe
-        type: sequence
-        arm: psm1
-        after: [hold_tissue]
-        primitives:
-          - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}
-          - penetrate: {depth_mm: 3, speed_mm_s: 2}
-          - retreat: {speed_mm_s: 20}
-"""
 SAFE_POSITION_MM = [0, 0, -40]
 """Both arms' ``safe_pose`` in conftest's SETUP."""
 

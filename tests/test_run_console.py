@@ -7,27 +7,7 @@ import re
 import subprocess
 import sys
 
-from conftest import ROOT, SETUP, events, run_spm, workflow
-
-TWO_ARM = """
-id: proc
-phases:
-  - id: p
-    subtasks:
-      - id: hold_tissue
-        type: retraction
-        arm: psm2
-        params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
-      - id: probe
-        type: sequence
-        arm: psm1
-        after: [hold_tissue]
-        primitives:
-          - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}
-          - penetrate: {depth_mm: 3, speed_mm_s: 2}
-          - retreat: {speed_mm_s: 20}
-"""
-
+from conftest import ROOT, SETUP, TWO_ARM, events, run_spm, workflow
 
 def test_each_arm_safe_stop_line_carries_its_own_reason(write, tmp_path):
     """psm1's move times out: its safe stop says the timeout; the retractor psm2, which did nothing
