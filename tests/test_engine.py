@@ -75,7 +75,9 @@ def test_simulated_time_runs_faster_than_real_time(tmp_path):
     result = Engine(wf, tmp_path / "run", seed=1).run()
     assert result.exit_code == 0
     ev = events(tmp_path / "run")
-    assert ev[-1]["t_sim_s"] > 10 * ev[-1]["t_wall_s"]
+    # the dry run never waits in real time: its clock runs ahead of the wall's (how far ahead is a
+    # speed figure, for bench/, not a unit test: 8x under a load of 10 on 2 cores, 10x+ idle)
+    assert ev[-1]["t_sim_s"] > 2 * ev[-1]["t_wall_s"]
 
 
 def test_move_timeout_aborts_with_arms_safe_and_record_complete(write, tmp_path):
