@@ -34,11 +34,20 @@ imported in the worker: a spawned worker has not imported it yet when its initia
 
 
 def _worker_init() -> None:
-    """A pool worker: Ctrl-C is the parent's to handle; one thread per library."""
+    """A pool worker: Ctrl-C is the parent's to handle; one thread per library; a session of its
+    own. Linux shares the CPU between sessions first (``sched_autogroup``): in the parent's session
+    all the workers together would get one session's share on a machine busy with other work, as
+    if there were one worker; each in its own session gets what a separate job would (so do Ray's
+    workers, which the raylet starts). The parent still ends them (``_stop``) and a worker whose
+    parent is gone exits when its call queue closes."""
     import os
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.update(ONE_THREAD)
+    try:
+        os.setsid()
+    except OSError:  # already a session leader (not for a spawned process); nothing to gain
+        pass
 
 
 class PoolExecutor:
