@@ -333,7 +333,8 @@ class Engine:
 
     def _hand_over_on_console(self, sub: ValidSubtask, what: str, why: str) -> tuple[bool, str]:
         """Wait (every arm holding) until the operator confirms or declines the hand-over on the
-        console, or stops the run."""
+        console, or stops the run. The wait is a safe point: a pause asked meanwhile is held (and
+        recorded) here, and the answer is taken after the resume."""
         assert self.operator is not None and self.backend is not None
         for arm in self.arms.values():
             arm.arm.hold()
@@ -341,7 +342,7 @@ class Engine:
         answer = None
         while answer is None and self.operator.stop_reason is None:
             wait_a_slice(self.backend.clock)
-            self._record_operator_actions()
+            self._hold_while_paused()
             answer = self.operator.hand_over_answer()
         self._record_operator_actions()
         if answer is None:
