@@ -1,5 +1,5 @@
 """Sweep functions of the simulated phantom scene (a built-in plugin, ``spm_register_sweep_functions``;
-beside :mod:`backends.phantom`, not in it, so that loading the plugins imports no OpenCV):
+beside :mod:`spm_builtins.backends.phantom`, not in it, so that loading the plugins imports no OpenCV):
 
 - ``line_clicks`` (derive): where the surgeon would click for this sample's phantom — the true
   line's ends projected into the left image of the camera, plus the sampled click noise, rounded
@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.sweep.functions import SweepFunction, SweepMeasure
 
 
@@ -31,7 +31,7 @@ class LineClicksParams(StrictModel):
 
 def true_line_px(phantom_params: dict, camera: dict) -> tuple[np.ndarray, np.ndarray]:
     """The true line's end points (px) in the left image of the phantom as the run first sees it."""
-    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+    from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 
     phantom = Phantom(PhantomParams.model_validate(phantom_params))
     rig = StereoRigParams(image_size_px=list(camera.get("image_size_px", [640, 480])), focal_px=camera.get("focal_px", 800.0), baseline_mm=camera.get("baseline_mm", 5.0))

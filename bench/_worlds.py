@@ -25,14 +25,14 @@ import numpy as np
 from _common import point_to_polyline, table
 from _paper_method import paper_profile
 
-from backends.phantom import Phantom, StereoRigParams, render
-from backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_650, PAPER_RIG_1200
-from backends.phantom.worlds import phantom_for_rig
+from spm_builtins.backends.phantom import Phantom, StereoRigParams, render
+from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_650, PAPER_RIG_1200
+from spm_builtins.backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
-from subtasks.blunt_dissection.perception import DissectionPerceptionParams
-from subtasks.blunt_dissection.uncertainty import ErrorModel
-from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
+from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel
+from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
 HIT_MM = ErrorModel().hit_radius_mm
 FAR_MM = 3.0
@@ -64,8 +64,8 @@ GEOMETRIES = ("ideal", "asymmetric", "curved")
 
 
 def texture_splits() -> dict[str, tuple[str, ...]]:
-    """{"tune": (...), "held_out": (...)} from backends.phantom.photos."""
-    from backends.phantom.photos import HELD_OUT_TEXTURES, TUNE_TEXTURES
+    """{"tune": (...), "held_out": (...)} from spm_builtins.backends.phantom.photos."""
+    from spm_builtins.backends.phantom.photos import HELD_OUT_TEXTURES, TUNE_TEXTURES
 
     return {"tune": tuple(TUNE_TEXTURES), "held_out": tuple(HELD_OUT_TEXTURES)}
 
@@ -136,7 +136,7 @@ def render_case(case: Case, ph: Phantom):
     rig = rig_by_name(case.rig).params
     rng = np.random.default_rng(case.seed)
     if case.renderer == "pybullet":
-        from backends.pybullet.phantom_render import render_pybullet
+        from spm_builtins.backends.pybullet.phantom_render import render_pybullet
 
         return render_pybullet(ph, rig, rng)
     return render(ph, rig, rng)
@@ -269,7 +269,7 @@ def print_tables(rows: list[dict]) -> None:
 def fit_error_model(rows: list[dict]) -> dict:
     """Least-squares weights of the expected-error model on TUNE cases: target_mm^2 ~ a^2 D^2 +
     b^2 L^2 + c^2, with D and L the model's depth and lateral terms at unit weight."""
-    from subtasks.blunt_dissection.uncertainty import ErrorModel
+    from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel
 
     m = ErrorModel()
     use = [r for r in rows if r["split"] == "tune" and r.get("expected_error") and r["expected_error"].get("depth_mm") is not None]

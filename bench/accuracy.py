@@ -34,7 +34,7 @@ What it measures
 
 The SGBM search range of the phantom experiments comes from the expected depth range
 (distance +- ``--depth-margin-mm``) through
-:func:`subtasks.blunt_dissection.pipeline.disparity_range`. DissectionPipeline.locate matches only the
+:func:`spm_builtins.subtasks.blunt_dissection.pipeline.disparity_range`. DissectionPipeline.locate matches only the
 band around the line (``roi_only``, the default); experiment 1 also runs StereoPipeline on the full
 frame to measure depth over the whole plane.
 
@@ -78,14 +78,14 @@ from _common import (
     table,
 )
 
-from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm.perception.calibration import StereoCalibration
 from spm.perception.confidence import region_confidence
 from spm.perception.disparity import compute_disparity
 from spm.perception.params import DisparityParams, StereoParams
 from spm.perception.rectify import Rectifier
 from spm.perception.stereo import StereoPipeline
-from subtasks.blunt_dissection.pipeline import (
+from spm_builtins.subtasks.blunt_dissection.pipeline import (
     BluntDissectionPerceptionParams,
     DissectionPipeline,
     disparity_range,

@@ -97,10 +97,10 @@ def baseline(pings: int) -> list[float]:
 
 def backend_latency(moves: int, state_s: float) -> dict:
     from spm.geometry import Pose
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
 
-    from backends.dvrk.backend import DvrkBackend
-    from backends.dvrk.options import DvrkOptions
+    from spm_builtins.backends.dvrk.backend import DvrkBackend
+    from spm_builtins.backends.dvrk.options import DvrkOptions
 
     b = DvrkBackend(SetupSpec.model_validate({"arms": {"psm1": {}}}), DvrkOptions(watchdog_max_age_s=0.5))
     b.start()
@@ -157,7 +157,7 @@ def main() -> int:
         wait_for(lambda: subprocess.run(["true"]).returncode == 0 and _connects(port), 10, "rosmaster")
         procs.append(subprocess.Popen([sys.executable, "-m", "spm.cli.main", "dvrk-sim", "--arms", "PSM1"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         procs.append(subprocess.Popen([sys.executable, "-c", ECHO], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from backends.dvrk.ros1.node import ensure_node
+        from spm_builtins.backends.dvrk.ros1.node import ensure_node
 
         import rosgraph
 

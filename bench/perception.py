@@ -31,14 +31,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
-from backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_1200
-from backends.phantom.worlds import phantom_for_rig
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_1200
+from spm_builtins.backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.disparity import matcher
 from spm.perception.params import DisparityParams, StereoParams
-from subtasks.blunt_dissection.perception import DissectionPerceptionParams
-from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
+from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class Setup:
     depth_range_mm: tuple[float, float]
     cross_half_width_px: int | None = None
     fitted_phantom: bool = False
-    """A phantom sized to the rig's view (backends.phantom.worlds.phantom_for_rig); False: the
+    """A phantom sized to the rig's view (spm_builtins.backends.phantom.worlds.phantom_for_rig); False: the
     default 100 x 80 mm phantom of the paper's experiments."""
 
 

@@ -64,7 +64,7 @@ def steps_per_s(step, n: int) -> float:
 
 
 def bench_physics(n: int) -> dict:
-    from backends.pybullet.world import World
+    from spm_builtins.backends.pybullet.world import World
 
     empty = World(120.0)
     bare_empty = steps_per_s(empty.client.stepSimulation, n)
@@ -96,8 +96,8 @@ def bench_physics(n: int) -> dict:
 
 
 def bench_render(n: int) -> dict:
-    from backends.pybullet.camera import projection_matrix, view_matrix
-    from backends.pybullet.world import World
+    from spm_builtins.backends.pybullet.camera import projection_matrix, view_matrix
+    from spm_builtins.backends.pybullet.world import World
 
     empty = World(120.0)
     c = empty.client
@@ -147,8 +147,8 @@ def bench_tracking() -> list[dict]:
 
 
 def bench_scenario() -> dict:
-    from spm.engine import Engine
-    from spm.validate import validate_file
+    from spm.run.engine import Engine
+    from spm.plan.validate import validate_file
 
     out = {}
     for backend in ("pybullet", "dry-run"):
@@ -181,9 +181,9 @@ def _retract_at_the_flap(doc: dict) -> None:
     """Make the workflow's retraction grasp the top layer's flap where it lies on this variant's
     phantom: the flap is part of the tissue (plane (u, v), so it turns with the phantom), and the
     surgeon has the retractor grasp it there (in psm2's base frame)."""
-    from backends.phantom import Phantom, PhantomParams
-    from backends.phantom.scene import SceneSpec
-    from backends.pybullet.options import TissueOptions
+    from spm_builtins.backends.phantom import Phantom, PhantomParams
+    from spm_builtins.backends.phantom.scene import SceneSpec
+    from spm_builtins.backends.pybullet.options import TissueOptions
 
     scene = SceneSpec.model_validate(doc["setup"]["scene"])
     u, v = TissueOptions().top_layer_uv_mm
@@ -197,8 +197,8 @@ def _retract_at_the_flap(doc: dict) -> None:
 def bench_variants(n: int) -> list[dict]:
     import yaml
 
-    from spm.engine import Engine
-    from spm.validate import validate_file
+    from spm.run.engine import Engine
+    from spm.plan.validate import validate_file
 
     sc_mod = _scenario_module()
     base = yaml.safe_load((ROOT / "workflows" / "cholecystectomy.yaml").read_text())

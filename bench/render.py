@@ -36,8 +36,8 @@ import time
 import cv2
 import numpy as np
 
-from backends.phantom import Phantom, PhantomParams, StereoRigParams
-from backends.phantom.renderer import StereoRenderer
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams
+from spm_builtins.backends.phantom.renderer import StereoRenderer
 
 TEXTURES = ("checkerboard", "kraft", "tissue", "plain", "specular")
 TARGET_MS = 100.0
@@ -103,7 +103,7 @@ def table(report: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Benchmark backends.phantom.render per texture.")
+    ap = argparse.ArgumentParser(description="Benchmark spm_builtins.backends.phantom.render per texture.")
     ap.add_argument("--textures", default=",".join(TEXTURES), help="comma-separated textures (default: %(default)s)")
     ap.add_argument("--repeat", type=int, default=20, help="renders per measurement (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON object (no table)")

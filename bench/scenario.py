@@ -79,7 +79,7 @@ ROOT = Path(__file__).resolve().parent.parent
 WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
 GOAL_FALSE_SUCCESS = 0.01
 TEXTURES = ("tissue", "kraft", "checkerboard", "photo:porcine_opencas", "photo:grass", "photo:retina")
-"""Procedural textures and three real photographs the finder is never tuned on (backends.phantom.photos.HELD_OUT_TEXTURES)."""
+"""Procedural textures and three real photographs the finder is never tuned on (spm_builtins.backends.phantom.photos.HELD_OUT_TEXTURES)."""
 ROTATION_DEG = (0.0, 60.0)
 DISTANCE_MM = (300.0, 450.0)
 CLICK_NOISE_PX = 3.0
@@ -126,7 +126,7 @@ def draw_scenarios(n: int, seed: int) -> list[dict]:
 
 def true_line_px(phantom_params: dict, camera: dict) -> tuple[np.ndarray, np.ndarray]:
     """The true line's end points in the left image of the phantom as the run will first see it."""
-    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+    from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 
     phantom = Phantom(PhantomParams.model_validate(phantom_params))
     rig = StereoRigParams(image_size_px=list(camera["image_size_px"]), focal_px=camera["focal_px"], baseline_mm=camera["baseline_mm"])
@@ -253,8 +253,8 @@ def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dic
 
 def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides: dict | None = None) -> dict:
     from spm.diagnostics import WorkflowError
-    from spm.engine import Engine
-    from spm.validate import validate_file
+    from spm.run.engine import Engine
+    from spm.plan.validate import validate_file
 
     doc, setting = make_variant(base, sc, fixed_mounts, overrides)
     folder = work / f"scenario_{sc['index']:03d}"
@@ -522,7 +522,7 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = [sc for sc in scenarios if sc["index"] in keep]
     work = Path(tempfile.mkdtemp(prefix="spm-scenario-")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
-    from backends.phantom import PhantomParams
+    from spm_builtins.backends.phantom import PhantomParams
 
     config = {
         "workflow": str(WORKFLOW.relative_to(ROOT)),

@@ -59,7 +59,7 @@ import yaml
 from yaml._yaml import CParser
 
 from spm.diagnostics import WorkflowError
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "workflows" / "cholecystectomy.yaml"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from spm.models import PositiveFloat
-from spm.planning import ArmState, JawMove, MotionPlan
+from spm.model.workflow import PositiveFloat
+from spm.plan.motion import ArmState, JawMove, MotionPlan
 from spm.primitive import PlanInput, PrimitiveParams, PrimitivePlugin
 
 

@@ -10,8 +10,8 @@ import numpy as np
 from pydantic import Field
 
 from spm.geometry import Pose
-from spm.models import NonNegativeFloat, PositiveFloat, Vec3
-from spm.planning import ArmState, Dwell, MotionPlan, Move
+from spm.model.workflow import NonNegativeFloat, PositiveFloat, Vec3
+from spm.plan.motion import ArmState, Dwell, MotionPlan, Move
 from spm.primitive import PlanInput, PrimitiveParams, PrimitivePlugin
 
 

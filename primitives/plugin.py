@@ -2,8 +2,8 @@
 
 from spm.hookspecs import hookimpl
 
-from primitives.jaw import CloseJaw, Grasp, OpenJaw, Release
-from primitives.motion import Hold, MoveRelative, MoveTo, PullOut, Penetrate, Retreat
+from spm_builtins.primitives.jaw import CloseJaw, Grasp, OpenJaw, Release
+from spm_builtins.primitives.motion import Hold, MoveRelative, MoveTo, PullOut, Penetrate, Retreat
 
 PRIMITIVES = (MoveTo, MoveRelative, Penetrate, PullOut, OpenJaw, CloseJaw, Grasp, Release, Retreat, Hold)
 

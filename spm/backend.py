@@ -41,7 +41,7 @@ protocol                    on          capability                   what spm do
 
 Whether the backend drives real hardware is the plugin's :attr:`BackendPlugin.drives_hardware`:
 on hardware every surgeon hand-over waits for the operator unless ``spm run --yes`` says not to
-(:mod:`spm.handover`). ``spm.testing.backend_conformance`` checks a plugin against all of this.
+(:mod:`spm.run.handover`). ``spm.testing.backend_conformance`` checks a plugin against all of this.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ from spm.geometry import Pose, move_duration  # noqa: F401 - move_duration is pa
 if TYPE_CHECKING:
     from pydantic import BaseModel
 
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
     from spm.perception.calibration import StereoCalibration
 
 
@@ -255,7 +255,7 @@ class Backend(Protocol):
 @runtime_checkable
 class SafeStopBracketing(Protocol):
     """An arm that latches faults (refusing every command after one, as the dVRK backend does) lets
-    the guarded arm's safe stop through: :meth:`spm.guarded_arm.GuardedArm.safe_stop` calls
+    the guarded arm's safe stop through: :meth:`spm.run.guarded_arm.GuardedArm.safe_stop` calls
     ``begin_safe_stop()`` before its first command and ``end_safe_stop()`` after its last (also
     when one failed); the commands between them are the safe stop's, and only those."""
 
@@ -271,7 +271,7 @@ class GraspSensing(Protocol):
     def holding_lost(self) -> str | None:
         """Why jaws that were told to hold tissue can no longer be trusted to, or None while they
         can. Asked only while the guarded arm believes it holds something
-        (:meth:`spm.guarded_arm.GuardedArm.sense_grasp`); a reason ends the grasp."""
+        (:meth:`spm.run.guarded_arm.GuardedArm.sense_grasp`); a reason ends the grasp."""
 
 
 @runtime_checkable

@@ -34,7 +34,7 @@ def rotation_aligning_z(direction: np.ndarray, x_hint: np.ndarray | None = None)
 
     Lengths are taken with :func:`math.hypot`, which does not overflow (a direction of 1e305 m is
     still a direction). A direction that is zero or not finite has no rotation: the matrix is then
-    all NaN, which the limit checks refuse (:meth:`spm.planning.ArmLimits.orientation_violations`)."""
+    all NaN, which the limit checks refuse (:meth:`spm.plan.motion.ArmLimits.orientation_violations`)."""
     zx, zy, zz = _floats(direction)  # scalar maths: this runs for every planned move
     n = math.hypot(zx, zy, zz)
     if not 0.0 < n < math.inf:

@@ -63,7 +63,7 @@ def spm_register_primitives(register: Register[PrimitivePlugin]) -> None:
 
     Call ``register(primitive)`` with an instance of :class:`spm.primitive.PrimitivePlugin`.
     ``primitive.name`` is the key used in a ``primitives:`` list; ``primitive.Params`` validates
-    its params; ``primitive.plan`` must return a :class:`spm.planning.MotionPlan` computed from the
+    its params; ``primitive.plan`` must return a :class:`spm.plan.motion.MotionPlan` computed from the
     arm's state alone, without moving anything, so that it can be checked before execution.
     """
 

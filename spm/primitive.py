@@ -1,6 +1,6 @@
 """The base of motion primitives: a params model, a plan checkable before motion, and execution.
 
-A primitive never moves an arm itself: it returns a :class:`~spm.planning.MotionPlan`; the engine
+A primitive never moves an arm itself: it returns a :class:`~spm.plan.motion.MotionPlan`; the engine
 checks it against the arm's limits and executes it step by step through a guarded arm.
 """
 
@@ -11,12 +11,12 @@ from typing import Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict
 
-from spm.models import StrictModel
-from spm.planning import ArmLimits, ArmState, MotionPlan
+from spm.model.workflow import StrictModel
+from spm.plan.motion import ArmLimits, ArmState, MotionPlan
 
 
 class PrimitiveParams(StrictModel):
-    """A base for primitives' params: a :class:`~spm.models.StrictModel` that is frozen.
+    """A base for primitives' params: a :class:`~spm.model.workflow.StrictModel` that is frozen.
 
     A frozen params object can be shared: validation then checks each distinct set of plain
     params once per workflow (``close_jaw: {}`` or ``open_jaw: {angle_deg: 40}`` written a

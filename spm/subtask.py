@@ -2,7 +2,7 @@
 declarative state machine that the engine drives.
 
 A subtask plugin declares its own states and transitions (``transitions``' dict form). The engine
-adds, for every plugin, the same safety tail (see :mod:`spm.machine`): from any working state the
+adds, for every plugin, the same safety tail (see :mod:`spm.run.machine`): from any working state the
 engine's triggers ``fail``, ``abort`` and ``refuse`` lead to ``safe_stop``, which stops the arms
 (jaws as configured, retreat) and then ends in ``fault``, ``aborted`` or ``refused``; ``done`` is
 success.
@@ -18,7 +18,7 @@ handler raises, never returns a tail trigger:
 
 Either way the engine records the reason and takes the subtask through ``safe_stop``. A trigger the
 machine does not know, or a machine that ticks without commanding an arm, capturing a frame or
-waiting on the clock (:mod:`spm.stall`), also ends in ``safe_stop`` as ``failed``.
+waiting on the clock (:mod:`spm.run.stall`), also ends in ``safe_stop`` as ``failed``.
 """
 
 from __future__ import annotations
@@ -29,14 +29,14 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 from pydantic import BaseModel, ValidationError
 
 from spm.diagnostics import Loc, Mark
-from spm.models import SubtaskSpec
-from spm.planning import ArmLimits
+from spm.model.workflow import SubtaskSpec
+from spm.plan.motion import ArmLimits
 from spm.primitive import PrimitivePlugin
 
 if TYPE_CHECKING:
-    from spm.execution import RunContext
-    from spm.origins import FromParam
-    from spm.registry import Registry
+    from spm.run.execution import RunContext
+    from spm.plan.origins import FromParam
+    from spm.plugins.registry import Registry
 
 
 class Refusal(Exception):
@@ -59,7 +59,7 @@ class PrimitiveCall:
     mark: Mark
     origins: tuple[tuple[str, str], ...] = ()
     """For a call a plugin built: ``(primitive field, subtask param)`` pairs it named with
-    ``from_param`` (see :meth:`PlanContext.call` and :mod:`spm.origins`)."""
+    ``from_param`` (see :meth:`PlanContext.call` and :mod:`spm.plan.origins`)."""
 
 
 @dataclass(frozen=True)
@@ -109,9 +109,9 @@ class PlanContext:
         it leaves out are matched by value: ``speed_mm_s=p.speed_mm_s`` (same name, same value) or
         ``angle_deg=p.open_jaw_deg`` (the only param in degrees with that value) need no naming; a computed
         value does (``position_mm=approach, from_param={"position_mm": "grasp_point_mm"}``).
-        Problems of a field with no origin point at the subtask. See :mod:`spm.origins`.
+        Problems of a field with no origin point at the subtask. See :mod:`spm.plan.origins`.
         """
-        from spm.origins import declared_origins, origin_of
+        from spm.plan.origins import declared_origins, origin_of
 
         primitive = self.registry.primitive(name)
         if primitive is None:
@@ -218,7 +218,7 @@ class SubtaskPlugin:
         return self.run_class(self, ctx)
 
     def describe(self) -> dict:
-        from spm.machine import mermaid
+        from spm.run.machine import mermaid
 
         return {
             "kind": "subtask",

@@ -55,8 +55,8 @@ def _sloppy_plugin():
     said to sense grasps and cannot; the second stop() raises."""
     import math
 
-    from backends.dryrun.arm import DryRunArm, DryRunJaw
-    from backends.dryrun.plugin import DryRun, DryRunBackend
+    from spm_builtins.backends.dryrun.arm import DryRunArm, DryRunJaw
+    from spm_builtins.backends.dryrun.plugin import DryRun, DryRunBackend
     from spm.backend import MoveTimeout, State
 
     class DegreeJaw(DryRunJaw):
@@ -136,7 +136,7 @@ def test_the_suite_catches_a_backend_that_breaks_the_contract():
 
 
 def test_a_plugin_declaration_that_breaks_the_contract_is_caught():
-    from backends.dryrun.plugin import DryRun
+    from spm_builtins.backends.dryrun.plugin import DryRun
 
     with pytest.raises(ValueError, match=r"Odd.capabilities: unknown capability 'teleportation' \(known: cartesian, jaw, "):
         class Odd(DryRun):  # noqa: F841 - the class statement is the test

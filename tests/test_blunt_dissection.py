@@ -21,8 +21,8 @@ import pytest
 import yaml
 
 from conftest import MARK, ROOT, events, marked_line, run_spm
-from spm.engine import Engine
-from spm.validate import validate_file
+from spm.run.engine import Engine
+from spm.plan.validate import validate_file
 
 SCENARIO = ROOT / "workflows" / "cholecystectomy.yaml"
 SAFE_MM = [0.0, 0.0, -40.0]

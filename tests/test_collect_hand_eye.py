@@ -20,7 +20,7 @@ from spm.calibration.collect import CollectSettings, collect_hand_eye, find_boar
 from spm.calibration.hand_eye import load_hand_eye
 from spm.calibration.stereo import Board
 from spm.geometry import Pose
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 WF = ROOT / "workflows" / "cholecystectomy.yaml"
 

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from subtasks.blunt_dissection.operator_line import track_line
+from spm_builtins.subtasks.blunt_dissection.operator_line import track_line
 
 LINE = ([219.0, 241.0], [420.0, 238.0])
 

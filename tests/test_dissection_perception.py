@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
-from subtasks.blunt_dissection.perception import (
+from spm_builtins.subtasks.blunt_dissection.perception import (
     DissectionPerceptionParams,
     locate_dissection,
 )
-from subtasks.blunt_dissection.signal import (
+from spm_builtins.subtasks.blunt_dissection.signal import (
     hampel,
     local_minimum,
     moving_average,

@@ -19,7 +19,7 @@ import pytest
 from dvrk_support import Master, Sim, free_port, require_ros
 from spm.backend import ArmFault, BackendError, Capability, MoveTimeout, State
 from spm.geometry import Pose, rotation_aligning_z, rotation_rpy
-from spm.models import SetupSpec
+from spm.model.workflow import SetupSpec
 
 RATE = 5.0
 """Simulated seconds per wall second of the module's simulator."""
@@ -33,7 +33,7 @@ def ros(tmp_path_factory):
     previous = {k: os.environ.get(k) for k in master.env()}
     os.environ.update(master.env())  # this process's node (one per process) talks to this master
     sim = Sim(master, "--arms", "PSM1,PSM2", "--rate", str(RATE), "--disabled", "--nice", "0", log_dir=logs)
-    from backends.dvrk.ros1.node import ensure_node
+    from spm_builtins.backends.dvrk.ros1.node import ensure_node
 
     ensure_node("spm_test")
     import rospy
@@ -63,8 +63,8 @@ def backend(ros, *, home: bool = True, watchdog_s: float = 0.2, **extra):
 
     The watchdog is 0.2 s here, not the default 50 ms: this machine is shared with other jobs, and
     only the watchdog test itself needs the tight limit (its pose stops coming altogether)."""
-    from backends.dvrk.backend import DvrkBackend
-    from backends.dvrk.options import DvrkOptions
+    from spm_builtins.backends.dvrk.backend import DvrkBackend
+    from spm_builtins.backends.dvrk.options import DvrkOptions
 
     for arm in ("PSM1", "PSM2"):
         _inject(ros, f"{arm} reset")
@@ -126,8 +126,8 @@ def test_refuses_to_start_unless_enabled_and_homed(ros):
 
 
 def test_refuses_to_start_when_a_namespace_is_silent(ros):
-    from backends.dvrk.backend import DvrkBackend
-    from backends.dvrk.options import DvrkOptions
+    from spm_builtins.backends.dvrk.backend import DvrkBackend
+    from spm_builtins.backends.dvrk.options import DvrkOptions
 
     setup = SetupSpec.model_validate({"arms": {"psm3": {}}})
     b = DvrkBackend(setup, DvrkOptions(connect_timeout_s=0.5))
@@ -279,7 +279,7 @@ def test_move_timeout_in_ros_time(homed):
 def test_a_wrist_turn_in_place_is_streamed_at_the_angular_speed(homed):
     from geometry_msgs.msg import PoseStamped
 
-    from backends.dvrk.ros1 import convert
+    from spm_builtins.backends.dvrk.ros1 import convert
 
     arm = homed.arms["psm1"]
     start = arm.measured_cp().pose
@@ -302,8 +302,8 @@ def test_a_wrist_turn_in_place_is_streamed_at_the_angular_speed(homed):
 
 
 def test_a_fault_of_the_holding_arm_ends_its_grasp(homed):
-    from spm.guarded_arm import GuardedArm
-    from spm.planning import ArmLimits, JawMove
+    from spm.run.guarded_arm import GuardedArm
+    from spm.plan.motion import ArmLimits, JawMove
 
     arm = homed.arms["psm2"]
     records = []

@@ -6,7 +6,7 @@ simulator, arrival in the backend's callback, thread CPU and run-queue time, gar
 the simulator's state was late far more often than the backend read it late. Its tick, 2-5 ms of
 CPU, took 30-225 ms of wall time: it waited for the ROS receive threads' lock and for the
 interpreter lock behind one rospy writer thread per subscriber, waited for a core at nice -10, and
-stopped for 70-160 ms full garbage collections. :mod:`backends.dvrk.sim.node` now does all its work
+stopped for 70-160 ms full garbage collections. :mod:`spm_builtins.backends.dvrk.sim.node` now does all its work
 in the tick (queued commands, synchronous publishing), freezes its long-lived objects out of the
 collector, and runs at a real-time priority as the dVRK console does.
 

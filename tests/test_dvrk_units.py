@@ -22,19 +22,19 @@ from dvrk_support import require_ros
 from spm.backend import State
 from spm.geometry import Pose, rotation_rpy
 
-from backends import quaternion
-from backends.dvrk.calibration import from_camera_info, rectified_info
-from backends.dvrk.feed import ArmFeed, OpState, StereoFeed
-from backends.dvrk.motion import busy_ack
-from backends.dvrk.options import DvrkOptions
-from backends.dvrk.sim import faults
-from backends.dvrk.sim.psm import SimPSM, home_pose
+from spm_builtins.backends import quaternion
+from spm_builtins.backends.dvrk.calibration import from_camera_info, rectified_info
+from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
+from spm_builtins.backends.dvrk.motion import busy_ack
+from spm_builtins.backends.dvrk.options import DvrkOptions
+from spm_builtins.backends.dvrk.sim import faults
+from spm_builtins.backends.dvrk.sim.psm import SimPSM, home_pose
 
 
 # -- crtk_msgs ----------------------------------------------------------------------------------
 def test_crtk_messages_have_the_md5_of_a_real_crtk_msgs_build():
     require_ros()
-    from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
+    from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
 
     assert OperatingState()._md5sum == "b1bd4021639d9d9c5fbfff78d6ff3158"
     assert StringStamped()._md5sum == "5e3e46086181199270f1ac3a28a5977f"
@@ -43,7 +43,7 @@ def test_crtk_messages_have_the_md5_of_a_real_crtk_msgs_build():
 
 def test_crtk_operating_state_serialises_and_back():
     require_ros()
-    from backends.dvrk.ros1.crtk_msgs import OperatingState
+    from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState
 
     cls = OperatingState()
     msg = cls(state="ENABLED", is_homed=True, is_busy=False)
@@ -72,7 +72,7 @@ def test_pose_and_image_messages_round_trip():
     from geometry_msgs.msg import PoseStamped, TransformStamped
     from sensor_msgs.msg import Image
 
-    from backends.dvrk.ros1 import convert
+    from spm_builtins.backends.dvrk.ros1 import convert
 
     pose = Pose(np.array([0.01, -0.02, -0.1]), rotation_rpy(0.2, -0.4, 1.0))
     for cls in (PoseStamped, TransformStamped):
@@ -294,11 +294,11 @@ def test_a_measured_cp_whose_stamp_does_not_advance_is_not_kept():
 
 
 def _ros_camera(feed: StereoFeed):
-    from spm.models import CameraConfig
+    from spm.model.workflow import CameraConfig
 
-    from backends.dvrk.camera import RosStereoCamera
-    from backends.dvrk.clock import TransportClock
-    from backends.dvrk.options import CameraOptions
+    from spm_builtins.backends.dvrk.camera import RosStereoCamera
+    from spm_builtins.backends.dvrk.clock import TransportClock
+    from spm_builtins.backends.dvrk.options import CameraOptions
 
     return RosStereoCamera("stereo", SimpleNamespace(feed=feed), CameraConfig(image_size_px=[32, 24]), CameraOptions(), TransportClock())
 
@@ -347,11 +347,11 @@ def _videos(tmp_path, values=(60, 180)) -> list[str]:
 
 def test_opencv_stereo_camera_reads_two_devices(tmp_path):
     from spm.backend import NoFrame
-    from spm.models import CameraConfig
+    from spm.model.workflow import CameraConfig
 
-    from backends.dvrk.camera import OpenCvStereoCamera
-    from backends.dvrk.clock import TransportClock
-    from backends.dvrk.options import CameraOptions
+    from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera
+    from spm_builtins.backends.dvrk.clock import TransportClock
+    from spm_builtins.backends.dvrk.options import CameraOptions
 
     paths = _videos(tmp_path)
     cam = OpenCvStereoCamera("stereo", CameraConfig(image_size_px=[64, 48]), CameraOptions(source="opencv", left_device=paths[0], right_device=paths[1]), TransportClock())
@@ -372,11 +372,11 @@ def test_opencv_camera_releases_the_left_device_when_the_right_fails(tmp_path, m
     import cv2
 
     from spm.backend import BackendError
-    from spm.models import CameraConfig
+    from spm.model.workflow import CameraConfig
 
-    from backends.dvrk.camera import OpenCvStereoCamera
-    from backends.dvrk.clock import TransportClock
-    from backends.dvrk.options import CameraOptions
+    from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera
+    from spm_builtins.backends.dvrk.clock import TransportClock
+    from spm_builtins.backends.dvrk.options import CameraOptions
 
     opened = []
     real = cv2.VideoCapture

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, SETUP, events, run_spm, workflow
-from spm.engine import Engine
-from spm.validate import validate_file
+from spm.run.engine import Engine
+from spm.plan.validate import validate_file
 
 TWO_ARM = """
 id: proc
@@ -121,14 +121,14 @@ def test_arm_faults_fail_the_subtask_and_stop_the_run(write, tmp_path, fault, st
 
 
 def test_camera_without_frame_is_a_fault(tmp_path):
-    from spm.execution import RunContext  # noqa: F401 - the API a perception subtask uses
+    from spm.run.execution import RunContext  # noqa: F401 - the API a perception subtask uses
     from spm.backend import NoFrame
 
     text = workflow(TWO_ARM, SETUP + "  backends:\n    dry-run:\n      faults: [{kind: camera_no_frame, camera: stereo, at_command: 1}]\n")
     path = tmp_path / "w.yaml"
     path.write_text(text)
     wf = validate_file(path)
-    from backends.dryrun.plugin import DryRun
+    from spm_builtins.backends.dryrun.plugin import DryRun
 
     backend = DryRun().create(wf.setup, wf.backend_options, 0, None)
     with pytest.raises(NoFrame):
@@ -144,7 +144,7 @@ def test_dry_run_camera_renders_the_disparity_it_claims(tmp_path):
     path = tmp_path / "w.yaml"
     path.write_text(workflow(TWO_ARM))
     wf = validate_file(path)
-    from backends.dryrun.plugin import DryRun
+    from spm_builtins.backends.dryrun.plugin import DryRun
 
     frame = DryRun().create(wf.setup, wf.backend_options, 0, None).cameras["stereo"].get_stereo(1.0)
     expected = 400 * 5 / 350.0  # f * B / Z
@@ -208,14 +208,14 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
         "import signal, sys, time\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)  # as spm run does\n"
         "from pathlib import Path\n"
-        "from spm.validate import validate_file\n"
-        "from spm.engine import Engine\n"
+        "from spm.plan.validate import validate_file\n"
+        "from spm.run.engine import Engine\n"
         "wf = validate_file(sys.argv[1])\n"
         "def slow(sub):\n"
         "    print('waiting', flush=True)\n"
         "    time.sleep(30)\n"
         "    return True\n"
-        "from spm.handover import HandOvers\n"
+        "from spm.run.handover import HandOvers\n"
         "r = Engine(wf, Path(sys.argv[2]), hand_overs=HandOvers(True, 'asked by the test'), confirm=slow).run()\n"
         "sys.exit(r.exit_code)\n"
     )
@@ -234,8 +234,8 @@ def test_interrupt_stops_safely_and_exits_130(write, tmp_path):
 RECORD_LIMIT_DRIVER = """
 import json, resource, signal, sys
 from pathlib import Path
-from spm.engine import Engine
-from spm.validate import validate_file
+from spm.run.engine import Engine
+from spm.plan.validate import validate_file
 
 wf = validate_file(sys.argv[1])
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)

@@ -23,7 +23,7 @@ import pytest
 import spm.plugins
 from conftest import Result, events, run_spm
 from spm.hookspecs import hookimpl
-from spm.registry import RegistryError
+from spm.plugins.registry import RegistryError
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN_SRC = ROOT / "tests" / "example_plugin"
@@ -366,7 +366,7 @@ def _copy_of(module: types.ModuleType, name: str) -> types.ModuleType:
 
 
 def test_a_second_plugin_registering_a_builtin_name_is_an_error_naming_both():
-    from primitives.motion import MoveTo
+    from spm_builtins.primitives.motion import MoveTo
 
     second = types.ModuleType("second_move_to")
 
@@ -381,7 +381,7 @@ def test_a_second_plugin_registering_a_builtin_name_is_an_error_naming_both():
         spm.plugins.build_registry(pm)
     message = str(exc.value)
     assert "primitive 'move_to' is registered twice" in message
-    assert "'primitives.plugin'" in message and "'second_move_to'" in message
+    assert "'spm_builtins.primitives.plugin'" in message and "'second_move_to'" in message
 
 
 @slow

@@ -12,17 +12,17 @@ import cv2
 import numpy as np
 import pytest
 
-from backends.phantom import Phantom, render
-from backends.phantom.photos import HELD_OUT_TEXTURES, TUNE_TEXTURES
-from backends.phantom.rig import PAPER_RIG_650, PAPER_RIG_1200
-from backends.phantom.worlds import phantom_for_rig
+from spm_builtins.backends.phantom import Phantom, render
+from spm_builtins.backends.phantom.photos import HELD_OUT_TEXTURES, TUNE_TEXTURES
+from spm_builtins.backends.phantom.rig import PAPER_RIG_650, PAPER_RIG_1200
+from spm_builtins.backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
-from subtasks.blunt_dissection.curve import fit_line_curve
-from subtasks.blunt_dissection.perception import DissectionPerceptionParams
-from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
-from subtasks.blunt_dissection.refine import refine_along_line
-from subtasks.blunt_dissection.uncertainty import hit_probability
+from spm_builtins.subtasks.blunt_dissection.curve import fit_line_curve
+from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
+from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+from spm_builtins.subtasks.blunt_dissection.refine import refine_along_line
+from spm_builtins.subtasks.blunt_dissection.uncertainty import hit_probability
 
 
 def pipeline(rig, distance_mm: float, **profile) -> DissectionPipeline:
@@ -75,7 +75,7 @@ def test_the_blurred_porcine_photo_is_answered_on_the_line_or_refused_with_the_c
 
 def test_pybullet_render_of_a_held_out_photo_gives_a_target_on_the_line():
     pytest.importorskip("pybullet")
-    from backends.pybullet.phantom_render import render_pybullet
+    from spm_builtins.backends.pybullet.phantom_render import render_pybullet
 
     ph = grooved("photo:retina", PAPER_RIG_1200, rotation_deg=40.0)
     fr = render_pybullet(ph, PAPER_RIG_1200, np.random.default_rng(3))

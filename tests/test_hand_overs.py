@@ -10,12 +10,12 @@ import pytest
 
 from conftest import SETUP, events, run_spm, workflow
 from spm.backend import BackendPlugin, Capability
-from spm.engine import Engine
-from spm.handover import HandOvers
+from spm.run.engine import Engine
+from spm.run.handover import HandOvers
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.plugins import build_registry, new_plugin_manager
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 ONE_HAND_OVER = """
 id: proc
@@ -62,7 +62,7 @@ def test_the_help_says_what_yes_does():
 
 def _registry_with_hardware_backend():
     """The dry run's arms and camera, declared (as a plugin that forgets to say otherwise) real hardware."""
-    from backends.dryrun.plugin import DryRunBackend
+    from spm_builtins.backends.dryrun.plugin import DryRunBackend
 
     class Rig(BackendPlugin):
         name = "rig"
@@ -71,7 +71,7 @@ def _registry_with_hardware_backend():
         capabilities = frozenset({Capability.CARTESIAN, Capability.JAW})
 
         def create(self, setup, options, seed, scene):
-            from backends.dryrun.options import DryRunOptions
+            from spm_builtins.backends.dryrun.options import DryRunOptions
 
             return DryRunBackend(setup, DryRunOptions(), seed, None)
 

@@ -12,7 +12,7 @@ from conftest import run_spm
 from spm import hookspecs
 from spm.hookspecs import hookimpl
 from spm.plugins import DEFAULT_PLUGINS, build_registry, new_plugin_manager
-from spm.registry import RegistryError
+from spm.plugins.registry import RegistryError
 
 ROOT = Path(__file__).resolve().parents[1]
 HOOKS = [name for name, fn in inspect.getmembers(hookspecs, inspect.isfunction) if name.startswith("spm_")]
@@ -49,12 +49,12 @@ def test_builtins_register_through_the_hooks():
         registry.names("primitive")
     )
     assert registry.names("perception") == ["dissection_profile", "stereo_disparity"]
-    assert registry.entries["subtask"]["blunt_dissection"].plugin == "subtasks.blunt_dissection.plugin"
+    assert registry.entries["subtask"]["blunt_dissection"].plugin == "spm_builtins.subtasks.blunt_dissection.plugin"
     assert "locate" in registry.names("command")
     for kind in ("subtask", "primitive", "backend", "perception"):
         for name in registry.names(kind):
             entry = registry.entries[kind][name]
-            assert entry.plugin.split(".")[0] in ("primitives", "backends", "subtasks", "spm")
+            assert entry.plugin.split(".")[0] in ("spm_builtins", "spm")
             info = entry.component.describe()
             assert info["summary"] and info["params_schema"]["type"] == "object"
 
@@ -80,12 +80,12 @@ def _fake_dist(site: Path, name: str, entry_points: str, module: tuple[str, str]
 
 def test_an_entry_point_naming_a_builtin_loads_it_once(tmp_path):
     """An older install's metadata still advertising blunt_dissection as an entry point."""
-    _fake_dist(tmp_path, "spm-old", "blunt_dissection = subtasks.blunt_dissection.plugin")
+    _fake_dist(tmp_path, "spm-old", "blunt_dissection = spm_builtins.subtasks.blunt_dissection.plugin")
     res = run_spm("plugins", "--json", env={"PYTHONPATH": str(tmp_path)})
     assert res.code == 0, res.err
     rows = {row["name"]: row for row in json.loads(res.out)}
     assert set(rows) == set(DEFAULT_PLUGINS)
-    assert rows["subtasks.blunt_dissection.plugin"]["registers"]["subtask"] == ["blunt_dissection"]
+    assert rows["spm_builtins.subtasks.blunt_dissection.plugin"]["registers"]["subtask"] == ["blunt_dissection"]
     assert run_spm("validate", "workflows/cholecystectomy.yaml", env={"PYTHONPATH": str(tmp_path)}).code == 0
 
 
@@ -101,7 +101,7 @@ def test_plugins_names_the_distribution_pluggy_loaded_a_plugin_from(tmp_path):
     quiet = rows["quiet"]
     assert (quiet["distribution"], quiet["version"], quiet["builtin"]) == ("spm-quiet", "1.2", False)
     assert quiet["hooks"] == ["spm_register_primitives"] and quiet["registers"] == {}
-    assert rows["subtasks.blunt_dissection.plugin"]["hooks"] == ["spm_register_commands", "spm_register_perception", "spm_register_subtasks"]
+    assert rows["spm_builtins.subtasks.blunt_dissection.plugin"]["hooks"] == ["spm_register_commands", "spm_register_perception", "spm_register_subtasks"]
     assert "quiet (spm-quiet 1.2)" in run_spm("plugins", env={"PYTHONPATH": str(tmp_path)}).out
 
 
@@ -115,12 +115,12 @@ def _plugin(name: str, hook: str, fn, **opts) -> types.ModuleType:
 
 
 def _second_move_to(register):
-    from primitives.motion import MoveTo
+    from spm_builtins.primitives.motion import MoveTo
 
     register(MoveTo())
 
 
-@pytest.mark.parametrize(("opts", "first", "second"), [({"tryfirst": True}, "mine", "primitives.plugin"), ({"trylast": True}, "primitives.plugin", "mine")])
+@pytest.mark.parametrize(("opts", "first", "second"), [({"tryfirst": True}, "mine", "spm_builtins.primitives.plugin"), ({"trylast": True}, "spm_builtins.primitives.plugin", "mine")])
 def test_pluggys_order_decides_which_plugin_registers_first(opts, first, second):
     pm = new_plugin_manager(load_entry_points=False, trace_hooks=False)
     pm.register(_plugin("mine", "spm_register_primitives", _second_move_to, **opts), name="mine")
@@ -134,8 +134,8 @@ def test_every_plugin_is_called_through_pluggy_with_its_own_register():
     pm.add_hookcall_monitoring(lambda hook, impls, kwargs: calls.append((hook, [i.plugin_name for i in impls], repr(kwargs["register"]))), lambda *a: None)
     build_registry(pm)
     subtasks = [c for c in calls if c[0] == "spm_register_subtasks"]
-    assert [c[1] for c in subtasks] == [["subtasks.blunt_dissection.plugin"], ["subtasks.sequence.plugin"], ["subtasks.retraction.plugin"]]
-    assert subtasks[0][2] == "<register subtask for plugin 'subtasks.blunt_dissection.plugin'>"
+    assert [c[1] for c in subtasks] == [["spm_builtins.subtasks.blunt_dissection.plugin"], ["spm_builtins.subtasks.sequence.plugin"], ["spm_builtins.subtasks.retraction.plugin"]]
+    assert subtasks[0][2] == "<register subtask for plugin 'spm_builtins.subtasks.blunt_dissection.plugin'>"
     assert {c[0] for c in calls} == set(h for h in dir(hookspecs) if h.startswith("spm_"))
 
 
@@ -150,7 +150,7 @@ def test_a_wrapper_on_a_registration_hook_is_refused():
 
 
 def test_a_subtask_breaking_the_machine_contract_is_refused_through_the_hook():
-    from subtasks.retraction.plugin import Retraction
+    from spm_builtins.subtasks.retraction.plugin import Retraction
 
     class Broken(Retraction):
         name = "broken_machine"
@@ -170,9 +170,9 @@ def test_hook_calls_are_traced_to_stderr_on_request(how):
     args, env = (("plugins",), {"SPM_TRACE_HOOKS": "1"}) if how == "env" else (("--trace-hooks", "plugins"), {})
     res = run_spm(*args, env=env, unset=("SPM_TRACE_HOOKS",))
     assert res.code == 0, res.err
-    assert "  spm_register_subtasks [hook]\n      register: <register subtask for plugin 'subtasks.retraction.plugin'>\n" in res.err
+    assert "  spm_register_subtasks [hook]\n      register: <register subtask for plugin 'spm_builtins.subtasks.retraction.plugin'>\n" in res.err
     assert "finish spm_register_sweep_functions --> [] [hook]" in res.err
-    assert "subtasks.retraction.plugin (builtin)" in res.out  # the trace is on stderr only
+    assert "spm_builtins.subtasks.retraction.plugin (builtin)" in res.out  # the trace is on stderr only
 
 
 def test_no_trace_unless_asked():
@@ -187,7 +187,7 @@ def test_no_trace_unless_asked():
 def test_a_type_checker_refuses_a_component_of_the_wrong_kind(tmp_path):
     """``register: Register[SubtaskPlugin]`` accepts a subtask and refuses a primitive (mypy, about 15 s of CPU)."""
     mypy = pytest.importorskip("mypy.api")
-    head = "from primitives.motion import MoveTo\nfrom spm.hookspecs import Register, hookimpl\nfrom spm.subtask import SubtaskPlugin\nfrom subtasks.sequence.plugin import Sequence\n\n\n@hookimpl\ndef spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:\n"
+    head = "from spm_builtins.primitives.motion import MoveTo\nfrom spm.hookspecs import Register, hookimpl\nfrom spm.subtask import SubtaskPlugin\nfrom spm_builtins.subtasks.sequence.plugin import Sequence\n\n\n@hookimpl\ndef spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:\n"
     (tmp_path / "good.py").write_text(head + "    register(Sequence())\n")
     (tmp_path / "bad.py").write_text(head + "    register(MoveTo())\n")
     out, err, code = mypy.run(["--no-incremental", "--follow-imports=silent", "--ignore-missing-imports", str(tmp_path / "good.py"), str(tmp_path / "bad.py")])

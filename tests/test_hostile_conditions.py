@@ -263,7 +263,7 @@ sys.exit(main())
 
 
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("module", ["pluggy", "pydantic", "spm.validate", "numpy", "exec in pluggy"])
+@pytest.mark.parametrize("module", ["pluggy", "pydantic", "spm.plan.validate", "numpy", "exec in pluggy"])
 def test_a_signal_during_the_start_up_imports_is_exit_130_without_traceback(write, tmp_path, signame, module):
     """The signal arrives while ``module`` is being imported by ``spm run`` (the process sends it
     to itself from an import hook, so that it lands there every time); "exec in": inside an exec()

@@ -4,12 +4,12 @@ import json
 import types
 
 from spm.backend import BackendPlugin, Capability
-from spm.engine import Engine
+from spm.run.engine import Engine
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.perception import PerceptionPlugin, PerceptionResult
 from spm.plugins import build_registry, new_plugin_manager
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 from conftest import workflow
 
@@ -43,7 +43,7 @@ def test_spm_register_perception_accepts_components():
 
 def test_spm_register_backends_adds_a_backend_the_engine_runs_on(tmp_path):
     """A backend from a plugin: validated options, selected with --backend, run by the engine."""
-    from backends.dryrun.plugin import DryRunBackend
+    from spm_builtins.backends.dryrun.plugin import DryRunBackend
 
     class SlowOptions(StrictModel):
         slowdown: float = 2.0
@@ -52,7 +52,7 @@ def test_spm_register_backends_adds_a_backend_the_engine_runs_on(tmp_path):
         name = "slow-sim"
 
         def __init__(self, setup, options, seed):
-            from backends.dryrun.options import DryRunOptions
+            from spm_builtins.backends.dryrun.options import DryRunOptions
 
             super().__init__(setup, DryRunOptions(control_period_s=0.5 * options.slowdown), seed, None)
 

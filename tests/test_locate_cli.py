@@ -145,7 +145,7 @@ def test_commands_hook_adds_locate_to_spm_and_rejects_builtin_names(tmp_path):
 
 def test_locate_on_a_rendered_phantom_is_within_the_benchmarked_accuracy(tmp_path):
     """bench/accuracy.py measures 0.16-0.22 mm in-plane (about 0.6-0.8 px) on tissue at 350 mm."""
-    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+    from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 
     rig = StereoRigParams()
     fr = render(Phantom(PhantomParams(texture="tissue", rotation_deg=40, seed=5)), rig)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
-from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
 RIG = StereoRigParams()
 

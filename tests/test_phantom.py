@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from backends.phantom import Phantom, PhantomParams, StereoRenderer, StereoRigParams, camera_matrix, project, q_matrix, render
-from backends.phantom.shading import shade_block, shaded_maps
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRenderer, StereoRigParams, camera_matrix, project, q_matrix, render
+from spm_builtins.backends.phantom.shading import shade_block, shaded_maps
 
 RIG = StereoRigParams()
 

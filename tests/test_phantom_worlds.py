@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from backends.phantom import (
+from spm_builtins.backends.phantom import (
     HELD_OUT_TEXTURES,
     LAPAROSCOPE_DISTANCE_MM,
     LAPAROSCOPE_HD_RIG,
@@ -29,9 +29,9 @@ from backends.phantom import (
     project,
     render,
 )
-from backends.phantom.photos import PHOTO_DIR, PHOTOS, load_photo, resample
-from backends.phantom.rig import light_position, vignetting_gain
-from backends.phantom.shading import shade_block, shaded_maps
+from spm_builtins.backends.phantom.photos import PHOTO_DIR, PHOTOS, load_photo, resample
+from spm_builtins.backends.phantom.rig import light_position, vignetting_gain
+from spm_builtins.backends.phantom.shading import shade_block, shaded_maps
 
 SMALL_RIG = StereoRigParams(image_size_px=[200, 160], focal_px=400.0, noise_sigma=0.0)
 """A fast rig: the default phantom at 350 mm covers 114 x 91 px."""

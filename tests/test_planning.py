@@ -7,11 +7,11 @@ import warnings
 import numpy as np
 import pytest
 
-from primitives.jaw import Grasp, OpenJaw, Release
-from primitives.motion import MoveRelative, MoveTo, PullOut, Penetrate, Retreat
+from spm_builtins.primitives.jaw import Grasp, OpenJaw, Release
+from spm_builtins.primitives.motion import MoveRelative, MoveTo, PullOut, Penetrate, Retreat
 from spm.geometry import Pose, rcm_joints, rcm_joints_many, rcm_position
-from spm.models import ArmConfig, WorkspaceLimits
-from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, MotionPlan, PlanBatch
+from spm.model.workflow import ArmConfig, WorkspaceLimits
+from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, Move, MotionPlan, PlanBatch
 from spm.primitive import PlanInput
 from spm.subtask import PrimitiveCall
 
@@ -106,8 +106,8 @@ def test_plan_check_reports_the_step_index():
 def test_a_batch_reports_what_each_step_checked_alone_reports():
     """PlanBatch filters the steps with vectorised checks first: it must miss nothing, near every
     limit, with NaNs and with a jawless arm, and keep the order (plan, step, path first)."""
-    from spm.models import JawConfig, SpeedLimits
-    from spm.planning import Dwell, JawMove, MotionPlan, PlanBatch
+    from spm.model.workflow import JawConfig, SpeedLimits
+    from spm.plan.motion import Dwell, JawMove, MotionPlan, PlanBatch
 
     rng = np.random.default_rng(7)
     for jaw in (JawConfig(), None):
@@ -210,8 +210,8 @@ def test_the_workspace_mask_skips_no_point(ws):
 def test_a_move_that_mostly_turns_the_wrist_is_timed_by_its_rotation():
     """The static check times a move as the backends run it: the longer of distance at speed and
     rotation at the angular speed limit; a 90 deg turn at 2 deg/s (45 s) outlasts move_timeout_s."""
-    from spm.models import SpeedLimits
-    from spm.planning import MotionPlan, PlanBatch
+    from spm.model.workflow import SpeedLimits
+    from spm.plan.motion import MotionPlan, PlanBatch
 
     lim = ArmLimits("psm1", ArmConfig(speed_limits=SpeedLimits(angular_deg_s=2.0), move_timeout_s=30))
     start = ArmState(Pose.from_position([0.0, 0.0, -0.1]), 0.0)

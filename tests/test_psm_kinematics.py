@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
 from spm.geometry import rcm_position
 
 

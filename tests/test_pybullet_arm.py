@@ -10,7 +10,7 @@ import pytest
 
 from pybullet_support import enabled, make_backend  # noqa: I001 - skips without PyBullet
 
-from backends.psm_kinematics import JOINTS, LIMITS
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS
 from spm.backend import ArmFault
 from spm.geometry import Pose
 

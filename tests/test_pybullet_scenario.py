@@ -11,8 +11,8 @@ import numpy as np
 
 from pybullet_support import dissection, enabled, line_px, make_backend, write_workflow  # noqa: I001
 
-from spm.engine import Engine
-from spm.validate import validate_file
+from spm.run.engine import Engine
+from spm.plan.validate import validate_file
 
 SHORT_LINE_MM = 12.0
 """Half length of the short line the closed-loop tests dissect (the workflow's is 30)."""
@@ -42,7 +42,7 @@ def _run(tmp_path, edit=None, options=None):
 
 
 def test_perception_finds_the_line_on_rendered_images():
-    from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+    from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
     be = enabled(make_backend())
     try:

@@ -13,11 +13,11 @@ import pytest
 import yaml
 from conftest import ROOT, run_spm
 
-from backends.phantom_sweep import true_line_px
+from spm_builtins.backends.phantom_sweep import true_line_px
 from spm.backend import StereoFrame
 from spm.cli.main import main
-from spm.execution import RunContext
-from spm.record import RunRecorder
+from spm.run.execution import RunContext
+from spm.run.record import RunRecorder
 
 
 def small_workflow(folder, iterations: int = 2):

@@ -25,7 +25,7 @@ FIX_WORDS = "--depth-range-mm NEAR,FAR"
 @pytest.fixture(scope="module")
 def near_pair(tmp_path_factory) -> tuple[Path, Path, np.ndarray, np.ndarray]:
     """A rendered phantom at 350 mm with f 650 px, B 50 mm (d = 93 px): left, right, line ends."""
-    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+    from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 
     fr = render(Phantom(PhantomParams(texture="tissue", rotation_deg=20, seed=4)), StereoRigParams(focal_px=650))
     folder = tmp_path_factory.mktemp("d93")

@@ -13,13 +13,13 @@ from typing import Literal
 
 import pytest
 
-from spm.engine import Engine
+from spm.run.engine import Engine
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.plugins import build_registry, new_plugin_manager
-from spm.registry import RegistryError
+from spm.plugins.registry import RegistryError
 from spm.subtask import Refusal, SubtaskPlugin, SubtaskRun
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 from conftest import events, workflow
 
@@ -269,7 +269,7 @@ def test_registration_refuses_an_unreachable_state():
 
 def test_the_builtin_subtasks_keep_the_contract():
     """Their handlers are annotated with the triggers they return, and the check passes on them."""
-    from spm.machine import contract_problems, declared_triggers
+    from spm.run.machine import contract_problems, declared_triggers
     from spm.plugins import get_registry
 
     for name, plugin in get_registry().components("subtask").items():

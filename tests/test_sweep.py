@@ -15,9 +15,9 @@ from sweep_support import attempts, first_started, table_rows, wait_for, write_s
 
 from spm.cli.main import main
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.plugins import build_registry, new_plugin_manager
-from spm.registry import RegistryError
+from spm.plugins.registry import RegistryError
 from spm.sweep.functions import SweepFunction
 from spm.sweep.page import wilson_interval
 from spm.sweep.sampling import draw

@@ -10,10 +10,10 @@ import pytest
 from conftest import SETUP, marked_line, run_spm, workflow
 from spm.diagnostics import WorkflowError
 from spm.hookspecs import hookimpl
-from spm.models import NonNegativeFloat, PositiveFloat, StrictModel
+from spm.model.workflow import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.plugins import build_registry, new_plugin_manager
 from spm.subtask import SubtaskPlugin
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 
 def column_of(text: str, token: str) -> int:

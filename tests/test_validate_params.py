@@ -8,7 +8,7 @@ import pytest
 
 from conftest import workflow
 from spm.diagnostics import WorkflowError
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 
 def _calls(write, primitives: str):

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from spm import yamlio
-from spm.yamlio import MAX_ALIAS_VALUES, MAX_DEPTH, MAX_SCALAR_CHARS, MarkedDict, MarkedList, locate, parse_yaml, read_yaml_file
+from spm.load import yamlio
+from spm.load.yamlio import MAX_ALIAS_VALUES, MAX_DEPTH, MAX_SCALAR_CHARS, MarkedDict, MarkedList, locate, parse_yaml, read_yaml_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,8 +15,8 @@ import numpy as np
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose, rcm_joints
 
-from backends.dryrun.clock import SimClock
-from backends.dryrun.faults import FaultBook
+from spm_builtins.backends.dryrun.clock import SimClock
+from spm_builtins.backends.dryrun.faults import FaultBook
 
 YAW = (-1.588, 1.588)
 PITCH = (-0.925, 0.925)

@@ -3,7 +3,7 @@
 The left image is band-limited noise texture; the right image is the left shifted by
 d = f * B / Z pixels (x_right = x_left - d), as a rectified pair would show a plane at distance Z.
 The blunt-dissection phantom replaces this scene in its own issue. Either camera draws the scene's
-tool-tip checkerboard (``setup.scene.tool_marker``, :mod:`backends.dryrun.marker`) over both views.
+tool-tip checkerboard (``setup.scene.tool_marker``, :mod:`spm_builtins.backends.dryrun.marker`) over both views.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 
 from spm.backend import NoFrame, StereoFrame
-from spm.models import CameraConfig
+from spm.model.workflow import CameraConfig
 
-from backends.dryrun.clock import SimClock
-from backends.dryrun.faults import FaultBook
+from spm_builtins.backends.dryrun.clock import SimClock
+from spm_builtins.backends.dryrun.faults import FaultBook
 
 
 def _next_frame(camera, timeout_s: float) -> None:
@@ -33,7 +33,7 @@ class DryRunCamera:
     def __init__(self, name: str, config: CameraConfig, distance_mm: float, clock: SimClock, faults: FaultBook, seed: int, marker=None):
         self.name = name
         self.marker = marker
-        """A :class:`~backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
+        """A :class:`~spm_builtins.backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
         self.config = config
         self.clock = clock
         self.faults = faults
@@ -67,11 +67,11 @@ class PhantomCamera:
     FRAME_PERIOD_S = 1.0 / 30.0
 
     def __init__(self, name: str, config: CameraConfig, phantom, clock: SimClock, faults: FaultBook, seed: int, marker=None):
-        from backends.phantom import StereoRigParams
+        from spm_builtins.backends.phantom import StereoRigParams
 
         self.name = name
         self.marker = marker
-        """A :class:`~backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
+        """A :class:`~spm_builtins.backends.dryrun.marker.ToolMarker` drawn over both views (None: none)."""
         self.config = config
         self.phantom = phantom
         self.clock = clock
@@ -81,7 +81,7 @@ class PhantomCamera:
         self.rng = np.random.default_rng(seed)
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:
-        from backends.phantom import render
+        from spm_builtins.backends.phantom import render
 
         _next_frame(self, timeout_s)
         frame = render(self.phantom, self.rig, self.rng)

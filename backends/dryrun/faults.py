@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backends.dryrun.options import CAMERA_FAULTS, FaultSpec
+from spm_builtins.backends.dryrun.options import CAMERA_FAULTS, FaultSpec
 
 
 class FaultBook:

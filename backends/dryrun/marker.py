@@ -20,7 +20,7 @@ import math
 import cv2
 import numpy as np
 
-from spm.models import CameraConfig
+from spm.model.workflow import CameraConfig
 
 BLACK, WHITE = 25.0, 225.0
 """Grey levels of the squares (and white border)."""
@@ -33,7 +33,7 @@ the corner refinement needs the gradient spread over more than one pixel to find
 
 
 class ToolMarker:
-    """Draws ``spec`` (a :class:`~backends.phantom.scene.ToolMarkerSpec`) at the tip of ``arm``."""
+    """Draws ``spec`` (a :class:`~spm_builtins.backends.phantom.scene.ToolMarkerSpec`) at the tip of ``arm``."""
 
     def __init__(self, spec, arm, mount):
         self.spec = spec

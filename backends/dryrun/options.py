@@ -6,10 +6,10 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, model_validator
 
-from spm.models import Id, StrictModel, field_error, limits_beyond_hardware, unknown_devices
+from spm.model.workflow import Id, StrictModel, field_error, limits_beyond_hardware, unknown_devices
 
 if TYPE_CHECKING:
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
 
 CAMERA_FAULTS = frozenset({"camera_no_frame"})
 """The fault kinds that fire on a camera's captures; the others fire on an arm's commands."""
@@ -52,7 +52,7 @@ class DryRunOptions(StrictModel):
 
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
         """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
-        the simulated PSM's joint limits (see :meth:`spm.validate.Validator.against_setup`)."""
-        from backends.dryrun.arm import INSERTION, JAW, PITCH, YAW  # the arm module imports this one
+        the simulated PSM's joint limits (see :meth:`spm.plan.validate.Validator.against_setup`)."""
+        from spm_builtins.backends.dryrun.arm import INSERTION, JAW, PITCH, YAW  # the arm module imports this one
 
         return unknown_devices(self.faults, setup) + limits_beyond_hardware(setup, "dry-run PSM", YAW, PITCH, INSERTION, JAW)

@@ -9,13 +9,13 @@ import numpy as np
 from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
-from spm.models import SetupSpec
+from spm.model.workflow import SetupSpec
 
-from backends.dryrun.arm import DryRunArm
-from backends.dryrun.clock import SimClock
-from backends.dryrun.faults import FaultBook
-from backends.dryrun.options import DryRunOptions
-from backends.phantom.scene import SceneSpec, ToolMarkerSpec
+from spm_builtins.backends.dryrun.arm import DryRunArm
+from spm_builtins.backends.dryrun.clock import SimClock
+from spm_builtins.backends.dryrun.faults import FaultBook
+from spm_builtins.backends.dryrun.options import DryRunOptions
+from spm_builtins.backends.phantom.scene import SceneSpec, ToolMarkerSpec
 
 
 class DryRunBackend:
@@ -50,14 +50,14 @@ class DryRunBackend:
         self.dissections: list[dict] = []
         """Every jaw opening the phantom counted as a dissection: ground truth for tests and benchmarks."""
         if scene is not None and scene.phantom is not None:
-            from backends.phantom import Phantom
+            from spm_builtins.backends.phantom import Phantom
 
             self.phantom = Phantom(scene.phantom)
             for name, arm in self.arms.items():
                 if arm.jaw is not None and scene.mount(name) is not None:
                     arm.jaw.on_opened = self._jaw_opened
         self.marker = self._tool_marker(scene)
-        from backends.dryrun.camera import DryRunCamera, PhantomCamera  # OpenCV only when a backend is made
+        from spm_builtins.backends.dryrun.camera import DryRunCamera, PhantomCamera  # OpenCV only when a backend is made
 
         self.scene_distance_mm = options.scene_distance_mm
         self.cameras = {}
@@ -78,7 +78,7 @@ class DryRunBackend:
         mount = scene.mount(spec.arm)
         if mount is None:
             raise BackendError(f"setup.scene.tool_marker.arm: arm '{spec.arm}' has no mount in setup.scene.arms")
-        from backends.dryrun.marker import ToolMarker
+        from spm_builtins.backends.dryrun.marker import ToolMarker
 
         return ToolMarker(spec, self.arms[spec.arm], mount)
 

@@ -4,7 +4,7 @@ Modules, one job each:
 
 - :mod:`.options`: ``setup.backends.dvrk`` (namespaces, dVRK version, watchdog, timeouts, cameras);
 - :mod:`.link`: the transport-neutral interface (a ROS 1 transport is in :mod:`.ros1`; a ROS 2 one
-  would implement the same :class:`~backends.dvrk.link.Transport`);
+  would implement the same :class:`~spm_builtins.backends.dvrk.link.Transport`);
 - :mod:`.feed`: thread-safe stores of what an arm or a camera last published;
 - :mod:`.arm`, :mod:`.motion`: the CRTK arm (busy protocol, watchdog, fault latch, interpolation);
 - :mod:`.pacing`: loops at a fixed wall-clock rate (the servo stream, the simulator);

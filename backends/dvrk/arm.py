@@ -1,4 +1,4 @@
-"""A dVRK arm (and its jaw) over a :class:`~backends.dvrk.link.ArmLink`, implementing the backend
+"""A dVRK arm (and its jaw) over a :class:`~spm_builtins.backends.dvrk.link.ArmLink`, implementing the backend
 protocol's :class:`~spm.backend.Arm` with the safety the real arm needs.
 
 - The **watchdog**: ``measured_cp`` older than ``watchdog_max_age_s`` (wall time since the last
@@ -28,7 +28,7 @@ import time
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, BackendError, JointState, MeasuredPose, MoveTimeout, OperatingState, State
 from spm.geometry import Pose
 
-from backends.dvrk.motion import CartesianMotion, JawMotion, Motion
+from spm_builtins.backends.dvrk.motion import CartesianMotion, JawMotion, Motion
 
 log = logging.getLogger("spm.dvrk")
 
@@ -224,7 +224,7 @@ class DvrkArm:
         return f"{self.name}: watchdog: {self.namespace}/measured_cp is {age * 1000:.0f} ms old (limit {limit * 1000:.0f} ms){why}"
 
     def fresh_measured(self):
-        """The last ``measured_cp`` (a :class:`~backends.dvrk.feed.Stamped`), or a latched fault if stale."""
+        """The last ``measured_cp`` (a :class:`~spm_builtins.backends.dvrk.feed.Stamped`), or a latched fault if stale."""
         problem = self.watchdog_problem()
         if problem is not None:
             raise self.latch(ArmFault(problem))

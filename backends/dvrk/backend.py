@@ -20,11 +20,11 @@ import numpy as np
 
 from spm.backend import BackendError, Capability
 
-from backends.dvrk.arm import DvrkArm
-from backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
-from backends.dvrk.clock import TransportClock
-from backends.dvrk.plugin import BASE_CAPABILITIES
-from backends.dvrk.priority import restore_nice, set_nice
+from spm_builtins.backends.dvrk.arm import DvrkArm
+from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
+from spm_builtins.backends.dvrk.clock import TransportClock
+from spm_builtins.backends.dvrk.plugin import BASE_CAPABILITIES
+from spm_builtins.backends.dvrk.priority import restore_nice, set_nice
 
 log = logging.getLogger("spm.dvrk")
 
@@ -36,7 +36,7 @@ def _warn_nice(text: str) -> None:
 def make_transport(options):
     """The transport named by ``options.transport``."""
     if options.transport == "ros1":
-        from backends.dvrk.ros1.transport import Ros1Transport
+        from spm_builtins.backends.dvrk.ros1.transport import Ros1Transport
 
         return Ros1Transport(options.node_name)
     raise BackendError(f"setup.backends.dvrk.transport: unknown transport {options.transport!r}")
@@ -62,7 +62,7 @@ class DvrkBackend:
         """What the simulator published under ``simulator_ns`` (empty on a real robot)."""
         self._calibrations: dict = {}
         self._nice = None
-        """The priority change made at start (:func:`~backends.dvrk.priority.set_nice`), undone at stop."""
+        """The priority change made at start (:func:`~spm_builtins.backends.dvrk.priority.set_nice`), undone at stop."""
 
     # -- connection -------------------------------------------------------------------------
     def start(self) -> None:
@@ -165,7 +165,7 @@ class DvrkBackend:
         if infos is None:
             log.warning("camera %s: no CameraInfo on %s / %s", camera, cam.topics["left_info"], cam.topics["right_info"])
             return None
-        from backends.dvrk.calibration import from_camera_info
+        from spm_builtins.backends.dvrk.calibration import from_camera_info
 
         try:
             calib = from_camera_info(*infos, rectified=cam.options.rectified)

@@ -1,5 +1,5 @@
 """A stereo camera's calibration from its two sensor_msgs/CameraInfo (as dicts, see
-:func:`backends.dvrk.ros1.convert.info_to_dict`).
+:func:`spm_builtins.backends.dvrk.ros1.convert.info_to_dict`).
 
 ROS conventions: ``R`` rotates a camera's frame into the common rectified frame; the right
 camera's ``P`` has ``P[0][3] = -f' B`` with the baseline B in metres. So the left-to-right

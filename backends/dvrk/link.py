@@ -1,8 +1,8 @@
 """The transport-neutral interface between the dVRK backend and a middleware.
 
 A :class:`Transport` maps the CRTK topics of an arm namespace and the image topics of a camera onto
-plain data (:mod:`backends.dvrk.feed`; SI units, :class:`~spm.geometry.Pose` in the arm's base
-frame). ROS 1 (rospy) implements it in :mod:`backends.dvrk.ros1`; a ROS 2 (rclpy) transport would
+plain data (:mod:`spm_builtins.backends.dvrk.feed`; SI units, :class:`~spm.geometry.Pose` in the arm's base
+frame). ROS 1 (rospy) implements it in :mod:`spm_builtins.backends.dvrk.ros1`; a ROS 2 (rclpy) transport would
 implement the same three classes and register under another ``transport:`` name.
 """
 
@@ -12,7 +12,7 @@ from typing import Protocol
 
 from spm.geometry import Pose
 
-from backends.dvrk.feed import ArmFeed, StereoFeed
+from spm_builtins.backends.dvrk.feed import ArmFeed, StereoFeed
 
 
 class ArmLink(Protocol):

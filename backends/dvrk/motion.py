@@ -28,8 +28,8 @@ import numpy as np
 from spm.backend import ArmFault, BackendError, MoveTimeout, State, move_duration
 from spm.geometry import Pose
 
-from backends import quaternion
-from backends.dvrk.pacing import WallPacer
+from spm_builtins.backends import quaternion
+from spm_builtins.backends.dvrk.pacing import WallPacer
 
 class Stop(Exception):
     """The move was stopped by ``hold``."""
@@ -37,7 +37,7 @@ class Stop(Exception):
 
 def busy_ack(feed, mark: tuple[int, float | None]):
     """The first busy ``operating_state`` acknowledging a command sent after ``mark``
-    (:meth:`~backends.dvrk.feed.ArmFeed.mark`): received after it, and stamped no earlier than the
+    (:meth:`~spm_builtins.backends.dvrk.feed.ArmFeed.mark`): received after it, and stamped no earlier than the
     state received before it (the arm's clock against itself; equal stamps count: a simulator
     stamps by its tick, a console may leave every stamp at 0). None if there is none yet."""
     seq, before_s = mark

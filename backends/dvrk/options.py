@@ -12,10 +12,10 @@ from typing import TYPE_CHECKING, Annotated, Literal
 from pydantic import Field, StringConstraints
 
 from spm.diagnostics import did_you_mean
-from spm.models import Id, StrictModel
+from spm.model.workflow import Id, StrictModel
 
 if TYPE_CHECKING:
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
 
 Topic = Annotated[str, StringConstraints(pattern=r"^/[A-Za-z0-9_/]*$")]
 """An absolute ROS name."""
@@ -100,7 +100,7 @@ class DvrkOptions(StrictModel):
 
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
         """Every arm and camera configured here is one of ``setup``'s (a misspelt one would leave
-        the real one on the defaults; see :meth:`spm.validate.Validator.against_setup`)."""
+        the real one on the defaults; see :meth:`spm.plan.validate.Validator.against_setup`)."""
         return [
             ((field, name), f"unknown {field[:-1]} '{name}'{did_you_mean(name, known)}: not in setup.{field}")
             for field, known in (("arms", setup.arms), ("cameras", setup.cameras))

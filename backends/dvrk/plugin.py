@@ -9,14 +9,14 @@ from __future__ import annotations
 from spm.backend import BackendPlugin, Capability
 from spm.hookspecs import hookimpl
 
-from backends.dvrk.options import DvrkOptions
-from backends.phantom.scene import SceneSpec
+from spm_builtins.backends.dvrk.options import DvrkOptions
+from spm_builtins.backends.phantom.scene import SceneSpec
 
 BASE_CAPABILITIES = frozenset({
     Capability.CARTESIAN, Capability.JAW, Capability.STEREO, Capability.CALIBRATION,
     Capability.GRASP_SENSING, Capability.SAFE_STOP_BRACKETING,
 })
-"""What every dVRK backend has; :meth:`~backends.dvrk.backend.DvrkBackend.start` adds
+"""What every dVRK backend has; :meth:`~spm_builtins.backends.dvrk.backend.DvrkBackend.start` adds
 ``simulated-time`` when ROS uses it and ``simulator-truth`` when a live simulator publishes its truth."""
 
 
@@ -42,7 +42,7 @@ class Dvrk(BackendPlugin):
 
     def create(self, setup, options: DvrkOptions, seed: int | None, scene: SceneSpec | None):
         """The backend for ``setup``; ``seed`` and ``scene`` are not used (the world is the robot's)."""
-        from backends.dvrk.backend import DvrkBackend
+        from spm_builtins.backends.dvrk.backend import DvrkBackend
 
         return DvrkBackend(setup, options, seed)
 
@@ -54,6 +54,6 @@ def spm_register_backends(register):
 
 @hookimpl
 def spm_register_commands(register):
-    from backends.dvrk.sim.command import DvrkSim
+    from spm_builtins.backends.dvrk.sim.command import DvrkSim
 
     register(DvrkSim())

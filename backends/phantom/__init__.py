@@ -6,7 +6,7 @@ a groove is open along the line. :class:`Phantom` holds the true state (groove d
 along the line, changed by :meth:`Phantom.dissect`); :func:`render` casts rays into it from a
 rectified stereo pair and returns both images and the left view's ground truth.
 
-    from backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+    from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
     phantom = Phantom(PhantomParams(texture="tissue", rotation_deg=30))
     frame = render(phantom, StereoRigParams())        # frame.left, frame.right, frame.disparity_px, ...
     phantom.dissect((0.0, 0.0), jaw_open_deg=40)       # deepen the groove at the line's middle
@@ -14,14 +14,14 @@ rectified stereo pair and returns both images and the left view's ground truth.
 
 Worlds beyond the default (for judging the perception where it was not tuned): photo textures
 (``texture="photo:porcine_opencas"``; :data:`TUNE_TEXTURES` / :data:`HELD_OUT_TEXTURES` in
-:mod:`backends.phantom.photos`), rig presets (:data:`PAPER_RIG_650`, :data:`PAPER_RIG_1200`,
-:data:`LAPAROSCOPE_RIG`, :data:`LAPAROSCOPE_HD_RIG` in :mod:`backends.phantom.rig`) with a phantom
+:mod:`spm_builtins.backends.phantom.photos`), rig presets (:data:`PAPER_RIG_650`, :data:`PAPER_RIG_1200`,
+:data:`LAPAROSCOPE_RIG`, :data:`LAPAROSCOPE_HD_RIG` in :mod:`spm_builtins.backends.phantom.rig`) with a phantom
 fitted to a rig's view (:func:`phantom_for_rig`), a light at the camera with inverse-square falloff
 and vignetting (``StereoRigParams.light_at``, ``light_falloff``, ``vignetting``), an asymmetric
 groove (``PhantomParams.groove_asymmetry``) and a curved line (``LineParams.bend_mm``).
 
 Frames: camera frame = the LEFT camera, OpenCV axes (x right, y down, z forward), mm; phantom
-plane (u, v) mm from its centre, w into the phantom (see :mod:`backends.phantom.geometry`).
+plane (u, v) mm from its centre, w into the phantom (see :mod:`spm_builtins.backends.phantom.geometry`).
 """
 
 import importlib
@@ -39,7 +39,7 @@ _HOME = {
     "phantom_for_rig": "worlds",
 }
 """The module of each name below: imported when the name is first used (PEP 562), so that a
-backend's scene model (:mod:`backends.phantom.params`), which ``spm validate`` needs, does not
+backend's scene model (:mod:`spm_builtins.backends.phantom.params`), which ``spm validate`` needs, does not
 import the renderer and the textures, which only a run needs."""
 
 

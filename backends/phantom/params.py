@@ -14,15 +14,15 @@ import numpy as np
 from annotated_types import Len
 from pydantic import AfterValidator, Field, model_validator
 
-from backends.phantom.geometry import arc_through, rotation_matrix
-from backends.phantom.photos import TEXTURES
-from spm.models import StrictModel
+from spm_builtins.backends.phantom.geometry import arc_through, rotation_matrix
+from spm_builtins.backends.phantom.photos import TEXTURES
+from spm.model.workflow import StrictModel
 
 Vec2 = Annotated[list[float], Len(2, 2)]
 Seed = Annotated[int, Field(ge=0)]
 """A random generator's seed: numpy's take a non-negative integer."""
 TextureKind = Literal["checkerboard", "kraft", "tissue", "plain", "specular"]
-"""The procedural textures (:mod:`backends.phantom.textures`); :data:`TextureName` adds the photos."""
+"""The procedural textures (:mod:`spm_builtins.backends.phantom.textures`); :data:`TextureName` adds the photos."""
 
 
 def _known_texture(name: str) -> str:
@@ -33,7 +33,7 @@ def _known_texture(name: str) -> str:
 
 TextureName = Annotated[str, AfterValidator(_known_texture), Field(json_schema_extra={"enum": list(TEXTURES)})]
 """A procedural texture (:data:`TextureKind`) or a photo texture ``photo:<name>``
-(:mod:`backends.phantom.photos`); any other name is refused, with the list of the valid ones."""
+(:mod:`spm_builtins.backends.phantom.photos`); any other name is refused, with the list of the valid ones."""
 
 MIN_NEAREST_DEPTH_MM = 5.0
 """The phantom's nearest corner must be at least this far in front of the camera (camera z)."""
@@ -55,7 +55,7 @@ class LineParams(StrictModel):
     bend_mm: float = 0.0
     """Sagitta of the arc: how far (mm) the line's middle lies off the straight chord between its
     ends, positive towards the chord's normal (the normal of a line along +u is +v), at most a
-    quarter of the chord (an arc of at most 106 deg). 0: straight (:class:`~backends.phantom.geometry.Segment`)."""
+    quarter of the chord (an arc of at most 106 deg). 0: straight (:class:`~spm_builtins.backends.phantom.geometry.Segment`)."""
 
     @model_validator(mode="after")
     def _length(self) -> "LineParams":
@@ -107,10 +107,10 @@ class PhantomParams(StrictModel):
     towards z, so the part of the phantom below the image centre, +y, moves away from the camera)."""
     distance_mm: float = Field(350.0, ge=30, le=1000)
     """Distance from the left camera centre to the phantom centre, along the optical axis: 250-500
-    for the paper's rig, 50-150 for a stereo laparoscope (see :func:`backends.phantom.worlds.phantom_for_rig`)."""
+    for the paper's rig, 50-150 for a stereo laparoscope (see :func:`spm_builtins.backends.phantom.worlds.phantom_for_rig`)."""
     texture: TextureName = "tissue"
     """Procedural (``checkerboard``, ``kraft``, ``tissue``, ``plain``, ``specular``) or a photo
-    (``photo:porcine_opencas``, ...: :data:`backends.phantom.photos.PHOTO_TEXTURES`)."""
+    (``photo:porcine_opencas``, ...: :data:`spm_builtins.backends.phantom.photos.PHOTO_TEXTURES`)."""
     groove_depth_mm: float = Field(2.0, ge=0, le=20)
     """Initial depth of the groove along the line (tapering to zero just beyond its ends)."""
     groove_width_mm: float = Field(6.0, gt=0, le=40)

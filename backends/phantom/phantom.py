@@ -1,7 +1,7 @@
 """The ground-truth phantom: plane pose, texture, and the groove state, with the fields the renderer
 samples (depth field, albedo), cached until the next dissection.
 
-Frames and units: see :mod:`backends.phantom.geometry` (camera frame = left camera, OpenCV axes, mm;
+Frames and units: see :mod:`spm_builtins.backends.phantom.geometry` (camera frame = left camera, OpenCV axes, mm;
 phantom plane ``(u, v)`` in mm from its centre, ``w`` into the phantom).
 """
 
@@ -11,11 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from backends.phantom.geometry import ArcSegment, PlaneGrid, PlanePose, Segment, cross_section, line_curve
-from backends.phantom.params import PhantomParams
-from backends.phantom.photos import surface_texture
-from backends.phantom.progress import DissectionStep, GrooveProfile, GrooveState
-from backends.phantom.textures import Texture
+from spm_builtins.backends.phantom.geometry import ArcSegment, PlaneGrid, PlanePose, Segment, cross_section, line_curve
+from spm_builtins.backends.phantom.params import PhantomParams
+from spm_builtins.backends.phantom.photos import surface_texture
+from spm_builtins.backends.phantom.progress import DissectionStep, GrooveProfile, GrooveState
+from spm_builtins.backends.phantom.textures import Texture
 
 CONNECTIVE_BGR = (0.62, 0.66, 0.86)
 """The softer connective layer seen on the groove walls of the tissue texture (pale pink)."""

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from backends.phantom.geometry import PlaneGrid
-from backends.phantom.textures import GENERATORS, Material, Texture, make_texture
-from spm.lazy import lazy_import
+from spm_builtins.backends.phantom.geometry import PlaneGrid
+from spm_builtins.backends.phantom.textures import GENERATORS, Material, Texture, make_texture
+from spm.plugins.lazy import lazy_import
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.phantom.params import DissectionParams
+from spm_builtins.backends.phantom.params import DissectionParams
 
 DS_MM = 0.1
 MARGIN_MM = 15.0
@@ -58,7 +58,7 @@ class GrooveState:
         self.length_mm = float(length_mm)
         self.dissection = dissection
         self.asymmetry = float(asymmetry)
-        """Cross-section asymmetry (:func:`backends.phantom.geometry.cross_section`): the half width
+        """Cross-section asymmetry (:func:`spm_builtins.backends.phantom.geometry.cross_section`): the half width
         is ``(1 + a) w / 2`` on the side of positive offsets, ``(1 - a) w / 2`` on the other."""
         n = int(round((self.length_mm + 2 * MARGIN_MM) / DS_MM)) + 1
         self.s_mm = np.linspace(-MARGIN_MM, self.length_mm + MARGIN_MM, n)

@@ -7,7 +7,7 @@ crossing is the hit. Over the groove the ray is marched in w against the depth f
 ``cv2.remap``) and the bracketed crossing refined by regula falsi, so the *first* hit is found (steep
 walls occlude correctly). Both views sample the same shaded texture at the hit's ``(u, v)``, which
 makes the ground-truth disparity exact; the specular texture adds a Blinn-Phong map per view
-(:mod:`backends.phantom.shading`), so highlights sit on different surface points in the two views.
+(:mod:`spm_builtins.backends.phantom.shading`), so highlights sit on different surface points in the two views.
 
 Ground truth is for the LEFT view: ``depth_mm`` = Z (NaN off the phantom); ``disparity_px`` =
 ``f B / Z`` where the point has a correspondence in the right image (NaN off the phantom, where the
@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from backends.phantom.params import StereoRigParams
-from backends.phantom.phantom import Phantom
-from backends.phantom.rig import camera_centres, camera_matrix, falloff_reference_mm, light_position, principal_point, project, q_matrix, vignetting_gain
-from backends.phantom.shading import shaded_maps
+from spm_builtins.backends.phantom.params import StereoRigParams
+from spm_builtins.backends.phantom.phantom import Phantom
+from spm_builtins.backends.phantom.rig import camera_centres, camera_matrix, falloff_reference_mm, light_position, principal_point, project, q_matrix, vignetting_gain
+from spm_builtins.backends.phantom.shading import shaded_maps
 
 BACKGROUND = 28.0
 """Grey level off the phantom (a dark drape)."""

@@ -15,14 +15,14 @@ LAPAROSCOPE_RIG     1280 x 1024 1100     4.5       50-150          at the left l
 LAPAROSCOPE_HD_RIG  1920 x 1080 1400     4.0       50-150          likewise
 ==================  ==========  =======  ========  ==============  =================================
 
-A phantom that fits a rig's view at a distance: :func:`backends.phantom.worlds.phantom_for_rig`.
+A phantom that fits a rig's view at a distance: :func:`spm_builtins.backends.phantom.worlds.phantom_for_rig`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from backends.phantom.params import StereoRigParams
+from spm_builtins.backends.phantom.params import StereoRigParams
 
 
 def principal_point(rig: StereoRigParams) -> tuple[float, float]:

@@ -14,13 +14,13 @@ import numpy as np
 from annotated_types import Len
 from pydantic import Field
 
-from backends.phantom.params import PhantomParams
+from spm_builtins.backends.phantom.params import PhantomParams
 from spm.geometry import rotation_rpy
 from spm.diagnostics import did_you_mean
-from spm.models import Id, StrictModel
+from spm.model.workflow import Id, StrictModel
 
 if TYPE_CHECKING:
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
 
 MOUNT_REACH_MM = 5000.0
 """An arm's mount lies within this distance (mm, per axis) of the camera: a surgical robot's
@@ -86,7 +86,7 @@ class SceneSpec(StrictModel):
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
         """Every mount is of an arm of ``setup`` (a misspelt one leaves the arm on its default
         mount, or none), and the tool marker's arm is one, with a mount (see
-        :meth:`spm.validate.Validator.against_setup`)."""
+        :meth:`spm.plan.validate.Validator.against_setup`)."""
         out = [(("arms", name), f"a mount for unknown arm '{name}'{did_you_mean(name, setup.arms)}") for name in self.arms if name not in setup.arms]
         marker = self.tool_marker
         if marker is not None and marker.arm not in setup.arms:

@@ -20,8 +20,8 @@ import math
 import cv2
 import numpy as np
 
-from backends.phantom.geometry import outward_normals, unit
-from backends.phantom.phantom import Phantom
+from spm_builtins.backends.phantom.geometry import outward_normals, unit
+from spm_builtins.backends.phantom.phantom import Phantom
 
 _ONES = np.ones((1, 3), np.float32)
 

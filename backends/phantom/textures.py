@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.phantom.geometry import PlaneGrid
-from spm.lazy import lazy_import
+from spm_builtins.backends.phantom.geometry import PlaneGrid
+from spm.plugins.lazy import lazy_import
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 

@@ -6,7 +6,7 @@ there the phantom should be sized to the view and its texels made as fine as the
 (coarser texels look blurred: a 0.2 mm texel is 3 pixels at 80 mm). The groove keeps its physical
 size (6 mm wide, 2 mm deep): it is the same tissue seen closer.
 
-    from backends.phantom import LAPAROSCOPE_RIG, Phantom, phantom_for_rig, render
+    from spm_builtins.backends.phantom import LAPAROSCOPE_RIG, Phantom, phantom_for_rig, render
     params = phantom_for_rig(LAPAROSCOPE_RIG, 80.0, texture="photo:porcine_opencas", rotation_deg=30)
     frame = render(Phantom(params), LAPAROSCOPE_RIG)
 """
@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from backends.phantom.params import PhantomParams, StereoRigParams
-from backends.phantom.rig import principal_point
+from spm_builtins.backends.phantom.params import PhantomParams, StereoRigParams
+from spm_builtins.backends.phantom.rig import principal_point
 
 TEXELS_PER_PIXEL = 1.5
 """Texels across one pixel's footprint at the phantom centre (the default phantom at 350 mm with f 1200 has 1.46)."""

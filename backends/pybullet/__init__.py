@@ -4,5 +4,5 @@ PyBullet's TinyRenderer, and a phantom whose connective layer is an array of bre
 World frame = the LEFT camera frame (OpenCV axes: x right, y down, z forward), in millimetres:
 PyBullet's contact and constraint solver is tuned for bodies of centimetres to metres in their own
 units, and the phantom's connective elements are about 1 mm, so lengths are simulated in mm
-(:mod:`backends.pybullet.units` converts at the protocol boundary, which stays SI).
+(:mod:`spm_builtins.backends.pybullet.units` converts at the protocol boundary, which stays SI).
 """

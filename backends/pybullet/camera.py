@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from spm.backend import NoFrame, StereoFrame
-from spm.models import CameraConfig
+from spm.model.workflow import CameraConfig
 
-from backends.pybullet.world import World
+from spm_builtins.backends.pybullet.world import World
 
 NEAR_MM, FAR_MM = 50.0, 2000.0
 BACKGROUND_BGR = (26, 26, 28)

@@ -1,7 +1,7 @@
 """The physical phantom's geometry (pure numpy): the groove cut in the bottom layer and the grid of
 connective elements that fills it.
 
-Coordinates (mm): the phantom plane ``(u, v, w)`` of :mod:`backends.phantom.geometry` (``w`` into the
+Coordinates (mm): the phantom plane ``(u, v, w)`` of :mod:`spm_builtins.backends.phantom.geometry` (``w`` into the
 phantom) and, along the dissection line, ``(s, r, w)``: arc position ``s`` from the line's start,
 lateral offset ``r`` along the segment's normal, depth ``w``. World = left camera frame.
 
@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
-from backends.phantom import Phantom
-from backends.pybullet.options import TissueOptions
+from spm_builtins.backends.phantom import Phantom
+from spm_builtins.backends.pybullet.options import TissueOptions
 
 
 class GrooveGeometry:

@@ -9,9 +9,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from backends.phantom import Phantom
-from backends.phantom.phantom import CONNECTIVE_BGR
-from backends.pybullet.groove import GrooveGeometry
+from spm_builtins.backends.phantom import Phantom
+from spm_builtins.backends.phantom.phantom import CONNECTIVE_BGR
+from spm_builtins.backends.pybullet.groove import GrooveGeometry
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,11 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, model_validator
 
-from backends.phantom.params import Vec2
-from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, limits_beyond_hardware, unknown_devices
+from spm_builtins.backends.phantom.params import Vec2
+from spm.model.workflow import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, limits_beyond_hardware, unknown_devices
 
 if TYPE_CHECKING:
-    from spm.models import SetupSpec
+    from spm.model.workflow import SetupSpec
 
 
 class PyBulletFault(StrictModel):
@@ -95,7 +95,7 @@ class PyBulletOptions(StrictModel):
 
     def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
         """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
-        the simulated PSM's joint limits (see :meth:`spm.validate.Validator.against_setup`)."""
-        from backends.psm_kinematics import LIMITS
+        the simulated PSM's joint limits (see :meth:`spm.plan.validate.Validator.against_setup`)."""
+        from spm_builtins.backends.psm_kinematics import LIMITS
 
         return unknown_devices(self.faults, setup) + limits_beyond_hardware(setup, "PyBullet PSM", LIMITS["yaw"], LIMITS["pitch"], LIMITS["insertion"], LIMITS["jaw"])

@@ -1,9 +1,9 @@
 """The phantom through a second renderer: PyBullet's TinyRenderer, headless, with the ground truth
-of :func:`backends.phantom.render` (the project's ray caster), so a benchmark can render the same
+of :func:`spm_builtins.backends.phantom.render` (the project's ray caster), so a benchmark can render the same
 cases through a renderer with other rasterisation, texture sampling and lighting.
 
-    from backends.pybullet.phantom_render import render_pybullet
-    frame = render_pybullet(phantom, rig)       # a backends.phantom.StereoRender, as render() returns
+    from spm_builtins.backends.pybullet.phantom_render import render_pybullet
+    frame = render_pybullet(phantom, rig)       # a spm_builtins.backends.phantom.StereoRender, as render() returns
 
 What differs from the ray caster (on purpose): the surface is a triangle mesh of the depth field
 (fine cells over the groove, flat blocks elsewhere), the texture is the bare albedo sampled at the
@@ -15,7 +15,7 @@ pixel-centre convention: pixel (x, y) samples the ray through (x, y), as in Open
 pose and depth field, and the meaning of every ground-truth field.
 
 Frames (mm). Camera frame = the LEFT camera, OpenCV axes (x right, y down, z forward); phantom plane
-``(u, v, w)`` as in :mod:`backends.phantom.geometry`. The PyBullet world is the left camera frame
+``(u, v, w)`` as in :mod:`spm_builtins.backends.phantom.geometry`. The PyBullet world is the left camera frame
 moved to the phantom centre ``o`` with y and z flipped, ``X_world = diag(1, -1, -1) (X_cam - o)``:
 OpenGL-like axes (z towards the cameras), as TinyRenderer's specular term assumes (it takes the
 viewer along world +z).
@@ -42,9 +42,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from backends.phantom import Phantom, StereoRender, StereoRigParams
-from backends.phantom.rig import camera_centres, camera_matrix, light_position, principal_point, project, q_matrix
-from backends.pybullet.world import load_pybullet, quiet_c_output
+from spm_builtins.backends.phantom import Phantom, StereoRender, StereoRigParams
+from spm_builtins.backends.phantom.rig import camera_centres, camera_matrix, light_position, principal_point, project, q_matrix
+from spm_builtins.backends.pybullet.world import load_pybullet, quiet_c_output
 
 MAX_SPACING_MM = 0.4
 """Largest vertex spacing over the groove (mm); see :func:`mesh_spacing_mm`. Triangles cost about
@@ -401,7 +401,7 @@ class TinyLighting:
     No shadows: TinyRenderer's shadow pass compares its two depth buffers in different units and
     darkened 99 % of the phantom here (by its factor 0.8), with no shadow in the groove.
 
-    The light is towards :func:`backends.phantom.rig.light_position` from the phantom centre (by
+    The light is towards :func:`spm_builtins.backends.phantom.rig.light_position` from the phantom centre (by
     default the middle of the baseline: near the cameras, as the ray caster's point light)."""
 
     ambient: float = 0.35
@@ -573,7 +573,7 @@ class TinyPhantomRenderer:
         return bgr, z
 
     def render(self, phantom: Phantom, rig: StereoRigParams | None = None, rng: np.random.Generator | None = None) -> StereoRender:
-        """Both views and the left view's ground truth, as :func:`backends.phantom.render` returns
+        """Both views and the left view's ground truth, as :func:`spm_builtins.backends.phantom.render` returns
         them. ``rng`` drives the sensor noise (default seeded with the rig's ``seed``)."""
         rig = rig or StereoRigParams()
         rng = rng if rng is not None else np.random.default_rng(rig.seed)
@@ -761,9 +761,9 @@ def render_pybullet(
     fine_mm: float | None = None,
 ) -> StereoRender:
     """Render ``phantom`` with ``rig`` (default :class:`StereoRigParams`) through PyBullet's
-    TinyRenderer: a :class:`backends.phantom.StereoRender` with the ray caster's ground-truth
+    TinyRenderer: a :class:`spm_builtins.backends.phantom.StereoRender` with the ray caster's ground-truth
     semantics (see the module docstring); ``rng`` drives the sensor noise (default seeded with the
-    rig's ``seed``, as :func:`backends.phantom.render`). One DIRECT client is kept per process, with
+    rig's ``seed``, as :func:`spm_builtins.backends.phantom.render`). One DIRECT client is kept per process, with
     the last phantom's mesh loaded (rendering it again costs the two views only); it is
     disconnected at exit, and at once if a render fails. Thread-safe (renders one at a time)."""
     with _process_lock:

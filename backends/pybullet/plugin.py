@@ -12,10 +12,10 @@ import numpy as np
 from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
-from spm.models import SetupSpec
+from spm.model.workflow import SetupSpec
 
-from backends.phantom.scene import SceneSpec
-from backends.pybullet.options import PyBulletOptions
+from spm_builtins.backends.phantom.scene import SceneSpec
+from spm_builtins.backends.pybullet.options import PyBulletOptions
 
 class PyBulletBackend:
     """Two (or more) PSM-like arms, the physical phantom and a stereo camera in one PyBullet world.
@@ -33,7 +33,7 @@ class PyBulletBackend:
     })
 
     def __init__(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec | None):
-        from backends.pybullet.world import World
+        from spm_builtins.backends.pybullet.world import World
 
         scene = scene if scene is not None else SceneSpec()
         if scene.phantom is None:
@@ -54,13 +54,13 @@ class PyBulletBackend:
             raise
 
     def _build(self, setup: SetupSpec, options: PyBulletOptions, seed: int | None, scene: SceneSpec) -> None:
-        from backends.phantom import Phantom
-        from backends.psm_kinematics import Unreachable
-        from backends.pybullet.camera import StereoCamera
-        from backends.pybullet.psm import Gains, PSMBody, PyBulletArm
-        from backends.pybullet.tissue import Tissue
-        from backends.pybullet.top_layer import TopLayer
-        from backends.pybullet.world import WorldClock
+        from spm_builtins.backends.phantom import Phantom
+        from spm_builtins.backends.psm_kinematics import Unreachable
+        from spm_builtins.backends.pybullet.camera import StereoCamera
+        from spm_builtins.backends.pybullet.psm import Gains, PSMBody, PyBulletArm
+        from spm_builtins.backends.pybullet.tissue import Tissue
+        from spm_builtins.backends.pybullet.top_layer import TopLayer
+        from spm_builtins.backends.pybullet.world import WorldClock
 
         self.clock = WorldClock(self.world)
         folder = Path(self._folder.name)

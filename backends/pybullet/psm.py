@@ -2,7 +2,7 @@
 
 Joint position control at the physics rate follows a straight Cartesian line at the commanded
 speed; every control step solves the closed-form inverse kinematics
-(:class:`backends.psm_kinematics.PSM`) for the next point of the line. ``measured_cp`` is the
+(:class:`spm_builtins.backends.psm_kinematics.PSM`) for the next point of the line. ``measured_cp`` is the
 forward kinematics of the *simulated* joints, so the tracking error is the physics' own.
 Protocol units are SI (m, rad, s) in the arm's base frame (origin at the RCM); the world is mm.
 """
@@ -19,11 +19,11 @@ import numpy as np
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose
 
-from backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
-from backends import quaternion
-from backends.pybullet.units import FORCE_PER_N, MM_PER_M, TORQUE_PER_NM
-from backends.pybullet.urdf import JOINT_NAMES, psm_urdf
-from backends.pybullet.world import World
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
+from spm_builtins.backends import quaternion
+from spm_builtins.backends.pybullet.units import FORCE_PER_N, MM_PER_M, TORQUE_PER_NM
+from spm_builtins.backends.pybullet.urdf import JOINT_NAMES, psm_urdf
+from spm_builtins.backends.pybullet.world import World
 
 _JOINT_LABEL = dict(zip(JOINTS, JOINT_NAMES))
 
@@ -42,7 +42,7 @@ class Gains:
 
 
 class PSMBody:
-    """One arm loaded from :func:`backends.pybullet.urdf.psm_urdf`, its base at ``mount`` (the RCM's
+    """One arm loaded from :func:`spm_builtins.backends.pybullet.urdf.psm_urdf`, its base at ``mount`` (the RCM's
     pose in the world, mm)."""
 
     def __init__(self, world: World, name: str, position_mm: np.ndarray, rotation: np.ndarray, folder: Path, gains: Gains, psm: PSM = PSM()):

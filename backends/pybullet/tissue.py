@@ -2,7 +2,7 @@
 breakable fibre constraints, and the record of what broke.
 
 Each connective element (bin ``i`` along the line, layer ``k`` in depth; see
-:class:`~backends.pybullet.groove.GrooveGeometry`) is held in place by a fibre: a fixed constraint to
+:class:`~spm_builtins.backends.pybullet.groove.GrooveGeometry`) is held in place by a fibre: a fixed constraint to
 the bottom layer whose force is limited to ``fibre_strength_n``. Elements the jaws touch are pushed
 by real contacts; a fibre stretched beyond ``fibre_break_mm`` breaks and its element is torn out
 (removed), which deepens the groove there. Nothing is scripted: an element breaks only if a jaw
@@ -22,13 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.phantom import Phantom
-from backends.pybullet.groove import GrooveGeometry
-from backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
-from backends.pybullet.options import TissueOptions
-from backends import quaternion
-from backends.pybullet.units import FORCE_PER_N
-from backends.pybullet.world import World
+from spm_builtins.backends.phantom import Phantom
+from spm_builtins.backends.pybullet.groove import GrooveGeometry
+from spm_builtins.backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
+from spm_builtins.backends.pybullet.options import TissueOptions
+from spm_builtins.backends import quaternion
+from spm_builtins.backends.pybullet.units import FORCE_PER_N
+from spm_builtins.backends.pybullet.world import World
 
 GROUP_JAW, GROUP_ELEMENT = 1, 2
 """Collision groups: jaws collide with live elements only; nothing else collides."""

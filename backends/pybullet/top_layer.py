@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from backends.pybullet.options import TissueOptions
-from backends.pybullet.units import FORCE_PER_N, MM_PER_M, newtons
-from backends.pybullet.world import World
+from spm_builtins.backends.pybullet.options import TissueOptions
+from spm_builtins.backends.pybullet.units import FORCE_PER_N, MM_PER_M, newtons
+from spm_builtins.backends.pybullet.world import World
 
 FLAP_HALF_MM = (6.0, 6.0, 0.75)
 FLAP_MASS_KG = 0.05
@@ -74,7 +74,7 @@ class TopLayer:
 
     # -- grasping -------------------------------------------------------------------------------
     def on_jaw_moved(self, arm, from_rad: float, to_rad: float) -> None:
-        """The grasp monitor's listener on every jaw (see :class:`~backends.pybullet.psm.PyBulletJaw`)."""
+        """The grasp monitor's listener on every jaw (see :class:`~spm_builtins.backends.pybullet.psm.PyBulletJaw`)."""
         if to_rad > from_rad and self.grasp is not None and self.grasp["arm"] is arm:
             self._release("released")
         elif to_rad < from_rad and self.grasp is None:

@@ -1,6 +1,6 @@
 """The PSM-like instrument arm as URDF text, written for this project (lengths in mm).
 
-Chain (see :mod:`backends.psm_kinematics`, whose forward kinematics this URDF reproduces):
+Chain (see :mod:`spm_builtins.backends.psm_kinematics`, whose forward kinematics this URDF reproduces):
 
 ==============  =========  =====================  ===========================================
 joint           type       axis (parent frame)    limits (dVRK PSM, large needle driver)
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from backends.psm_kinematics import LIMITS, PSM
+from spm_builtins.backends.psm_kinematics import LIMITS, PSM
 
 JOINT_NAMES = ("outer_yaw", "outer_pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw", "jaw_1", "jaw_2")
 SHAFT_RADIUS_MM = 4.2

@@ -7,7 +7,7 @@ the camera frame and the arm its measured tip position; the pairs feed ``spm cal
 1. **Through the guarded path.** The workflow is validated first; the backend is created from it
    (a backend plugin that can draw the marker, a :class:`~spm.backend.DrawsToolMarker`, is told
    to: on the dry run, ``setup.scene.tool_marker``); the arms are
-   enabled and homed; every motion is a :class:`~spm.planning.Move` sent by
+   enabled and homed; every motion is a :class:`~spm.plan.motion.Move` sent by
    :meth:`GuardedArm.run_step`, so each command is checked against the arm's limits from the
    measured pose and recorded, as in any run.
 2. **Poses.** Candidates are drawn (seeded) in the rectified left camera frame: a left pixel and a
@@ -47,8 +47,8 @@ from spm.backend import CalibrationSource, DrawsToolMarker, NoFrame, SimulatorTr
 from spm.calibration import POSES
 from spm.calibration.stereo import CRITERIA, Board, CalibrationError
 from spm.geometry import Pose
-from spm.guarded_arm import GuardedArm
-from spm.planning import ArmLimits, Dwell, Move
+from spm.run.guarded_arm import GuardedArm
+from spm.plan.motion import ArmLimits, Dwell, Move
 
 CLEARANCE_MM = 15.0
 """Default: the farthest poses stay this far in front of the scene's nearest surface (camera z)."""
@@ -348,7 +348,7 @@ def _with_marker(plugin, scene, arm: str, board: Board):
 
 
 class _Events:
-    """Events kept in memory, and forwarded to a :class:`~spm.record.RunRecorder` if one is given."""
+    """Events kept in memory, and forwarded to a :class:`~spm.run.record.RunRecorder` if one is given."""
 
     def __init__(self, recorder=None, listener: Callable[[dict], None] | None = None):
         self.recorder = recorder
@@ -369,7 +369,7 @@ class _Events:
 
 def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Callable[[dict], None] | None = None) -> CollectResult:
     """Run the collection on the workflow's backend (see the module doc); ``wf`` is a validated
-    :class:`~spm.validate.Workflow`. Raises :class:`CollectError` for bad input or too few good poses
+    :class:`~spm.plan.validate.Workflow`. Raises :class:`CollectError` for bad input or too few good poses
     (the arms are safe by then), :class:`~spm.backend.BackendError` for a fault (after a safe stop),
     ``KeyboardInterrupt`` (after a safe stop)."""
     from spm.diagnostics import did_you_mean

@@ -154,7 +154,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
     from spm.calibration.collect import CollectError, CollectSettings, collect_hand_eye
     from spm.cli.common import report_workflow_error
     from spm.diagnostics import WorkflowError
-    from spm.validate import validate_file
+    from spm.plan.validate import validate_file
 
     board = _board(args.board, args.square_mm)
     depth = args.depth_mm
@@ -167,7 +167,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
     settings = CollectSettings(args.arm, args.poses, args.camera, board, args.seed, args.speed_mm_s, depth)
     recorder = None
     if args.record is not None:
-        from spm.record import RunRecorder
+        from spm.run.record import RunRecorder
 
         recorder = RunRecorder(args.record)
     show = not (args.quiet or args.json)

@@ -1,6 +1,6 @@
 """Entry point of the ``spm`` console script.
 
-The signal handlers go in before anything heavy is imported (:mod:`spm.interrupts`): SIGINT or
+The signal handlers go in before anything heavy is imported (:mod:`spm.run.interrupts`): SIGINT or
 SIGTERM at any moment of a command, its start-up imports included, ends it with exit 130 and one
 line, never a traceback. The modules of the commands are imported inside :func:`main` for that.
 """
@@ -10,7 +10,9 @@ from __future__ import annotations
 import os
 import sys
 
-from spm import __version__, interrupts
+from spm import __version__
+
+from spm.run import interrupts
 
 EXIT_INTERRUPTED = 130
 
@@ -27,7 +29,7 @@ def build_parser() -> "argparse.ArgumentParser":  # noqa: F821 - imported here, 
     import argparse
 
     from spm.plugins import get_registry
-    from spm.registry import RegistryError
+    from spm.plugins.registry import RegistryError
 
     parser = argparse.ArgumentParser(prog="spm", description="Automate surgical subtasks from surgical process models (SPM).")
     parser.add_argument("--version", action="version", version=f"spm-automation {__version__}")
@@ -80,7 +82,7 @@ def _command(argv: list[str] | None) -> int:
     import pluggy
 
     from spm.cli.common import UsageError
-    from spm.registry import RegistryError
+    from spm.plugins.registry import RegistryError
 
     try:
         if _trace_hooks_requested(sys.argv[1:] if argv is None else argv):

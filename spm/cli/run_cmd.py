@@ -7,12 +7,12 @@ import sys
 import time
 from pathlib import Path
 
-from spm import interrupts
+from spm.run import interrupts
 from spm.backend import OpensWindow
 from spm.cli.common import print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
-from spm.handover import HandOvers
-from spm.validate import validate_file
+from spm.run.handover import HandOvers
+from spm.plan.validate import validate_file
 
 
 def add_parser(sub) -> None:
@@ -111,10 +111,10 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         print(f"spm: error: --out {out}: {problem}", file=sys.stderr)
         return 2
-    from spm.engine import EXIT_INTERRUPTED, Engine
-    from spm.record import RecordError
+    from spm.run.engine import EXIT_INTERRUPTED, Engine
+    from spm.run.record import RecordError
 
-    # SIGINT and SIGTERM are spm.cli.main's (spm.interrupts): the engine takes every arm through
+    # SIGINT and SIGTERM are spm.cli.main's (spm.run.interrupts): the engine takes every arm through
     # its safe stop; a KeyboardInterrupt that leaves it came before the run started or as it ended
     listeners = [] if (args.quiet or args.json) else [Progress()]
     hand_overs, console, operator = HandOvers.for_backend(plugin, operator=args.confirm), None, None

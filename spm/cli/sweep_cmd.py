@@ -97,7 +97,7 @@ def _first_variant_valid(spec) -> bool:
     from spm.sweep.campaign import task_of
     from spm.sweep.sample import build_variant
     from spm.sweep.sampling import draw
-    from spm.validate import validate_file
+    from spm.plan.validate import validate_file
 
     first = draw(spec)[0]
     with tempfile.TemporaryDirectory(prefix="spm-sweep-") as tmp:

@@ -6,7 +6,7 @@ import argparse
 
 from spm.cli.common import counted, print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
-from spm.validate import validate_file
+from spm.plan.validate import validate_file
 
 
 def add_parser(sub) -> None:

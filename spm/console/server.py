@@ -27,7 +27,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from spm.console.operator import Operator
-from spm.record import _default
+from spm.run.record import _default
 
 STATIC = Path(__file__).parent / "static"
 QUIET_EVENTS = frozenset({"command", "measured", "primitive"})

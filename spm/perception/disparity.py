@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from spm.lazy import lazy_import
+from spm.plugins.lazy import lazy_import
 from spm.perception.params import DisparityParams
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it

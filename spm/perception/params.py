@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 
 
 class DisparityParams(StrictModel):

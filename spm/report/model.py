@@ -12,7 +12,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from numbers import Real
 
-from spm.machine import TERMINAL_STATUS
+from spm.run.machine import TERMINAL_STATUS
 from spm.report.load import Record
 
 INCIDENT_TYPES = ("fault", "safe_stop", "release")

@@ -14,7 +14,7 @@ from typing import Callable
 
 from spm.report import embed, fmt
 from spm.report.fmt import esc
-from spm.machine import TERMINAL_STATUS
+from spm.run.machine import TERMINAL_STATUS
 from spm.report.model import LOG_HEAD, LOG_TAIL, META_FIELDS, EventLog, Subtask, number
 from spm.report.plot import line_plot
 from spm.report.timeline import Marker, bin_segments, first_cycle, state_colours, state_segments, state_totals, strip_svg

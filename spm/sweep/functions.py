@@ -3,7 +3,7 @@ measured on a finished run (``measure:``), registered through ``spm_register_swe
 
 This module is a built-in plugin: it registers the generic ``shift`` and ``around`` derivations.
 Scene-specific ones (the clicks from a phantom's true line, dissection errors against its ground
-truth) live with the scene (:mod:`backends.phantom.sweep`).
+truth) live with the scene (:mod:`spm_builtins.backends.phantom.sweep`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any, Callable, ClassVar
 from pydantic import BaseModel, Field
 
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 
 
 class SweepFunction:

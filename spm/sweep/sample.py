@@ -119,8 +119,8 @@ def run_sample(task: dict) -> dict:
 
 
 def _run(task: dict, row: dict, run_dir: Path, registry, t_start: float) -> dict:
-    from spm.engine import Engine
-    from spm.validate import validate_file
+    from spm.run.engine import Engine
+    from spm.plan.validate import validate_file
 
     t0 = time.perf_counter()
     try:

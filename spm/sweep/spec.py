@@ -35,8 +35,8 @@ from annotated_types import Len
 from pydantic import Field, model_validator
 
 from spm.diagnostics import Diagnostic, Mark, WorkflowError, format_loc
-from spm.models import StrictModel
-from spm.schema_errors import validate_model
+from spm.model.workflow import StrictModel
+from spm.model.schema_errors import validate_model
 
 KINDS = ("grid", "choice", "cycle", "uniform", "log_uniform", "normal", "integers")
 """What a factor's values are: every one of a list (crossed with the other grids), drawn from a
@@ -197,7 +197,7 @@ class Spec:
     """A replay sweep's run record folders (absolute), in order."""
 
     def mark(self, *loc: str | int) -> Mark:
-        from spm.yamlio import locate
+        from spm.load.yamlio import locate
 
         return locate(self.node, tuple(loc))
 
@@ -215,7 +215,7 @@ class Spec:
 
 def load_spec(path: str | Path, samples: int | None = None) -> Spec:
     """Read and check ``path`` (``samples`` overrides the SPEC's); raises :class:`SpecError`."""
-    from spm.yamlio import read_yaml_file
+    from spm.load.yamlio import read_yaml_file
 
     path = Path(path)
     node, errors = read_yaml_file(path, str(path))

@@ -82,8 +82,8 @@ from spm.backend import (
     move_duration,
 )
 from spm.geometry import Pose
-from spm.guarded_arm import move_timeout
-from spm.planning import ArmLimits
+from spm.run.guarded_arm import move_timeout
+from spm.plan.motion import ArmLimits
 
 AT_REST_S = 0.2
 """Backend time the arms are watched for, at rest and after ``hold``."""
@@ -127,7 +127,7 @@ class Subject:
 
     plugin: BackendPlugin
     setup: Any
-    """The validated :class:`~spm.models.SetupSpec`."""
+    """The validated :class:`~spm.model.workflow.SetupSpec`."""
     options: BaseModel
     scene: BaseModel | None = None
     seed: int | None = 0
@@ -136,7 +136,7 @@ class Subject:
     def from_workflow(cls, path: str | Path, backend: str | None = None, seed: int | None = 0) -> "Subject":
         """The backend of the workflow at ``path`` (``backend`` overrides ``setup.backend``), with
         its validated setup, options and scene. Raises :class:`~spm.diagnostics.WorkflowError`."""
-        from spm.validate import validate_file
+        from spm.plan.validate import validate_file
 
         wf = validate_file(path, backend=backend)
         return cls(wf.registry.backend(wf.backend), wf.setup, wf.backend_options, wf.scene, seed)

@@ -22,8 +22,8 @@ if TYPE_CHECKING:
 
     from spm.perception.disparity import CoarseRange, RangeCheck
     from spm.perception.params import DisparityParams
-    from subtasks.blunt_dissection.perception import DissectionResult
-    from subtasks.blunt_dissection.pipeline import DissectionPipeline, Located
+    from spm_builtins.subtasks.blunt_dissection.perception import DissectionResult
+    from spm_builtins.subtasks.blunt_dissection.pipeline import DissectionPipeline, Located
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -58,7 +58,7 @@ class Locate(Command):
         from spm.cli.disparity_cmd import RANGE_FIX, checked_rig, choose_search_range, load_calibration, print_warnings, read_image
         from spm.perception.calibration import StereoCalibration
         from spm.perception.disparity import check_search_range
-        from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline
+        from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline
 
         left, right = read_image(args.left), read_image(args.right)
         if left.shape != right.shape:

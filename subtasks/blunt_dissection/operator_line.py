@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from spm.subtask import Refusal
-from subtasks.blunt_dissection.params import DissectionLine, line_problems
+from spm_builtins.subtasks.blunt_dissection.params import DissectionLine, line_problems
 
 Line = tuple[list[float], list[float]]
 """(start_px, end_px) in the left image."""

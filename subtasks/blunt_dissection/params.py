@@ -10,13 +10,13 @@ import numpy as np
 from annotated_types import Len
 from pydantic import Field, model_validator
 
-from spm.models import Id, SpeedMmS, StrictModel, components_within, field_error
+from spm.model.workflow import Id, SpeedMmS, StrictModel, components_within, field_error
 from spm.perception.disparity import disparity_range
-from subtasks.blunt_dissection.perception import _BAND_SUPPORT_PX
-from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
+from spm_builtins.subtasks.blunt_dissection.perception import _BAND_SUPPORT_PX
+from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 
 if TYPE_CHECKING:
-    from spm.models import CameraConfig
+    from spm.model.workflow import CameraConfig
 
 Px = Annotated[list[float], Len(2, 2), components_within(1e5, "no image is that large")]
 """A point in an image, [u, v] px."""
@@ -83,7 +83,7 @@ class BluntDissectionParams(StrictModel):
 def band_reach_px(perception: BluntDissectionPerceptionParams) -> float:
     """How far (px) either side of the line the profile finder reads the image: its cross window
     (``profile.cross_half_width_px``), the surface beyond it (``profile.surface_gap_px``) and the
-    support of its bilinear sampling (:func:`~subtasks.blunt_dissection.perception.locate_dissection`)."""
+    support of its bilinear sampling (:func:`~spm_builtins.subtasks.blunt_dissection.perception.locate_dissection`)."""
     return perception.profile.cross_half_width_px + perception.profile.surface_gap_px + _BAND_SUPPORT_PX
 
 

@@ -20,10 +20,10 @@ Steps (:func:`locate_dissection`):
 3. A Hampel filter on the across-line offset and the disparity replaces outliers (in either) by
    the window medians of both.
 4. One curve: a robust polynomial (degree ``curve_degree``, Tukey biweight) through the reliable
-   minima (:mod:`subtasks.blunt_dissection.curve`); the profile lies on it between the first and
+   minima (:mod:`spm_builtins.subtasks.blunt_dissection.curve`); the profile lies on it between the first and
    the last reliable minimum (never extrapolated past the groove), the minima themselves beyond.
 5. Sub-pixel disparity (with the right image): the profile's disparity, and the surface's beside
-   the groove, re-matched with patches long along the line (:mod:`subtasks.blunt_dissection.refine`);
+   the groove, re-matched with patches long along the line (:mod:`spm_builtins.subtasks.blunt_dissection.refine`);
    a re-match that jumps off its neighbours is dropped.
 6. 3-D profile through Q; the surface under each profile point is interpolated (in disparity,
    exact for a plane) between the robust disparities read ``surface_gap_px`` beyond the two ends
@@ -35,7 +35,7 @@ Steps (:func:`locate_dissection`):
    shallowest candidate (or its centre: ``target_in_group``), and the approach direction: the unit
    normal of a plane fitted to the surface points at the ends of the group's cross windows,
    pointing away from the camera (into the tissue). Its expected error
-   (:mod:`subtasks.blunt_dissection.uncertainty`) above ``max_expected_error_mm`` is a refusal.
+   (:mod:`spm_builtins.subtasks.blunt_dissection.uncertainty`) above ``max_expected_error_mm`` is a refusal.
 8. Exposure: ``groove_depth_mm`` exceeds ``target_depth_mm`` by a margin (``exposure_margin_mm``,
    or ``exposure_sigmas`` x the depth's own noise) along ``exposed_fraction`` of the profile.
 9. Confidence: the weakest of the components (each in [0, 1]) — the ROI band's valid fraction,
@@ -62,13 +62,13 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from spm.lazy import lazy_import
-from spm.models import NonNegativeFloat, PositiveFloat, StrictModel
+from spm.plugins.lazy import lazy_import
+from spm.model.workflow import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.perception import PerceptionResult
-from subtasks.blunt_dissection.curve import fit_line_curve
-from subtasks.blunt_dissection.refine import refine_along_line
-from subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
-from subtasks.blunt_dissection.signal import (
+from spm_builtins.subtasks.blunt_dissection.curve import fit_line_curve
+from spm_builtins.subtasks.blunt_dissection.refine import refine_along_line
+from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
+from spm_builtins.subtasks.blunt_dissection.signal import (
     local_minimum,
     moving_average,
     nanmedian_rows,
@@ -333,7 +333,7 @@ def locate_dissection(
     ``recent_targets``: group indices of the earlier picks, oldest first (``result.target["group"]``).
     ``confidence_map``: H x W in [0, 1] from the stereo module (NaN counts as 0).
     ``right_image``: the rectified right view, same size (with ``left_image``: the profile's
-    disparity is re-matched along the line, :mod:`subtasks.blunt_dissection.refine`).
+    disparity is re-matched along the line, :mod:`spm_builtins.subtasks.blunt_dissection.refine`).
     Raises ValueError on malformed input; an unusable scene is a refusal, not an exception.
     """
     t0 = time.perf_counter()

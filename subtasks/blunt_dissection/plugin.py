@@ -10,7 +10,7 @@ from typing import Any
 from spm.hookspecs import hookimpl
 from spm.perception import PerceptionPlugin, PerceptionResult
 
-from subtasks.blunt_dissection.locate_cmd import Locate
+from spm_builtins.subtasks.blunt_dissection.locate_cmd import Locate
 
 
 class DissectionProfile(PerceptionPlugin):
@@ -26,12 +26,12 @@ class DissectionProfile(PerceptionPlugin):
 
     @property
     def Params(self):  # noqa: N802 - the plugin attribute name
-        from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
+        from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 
         return BluntDissectionPerceptionParams
 
     def process(self, frame: Any, params, calibration=None, start_px=None, end_px=None, recent_targets=()) -> PerceptionResult:
-        from subtasks.blunt_dissection.pipeline import DissectionPipeline
+        from spm_builtins.subtasks.blunt_dissection.pipeline import DissectionPipeline
 
         located = DissectionPipeline(calibration, params).locate(frame.left, frame.right, start_px, end_px, recent_targets)
         return located.result.to_perception_result()
@@ -44,7 +44,7 @@ def spm_register_perception(register):
 
 @hookimpl
 def spm_register_subtasks(register):
-    from subtasks.blunt_dissection.subtask import BluntDissection
+    from spm_builtins.subtasks.blunt_dissection.subtask import BluntDissection
 
     register(BluntDissection())
 

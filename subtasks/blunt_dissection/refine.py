@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spm.lazy import lazy_import
+from spm.plugins.lazy import lazy_import
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 

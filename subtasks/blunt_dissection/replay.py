@@ -31,7 +31,7 @@ def merge(base: Any, override: Any) -> Any:
 
 
 def _plain(value: Any) -> Any:
-    from spm.record import _default
+    from spm.run.record import _default
 
     return json.loads(json.dumps(value, default=_default))
 
@@ -70,7 +70,7 @@ class ReplayInputError(ValueError):
 def perception_params(setup: dict, overrides: dict | None):
     from pydantic import ValidationError
 
-    from subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
+    from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 
     data = merge(setup["perception"], overrides or {})
     try:
@@ -85,7 +85,7 @@ def replay_decisions(run_dir: Path, events: list[dict], subtask: str, overrides:
     import cv2
 
     from spm.perception.calibration import StereoCalibration
-    from subtasks.blunt_dissection.pipeline import DissectionPipeline
+    from spm_builtins.subtasks.blunt_dissection.pipeline import DissectionPipeline
 
     run_dir = Path(run_dir)
     setups = [e for e in events if e.get("type") == "perception_setup" and e.get("subtask") == subtask]

@@ -22,7 +22,7 @@ import numpy as np
 from spm.backend import LimitViolation
 from spm.perception.colour_map import colourise, display_range
 from spm.subtask import PlanContext, Refusal, Requirement, SubtaskAbort, SubtaskPlugin, SubtaskRun
-from subtasks.blunt_dissection.params import BluntDissectionParams, line_problems
+from spm_builtins.subtasks.blunt_dissection.params import BluntDissectionParams, line_problems
 
 
 class BluntDissectionRun(SubtaskRun):
@@ -45,7 +45,7 @@ class BluntDissectionRun(SubtaskRun):
 
     # ---------------------------------------------------------------- set-up
     def _prepare(self) -> None:
-        from subtasks.blunt_dissection.pipeline import DissectionPipeline, disparity_range
+        from spm_builtins.subtasks.blunt_dissection.pipeline import DissectionPipeline, disparity_range
 
         ctx, p = self.ctx, self.p
         calib = ctx.camera_calibration(p.camera)
@@ -73,7 +73,7 @@ class BluntDissectionRun(SubtaskRun):
     def _follow_operator_line(self, previous) -> bool:
         """``line: operator``: ask for the line on the first frame; later, track it into the new
         frame, or ask again if the track is lost. True: the operator must mark it now."""
-        from subtasks.blunt_dissection.operator_line import OperatorLine, track_line
+        from spm_builtins.subtasks.blunt_dissection.operator_line import OperatorLine, track_line
 
         if self.operator_line is None:
             self.operator_line = OperatorLine(self.ctx, self.p)
@@ -305,8 +305,8 @@ class BluntDissection(SubtaskPlugin):
     def replay(self, run_dir, events: list[dict], subtask: str, overrides: dict | None = None) -> list[dict]:
         """``spm replay``: each recorded perception decision of ``subtask`` against the same one
         re-run on its kept stereo pair, with the recorded perception params or ``overrides`` of
-        them (see :mod:`subtasks.blunt_dissection.replay`)."""
-        from subtasks.blunt_dissection.replay import replay_decisions
+        them (see :mod:`spm_builtins.subtasks.blunt_dissection.replay`)."""
+        from spm_builtins.subtasks.blunt_dissection.replay import replay_decisions
 
         return replay_decisions(run_dir, events, subtask, overrides)
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import Field
 
-from spm.models import StrictModel
-from subtasks.blunt_dissection.signal import rolling_median_sigma
+from spm.model.workflow import StrictModel
+from spm_builtins.subtasks.blunt_dissection.signal import rolling_median_sigma
 
 
 class ErrorModel(StrictModel):

@@ -7,7 +7,7 @@ from typing import Literal
 import numpy as np
 
 from spm.hookspecs import hookimpl
-from spm.models import Id, PositiveFloat, StrictModel, Vec3
+from spm.model.workflow import Id, PositiveFloat, StrictModel, Vec3
 from spm.subtask import PlanContext, PrimitiveCall, Refusal, Requirement, SubtaskPlugin, SubtaskRun
 
 
@@ -78,7 +78,7 @@ class RetractionRun(SubtaskRun):
         """Every arm holds until the operator has clicked and confirmed a grasp point that has depth
         and is within the arm's reach."""
         from spm.backend import LimitViolation
-        from subtasks.retraction.grasp_mark import GraspMarkError, base_point_mm, camera_point_mm
+        from spm_builtins.subtasks.retraction.grasp_mark import GraspMarkError, base_point_mm, camera_point_mm
 
         ctx, p = self.ctx, self.ctx.params
         points = ctx.operator.answered(self.request)

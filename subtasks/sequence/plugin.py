@@ -3,7 +3,7 @@
 from pydantic import ConfigDict
 
 from spm.hookspecs import hookimpl
-from spm.models import StrictModel
+from spm.model.workflow import StrictModel
 from spm.subtask import PlanContext, PrimitiveCall, SubtaskPlugin
 
 

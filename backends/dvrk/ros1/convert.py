@@ -10,7 +10,7 @@ import numpy as np
 
 from spm.geometry import Pose
 
-from backends import quaternion
+from spm_builtins.backends import quaternion
 
 ENCODINGS = ("bgr8", "rgb8", "mono8", "bgra8", "rgba8")
 

@@ -1,4 +1,4 @@
-"""The ROS 1 implementation of :class:`backends.dvrk.link.Transport` (rospy).
+"""The ROS 1 implementation of :class:`spm_builtins.backends.dvrk.link.Transport` (rospy).
 
 Per arm namespace it subscribes to ``measured_cp``, ``setpoint_cp``, ``jaw/measured_js``,
 ``operating_state``, ``goal_reached``, ``error``, ``warning`` and ``status``, and advertises
@@ -18,10 +18,10 @@ import xmlrpc.client
 from spm.backend import State
 from spm.geometry import Pose
 
-from backends.dvrk.feed import ArmFeed, OpState, StereoFeed
-from backends.dvrk.ros1 import convert
-from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
-from backends.dvrk.ros1.node import ensure_node, import_ros
+from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
+from spm_builtins.backends.dvrk.ros1 import convert
+from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
+from spm_builtins.backends.dvrk.ros1.node import ensure_node, import_ros
 
 
 def _state(text: str) -> State:

@@ -71,11 +71,11 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
         from sensor_msgs.msg import CameraInfo, Image
 
         from spm.geometry import Pose
-        from spm.validate import validate_file
+        from spm.plan.validate import validate_file
 
-        from backends.dvrk.pacing import WallPacer
-        from backends.dvrk.ros1 import convert
-        from backends.dvrk.sim.world import SimWorld
+        from spm_builtins.backends.dvrk.pacing import WallPacer
+        from spm_builtins.backends.dvrk.ros1 import convert
+        from spm_builtins.backends.dvrk.sim.world import SimWorld
 
         wf = validate_file(workflow, backend="dvrk")
         world = SimWorld(wf.setup, wf.scene, seed, marker_arm)

@@ -66,8 +66,8 @@ class DvrkSim(Command):
     def run(self, args: argparse.Namespace) -> int:
         from spm.backend import BackendError
 
-        from backends.dvrk.sim import faults
-        from backends.dvrk.sim.psm import SimPSM, home_pose
+        from spm_builtins.backends.dvrk.sim import faults
+        from spm_builtins.backends.dvrk.sim.psm import SimPSM, home_pose
 
         if not 0 <= args.rt_priority <= 99:
             raise UsageError(f"--rt-priority must be 0 (none) to 99, got {args.rt_priority}")
@@ -90,7 +90,7 @@ class DvrkSim(Command):
                 ns = opts.namespace(arm)
                 tool = arm not in no_tool and ns.strip("/").lower() not in no_tool
                 psms[arm] = (ns, SimPSM(ns.strip("/"), home_pose([v / 1000.0 for v in cfg.safe_pose.position_mm]), tool=tool, **common))
-            from backends.dvrk.sim.world import scene_truth
+            from spm_builtins.backends.dvrk.sim.world import scene_truth
 
             if args.marker and (args.marker not in wf.setup.arms or wf.scene.mount(args.marker) is None):
                 raise UsageError(f"--marker {args.marker}: not a mounted arm of {args.scene} ({', '.join(wf.setup.arms)})")
@@ -108,31 +108,31 @@ class DvrkSim(Command):
                 psms[ns] = (f"/{ns}", SimPSM(ns, home, tool=ns.lower() not in no_tool, **common))
             if not psms:
                 raise UsageError("--arms: give at least one namespace")
-        from backends.dvrk.options import DvrkOptions
+        from spm_builtins.backends.dvrk.options import DvrkOptions
 
         try:
             cp_message = DvrkOptions(dvrk_version=version or "2.2").cp_message()
         except Exception:  # noqa: BLE001 - pydantic's message names the pattern
             raise UsageError(f"--dvrk-version {version!r}: expected 2.N") from None
-        from backends.dvrk.ros1.node import import_ros
+        from spm_builtins.backends.dvrk.ros1.node import import_ros
 
-        from backends.dvrk.sim.node import SimNode
+        from spm_builtins.backends.dvrk.sim.node import SimNode
 
         log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
         try:
             import_ros()
-            from backends.dvrk.ros1.node import check_master
+            from spm_builtins.backends.dvrk.ros1.node import check_master
 
             check_master()
             if camera_topics:
-                from backends.dvrk.sim.cameras import CameraProcess
+                from spm_builtins.backends.dvrk.sim.cameras import CameraProcess
 
                 cameras = CameraProcess(args.scene, list(psms), camera_topics, args.fps, args.seed, args.marker, args.truth_out)
                 try:
                     cameras.start()
                 except RuntimeError as exc:
                     raise UsageError(str(exc)) from None
-            from backends.dvrk.priority import set_nice, set_realtime
+            from spm_builtins.backends.dvrk.priority import set_nice, set_realtime
 
             # after the camera process started: rendering keeps the normal priority; the arm node's
             # ROS threads, started by node.start(), inherit this thread's
@@ -161,7 +161,7 @@ class DvrkSim(Command):
     def _workflow(path: Path):
         from spm.cli.common import report_workflow_error
         from spm.diagnostics import WorkflowError
-        from spm.validate import validate_file
+        from spm.plan.validate import validate_file
 
         try:
             return validate_file(path, backend="dvrk")

@@ -1,11 +1,11 @@
-"""The ROS 1 node of ``spm dvrk-sim``: serves :class:`~backends.dvrk.sim.psm.SimPSM` arms (and a
-:class:`~backends.dvrk.sim.cameras.CameraProcess`) on the dVRK 2.x topics.
+"""The ROS 1 node of ``spm dvrk-sim``: serves :class:`~spm_builtins.backends.dvrk.sim.psm.SimPSM` arms (and a
+:class:`~spm_builtins.backends.dvrk.sim.cameras.CameraProcess`) on the dVRK 2.x topics.
 
 Time: the node owns the simulated time. It sets ``/use_sim_time`` (its own node keeps wall time)
 and publishes ``/clock``; every tick (``state_rate_hz`` of wall time, 100 Hz by default) advances
 simulated time by ``rate / state_rate_hz`` s, then publishes each arm's state stamped with it. At
 ``rate`` 1 that is the dVRK's 100 Hz; faster, the state still comes at 100 Hz of wall time.
-Cameras render in their own process (:mod:`backends.dvrk.sim.cameras`), stamped with the
+Cameras render in their own process (:mod:`spm_builtins.backends.dvrk.sim.cameras`), stamped with the
 simulated time at which rendering started. Ground truth goes to the parameters under ``/dvrk_sim``.
 
 One thread does all the work, as the dVRK console's control loop does: the tick. The ROS receive
@@ -30,10 +30,10 @@ import threading
 import time
 import warnings
 
-from backends.dvrk.pacing import WallPacer
-from backends.dvrk.ros1 import convert
-from backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
-from backends.dvrk.sim.faults import parse_inject
+from spm_builtins.backends.dvrk.pacing import WallPacer
+from spm_builtins.backends.dvrk.ros1 import convert
+from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
+from spm_builtins.backends.dvrk.sim.faults import parse_inject
 
 NS = "/dvrk_sim"
 SEND_TIMEOUT_S = 2.0
@@ -44,7 +44,7 @@ reading: its buffers are full); the tick, which writes to it, waits at most this
 class SimNode:
     def __init__(self, psms: dict, *, rate: float, state_rate_hz: float, cp_message: str, cameras=None, truth: dict | None = None, triggers=(), truth_out=None, log=print):
         """``psms``: name (setup arm name or namespace) -> (namespace, SimPSM); ``cameras``: a
-        started :class:`~backends.dvrk.sim.cameras.CameraProcess` (None: no cameras)."""
+        started :class:`~spm_builtins.backends.dvrk.sim.cameras.CameraProcess` (None: no cameras)."""
         self.psms = psms
         self.rate, self.period = rate, 1.0 / state_rate_hz
         self.cp_message = cp_message
@@ -71,7 +71,7 @@ class SimNode:
         import rosgraph
         import rospy
 
-        from backends.dvrk.ros1.node import check_master
+        from spm_builtins.backends.dvrk.ros1.node import check_master
 
         uri = check_master()
         master = rosgraph.Master("/dvrk_sim", master_uri=uri)

@@ -9,10 +9,10 @@
   (:func:`spm.backend.move_duration`: a wrist turn in place takes time too) / at ``jaw_speed_rad_s``;
   busy from the command to the end, then ``goal_reached`` true. Refused with a warning and
   ``goal_reached`` false when not ENABLED and homed, the tool is not engaged, or the goal is outside
-  the joint limits (closed-form IK of :mod:`backends.psm_kinematics`).
+  the joint limits (closed-form IK of :mod:`spm_builtins.backends.psm_kinematics`).
 - ``servo_cp`` / ``jaw/servo_jp``: the setpoint is taken at once (kinematic: the arm is there at the
   next tick); refused setpoints are ignored with a (rate-limited) warning. ``hold`` stops a trajectory.
-- Faults: :mod:`backends.dvrk.sim.faults`.
+- Faults: :mod:`spm_builtins.backends.dvrk.sim.faults`.
 
 Poses are the tool tip in the arm's base frame (m); the jaw angle in rad. Events for the node to
 publish accumulate in :attr:`SimPSM.outbox` as (topic, value).
@@ -27,8 +27,8 @@ import numpy as np
 from spm.backend import State, move_duration
 from spm.geometry import Pose
 
-from backends import quaternion
-from backends.psm_kinematics import LIMITS, PSM, Unreachable
+from spm_builtins.backends import quaternion
+from spm_builtins.backends.psm_kinematics import LIMITS, PSM, Unreachable
 
 KIN = PSM()
 

@@ -1,9 +1,9 @@
 """A workflow's simulated world for ``spm dvrk-sim --scene``: the dry-run phantom seen by the
 workflow's stereo cameras, dissected where a simulated jaw opens at (or in) the groove surface.
-It lives in the camera process (:mod:`backends.dvrk.sim.cameras`); the arms' tips come to it as
+It lives in the camera process (:mod:`spm_builtins.backends.dvrk.sim.cameras`); the arms' tips come to it as
 positions in their base frames (m).
 
-Frames and rules are the dry-run backend's (:mod:`backends.phantom.scene`): the camera frame is
+Frames and rules are the dry-run backend's (:mod:`spm_builtins.backends.phantom.scene`): the camera frame is
 the left camera (mm); each arm's base frame is placed by ``setup.scene.arms``. The truth the node
 publishes as parameters: per arm the camera-to-base transform (R, t_mm), per camera the depth of
 the scene's nearest point (mm).
@@ -16,12 +16,12 @@ import threading
 
 import numpy as np
 
-from backends.dvrk.calibration import rectified_info
+from spm_builtins.backends.dvrk.calibration import rectified_info
 
 
 class SimWorld:
     def __init__(self, setup, scene, seed: int, marker_arm: str | None = None):
-        from backends.phantom import Phantom, StereoRigParams
+        from spm_builtins.backends.phantom import Phantom, StereoRigParams
 
         self.setup, self.scene = setup, scene
         self.tips: dict = {}
@@ -39,7 +39,7 @@ class SimWorld:
         self.marker = self._marker(marker_arm)
 
     def _marker(self, marker_arm: str | None):
-        from backends.phantom.scene import ToolMarkerSpec
+        from spm_builtins.backends.phantom.scene import ToolMarkerSpec
 
         spec = self.scene.tool_marker
         if marker_arm is not None:
@@ -48,7 +48,7 @@ class SimWorld:
             return None
         if spec.arm not in self.setup.arms or self.scene.mount(spec.arm) is None:
             raise ValueError(f"marker arm '{spec.arm}' is not a mounted arm of the scene ({', '.join(self.setup.arms)})")
-        from backends.dryrun.marker import ToolMarker
+        from spm_builtins.backends.dryrun.marker import ToolMarker
 
         return ToolMarker(spec, _Named(spec.arm, self.tips), self.scene.mount(spec.arm))
 
@@ -76,7 +76,7 @@ class SimWorld:
 
     def render(self, camera: str):
         """(left, right) BGR images of ``camera`` with new sensor noise."""
-        from backends.phantom import render
+        from spm_builtins.backends.phantom import render
 
         rig, cfg = self.rigs[camera], self.setup.cameras[camera]
         with self.lock:
@@ -106,7 +106,7 @@ def scene_truth(setup, scene) -> dict:
             hand_eye[arm] = {"cameras": list(setup.cameras), "R": np.asarray(R).tolist(), "t_mm": np.asarray(t).tolist()}
     depth = {}
     if scene.phantom is not None:
-        from backends.phantom import Phantom
+        from spm_builtins.backends.phantom import Phantom
 
         nearest = Phantom(scene.phantom).nearest_depth_mm()
         depth = {cam: nearest for cam in setup.cameras}
@@ -114,7 +114,7 @@ def scene_truth(setup, scene) -> dict:
 
 
 class _Named:
-    """What :class:`~backends.dryrun.marker.ToolMarker` needs of an arm: ``name``, ``actual_pose``."""
+    """What :class:`~spm_builtins.backends.dryrun.marker.ToolMarker` needs of an arm: ``name``, ``actual_pose``."""
 
     def __init__(self, name: str, tips: dict):
         self.name, self.tips = name, tips

@@ -14,9 +14,9 @@ from pydantic import Field
 
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
-from spm.models import Id, NonNegativeFloat, PositiveFloat, StrictModel, Vec3
+from spm.model.workflow import Id, NonNegativeFloat, PositiveFloat, StrictModel, Vec3
 from spm.perception import PerceptionPlugin, PerceptionResult
-from spm.planning import ArmState, MotionPlan, Move
+from spm.plan.motion import ArmState, MotionPlan, Move
 from spm.primitive import PlanInput, PrimitivePlugin
 from spm.subtask import PlanContext, PrimitiveCall, Refusal, Requirement, SubtaskPlugin, SubtaskRun
 

@@ -12,7 +12,7 @@ name if that has the same value (``speed_mm_s=p.speed_mm_s``), or else from the 
 in the same unit with that value (``angle_deg=p.open_jaw_deg``; the unit is the name's suffix,
 ``_deg``, ``_mm_s``...). So a plugin names only what it computes.
 
-Which field a problem is about follows from its kind (:class:`spm.planning.Violation`): a speed,
+Which field a problem is about follows from its kind (:class:`spm.plan.motion.Violation`): a speed,
 a jaw speed or a move too slow to finish in time are about the call's speed fields; a position,
 the wrist, a jaw angle or a hold about the others, the one named after the quantity first.
 """
@@ -25,7 +25,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from spm.planning import RATE_KINDS
+from spm.plan.motion import RATE_KINDS
 
 Origins = tuple[tuple[str, str], ...]
 """``((primitive field, subtask param), ...)``, as a plugin named them."""

@@ -1,6 +1,6 @@
 """An arm wrapper that checks every command against the arm's limits before it is sent.
 
-Nothing reaches the backend without passing :class:`~spm.planning.ArmLimits`: the straight path
+Nothing reaches the backend without passing :class:`~spm.plan.motion.ArmLimits`: the straight path
 from the measured pose to the goal, the speed, the wrist angle, the jaw angle and speed. A move
 must also complete within its timeout (1.5 x its nominal duration + 1 s, capped by the arm's
 ``move_timeout_s``). Every command and the pose measured after it go to the run record.
@@ -13,7 +13,7 @@ from typing import Callable
 
 from spm.backend import Arm, ArmFault, GraspSensing, LimitViolation, SafeStopBracketing, State, move_duration
 from spm.geometry import Pose
-from spm.planning import ArmLimits, ArmState, Dwell, JawMove, Move, Step
+from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, Move, Step
 
 Recorder = Callable[..., None]
 

@@ -4,7 +4,7 @@ A tick makes progress when, since the last progress, an arm was commanded, a fra
 the backend's clock moved on by at least :data:`MIN_CLOCK_ADVANCE_S`. A machine that ticks
 :data:`MAX_STALLED_TICKS` times in a row without progress can only be spinning (a plugin bug, such
 as a transition whose condition never holds): the engine fails it, naming the cycle, instead of
-letting it run to :data:`spm.engine.MAX_TICKS` and fill the run record.
+letting it run to :data:`spm.run.engine.MAX_TICKS` and fill the run record.
 """
 
 from __future__ import annotations

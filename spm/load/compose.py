@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from spm.diagnostics import Diagnostic, did_you_mean, format_loc
-from spm.yamlio import MarkedDict, MarkedList, read_yaml_file
+from spm.load.yamlio import MarkedDict, MarkedList, read_yaml_file
 
 LIB_KEYS = {"spm", "description", "phases", "subtasks"}
 

@@ -16,16 +16,16 @@ from typing import Any, Iterator
 
 from pydantic import BaseModel
 
-from spm.compose import Composer, Unresolved
+from spm.load.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
-from spm.models import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
-from spm.origins import fields_for, origin_of
-from spm.planning import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plans
+from spm.model.workflow import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
+from spm.plan.origins import fields_for, origin_of
+from spm.plan.motion import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plans
 from spm.primitive import PlanInput
-from spm.registry import Registry
-from spm.schema_errors import validate_model
+from spm.plugins.registry import Registry
+from spm.model.schema_errors import validate_model
 from spm.subtask import PlanContext, PlanError, PrimitiveCall, SubtaskPlugin
-from spm.yamlio import MarkedDict, MarkedList, locate, read_yaml_file
+from spm.load.yamlio import MarkedDict, MarkedList, locate, read_yaml_file
 
 
 @dataclass
@@ -429,7 +429,7 @@ class Validator:
         return state
 
     def check_safe_stops(self, limits: dict[str, ArmLimits]) -> None:
-        """Plan every arm's safe stop (:func:`~spm.planning.safe_stop_plan`) from its safe pose
+        """Plan every arm's safe stop (:func:`~spm.plan.motion.safe_stop_plan`) from its safe pose
         (a fault on the first command stops it there) and from every pose a checked plan moves it
         to, and check each against the arm's limits: the guarded arm would refuse at run time a step
         that fails here, and leave the arm where the fault caught it. One problem per arm, step

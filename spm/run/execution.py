@@ -7,10 +7,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from spm.backend import ArmFault, Backend, CalibrationSource, LimitViolation, NoFrame, StereoFrame
-from spm.guarded_arm import GuardedArm
-from spm.planning import ArmState, apply_step
+from spm.run.guarded_arm import GuardedArm
+from spm.plan.motion import ArmState, apply_step
 from spm.primitive import PlanInput
-from spm.record import RunRecorder
+from spm.run.record import RunRecorder
 from spm.subtask import PlanContext, PrimitiveCall
 
 

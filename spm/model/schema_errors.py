@@ -8,7 +8,7 @@ from typing import Annotated, Any, Union, get_args, get_origin
 from pydantic import BaseModel, ValidationError
 
 from spm.diagnostics import Diagnostic, Mark, did_you_mean, format_loc
-from spm.yamlio import locate, mark_of_node
+from spm.load.yamlio import locate, mark_of_node
 
 
 def _strip(tp: Any) -> Any:

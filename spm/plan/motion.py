@@ -4,7 +4,7 @@ A primitive turns its params and the arm's state into a :class:`MotionPlan`: a l
 (:class:`Move`, :class:`JawMove`, :class:`Dwell`) and the state the arm ends in. :class:`ArmLimits`
 checks every step (each waypoint, the straight path between waypoints, speeds and jaw angles) and
 returns readable violations. The same checks guard every command at run time
-(:mod:`spm.guarded_arm`).
+(:mod:`spm.run.guarded_arm`).
 
 Two ways check the same limits. One step, as the run-time guard asks before each command
 (:meth:`ArmLimits.step_violations`), is checked the plain way: every sample of the straight path
@@ -25,7 +25,7 @@ from typing import Union
 import numpy as np
 
 from spm.geometry import Pose, move_duration, rcm_joints_many
-from spm.models import ArmConfig, deg, mm
+from spm.model.workflow import ArmConfig, deg, mm
 
 
 @dataclass(frozen=True, slots=True)
@@ -589,7 +589,7 @@ def apply_step(step: Step, state: ArmState) -> ArmState:
 
 def safe_stop_plan(limits: ArmLimits, state: ArmState) -> MotionPlan:
     """The steps the arm's safe stop commands from ``state`` (``setup.arms.<arm>.safe_stop``), as
-    :meth:`spm.guarded_arm.GuardedArm.safe_stop` sends them: the jaw to ``jaw_open_deg``
+    :meth:`spm.run.guarded_arm.GuardedArm.safe_stop` sends them: the jaw to ``jaw_open_deg``
     (``jaw: open``, letting go) or to the jaw's ``grasp_deg`` (``close``) at half the jaw's speed
     limit; ``withdraw_mm`` back along the tool axis; then, with ``retreat``, to the safe pose. Both
     moves at ``speed_mm_s`` capped by the arm's linear speed limit (m/s inside). Labels

@@ -1,12 +1,12 @@
-"""The engine: executes a validated :class:`~spm.validate.Workflow` on a backend.
+"""The engine: executes a validated :class:`~spm.plan.validate.Workflow` on a backend.
 
 Phases and subtasks run in order. Each robot subtask is its plugin's state machine
-(:mod:`spm.machine`) driven tick by tick: the engine calls the handler of the current state, fires
+(:mod:`spm.run.machine`) driven tick by tick: the engine calls the handler of the current state, fires
 the trigger it returns, and owns the time limit, so a fault, timeout or failed check always takes
 the machine through ``safe_stop`` with the reason logged. The first subtask that does not succeed
 stops the run: every arm goes to its safe state and the remaining subtasks are ``skipped``.
 Surgeon subtasks are hand-over points: on a backend that drives real hardware the operator confirms
-each (unless ``--yes``); a simulator logs and continues (:mod:`spm.handover`). Everything is
+each (unless ``--yes``); a simulator logs and continues (:mod:`spm.run.handover`). Everything is
 written to the run record as it happens.
 """
 
@@ -19,17 +19,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
-from spm import interrupts
+from spm.run import interrupts
 from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
-from spm.execution import RunContext
-from spm.guarded_arm import GuardedArm
+from spm.run.execution import RunContext
+from spm.run.guarded_arm import GuardedArm
 from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
-from spm.handover import HandOvers
-from spm.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
-from spm.record import RecordError, RunRecorder
-from spm.stall import StallWatch
+from spm.run.handover import HandOvers
+from spm.run.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
+from spm.run.record import RecordError, RunRecorder
+from spm.run.stall import StallWatch
 from spm.subtask import Refusal, SubtaskAbort
-from spm.validate import ValidPhase, ValidSubtask, Workflow
+from spm.plan.validate import ValidPhase, ValidSubtask, Workflow
 
 MAX_TICKS = 100_000
 """A machine that has not terminated after this many ticks is a plugin bug: it is failed."""

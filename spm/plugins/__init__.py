@@ -19,19 +19,19 @@ from functools import lru_cache
 import pluggy
 
 from spm import hookspecs
-from spm.registry import Registry, RegistryError
+from spm.plugins.registry import Registry, RegistryError
 
 DEFAULT_PLUGINS = (
-    "primitives.plugin",
-    "backends.dryrun.plugin",
-    "backends.dvrk.plugin",
-    "backends.pybullet.plugin",
-    "subtasks.retraction.plugin",
-    "subtasks.sequence.plugin",
-    "subtasks.blunt_dissection.plugin",
+    "spm_builtins.primitives.plugin",
+    "spm_builtins.backends.dryrun.plugin",
+    "spm_builtins.backends.dvrk.plugin",
+    "spm_builtins.backends.pybullet.plugin",
+    "spm_builtins.subtasks.retraction.plugin",
+    "spm_builtins.subtasks.sequence.plugin",
+    "spm_builtins.subtasks.blunt_dissection.plugin",
     "spm.perception.plugin",
     "spm.sweep.functions",
-    "backends.phantom_sweep",
+    "spm_builtins.backends.phantom_sweep",
 )
 """Built-in plugins, imported by name so that the core never imports a concrete component."""
 
@@ -217,7 +217,7 @@ def _hook_per_plugin(pm: pluggy.PluginManager, hook_name: str) -> Iterator[tuple
 
 def _check_machine(plugin: object, plugin_name: str) -> None:
     """A subtask whose state machine breaks the contract is refused at registration, not at run time."""
-    from spm.machine import contract_problems
+    from spm.run.machine import contract_problems
 
     problems = contract_problems(plugin)  # type: ignore[arg-type]
     if problems:

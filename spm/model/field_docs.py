@@ -9,7 +9,7 @@ A field is documented by the string right below it, as everywhere in this projec
 pydantic's ``use_attribute_docstrings`` reads them when each model class is built, by finding and
 tokenising the class's source: for the few hundred models ``spm validate`` imports (the plugins'
 params among them) that is about a fifth of its start-up, for text only ``spm describe`` shows.
-:func:`describe_fields`, a ``json_schema_extra`` hook (set on :class:`spm.models.StrictModel`),
+:func:`describe_fields`, a ``json_schema_extra`` hook (set on :class:`spm.model.workflow.StrictModel`),
 puts the same text in the same place of the JSON schema when one is made instead.
 """
 

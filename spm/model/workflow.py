@@ -15,7 +15,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from spm.diagnostics import did_you_mean
-from spm.field_docs import describe_fields
+from spm.model.field_docs import describe_fields
 
 Id = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")]
 """Identifier of a procedure, phase, subtask, arm or camera."""
@@ -90,7 +90,7 @@ class StrictModel(BaseModel):
     ``.nan`` or ``.inf`` (YAML floats) where a number is expected: a position or speed that is not
     finite would pass every comparison with a limit."""
 
-    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields)  # field docs: see spm.field_docs
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields)  # field docs: see spm.model.field_docs
 
 
 def _check_range(name: str, r: list[float] | None) -> None:
@@ -169,7 +169,7 @@ class SafeStop(StrictModel):
     speed_mm_s: SpeedMmS = 10.0
     jaw_open_deg: float = 30.0
     """Within the arm's jaw range: ``spm validate`` plans the safe stop and checks its jaw move
-    against the arm's limits (:func:`spm.planning.safe_stop_plan`)."""
+    against the arm's limits (:func:`spm.plan.motion.safe_stop_plan`)."""
 
 
 class ArmConfig(StrictModel):
@@ -186,7 +186,7 @@ class ArmConfig(StrictModel):
     @model_validator(mode="after")
     def _jaw_angles(self) -> "ArmConfig":
         """The safe pose's jaw angle is one the jaw can take (the safe stop's own angles are
-        checked with its plan, see :func:`spm.planning.safe_stop_plan`)."""
+        checked with its plan, see :func:`spm.plan.motion.safe_stop_plan`)."""
         if self.jaw is not None and self.jaw.outside(self.safe_pose.jaw_deg):
             raise field_error("ArmConfig", [(("safe_pose", "jaw_deg"), f"safe_pose.jaw_deg {self.safe_pose.jaw_deg:g} is outside the jaw's range [{self.jaw.min_deg:g}, {self.jaw.max_deg:g}] deg", self.safe_pose.jaw_deg)])
         return self
@@ -300,7 +300,7 @@ def deg(value_deg: float) -> float:
 def unknown_devices(items: list[Any], setup: SetupSpec, path: str = "faults") -> list[tuple[tuple, str]]:
     """``[(loc, message)]`` for each of ``items`` (injected faults, say) whose ``arm`` or ``camera``
     is not one of ``setup``'s: what names a device the run does not have never acts. For a
-    backend's ``check_against(setup)`` (see :meth:`spm.validate.Validator.against_setup`)."""
+    backend's ``check_against(setup)`` (see :meth:`spm.plan.validate.Validator.against_setup`)."""
     out = []
     for i, item in enumerate(items):
         for field, known in (("arm", setup.arms), ("camera", setup.cameras)):

@@ -21,7 +21,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable
 
-from spm import interrupts
+from spm.run import interrupts
 from spm.backend import BackendError
 
 FSYNC_EVENTS = frozenset({"state", "fault", "safe_stop", "hand_over", "run_end", "subtask_end", "phase_end"})
