@@ -272,3 +272,29 @@ def test_once_the_record_cannot_be_written_only_safe_stops_move(write, tmp_path)
     ends = {e["subtask"]: e["status"] for e in unwritten if e["type"] == "subtask_end"}
     assert ends["hold_tissue"] == "failed" and ends["probe"] == "skipped" and ends["later"] == "skipped"
     assert json.loads((out / "summary.json").read_text())["record"]["events_written"] == len(written)
+
+
+@pytest.mark.parametrize("images", ["none", "all"])  # decisions, the default, runs in every other test
+def test_setup_record_images_decides_which_stereo_pairs_are_kept(tmp_path, images):
+    """``setup.record.images`` reaches the running subtasks: ``none`` keeps no stereo pair (the
+    report's illustrations stay), ``decisions`` the pairs perception decided on, ``all`` every
+    capture's pair as well."""
+    import shutil
+
+    shutil.copytree(ROOT / "workflows" / "lib", tmp_path / "lib")
+    text = (ROOT / "workflows" / "cholecystectomy.yaml").read_text().replace("\nsetup:\n", f"\nsetup:\n  record: {{images: {images}}}\n", 1)
+    path = tmp_path / "w.yaml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    res = run_spm("run", path, "--out", out, "--seed", "1")
+    assert res.code == 0, res.err
+    pairs = sorted(p.name for p in (out / "images").glob("*_left.png"))
+    decided = [e.get("stereo_pair") for e in events(out) if e["type"] == "perception"]
+    assert decided, "the dissection decided on frames"
+    if images == "none":
+        assert pairs == [] and decided == [None] * len(decided)
+    else:  # every decision's pair is kept (under the capture's name when all are kept)
+        assert all(pair and (out / pair["left"]).exists() and (out / pair["right"]).exists() for pair in decided)
+    captures = [e for e in events(out) if e["type"] == "capture"]
+    assert all(("stereo_pair" in e) == (images == "all") for e in captures)
+    assert len(pairs) == (len(captures) if images == "all" else len(decided) if images == "decisions" else 0)

@@ -295,7 +295,8 @@ class Engine:
         assert self.backend is not None and self.recorder is not None and sub.plan_ctx is not None
         timeouts = {name: cam.frame_timeout_s for name, cam in self.wf.setup.cameras.items()}
         setup = self.wf.setup
-        ctx = RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent)
+        ctx = RunContext(sub.plan_ctx, list(plan or []), self.backend, self.arms, self.recorder, timeouts, setup.cameras, setup.hand_eye, self.wf.path.parent,
+                         record_images=setup.record.images)
         if self.operator is not None:
             ctx.operator, ctx.pause_point = self.operator, self._pause_point
         return ctx
