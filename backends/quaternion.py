@@ -5,7 +5,7 @@ quaternions (dVRK, PyBullet)."""
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -13,7 +13,6 @@ Nothing of the project's finder is used here, so the comparison measures the fin
 from __future__ import annotations
 
 import numpy as np
-
 from _common import plain_sgbm
 
 HALF_WINDOW_PX = 20

@@ -21,18 +21,17 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
-
 from _common import point_to_polyline, table
 from _paper_method import paper_profile
 
+from spm.perception.calibration import StereoCalibration
+from spm.perception.params import DisparityParams, StereoParams
 from spm_builtins.backends.phantom import Phantom, StereoRigParams, render
 from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_650, PAPER_RIG_1200
 from spm_builtins.backends.phantom.worlds import phantom_for_rig
-from spm.perception.calibration import StereoCalibration
-from spm.perception.params import DisparityParams, StereoParams
 from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
-from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel
 from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
+from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel
 
 HIT_MM = ErrorModel().hit_radius_mm
 FAR_MM = 3.0

@@ -98,7 +98,6 @@ def baseline(pings: int) -> list[float]:
 def backend_latency(moves: int, state_s: float) -> dict:
     from spm.geometry import Pose
     from spm.model.workflow import SetupSpec
-
     from spm_builtins.backends.dvrk.backend import DvrkBackend
     from spm_builtins.backends.dvrk.options import DvrkOptions
 
@@ -114,7 +113,7 @@ def backend_latency(moves: int, state_s: float) -> dict:
             goal = Pose.from_position(home.position + np.array([0.002 if i % 2 == 0 else 0.0, 0.0, 0.0]))
             t0 = time.perf_counter()
             motion = arm.move_cp(goal, 0.02)
-            first = feed.wait(lambda: feed.measured_cp if feed.measured_cp.value.distance_to(start) > 5e-5 else None, 2.0)
+            first = feed.wait(lambda start=start: feed.measured_cp if feed.measured_cp.value.distance_to(start) > 5e-5 else None, 2.0)
             t1 = time.perf_counter()
             if first is None:
                 raise RuntimeError("the arm did not move")
@@ -157,9 +156,9 @@ def main() -> int:
         wait_for(lambda: subprocess.run(["true"]).returncode == 0 and _connects(port), 10, "rosmaster")
         procs.append(subprocess.Popen([sys.executable, "-m", "spm.cli.main", "dvrk-sim", "--arms", "PSM1"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         procs.append(subprocess.Popen([sys.executable, "-c", ECHO], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from spm_builtins.backends.dvrk.ros1.node import ensure_node
-
         import rosgraph
+
+        from spm_builtins.backends.dvrk.ros1.node import ensure_node
 
         wait_for(lambda: _has_param(rosgraph, uri, "/dvrk_sim"), 30, "spm dvrk-sim")
         ensure_node("bench_dvrk")

@@ -73,7 +73,7 @@ import numpy as np
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _common  # noqa: E402 - the benchmarks' shared helpers
+import _common
 
 ROOT = Path(__file__).resolve().parent.parent
 WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
@@ -253,8 +253,8 @@ def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dic
 
 def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides: dict | None = None) -> dict:
     from spm.diagnostics import WorkflowError
-    from spm.run.engine import Engine
     from spm.plan.validate import validate_file
+    from spm.run.engine import Engine
 
     doc, setting = make_variant(base, sc, fixed_mounts, overrides)
     folder = work / f"scenario_{sc['index']:03d}"

@@ -7,8 +7,9 @@ inside the document (``procedure.phases[1].subtasks[0].params.distance_mm``).
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Iterable, NamedTuple, Sequence
+from typing import NamedTuple
 
 
 class Mark(NamedTuple):
@@ -33,7 +34,7 @@ class Diagnostic:
     message: str
 
     @classmethod
-    def at(cls, mark: Mark | None, loc: str, message: str) -> "Diagnostic":
+    def at(cls, mark: Mark | None, loc: str, message: str) -> Diagnostic:
         mark = mark or UNKNOWN_MARK
         return cls(mark.file, mark.line, mark.column, loc, message)
 
@@ -60,7 +61,7 @@ class Loc(tuple):
     def __str__(self) -> str:
         return format_loc(self)
 
-    def child(self, *parts: str | int) -> "Loc":
+    def child(self, *parts: str | int) -> Loc:
         return Loc(tuple(self) + parts)
 
 

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Rotation matrix R = Rz(yaw) @ Ry(pitch) @ Rx(roll); angles in rad."""
     cr, sr = np.cos(roll), np.sin(roll)
@@ -78,7 +77,7 @@ class Pose:
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     @classmethod
-    def from_position(cls, position_m, tool_axis=None, jaw_direction=None) -> "Pose":
+    def from_position(cls, position_m, tool_axis=None, jaw_direction=None) -> Pose:
         """A pose at ``position_m`` whose tool axis is ``tool_axis`` (default: along the shaft from
         the RCM) and whose jaws open along ``jaw_direction`` (the tool x axis; made perpendicular to
         the tool axis; default: as close to base x as possible)."""
@@ -93,16 +92,16 @@ class Pose:
         """Unit vector along which the instrument points (rotation's z column)."""
         return self.rotation[:, 2]
 
-    def translated(self, offset_m: np.ndarray) -> "Pose":
+    def translated(self, offset_m: np.ndarray) -> Pose:
         return Pose(self.position + np.asarray(offset_m, dtype=float), self.rotation)
 
-    def distance_to(self, other: "Pose") -> float:
+    def distance_to(self, other: Pose) -> float:
         """Distance (m) between the two positions (:func:`math.hypot`: no overflow, even at 1e300 m)."""
         ax, ay, az = self.position.tolist()
         bx, by, bz = other.position.tolist()
         return math.hypot(ax - bx, ay - by, az - bz)
 
-    def angle_to(self, other: "Pose") -> float:
+    def angle_to(self, other: Pose) -> float:
         """Rotation angle (rad) between the two frames."""
         r = self.rotation.T @ other.rotation
         return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))

@@ -34,9 +34,9 @@ from spm.plan.motion import ArmLimits
 from spm.primitive import PrimitivePlugin
 
 if TYPE_CHECKING:
-    from spm.run.execution import RunContext
     from spm.plan.origins import FromParam
     from spm.plugins.registry import Registry
+    from spm.run.execution import RunContext
 
 
 class Refusal(Exception):
@@ -94,7 +94,7 @@ class PlanContext:
     arm: str | None
     limits: ArmLimits | None
     calls: list[PrimitiveCall]
-    registry: "Registry"
+    registry: Registry
     loc: Loc
     mark: Mark
 
@@ -137,7 +137,7 @@ class SubtaskRun:
 
     state: str
 
-    def __init__(self, plugin: "SubtaskPlugin", ctx: "RunContext"):
+    def __init__(self, plugin: SubtaskPlugin, ctx: RunContext):
         self.plugin = plugin
         self.ctx = ctx
         self.outcome: tuple[str, str] | None = None
@@ -157,7 +157,7 @@ class SubtaskRun:
 class PlannedRun(SubtaskRun):
     """A run that executes a static plan, one primitive per tick, in state ``execute``."""
 
-    def __init__(self, plugin: "SubtaskPlugin", ctx: "RunContext"):
+    def __init__(self, plugin: SubtaskPlugin, ctx: RunContext):
         super().__init__(plugin, ctx)
         self.remaining = list(ctx.plan)
 
@@ -214,7 +214,7 @@ class SubtaskPlugin:
         """The subtask's time limit in s (engine-enforced), from a ``timeout_s`` param if present."""
         return getattr(params, "timeout_s", None)
 
-    def new_run(self, ctx: "RunContext") -> SubtaskRun:
+    def new_run(self, ctx: RunContext) -> SubtaskRun:
         return self.run_class(self, ctx)
 
     def describe(self) -> dict:

@@ -68,9 +68,9 @@ class Master:
             try:
                 with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
                     break
-            except OSError:
+            except OSError as exc:
                 if self.proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"rosmaster did not come up on {self.port}: {(log_dir / f'rosmaster-{self.port}.log').read_text()}")
+                    raise RuntimeError(f"rosmaster did not come up on {self.port}: {(log_dir / f'rosmaster-{self.port}.log').read_text()}") from exc
                 time.sleep(0.02)
 
     def env(self) -> dict:
@@ -138,7 +138,7 @@ class Listener:
         specs = [f"{t}={kind}" for t, kind in topics.items()]
         self.proc = subprocess.Popen([sys.executable, __file__, "listen", str(self.out), *specs], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
-    def wait_ready(self) -> "Listener":
+    def wait_ready(self) -> Listener:
         """Block until it has subscribed (start it early: a rospy process takes about a second)."""
         line = self.proc.stdout.readline()
         if line.strip() != "ready":

@@ -31,10 +31,10 @@ def workflow_doc() -> dict:
 
 def make_backend(options: dict | None = None, scene: dict | None = None, seed: int = 1):
     """The PyBullet backend for the workflow's setup (``options`` and ``scene`` merged over it)."""
+    from spm.model.workflow import SetupSpec
     from spm_builtins.backends.phantom.scene import SceneSpec
     from spm_builtins.backends.pybullet.options import PyBulletOptions
     from spm_builtins.backends.pybullet.plugin import PyBulletBackend
-    from spm.model.workflow import SetupSpec
 
     setup_doc = workflow_doc()["setup"]
     scene_doc = copy.deepcopy(setup_doc.get("scene", {}))

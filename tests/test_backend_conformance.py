@@ -11,9 +11,9 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
-from spm.backend import BackendPlugin, Capability, JointState, MeasuredPose
+
+from spm.backend import Capability, JointState, MeasuredPose
 from spm.testing.backend_conformance import ConformanceError, Subject, assert_conforms, run_conformance
 
 WORKFLOW = ROOT / "workflows" / "cholecystectomy.yaml"
@@ -55,9 +55,9 @@ def _sloppy_plugin():
     said to sense grasps and cannot; the second stop() raises."""
     import math
 
+    from spm.backend import MoveTimeout, State
     from spm_builtins.backends.dryrun.arm import DryRunArm, DryRunJaw
     from spm_builtins.backends.dryrun.plugin import DryRun, DryRunBackend
-    from spm.backend import MoveTimeout, State
 
     class DegreeJaw(DryRunJaw):
         def measured_js(self):
@@ -139,7 +139,7 @@ def test_a_plugin_declaration_that_breaks_the_contract_is_caught():
     from spm_builtins.backends.dryrun.plugin import DryRun
 
     with pytest.raises(ValueError, match=r"Odd.capabilities: unknown capability 'teleportation' \(known: cartesian, jaw, "):
-        class Odd(DryRun):  # noqa: F841 - the class statement is the test
+        class Odd(DryRun):  # the class statement is the test
             capabilities = frozenset({"jaw", "teleportation"})
 
     class OldStyle(DryRun):

@@ -19,10 +19,10 @@ import time
 import numpy as np
 import pytest
 import yaml
-
 from conftest import MARK, ROOT, events, marked_line, run_spm
-from spm.run.engine import Engine
+
 from spm.plan.validate import validate_file
+from spm.run.engine import Engine
 
 SCENARIO = ROOT / "workflows" / "cholecystectomy.yaml"
 SAFE_MM = [0.0, 0.0, -40.0]

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-
 from conftest import SETUP, marked_line, run_spm, workflow
+
 from spm.calibration.hand_eye import register
 from spm.calibration.stereo import Board, calibrate_stereo
 from spm.perception.calibration import StereoCalibration
@@ -127,7 +127,7 @@ def test_hand_eye_cli_with_metres_and_bad_input(tmp_path):
 )
 def test_stereo_bad_input(tmp_path, left, right, words):
     (tmp_path / "broken.jpg").write_text("not a jpeg")
-    subst = lambda s: s.replace("{B}", str(BOARD_DIR)).replace("{T}", str(tmp_path))  # noqa: E731
+    subst = lambda s: s.replace("{B}", str(BOARD_DIR)).replace("{T}", str(tmp_path))
     board = "7x4" if "7x4" in words else "9x6"
     res = run_spm("calibrate", "stereo", "--left", subst(left), "--right", subst(right), "--board", board, "--square-mm", "25", "-o", tmp_path / "c.yaml")
     assert res.code == 2, res.out + res.err

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from conftest import ROOT, events, run_spm
+
 from spm.backend import BackendError
 from spm.calibration.collect import CollectSettings, collect_hand_eye, find_board, match_corners, triangulate
 from spm.calibration.hand_eye import load_hand_eye

@@ -7,9 +7,9 @@ import re
 from typing import Annotated, Literal
 
 from annotated_types import Len
+from conftest import run_spm
 from pydantic import BaseModel, Field
 
-from conftest import run_spm
 from spm.cli.describe_cmd import _fields, type_text
 
 

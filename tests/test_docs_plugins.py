@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
 from conftest import run_spm
 
 ROOT = Path(__file__).resolve().parents[1]

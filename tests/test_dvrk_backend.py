@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 import pytest
-
 from dvrk_support import Master, Sim, free_port, require_ros
+
 from spm.backend import ArmFault, BackendError, Capability, MoveTimeout, State
 from spm.geometry import Pose, rotation_aligning_z, rotation_rpy
 from spm.model.workflow import SetupSpec
@@ -302,8 +302,8 @@ def test_a_wrist_turn_in_place_is_streamed_at_the_angular_speed(homed):
 
 
 def test_a_fault_of_the_holding_arm_ends_its_grasp(homed):
-    from spm.run.guarded_arm import GuardedArm
     from spm.plan.motion import ArmLimits, JawMove
+    from spm.run.guarded_arm import GuardedArm
 
     arm = homed.arms["psm2"]
     records = []

@@ -28,7 +28,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import ROOT, events
 from dvrk_support import Master, Sim, require_ros, run_spm
 

@@ -11,7 +11,6 @@ import json
 import re
 
 import pytest
-
 from conftest import ROOT, SETUP, events, workflow
 from dvrk_support import Listener, Master, Sim, free_port, require_ros, run_spm
 

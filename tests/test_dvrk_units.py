@@ -16,12 +16,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
 from dvrk_support import require_ros
+
 from spm.backend import State
 from spm.geometry import Pose, rotation_rpy
-
 from spm_builtins.backends import quaternion
 from spm_builtins.backends.dvrk.calibration import from_camera_info, rectified_info
 from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
@@ -116,7 +115,7 @@ def test_calibration_from_raw_camera_info_recovers_the_stereo_transform():
     R = cv2.Rodrigues(np.array([0.0, math.radians(2), 0.0]))[0]
     T = np.array([-48.0, 0.5, 0.0])
     R1, R2, P1, P2, _Q, _a, _b = cv2.stereoRectify(K, np.zeros(5), K, np.zeros(5), (640, 480), R, (T / 1000.0).reshape(3, 1), alpha=0)
-    info = lambda Rr, P: {"width": 640, "height": 480, "D": [0.0] * 5, "K": K.tolist(), "R": Rr.tolist(), "P": P.tolist()}  # noqa: E731
+    info = lambda Rr, P: {"width": 640, "height": 480, "D": [0.0] * 5, "K": K.tolist(), "R": Rr.tolist(), "P": P.tolist()}
     calib = from_camera_info(info(R1, P1), info(R2, P2), rectified=False)
     assert np.allclose(calib.R, R, atol=1e-9) and np.allclose(calib.T_mm, T, atol=1e-6)
     with pytest.raises(ValueError, match="right camera"):
@@ -295,7 +294,6 @@ def test_a_measured_cp_whose_stamp_does_not_advance_is_not_kept():
 
 def _ros_camera(feed: StereoFeed):
     from spm.model.workflow import CameraConfig
-
     from spm_builtins.backends.dvrk.camera import RosStereoCamera
     from spm_builtins.backends.dvrk.clock import TransportClock
     from spm_builtins.backends.dvrk.options import CameraOptions
@@ -348,7 +346,6 @@ def _videos(tmp_path, values=(60, 180)) -> list[str]:
 def test_opencv_stereo_camera_reads_two_devices(tmp_path):
     from spm.backend import NoFrame
     from spm.model.workflow import CameraConfig
-
     from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera
     from spm_builtins.backends.dvrk.clock import TransportClock
     from spm_builtins.backends.dvrk.options import CameraOptions
@@ -373,7 +370,6 @@ def test_opencv_camera_releases_the_left_device_when_the_right_fails(tmp_path, m
 
     from spm.backend import BackendError
     from spm.model.workflow import CameraConfig
-
     from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera
     from spm_builtins.backends.dvrk.clock import TransportClock
     from spm_builtins.backends.dvrk.options import CameraOptions

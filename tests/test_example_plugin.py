@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Result, events, run_spm
 
 import spm.plugins
-from conftest import Result, events, run_spm
 from spm.hookspecs import hookimpl
 from spm.plugins.registry import RegistryError
 

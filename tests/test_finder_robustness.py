@@ -12,12 +12,12 @@ import cv2
 import numpy as np
 import pytest
 
+from spm.perception.calibration import StereoCalibration
+from spm.perception.params import DisparityParams, StereoParams
 from spm_builtins.backends.phantom import Phantom, render
 from spm_builtins.backends.phantom.photos import HELD_OUT_TEXTURES, TUNE_TEXTURES
 from spm_builtins.backends.phantom.rig import PAPER_RIG_650, PAPER_RIG_1200
 from spm_builtins.backends.phantom.worlds import phantom_for_rig
-from spm.perception.calibration import StereoCalibration
-from spm.perception.params import DisparityParams, StereoParams
 from spm_builtins.subtasks.blunt_dissection.curve import fit_line_curve
 from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
 from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range

@@ -7,15 +7,15 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from conftest import SETUP, events, run_spm, workflow
+
 from spm.backend import BackendPlugin, Capability
-from spm.run.engine import Engine
-from spm.run.handover import HandOvers
 from spm.hookspecs import hookimpl
 from spm.model.workflow import StrictModel
-from spm.plugins import build_registry, new_plugin_manager
 from spm.plan.validate import validate_file
+from spm.plugins import build_registry, new_plugin_manager
+from spm.run.engine import Engine
+from spm.run.handover import HandOvers
 
 ONE_HAND_OVER = """
 id: proc

@@ -7,8 +7,8 @@ import types
 from pathlib import Path
 
 import pytest
-
 from conftest import run_spm
+
 from spm import hookspecs
 from spm.hookspecs import hookimpl
 from spm.plugins import DEFAULT_PLUGINS, build_registry, new_plugin_manager

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from conftest import run_spm
+
 from spm.perception.calibration import StereoCalibration
 
 BOARD_DIR = Path(__file__).parent / "data" / "chessboard_stereo_opencv"

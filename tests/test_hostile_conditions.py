@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, SETUP, TWO_ARM, run_spm, workflow
 
 SAFE_POSITION_MM = [0, 0, -40]
@@ -341,7 +340,7 @@ def test_signals_at_random_moments_end_safe_and_consistent(write, tmp_path):
         signame, delay_s = rng.choice(["SIGINT", "SIGTERM"]), rng.uniform(0.0, 0.8)
         out = tmp_path / f"run{i}"
         proc = start_spm("run", wf, "--out", out, "-q")
-        wait_until(lambda: (out / "events.jsonl").is_file(), proc, "the record")
+        wait_until(lambda out=out: (out / "events.jsonl").is_file(), proc, "the record")
         time.sleep(delay_s)
         proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=120)
@@ -364,7 +363,7 @@ def test_sigkill_at_random_moments_leaves_only_whole_events(write, tmp_path):
     for i, delay_s in enumerate(moments):
         out = tmp_path / f"run{i}"
         proc = start_spm("run", wf, "--out", out, "-q")
-        wait_until(lambda: (out / "events.jsonl").is_file(), proc, "the record")
+        wait_until(lambda out=out: (out / "events.jsonl").is_file(), proc, "the record")
         time.sleep(delay_s)
         proc.kill()
         proc.communicate(timeout=60)

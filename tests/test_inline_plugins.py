@@ -3,15 +3,15 @@
 import json
 import types
 
+from conftest import workflow
+
 from spm.backend import BackendPlugin, Capability
-from spm.run.engine import Engine
 from spm.hookspecs import hookimpl
 from spm.model.workflow import StrictModel
 from spm.perception import PerceptionPlugin, PerceptionResult
-from spm.plugins import build_registry, new_plugin_manager
 from spm.plan.validate import validate_file
-
-from conftest import workflow
+from spm.plugins import build_registry, new_plugin_manager
+from spm.run.engine import Engine
 
 
 def _registry_with(name: str, **hooks):

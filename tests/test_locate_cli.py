@@ -8,8 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from conftest import run_spm
+
 from spm.perception.calibration import StereoCalibration
 
 DATA = Path(__file__).parent / "data"
@@ -20,7 +20,7 @@ RANGE_KEYS = {"search_range_px", "search_range_source", "warnings"}
 
 
 def hamlyn_calib(tmp_path: Path) -> Path:
-    load = lambda name: np.loadtxt(HAMLYN / name)  # noqa: E731
+    load = lambda name: np.loadtxt(HAMLYN / name)
     T = load("calib.l2r.4x4")
     calib = StereoCalibration.from_arrays((360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"), T[:3, :3], T[:3, 3])
     calib.save(tmp_path / "hamlyn.yaml")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm.perception.calibration import StereoCalibration
 from spm.perception.params import DisparityParams, StereoParams
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 
 RIG = StereoRigParams()

@@ -7,13 +7,13 @@ import warnings
 import numpy as np
 import pytest
 
-from spm_builtins.primitives.jaw import Grasp, OpenJaw, Release
-from spm_builtins.primitives.motion import MoveRelative, MoveTo, PullOut, Penetrate, Retreat
 from spm.geometry import Pose, rcm_joints, rcm_joints_many, rcm_position
 from spm.model.workflow import ArmConfig, WorkspaceLimits
-from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, Move, MotionPlan, PlanBatch
+from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, MotionPlan, Move, PlanBatch
 from spm.primitive import PlanInput
 from spm.subtask import PrimitiveCall
+from spm_builtins.primitives.jaw import Grasp, OpenJaw, Release
+from spm_builtins.primitives.motion import MoveRelative, MoveTo, Penetrate, PullOut, Retreat
 
 
 def limits(**ws) -> ArmLimits:
@@ -110,11 +110,11 @@ def test_a_batch_reports_what_each_step_checked_alone_reports():
     from spm.plan.motion import Dwell, JawMove, MotionPlan, PlanBatch
 
     rng = np.random.default_rng(7)
+    wrist = math.radians(30)  # the workspace's wrist_deg below
     for jaw in (JawConfig(), None):
         config = ArmConfig(workspace=WorkspaceLimits(yaw_deg=[-40, 40], pitch_deg=[-30, 30], insertion_mm=[25, 150], wrist_deg=30),
                            speed_limits=SpeedLimits(linear_mm_s=20, jaw_deg_s=60), jaw=jaw, move_timeout_s=30)
         lim = ArmLimits("psm1", config)
-        wrist = math.radians(30)
 
         def random_step(start):
             kind = rng.integers(3)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
 from spm.geometry import rcm_position
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
 
 
 def random_joints(rng, n):

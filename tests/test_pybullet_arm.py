@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from pybullet_support import enabled, make_backend  # skips without PyBullet
 
-from pybullet_support import enabled, make_backend  # noqa: I001 - skips without PyBullet
-
-from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS
 from spm.backend import ArmFault
 from spm.geometry import Pose
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,8 @@ import pytest
 
 pytest.importorskip("pybullet", reason="PyBullet is not installed: pip install 'spm-automation[pybullet]'")
 
-from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, q_matrix, render  # noqa: E402
-from spm_builtins.backends.pybullet.phantom_render import TinyPhantomRenderer, render_pybullet  # noqa: E402
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, q_matrix, render
+from spm_builtins.backends.pybullet.phantom_render import TinyPhantomRenderer, render_pybullet
 
 OCCLUDING = dict(line={"start_mm": [-40.0, -30.0], "end_mm": [-40.0, 30.0]}, groove_depth_mm=10.0, groove_width_mm=6.0, dissection={"max_depth_mm": 12.0})
 """A deep, narrow groove perpendicular to the baseline, 40 mm left of the centre: the right camera's

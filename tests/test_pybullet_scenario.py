@@ -8,11 +8,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from pybullet_support import dissection, enabled, line_px, make_backend, write_workflow  # skips without PyBullet
 
-from pybullet_support import dissection, enabled, line_px, make_backend, write_workflow  # noqa: I001
-
-from spm.run.engine import Engine
 from spm.plan.validate import validate_file
+from spm.run.engine import Engine
 
 SHORT_LINE_MM = 12.0
 """Half length of the short line the closed-loop tests dissect (the workflow's is 30)."""

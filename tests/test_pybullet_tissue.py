@@ -8,8 +8,7 @@ import math
 
 import numpy as np
 import pytest
-
-from pybullet_support import enabled, make_backend, to_base  # noqa: I001 - skips without PyBullet
+from pybullet_support import enabled, make_backend, to_base  # skips without PyBullet
 
 from spm.geometry import Pose
 

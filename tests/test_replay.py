@@ -13,11 +13,11 @@ import pytest
 import yaml
 from conftest import ROOT, run_spm
 
-from spm_builtins.backends.phantom_sweep import true_line_px
 from spm.backend import StereoFrame
 from spm.cli.main import main
 from spm.run.execution import RunContext
 from spm.run.record import RunRecorder
+from spm_builtins.backends.phantom_sweep import true_line_px
 
 
 def small_workflow(folder, iterations: int = 2):
@@ -48,7 +48,7 @@ def recorded(tmp_path_factory):
 
 
 def perception_events(run):
-    return [json.loads(l) for l in (run / "events.jsonl").read_text().splitlines() if '"perception"' in l and json.loads(l)["type"] == "perception"]
+    return [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines() if '"perception"' in line and json.loads(line)["type"] == "perception"]
 
 
 def test_replay_with_the_recorded_params_reproduces_every_decision(recorded, tmp_path):

@@ -15,13 +15,13 @@ import types
 import cv2
 import numpy as np
 import pytest
-
 from conftest import ROOT, SETUP, run_spm, workflow
 from html_tree import parse
+
 from spm.cli.main import main
-from spm.run.engine import Engine
 from spm.hookspecs import hookimpl
 from spm.model.workflow import StrictModel
+from spm.plan.validate import validate_file
 from spm.plugins import build_registry, new_plugin_manager
 from spm.report import RecordError, build_report
 from spm.report.embed import MAX_EMBEDDED_GROUPS, pick_subset
@@ -29,8 +29,8 @@ from spm.report.model import LOG_HEAD, LOG_TAIL
 from spm.report.plot import line_plot, nice_ticks
 from spm.report.sections import FIELD_CHARS, STRIP_SLOTS
 from spm.report.views import MIN_MARGIN_PX, ColourBar, image_view
+from spm.run.engine import Engine
 from spm.subtask import SubtaskPlugin, SubtaskRun
-from spm.plan.validate import validate_file
 
 SCENE_SETUP = (ROOT / "workflows" / "cholecystectomy.yaml").read_text().split("\nsetup:\n", 1)[1]
 

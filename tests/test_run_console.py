@@ -9,6 +9,7 @@ import sys
 
 from conftest import ROOT, SETUP, TWO_ARM, events, run_spm, workflow
 
+
 def test_each_arm_safe_stop_line_carries_its_own_reason(write, tmp_path):
     """psm1's move times out: its safe stop says the timeout; the retractor psm2, which did nothing
     wrong, says that the run stopped because probe aborted."""

@@ -8,8 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from conftest import ROOT, Result, run_spm
+
 from spm.cli.main import main
 from spm.perception.disparity import SearchRange, check_search_range, coarse_search_range, compute_disparity, disparity_range
 from spm.perception.params import DisparityParams

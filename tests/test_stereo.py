@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from conftest import run_spm
+
 from spm.perception.calibration import StereoCalibration, pinhole_q
 from spm.perception.confidence import region_confidence
 from spm.perception.disparity import compute_disparity, depth_mm, points_mm, warp_consistency
@@ -21,7 +21,7 @@ cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 
 def cones():
-    read = lambda name: cv2.imread(str(CONES / name), cv2.IMREAD_UNCHANGED)  # noqa: E731
+    read = lambda name: cv2.imread(str(CONES / name), cv2.IMREAD_UNCHANGED)
     return read("cones_left_gray.tif"), read("cones_right_gray.tif"), read("cones_disp_left_gt.tif")
 
 
@@ -100,7 +100,7 @@ def test_pinhole_q_reprojects_depth():
 
 
 def _text_calib(folder: Path, intr: str, dist: str, l2r: str, size) -> StereoCalibration:
-    load = lambda name: np.loadtxt(folder / name)  # noqa: E731
+    load = lambda name: np.loadtxt(folder / name)
     T = load(l2r)
     return StereoCalibration.from_arrays(size, load(intr.format("left")), load(dist.format("left")), load(intr.format("right")), load(dist.format("right")), T[:3, :3], T[:3, 3])
 
@@ -182,7 +182,7 @@ def test_cli_disparity_on_cones(tmp_path):
 
 def test_cli_disparity_with_calibration_rectifies(tmp_path):
     folder = DATA / "hamlyn_heart_phantom"
-    load = lambda name: np.loadtxt(folder / name)  # noqa: E731
+    load = lambda name: np.loadtxt(folder / name)
     T = load("calib.l2r.4x4")
     calib = StereoCalibration.from_arrays((360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"), T[:3, :3], T[:3, 3])
     calib.save(tmp_path / "calib.yaml")

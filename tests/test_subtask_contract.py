@@ -12,16 +12,15 @@ import types
 from typing import Literal
 
 import pytest
+from conftest import events, workflow
 
-from spm.run.engine import Engine
 from spm.hookspecs import hookimpl
 from spm.model.workflow import StrictModel
+from spm.plan.validate import validate_file
 from spm.plugins import build_registry, new_plugin_manager
 from spm.plugins.registry import RegistryError
+from spm.run.engine import Engine
 from spm.subtask import Refusal, SubtaskPlugin, SubtaskRun
-from spm.plan.validate import validate_file
-
-from conftest import events, workflow
 
 SAFE_POSE_MM = [0.0, 0.0, -40.0]  # psm1's safe pose in conftest.SETUP
 
@@ -269,8 +268,8 @@ def test_registration_refuses_an_unreachable_state():
 
 def test_the_builtin_subtasks_keep_the_contract():
     """Their handlers are annotated with the triggers they return, and the check passes on them."""
-    from spm.run.machine import contract_problems, declared_triggers
     from spm.plugins import get_registry
+    from spm.run.machine import contract_problems, declared_triggers
 
     for name, plugin in get_registry().components("subtask").items():
         assert contract_problems(plugin) == [], name

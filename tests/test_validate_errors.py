@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import marked_line, run_spm, workflow
 
 GOOD_RETRACTION = """

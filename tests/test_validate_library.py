@@ -7,6 +7,7 @@ import json
 import os
 
 from conftest import ROOT, SETUP, run_spm, workflow
+
 from spm.plan.validate import validate_file
 
 LIBRARY = ROOT / "workflows" / "lib" / "calot.yaml"

@@ -6,14 +6,14 @@ from __future__ import annotations
 import types
 
 import pytest
-
 from conftest import SETUP, marked_line, run_spm, workflow
+
 from spm.diagnostics import WorkflowError
 from spm.hookspecs import hookimpl
 from spm.model.workflow import NonNegativeFloat, PositiveFloat, StrictModel
+from spm.plan.validate import validate_file
 from spm.plugins import build_registry, new_plugin_manager
 from spm.subtask import SubtaskPlugin
-from spm.plan.validate import validate_file
 
 
 def column_of(text: str, token: str) -> int:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
+import pydantic
 import pytest
-
 from conftest import workflow
+
 from spm.diagnostics import WorkflowError
 from spm.plan.validate import validate_file
 
@@ -33,7 +34,7 @@ def test_equal_plain_params_share_one_validated_object(write):
     calls = next(wf.subtasks()).plan
     assert calls[0].params is calls[2].params and calls[1].params is calls[3].params
     assert calls[4].params is not calls[5].params  # lists are not plain: validated each time
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         calls[0].params.angle_deg = 45  # frozen: sharing is safe
 
 

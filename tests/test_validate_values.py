@@ -14,7 +14,6 @@ import shutil
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, SETUP, events, marked_line, run_spm, workflow
 
 CHOLECYSTECTOMY = (ROOT / "workflows" / "cholecystectomy.yaml").read_text()

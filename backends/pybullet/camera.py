@@ -14,7 +14,6 @@ import numpy as np
 
 from spm.backend import NoFrame, StereoFrame
 from spm.model.workflow import CameraConfig
-
 from spm_builtins.backends.pybullet.world import World
 
 NEAR_MM, FAR_MM = 50.0, 2000.0

@@ -24,7 +24,7 @@ class Mesh:
     normals: np.ndarray
 
     @staticmethod
-    def merge(meshes: list["Mesh"]) -> "Mesh":
+    def merge(meshes: list[Mesh]) -> Mesh:
         """One mesh of several (in the same frame)."""
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         return Mesh(

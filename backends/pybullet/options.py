@@ -6,8 +6,8 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, model_validator
 
-from spm_builtins.backends.phantom.params import Vec2
 from spm.model.workflow import Id, NonNegativeFloat, PositiveFloat, StrictModel, field_error, limits_beyond_hardware, unknown_devices
+from spm_builtins.backends.phantom.params import Vec2
 
 if TYPE_CHECKING:
     from spm.model.workflow import SetupSpec
@@ -32,7 +32,7 @@ class PyBulletFault(StrictModel):
     grip_force_n: float = Field(0.05, ge=0, le=100)
 
     @model_validator(mode="after")
-    def _one_kind_of_device(self) -> "PyBulletFault":
+    def _one_kind_of_device(self) -> PyBulletFault:
         """A camera fault names no arm, an arm's fault no camera: the other would be ignored."""
         wrong = "arm" if self.kind == "camera_no_frame" else "camera"
         if getattr(self, wrong) is not None:
@@ -93,7 +93,7 @@ class PyBulletOptions(StrictModel):
     tissue: TissueOptions = Field(default_factory=TissueOptions)
     faults: list[PyBulletFault] = []
 
-    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+    def check_against(self, setup: SetupSpec) -> list[tuple[tuple, str]]:
         """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
         the simulated PSM's joint limits (see :meth:`spm.plan.validate.Validator.against_setup`)."""
         from spm_builtins.backends.psm_kinematics import LIMITS

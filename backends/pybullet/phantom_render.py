@@ -267,7 +267,7 @@ class TextureSampling:
     """Integer upsampling factor (bilinear), where texels are larger than pixels."""
 
     @classmethod
-    def for_rig(cls, phantom: Phantom, rig: StereoRigParams) -> "TextureSampling":
+    def for_rig(cls, phantom: Phantom, rig: StereoRigParams) -> TextureSampling:
         """From the pixel footprint at the phantom centre (mm per pixel = distance / f)."""
         texels_per_px = float(phantom.pose.origin_mm[2]) / rig.focal_px / phantom.grid.texel_mm
         if texels_per_px > 1.0:
@@ -347,7 +347,7 @@ class Window:
     far_mm: float
 
     @classmethod
-    def of_phantom(cls, phantom: Phantom, rig: StereoRigParams, view: str) -> "Window | None":
+    def of_phantom(cls, phantom: Phantom, rig: StereoRigParams, view: str) -> Window | None:
         """From the projection of :func:`phantom_box`, one pixel of margin, clipped to the image;
         None if the phantom is out of view."""
         box = phantom_box(phantom)
@@ -488,7 +488,7 @@ class TinyPhantomRenderer:
                 self._client = None
                 self._loaded = None
 
-    def __enter__(self) -> "TinyPhantomRenderer":
+    def __enter__(self) -> TinyPhantomRenderer:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -13,9 +13,9 @@ from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
 from spm.model.workflow import SetupSpec
-
 from spm_builtins.backends.phantom.scene import SceneSpec
 from spm_builtins.backends.pybullet.options import PyBulletOptions
+
 
 class PyBulletBackend:
     """Two (or more) PSM-like arms, the physical phantom and a stereo camera in one PyBullet world.

@@ -10,17 +10,16 @@ Protocol units are SI (m, rad, s) in the arm's base frame (origin at the RCM); t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose
-
-from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
 from spm_builtins.backends import quaternion
+from spm_builtins.backends.psm_kinematics import JOINTS, LIMITS, PSM, Unreachable
 from spm_builtins.backends.pybullet.units import FORCE_PER_N, MM_PER_M, TORQUE_PER_NM
 from spm_builtins.backends.pybullet.urdf import JOINT_NAMES, psm_urdf
 from spm_builtins.backends.pybullet.world import World
@@ -166,7 +165,7 @@ at the workspace's top speed."""
 class CartesianMotion:
     """A straight-line move in progress; :meth:`wait` steps the world until it completes."""
 
-    arm: "PyBulletArm"
+    arm: PyBulletArm
     start: Pose
     goal: Pose
     speed_m_s: float
@@ -205,7 +204,7 @@ class CartesianMotion:
 
 @dataclass
 class JawMotion:
-    jaw: "PyBulletJaw"
+    jaw: PyBulletJaw
     start: float
     goal: float
     speed_rad_s: float
@@ -231,13 +230,13 @@ class JawMotion:
 
 
 class PyBulletJaw:
-    def __init__(self, arm: "PyBulletArm"):
+    def __init__(self, arm: PyBulletArm):
         self.arm = arm
-        self.listeners: list[Callable[["PyBulletArm", float, float], None]] = []
+        self.listeners: list[Callable[[PyBulletArm, float, float], None]] = []
         """Called as ``listener(arm, from_rad, to_rad)`` when a jaw move completes (the grasp monitor)."""
         self.lost: str | None = None
         """Why the jaws lost what they held (set by the grasp monitor), until the next grasp."""
-        self.empty: Callable[["PyBulletArm"], str | None] = lambda arm: None
+        self.empty: Callable[[PyBulletArm], str | None] = lambda arm: None
         """Why the closed jaws hold nothing, if they do (set by the backend: the grasp monitor)."""
 
     def measured_js(self) -> JointState:

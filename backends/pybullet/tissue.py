@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from spm_builtins.backends import quaternion
 from spm_builtins.backends.phantom import Phantom
 from spm_builtins.backends.pybullet.groove import GrooveGeometry
 from spm_builtins.backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
 from spm_builtins.backends.pybullet.options import TissueOptions
-from spm_builtins.backends import quaternion
 from spm_builtins.backends.pybullet.units import FORCE_PER_N
 from spm_builtins.backends.pybullet.world import World
 

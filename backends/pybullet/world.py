@@ -13,7 +13,7 @@ import contextlib
 import math
 import os
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 
 @contextlib.contextmanager

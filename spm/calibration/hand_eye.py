@@ -157,7 +157,7 @@ class HandEyeResult:
             "residuals_mm": [round(float(r), 4) for r in self.residuals_mm],
             "outliers": [int(i) for i in np.flatnonzero(~self.used)],
             "outlier_rule": "residual > max(3 x median, median + 3 x 1.4826 x MAD, 1 mm); refit once",
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
 
 

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 from pydantic import ValidationError
 
 from spm.calibration import BOARD_CORNERS, SQUARE_MM
@@ -211,7 +210,7 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
     if not all(np.isfinite(m).all() for m in (R1, R2, P1, P2, Q)):
         raise CalibrationError("degenerate calibration, not written: the rectification is not finite (a singular rig)")
     mismatch = []
-    for lp, rp, cl, cr in used:
+    for _left_path, _right_path, cl, cr in used:
         ul = cv2.undistortPoints(cl, K1, d1, R=R1, P=P1).reshape(-1, 2)
         ur = cv2.undistortPoints(cr, K2, d2, R=R2, P=P2).reshape(-1, 2)
         mismatch.append(np.abs(ul[:, 1] - ur[:, 1]))
@@ -223,7 +222,7 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
         calib = StereoCalibration.from_arrays(
             size, K1, d1, K2, d2, R, T.ravel(), E=E, F=F, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q,
             rms_px=float(rms), pairs=pairs, board={"cols": board.cols, "rows": board.rows, "square_mm": board.square_mm},
-            date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            date=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         )
     except ValidationError as exc:
         raise CalibrationError(f"degenerate calibration, not written: {first_problem(exc)}") from None

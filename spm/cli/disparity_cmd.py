@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable, Set
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable, Set
 from typing import TYPE_CHECKING
 
 from spm.cli.common import UsageError, input_file, output_file, output_image, positive_float, print_json, write_image, writing

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import TYPE_CHECKING
 
 from spm import __version__
-
 from spm.run import interrupts
+
+if TYPE_CHECKING:
+    import argparse  # imported in build_parser, after the signal handlers
 
 EXIT_INTERRUPTED = 130
 
@@ -24,7 +27,7 @@ def builtin_commands() -> tuple:
     return (validate_cmd, plugins_cmd, describe_cmd, run_cmd, report_cmd, disparity_cmd, calibrate_cmd, sweep_cmd, replay_cmd)
 
 
-def build_parser() -> "argparse.ArgumentParser":  # noqa: F821 - imported here, after the handlers
+def build_parser() -> argparse.ArgumentParser:
     """The built-in commands, then those that plugins register (``spm_register_commands``)."""
     import argparse
 
@@ -68,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         # and namedtuples build their methods so, in the imports, at start-up or mid-run) and, under
         # `python -m`, ends the process by SIGINT after SystemExit instead of with our exit code,
         # although it was handled; the next exec() of a string forgets it
-        exec("")  # noqa: S102 - a constant, empty string
+        exec("")  # a constant, empty string
     return code
 
 
@@ -101,7 +104,7 @@ def _command(argv: list[str] | None) -> int:
         return 0
     except KeyboardInterrupt:
         return _interrupted()
-    except Exception as exc:  # noqa: BLE001 - a bug must not print a traceback at a user
+    except Exception as exc:  # a bug must not print a traceback at a user
         if os.environ.get("SPM_DEBUG"):
             raise
         print(f"spm: internal error: {type(exc).__name__}: {exc} (set SPM_DEBUG=1 for the traceback)", file=sys.stderr)

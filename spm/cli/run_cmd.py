@@ -7,12 +7,12 @@ import sys
 import time
 from pathlib import Path
 
-from spm.run import interrupts
 from spm.backend import OpensWindow
 from spm.cli.common import print_json, report_workflow_error
 from spm.diagnostics import WorkflowError
-from spm.run.handover import HandOvers
 from spm.plan.validate import validate_file
+from spm.run import interrupts
+from spm.run.handover import HandOvers
 
 
 def add_parser(sub) -> None:

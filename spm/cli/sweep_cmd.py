@@ -93,11 +93,11 @@ def _first_variant_valid(spec) -> bool:
     import yaml
 
     from spm.diagnostics import WorkflowError, format_loc
+    from spm.plan.validate import validate_file
     from spm.plugins import get_registry
     from spm.sweep.campaign import task_of
     from spm.sweep.sample import build_variant
     from spm.sweep.sampling import draw
-    from spm.plan.validate import validate_file
 
     first = draw(spec)[0]
     with tempfile.TemporaryDirectory(prefix="spm-sweep-") as tmp:

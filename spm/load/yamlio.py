@@ -96,13 +96,13 @@ class MarkedDict(dict):
         """Where ``key`` (already in the mapping) and its value are written."""
         self._marks[key] = (tuple(key_mark), tuple(value_mark))
 
-    def __copy__(self) -> "MarkedDict":
+    def __copy__(self) -> MarkedDict:
         new = type(self).__new__(type(self))
         dict.update(new, self)
         new._mark, new._marks = self._mark, dict(self._marks)
         return new
 
-    def __deepcopy__(self, memo: dict) -> "MarkedDict":
+    def __deepcopy__(self, memo: dict) -> MarkedDict:
         new = MarkedDict()
         for k, v in self.items():
             new[k] = copy.deepcopy(v, memo)
@@ -139,12 +139,12 @@ class MarkedList(list):
         self.append(value)
         self._item_marks.append(tuple(mark))
 
-    def __copy__(self) -> "MarkedList":
+    def __copy__(self) -> MarkedList:
         new = MarkedList(self)
         new._mark, new._item_marks = self._mark, list(self._item_marks)
         return new
 
-    def __deepcopy__(self, memo: dict) -> "MarkedList":
+    def __deepcopy__(self, memo: dict) -> MarkedList:
         new = MarkedList(copy.deepcopy(v, memo) for v in self)
         new._mark, new._item_marks = self._mark, list(self._item_marks)
         return new

@@ -109,7 +109,7 @@ class WorkspaceLimits(StrictModel):
     wrist_deg: float = Field(80.0, gt=0, le=180)
 
     @model_validator(mode="after")
-    def _ranges(self) -> "WorkspaceLimits":
+    def _ranges(self) -> WorkspaceLimits:
         _check_range("yaw_deg", self.yaw_deg)
         _check_range("pitch_deg", self.pitch_deg)
         _check_range("insertion_mm", self.insertion_mm)
@@ -139,7 +139,7 @@ class JawConfig(StrictModel):
     """The angle a grasp closes the jaws to (and a safe stop with ``jaw: close``)."""
 
     @model_validator(mode="after")
-    def _ranges(self) -> "JawConfig":
+    def _ranges(self) -> JawConfig:
         _check_range("jaw", [self.min_deg, self.max_deg])
         if not self.min_deg <= self.grasp_deg <= self.max_deg:
             raise field_error("JawConfig", [(("grasp_deg",), f"grasp_deg {self.grasp_deg:g} is outside the jaw's range [{self.min_deg:g}, {self.max_deg:g}] deg", self.grasp_deg)])
@@ -184,7 +184,7 @@ class ArmConfig(StrictModel):
     move_timeout_s: DurationS = 30.0
 
     @model_validator(mode="after")
-    def _jaw_angles(self) -> "ArmConfig":
+    def _jaw_angles(self) -> ArmConfig:
         """The safe pose's jaw angle is one the jaw can take (the safe stop's own angles are
         checked with its plan, see :func:`spm.plan.motion.safe_stop_plan`)."""
         if self.jaw is not None and self.jaw.outside(self.safe_pose.jaw_deg):
@@ -205,7 +205,7 @@ class CameraConfig(StrictModel):
     frame_timeout_s: DurationS = 2.0
 
     @model_validator(mode="after")
-    def _plausible(self) -> "CameraConfig":
+    def _plausible(self) -> CameraConfig:
         problem = field_of_view_problem(self.image_size_px[0], self.focal_px)
         if problem:
             raise field_error("CameraConfig", [(("focal_px",), problem, self.focal_px)])
@@ -253,7 +253,7 @@ class SubtaskSpec(StrictModel):
     validator (which names the primitive), not here."""
 
     @model_validator(mode="after")
-    def _roles(self) -> "SubtaskSpec":
+    def _roles(self) -> SubtaskSpec:
         if self.performed_by == "surgeon":
             extra = [n for n in ("type", "arm", "primitives") if getattr(self, n) is not None]
             if extra or self.params:

@@ -79,7 +79,7 @@ class CameraModel(StrictModel):
     dist: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
 
     @model_validator(mode="after")
-    def _camera_matrix(self) -> "CameraModel":
+    def _camera_matrix(self) -> CameraModel:
         K = np.array(self.K, float)
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise ValueError(f"K: the focal lengths fx {K[0, 0]:g} and fy {K[1, 1]:g} px must be positive (a singular camera matrix)")
@@ -119,7 +119,7 @@ class StereoCalibration(StrictModel):
     date: str | None = None
 
     @model_validator(mode="after")
-    def _a_rig(self) -> "StereoCalibration":
+    def _a_rig(self) -> StereoCalibration:
         """A rig the perception can use: plausible image size, cameras and baseline; R a rotation;
         the rectification (if given) with positive focal lengths."""
         w, h = self.image_size
@@ -145,7 +145,7 @@ class StereoCalibration(StrictModel):
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def rectified_pinhole(cls, image_size: tuple[int, int], focal_px: float, baseline_mm: float, cx: float | None = None, cy: float | None = None) -> "StereoCalibration":
+    def rectified_pinhole(cls, image_size: tuple[int, int], focal_px: float, baseline_mm: float, cx: float | None = None, cy: float | None = None) -> StereoCalibration:
         """An ideal, already rectified pair: same K, no distortion, right camera at +baseline on x."""
         w, h = image_size
         cx = (w - 1) / 2.0 if cx is None else cx
@@ -166,7 +166,7 @@ class StereoCalibration(StrictModel):
         )
 
     @classmethod
-    def from_arrays(cls, image_size, K1, d1, K2, d2, R, T_mm, **extra) -> "StereoCalibration":
+    def from_arrays(cls, image_size, K1, d1, K2, d2, R, T_mm, **extra) -> StereoCalibration:
         return cls(
             image_size=[int(v) for v in image_size],
             left=CameraModel(K=np.asarray(K1, float).tolist(), dist=np.asarray(d1, float).ravel().tolist()),
@@ -178,7 +178,7 @@ class StereoCalibration(StrictModel):
 
     # ------------------------------------------------------------------ files
     @classmethod
-    def load(cls, path: str | Path) -> "StereoCalibration":
+    def load(cls, path: str | Path) -> StereoCalibration:
         """Read a calibration YAML; raises ``ValueError`` naming the file on any problem."""
         path = Path(path)
         try:

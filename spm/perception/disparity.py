@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from spm.plugins.lazy import lazy_import
+
 from spm.perception.params import DisparityParams
+from spm.plugins.lazy import lazy_import
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 

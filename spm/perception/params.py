@@ -32,7 +32,7 @@ class DisparityParams(StrictModel):
     lr_max_diff_px: float = Field(default=1.0, gt=0)
 
     @model_validator(mode="after")
-    def _multiple_of_16(self) -> "DisparityParams":
+    def _multiple_of_16(self) -> DisparityParams:
         if self.num_disparities % 16:
             raise ValueError(f"num_disparities must be a multiple of 16, got {self.num_disparities}")
         if self.block_size % 2 == 0:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Union
 
 import numpy as np
 
@@ -65,7 +64,7 @@ class Dwell:
     label: str = "hold"
 
 
-Step = Union[Move, JawMove, Dwell]
+Step = Move | JawMove | Dwell
 
 
 class Violation(str):
@@ -75,7 +74,7 @@ class Violation(str):
 
     kind: str
 
-    def __new__(cls, message: str, kind: str) -> "Violation":
+    def __new__(cls, message: str, kind: str) -> Violation:
         self = super().__new__(cls, message)
         self.kind = kind
         return self

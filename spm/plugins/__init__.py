@@ -104,7 +104,7 @@ def load_entry_points_naming_failures(pm: pluggy.PluginManager) -> None:
         try:
             pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP)
             return
-        except Exception as exc:  # noqa: BLE001 - name the culprit, whatever it raised
+        except Exception as exc:  # name the culprit, whatever it raised
             dist, ep = _entry_point_being_loaded(pm)
             if dist is None or ep is None:
                 raise
@@ -187,7 +187,7 @@ def build_registry(pm: pluggy.PluginManager) -> Registry:
     entry knows its plugin; an error names the plugin."""
     registry = Registry()
     for kind, hook_name in HOOKS.items():
-        for plugin, name, call in _hook_per_plugin(pm, hook_name):
+        for _plugin, name, call in _hook_per_plugin(pm, hook_name):
             try:
                 call(register=_Register(registry, kind, name))
             except RegistryError:

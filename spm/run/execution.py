@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from spm.backend import ArmFault, Backend, CalibrationSource, LimitViolation, NoFrame, StereoFrame
-from spm.run.guarded_arm import GuardedArm
 from spm.plan.motion import ArmState, apply_step
 from spm.primitive import PlanInput
+from spm.run.guarded_arm import GuardedArm
 from spm.run.record import RunRecorder
 from spm.subtask import PlanContext, PrimitiveCall
 

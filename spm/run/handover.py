@@ -19,7 +19,7 @@ class HandOvers:
     why: str
 
     @classmethod
-    def for_backend(cls, plugin, operator: bool | None = None) -> "HandOvers":
+    def for_backend(cls, plugin, operator: bool | None = None) -> HandOvers:
         """The policy of a run on ``plugin`` (a :class:`~spm.backend.BackendPlugin`).
 
         ``operator``: what the command line said: False (``--yes``: never ask), True (``--ask``:

@@ -15,8 +15,8 @@ notebook) keeps its own until it calls it. Without it, :func:`deferred` defers n
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Callable, Iterator
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # no dataclasses here: this module is imported before the handlers go in, so it must be quick

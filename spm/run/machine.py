@@ -33,7 +33,7 @@ HOW_TO_STOP = (
 )
 
 
-def machine_definition(plugin: "SubtaskPlugin") -> dict:
+def machine_definition(plugin: SubtaskPlugin) -> dict:
     """States, transitions and initial state of ``plugin``'s machine, safety tail included."""
     working = list(plugin.states)
     for reserved in [SAFE_STOP, *TERMINAL_STATUS]:
@@ -53,7 +53,7 @@ def machine_definition(plugin: "SubtaskPlugin") -> dict:
     }
 
 
-def build_machine(plugin: "SubtaskPlugin", model: object, **kwargs) -> Machine:
+def build_machine(plugin: SubtaskPlugin, model: object, **kwargs) -> Machine:
     """A machine driving ``model`` (a :class:`spm.subtask.SubtaskRun`)."""
     definition = machine_definition(plugin)
     return Machine(model=model, auto_transitions=False, ignore_invalid_triggers=False, **definition, **kwargs)
@@ -81,7 +81,7 @@ def _sources(transition: dict, working: list[str]) -> list[str]:
     return [source] if isinstance(source, str) else list(source or [])
 
 
-def triggers_from(plugin: "SubtaskPlugin", state: str) -> list[str]:
+def triggers_from(plugin: SubtaskPlugin, state: str) -> list[str]:
     """The plugin's own triggers that may fire from working state ``state``."""
     working = list(plugin.states)
     return sorted({t["trigger"] for t in plugin.transitions if state in _sources(t, working)})
@@ -99,7 +99,7 @@ def declared_triggers(handler: Any) -> list[str] | None:
     return None
 
 
-def contract_problems(plugin: "SubtaskPlugin") -> list[str]:
+def contract_problems(plugin: SubtaskPlugin) -> list[str]:
     """What is wrong with ``plugin``'s machine, found without running it (empty: nothing).
 
     Checked: reserved state and trigger names; the initial state; that every transition's source
@@ -151,7 +151,7 @@ def contract_problems(plugin: "SubtaskPlugin") -> list[str]:
     return problems
 
 
-def _reachable(plugin: "SubtaskPlugin", working: list[str]) -> set[str]:
+def _reachable(plugin: SubtaskPlugin, working: list[str]) -> set[str]:
     seen, todo = {plugin.initial}, [plugin.initial]
     while todo:
         state = todo.pop()
@@ -170,7 +170,7 @@ class _Model:
     outcome_aborted = outcome_refused = outcome_failed
 
 
-def mermaid(plugin: "SubtaskPlugin") -> str:
+def mermaid(plugin: SubtaskPlugin) -> str:
     """The machine as a Mermaid ``stateDiagram-v2`` (no graphviz needed): its states and
     transitions only, without the styling ``transitions`` adds to show a live machine (the
     ``classDef`` lines and a ``Class STATE s_...`` line per state, which marks the initial state

@@ -16,13 +16,14 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from spm.run import interrupts
 from spm.backend import BackendError
+from spm.run import interrupts
 
 FSYNC_EVENTS = frozenset({"state", "fault", "safe_stop", "hand_over", "run_end", "subtask_end", "phase_end"})
 
@@ -158,7 +159,7 @@ class RunRecorder:
             "type": type_,
             "t_sim_s": round(sim, 6) if sim is not None else None,
             "t_wall_s": round(time.monotonic() - self._t0, 6),
-            "wall_time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            "wall_time": datetime.now(UTC).isoformat(timespec="milliseconds"),
             **fields,
         }
 

@@ -11,7 +11,7 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from spm.sweep.sampling import Sample, draw
@@ -72,7 +72,7 @@ def claim_folder(out: Path, meta: dict) -> None:
     elif out.exists() and any(p.name != META for p in out.iterdir()):
         raise SweepError(f"{out} already holds files that are not a sweep's; choose another -o")
     out.mkdir(parents=True, exist_ok=True)
-    meta.setdefault("created", datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    meta.setdefault("created", datetime.now(UTC).isoformat(timespec="seconds"))
     tmp = path.with_name(META + ".tmp")
     tmp.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
     os.replace(tmp, path)

@@ -12,7 +12,7 @@ recorded as ``crashed``. Pool workers ignore SIGINT: Ctrl-C reaches the parent, 
 from __future__ import annotations
 
 import signal
-from typing import Callable
+from collections.abc import Callable
 
 from spm.sweep.sample import attempts_of, base_row, run_sample
 

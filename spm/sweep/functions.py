@@ -8,7 +8,8 @@ truth) live with the scene (:mod:`spm_builtins.backends.phantom.sweep`).
 
 from __future__ import annotations
 
-from typing import Any, Callable, ClassVar
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 from pydantic import BaseModel, Field
 

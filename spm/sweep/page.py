@@ -120,7 +120,7 @@ def rate_figure(name: str, groups: list[tuple[str, list[dict]]]) -> str | None:
         hi.append(max(0.0, b - p))
     ax.bar(xs, rates, color="#8fd19e", edgecolor="#1b5e20")
     ax.errorbar(xs, rates, yerr=[lo, hi], fmt="none", ecolor="#333", capsize=4)
-    for x, (_, rows), p in zip(xs, shown, rates):
+    for x, (_, rows) in zip(xs, shown):
         ax.text(x, 0.02, f"n={len(rows)}", ha="center", va="bottom", fontsize=8)
     ax.set_xticks(xs, [label for label, _ in shown], rotation=20 if len(shown) > 4 else 0, ha="right" if len(shown) > 4 else "center", fontsize=8)
     ax.set_ylim(0, 1.05)

@@ -17,7 +17,7 @@ import shutil
 import socket
 import time
 import traceback
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +64,7 @@ def note_attempt(sweep_dir: Path, sample_id: str) -> int:
     folder = sweep_dir / "attempts"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{sample_id}.jsonl"
-    line = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": datetime.now(timezone.utc).isoformat(timespec="milliseconds")})
+    line = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": datetime.now(UTC).isoformat(timespec="milliseconds")})
     with path.open("a", encoding="utf-8") as fh:
         fh.write(line + "\n")
         fh.flush()
@@ -119,8 +119,8 @@ def run_sample(task: dict) -> dict:
 
 
 def _run(task: dict, row: dict, run_dir: Path, registry, t_start: float) -> dict:
-    from spm.run.engine import Engine
     from spm.plan.validate import validate_file
+    from spm.run.engine import Engine
 
     t0 = time.perf_counter()
     try:
@@ -176,5 +176,5 @@ def _finish(row: dict, t_start: float, **fields) -> dict:
     if "validate_s" in row:
         row["validate_s"] = round(row["validate_s"], 4)
     row["wall_s"] = round(time.perf_counter() - t_start, 4)
-    row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    row["finished_at"] = datetime.now(UTC).isoformat(timespec="milliseconds")
     return row

@@ -35,8 +35,8 @@ from annotated_types import Len
 from pydantic import Field, model_validator
 
 from spm.diagnostics import Diagnostic, Mark, WorkflowError, format_loc
-from spm.model.workflow import StrictModel
 from spm.model.schema_errors import validate_model
+from spm.model.workflow import StrictModel
 
 KINDS = ("grid", "choice", "cycle", "uniform", "log_uniform", "normal", "integers")
 """What a factor's values are: every one of a list (crossed with the other grids), drawn from a
@@ -87,7 +87,7 @@ class Factor(StrictModel):
     """[low, high] a drawn number is clipped to (normal)."""
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "Factor":
+    def _one_kind(self) -> Factor:
         given = [k for k in KINDS if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(f"give exactly one of {', '.join(KINDS)}" + (f" (got {', '.join(given)})" if given else ""))
@@ -167,7 +167,7 @@ class SweepSpec(StrictModel):
     report: ReportSpec = Field(default_factory=ReportSpec)
 
     @model_validator(mode="after")
-    def _workflow_or_replay(self) -> "SweepSpec":
+    def _workflow_or_replay(self) -> SweepSpec:
         if (self.workflow is None) == (self.replay is None):
             raise ValueError("give either workflow (a workflow to run) or replay (run records to replay)")
         if self.replay is not None and (self.derive or self.measure or self.backend):

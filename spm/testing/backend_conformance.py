@@ -50,9 +50,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from pydantic import BaseModel
@@ -82,8 +83,8 @@ from spm.backend import (
     move_duration,
 )
 from spm.geometry import Pose
-from spm.run.guarded_arm import move_timeout
 from spm.plan.motion import ArmLimits
+from spm.run.guarded_arm import move_timeout
 
 AT_REST_S = 0.2
 """Backend time the arms are watched for, at rest and after ``hold``."""
@@ -133,7 +134,7 @@ class Subject:
     seed: int | None = 0
 
     @classmethod
-    def from_workflow(cls, path: str | Path, backend: str | None = None, seed: int | None = 0) -> "Subject":
+    def from_workflow(cls, path: str | Path, backend: str | None = None, seed: int | None = 0) -> Subject:
         """The backend of the workflow at ``path`` (``backend`` overrides ``setup.backend``), with
         its validated setup, options and scene. Raises :class:`~spm.diagnostics.WorkflowError`."""
         from spm.plan.validate import validate_file

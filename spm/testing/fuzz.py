@@ -229,7 +229,7 @@ def command_lines(commands: tuple[str, ...], files: list[str]) -> st.SearchStrat
     from spm.cli.main import build_parser
 
     parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")  # noqa: SLF001 - argparse has no public accessor
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")  # argparse has no public accessor
     values = st.sampled_from(
         ["nan", "inf", "-inf", "-1", "0", "1e300", "1e-300", "99999999999x6", "3x", "x", "", "1,2", "nan,1", "9" * 40]
         + files
@@ -237,7 +237,7 @@ def command_lines(commands: tuple[str, ...], files: list[str]) -> st.SearchStrat
 
     def arguments(draw, cmd) -> list[str]:
         argv: list[str] = []
-        for action in cmd._actions:  # noqa: SLF001
+        for action in cmd._actions:
             if isinstance(action, type(sub)):  # a command with commands of its own (spm calibrate ...)
                 name = draw(st.sampled_from(sorted(action.choices)))
                 return argv + [name] + arguments(draw, action.choices[name])
