@@ -16,7 +16,6 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, events, run_spm
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -32,9 +31,10 @@ BAD_LINE = [(4, 240), (60, 240)]
 """Too near the left border: the right camera cannot see it, the profile's band leaves the image."""
 
 
-def small_workflow(tmp: Path) -> Path:
+def small_workflow(tmp: Path, real_time_factor: float | None = None, penetration_speed_mm_s: float | None = None) -> Path:
     """workflows/cholecystectomy_operator.yaml cut to one hand-over and the Calot phase, with an
-    exposure reached in a few iterations (a short run for CI)."""
+    exposure reached in a few iterations (a short run for CI); the dry run paced at
+    ``real_time_factor`` and the dissector pushing in at ``penetration_speed_mm_s`` if given."""
     text = (ROOT / "workflows" / "cholecystectomy_operator.yaml").read_text()
     start, calot, clip, setup = (text.index(k) for k in ("  phases:", "    - id: calot_triangle_dissection", "    - id: clipping_and_cutting", "setup:"))
     head = "  phases:\n    - id: preparation\n      subtasks:\n        - id: dock_robot\n          name: Dock the arms\n          performed_by: surgeon\n"
@@ -42,6 +42,12 @@ def small_workflow(tmp: Path) -> Path:
     body = body.replace("- use: lib/calot.yaml#", f"- use: {ROOT / 'workflows' / 'lib' / 'calot.yaml'}#")
     body = body.replace("target_depth_mm: 5 ", "target_depth_mm: 2.5 ").replace("exposed_fraction: 0.85", "exposed_fraction: 0.15")
     assert "line: operator" in body and "grasp_point_mm: operator" in body and "target_depth_mm: 2.5" in body
+    if real_time_factor is not None:
+        body = body.replace("      tracking_noise_mm: 0.05\n", f"      tracking_noise_mm: 0.05\n      real_time_factor: {real_time_factor}\n")
+        assert f"real_time_factor: {real_time_factor}" in body
+    if penetration_speed_mm_s is not None:
+        body = body.replace("penetration_speed_mm_s: 2\n", f"penetration_speed_mm_s: {penetration_speed_mm_s}\n")
+        assert f"penetration_speed_mm_s: {penetration_speed_mm_s}" in body
     path = tmp / "operator.yaml"
     path.write_text(body)
     return path
@@ -190,8 +196,14 @@ def test_console_marks_confirms_pauses_and_the_run_succeeds(browser, tmp_path):
     assert all(e["type"] != "operator" or e["who"] == "page-1" for e in evs), "a read-only page's command reached the run"
 
 
-def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path):
-    run = ConsoleRun(small_workflow(tmp_path), tmp_path / "run")
+PACE = 10
+"""The stop test's dry run runs ten times faster than real time (24 s of simulated time before the
+first penetration: about 2.5 s of wall time), and pushes in at 0.15 mm/s: its 3 mm penetration
+lasts 20 s simulated, 2 s on the wall, long enough for a page to see it and press stop."""
+
+
+def test_console_refuses_a_bad_line_then_stop_mid_penetration_is_the_safe_stop(browser, tmp_path):
+    run = ConsoleRun(small_workflow(tmp_path, real_time_factor=PACE, penetration_speed_mm_s=0.15), tmp_path / "run")
     try:
         page = browser.new_page()
         page.goto(run.url)
@@ -204,16 +216,11 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
         page.wait_for_function("() => document.getElementById('mark-problem').textContent.includes('refused')")
         assert "mark it again" in page.inner_text("#mark-problem")
         _mark(page, "line", GOOD_LINE)
-        page.wait_for_function("() => document.getElementById('current').dataset.state === 'penetrate'")
-        page.click("#pause")  # held at the next motion step (the dry run moves faster than a page can click)
-        deadline = time.monotonic() + 10
-        while not any(e["type"] == "paused" for e in events(run.out)):
-            assert time.monotonic() < deadline, "the engine did not hold at a safe point"
-            time.sleep(0.05)
-        page.click("#stop")
+        page.wait_for_function("() => document.getElementById('current').dataset.state === 'penetrate'", timeout=30_000)
+        page.click("#stop")  # while psm1 pushes into the tissue
         page.wait_for_selector("#run-status[data-status]", timeout=60_000)
         assert page.get_attribute("#run-status", "data-status") == "aborted"
-        page.wait_for_function("() => document.getElementById('faults').textContent.includes('stopped by the operator')")
+        page.wait_for_function("() => document.getElementById('faults').textContent.includes('held during penetrate')")
         assert "safe stop psm2: the run stopped because dissect_calot_triangle aborted" in page.inner_text("#faults")
         code, err = run.wait()
     finally:
@@ -224,15 +231,20 @@ def test_console_refuses_a_bad_line_then_stop_is_the_safe_stop(browser, tmp_path
     assert "no valid stereo depth" in no_depth["reason"]
     refused = next(e for e in evs if e["type"] == "operator_mark_refused" and e["kind"] == "line")
     assert refused["pixels"][0] == pytest.approx(list(BAD_LINE[0]), abs=1) and "line.start_px" in refused["reason"]
+    # the stop landed while the penetrate move was in progress: no measured at its target, then the safe stop
+    penetrate = next(e for e in evs if e["type"] == "command" and e.get("step") == "penetrate")
     stop = next(e for e in evs if e["type"] == "operator" and e["action"] == "stop")
+    interrupted = next(e for e in evs if e["type"] == "motion_interrupted")
+    assert penetrate["seq"] < stop["seq"] < interrupted["seq"], "the stop did not land during the penetration"
+    assert interrupted["arm"] == "psm1" and interrupted["step"] == "penetrate" and 0 < interrupted["to_target_mm"] < 3.0
+    assert not any(e["type"] == "measured" and e.get("arm") == "psm1" and penetrate["seq"] < e["seq"] < interrupted["seq"] for e in evs)
     fault = next(e for e in evs if e["type"] == "fault" and e["seq"] > stop["seq"])
     assert fault["subtask"] == "dissect_calot_triangle" and "stopped by the operator" in fault["reason"]
-    paused = next(e for e in evs if e["type"] == "paused")
-    assert not any(e["type"] == "command" and paused["seq"] < e["seq"] < stop["seq"] for e in evs), "an arm moved while paused"
-    safe = {e["arm"]: e for e in evs if e["type"] == "safe_stop" and e["seq"] > stop["seq"]}
-    assert set(safe) == {"psm1", "psm2"} and not safe["psm2"].get("already_safe"), "the retractor lets go and retreats"
-    moves = [e for e in evs if e["type"] == "command" and e.get("arm") == "psm1" and e["seq"] > stop["seq"]]
-    assert safe["psm1"].get("already_safe") or moves, "psm1 stopped away from its safe pose must be taken there"
+    safe = {e["arm"]: e for e in reversed(evs) if e["type"] == "safe_stop" and e["seq"] > interrupted["seq"]}
+    assert set(safe) == {"psm1", "psm2"} and not safe["psm1"].get("already_safe") and not safe["psm2"].get("already_safe"), "both arms are taken to safety"
+    assert safe["psm1"]["reason"].startswith("stopped by the operator")
+    moves = [e for e in evs if e["type"] == "command" and e.get("arm") == "psm1" and e["seq"] > safe["psm1"]["seq"]]
+    assert [m["step"] for m in moves][-1:] == ["retreat"], "the dissector withdraws and retreats from where it was held"
     end = next(e for e in evs if e["type"] == "subtask_end" and e["subtask"] == "dissect_calot_triangle")
     assert end["status"] == "aborted" and "stopped by the operator" in end["reason"]
     summary = json.loads((run.out / "summary.json").read_text())

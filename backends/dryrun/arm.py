@@ -3,7 +3,8 @@
 Hardware limits are the dVRK PSM's with a large needle driver (yaw +/-1.588 rad, pitch
 +/-0.925 rad, insertion 0-0.24 m, jaw -0.698..1.396 rad); goals outside them are refused as the
 real arm refuses an IK failure. Moves follow a straight line at the commanded speed in simulated
-time; the measured pose is the commanded one plus optional Gaussian noise.
+time; the measured pose is the commanded one plus optional Gaussian noise. A move waited on with
+``wait_interruptible`` advances in slices and can be stopped part-way (the operator's stop).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import numpy as np
 
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, JointState, MeasuredPose, MoveTimeout, OperatingState, State, move_duration
 from spm.geometry import Pose, rcm_joints
-
 from spm_builtins.backends.dryrun.clock import SimClock
 from spm_builtins.backends.dryrun.faults import FaultBook
 
@@ -24,35 +24,77 @@ INSERTION = (0.0, 0.24)
 JAW = (-0.698, 1.396)
 
 
+SLICE_S = 0.02
+"""Simulated time (s) of one slice of an interruptible move: how often its ``check`` is called."""
+
+
 @dataclass
 class _Motion:
-    """A move in progress: completes in ``duration_s`` unless a fault says otherwise."""
+    """A move in progress: completes in ``duration_s`` unless a fault says otherwise.
+
+    ``partial(frac)`` puts the arm ``frac`` (0..1) of the way along; ``hold()`` makes it stay
+    where it is (its setpoint the pose reached)."""
 
     finish: callable
     duration_s: float
     clock: SimClock
     fault: str | None
     partial: callable
+    hold: callable
 
     def wait(self, timeout_s: float) -> None:
-        if self.fault == "move_timeout":
-            self.clock.sleep(timeout_s)
+        """Block (in simulated time) until the move completes; :class:`MoveTimeout` past
+        ``timeout_s``, :class:`ArmFault` for an injected fault."""
+        self._run(timeout_s, None)
+
+    def wait_interruptible(self, timeout_s: float, check) -> None:
+        """:meth:`wait`, the move advancing in slices of :data:`SLICE_S`: ``check()`` is called
+        after each; if it raises, the arm holds where the move has brought it and the exception
+        propagates (the move never completes)."""
+        self._run(timeout_s, check)
+
+    def _run(self, timeout_s: float, check) -> None:
+        if self.fault == "move_timeout":  # the arm stalls half-way
+            self._advance(timeout_s, 0.5, check)
             self.partial(0.5)
             raise MoveTimeout(f"move did not complete within {timeout_s:.2f} s (injected fault)")
         if self.fault == "arm_fault":
-            self.clock.sleep(self.duration_s / 2)
+            self._advance(self.duration_s / 2, 0.5, check)
             self.partial(0.5, fault=True)
             raise ArmFault("arm went to FAULT during the move (injected fault)")
         if self.duration_s > timeout_s:
-            self.clock.sleep(timeout_s)
-            self.partial(timeout_s / self.duration_s)
+            self._advance(timeout_s, 1.0, check)
             raise MoveTimeout(f"move needs {self.duration_s:.2f} s, more than its timeout {timeout_s:.2f} s")
-        self.clock.sleep(self.duration_s)
+        self._advance(self.duration_s, 1.0, check, complete=True)
         self.finish()
+
+    def _advance(self, span_s: float, cap: float, check, complete: bool = False) -> None:
+        """Let ``span_s`` of simulated time pass, the arm moving along at its speed up to ``cap``
+        of the way; with ``check``, in slices, holding where it is if ``check`` raises.
+        ``complete``: the move ends with ``finish()`` (no partial pose needed at its end)."""
+        if check is None:
+            self.clock.sleep(span_s)
+            if not complete:
+                self.partial(min(cap, span_s / self.duration_s))
+            return
+        elapsed = 0.0
+        for _ in range(int(span_s / SLICE_S) + 2):  # bounded: the last slice takes what is left
+            step = min(SLICE_S, span_s - elapsed)
+            if step <= 0:
+                return
+            self.clock.sleep(step)
+            elapsed += step
+            if not (complete and elapsed >= span_s):
+                self.partial(min(cap, elapsed / self.duration_s))
+            try:
+                check()
+            except BaseException:
+                self.hold()
+                raise
 
 
 class DryRunJaw:
-    def __init__(self, arm: "DryRunArm"):
+    def __init__(self, arm: DryRunArm):
         self.arm = arm
         self.angle = 0.0
         self.on_opened = None
@@ -78,7 +120,7 @@ class DryRunJaw:
             if fault:
                 self.arm._state = State.FAULT
 
-        return _Motion(finish, duration, self.arm.clock, fault, partial)
+        return _Motion(finish, duration, self.arm.clock, fault, partial, hold=lambda: None)
 
 
 class DryRunArm:
@@ -155,7 +197,7 @@ class DryRunArm:
             if fault:
                 self._state = State.FAULT
 
-        return _Motion(finish, duration, self.clock, fault, partial)
+        return _Motion(finish, duration, self.clock, fault, partial, hold=self.hold)
 
     def hold(self) -> None:
         self._setpoint = self._pose

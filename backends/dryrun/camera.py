@@ -13,7 +13,6 @@ import numpy as np
 
 from spm.backend import NoFrame, StereoFrame
 from spm.model.workflow import CameraConfig
-
 from spm_builtins.backends.dryrun.clock import SimClock
 from spm_builtins.backends.dryrun.faults import FaultBook
 

@@ -32,7 +32,7 @@ class FaultSpec(StrictModel):
     at_command: int = Field(default=1, ge=1, le=1_000_000)
 
     @model_validator(mode="after")
-    def _one_kind_of_device(self) -> "FaultSpec":
+    def _one_kind_of_device(self) -> FaultSpec:
         """An arm fault names no camera and a camera fault no arm: the other would be ignored."""
         wrong = "arm" if self.kind in CAMERA_FAULTS else "camera"
         if getattr(self, wrong) is not None:
@@ -49,8 +49,11 @@ class DryRunOptions(StrictModel):
     """Simulated time the arm needs to acknowledge a command."""
     scene_distance_mm: float = Field(350.0, ge=10, le=10_000)
     """Distance of the rendered textured plane from the camera."""
+    real_time_factor: float = Field(0.0, ge=0, le=1000)
+    """Simulated seconds per wall-clock second: 0 as fast as possible (the default), 1 real time,
+    10 ten times faster. A surgeon watching the console needs the motions paced."""
 
-    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+    def check_against(self, setup: SetupSpec) -> list[tuple[tuple, str]]:
         """Each fault's arm and camera exist in ``setup``, and each arm's workspace and jaw range fit
         the simulated PSM's joint limits (see :meth:`spm.plan.validate.Validator.against_setup`)."""
         from spm_builtins.backends.dryrun.arm import INSERTION, JAW, PITCH, YAW  # the arm module imports this one

@@ -10,7 +10,6 @@ from spm.backend import BackendError, BackendPlugin, Capability
 from spm.geometry import Pose
 from spm.hookspecs import hookimpl
 from spm.model.workflow import SetupSpec
-
 from spm_builtins.backends.dryrun.arm import DryRunArm
 from spm_builtins.backends.dryrun.clock import SimClock
 from spm_builtins.backends.dryrun.faults import FaultBook
@@ -30,7 +29,7 @@ class DryRunBackend:
 
     def __init__(self, setup: SetupSpec, options: DryRunOptions, seed: int | None, scene=None):
         self.setup = setup
-        self.clock = SimClock()
+        self.clock = SimClock(options.real_time_factor)
         self.faults = FaultBook(options.faults)
         rng = np.random.default_rng(seed)
         self.arms = {

@@ -14,22 +14,22 @@ from __future__ import annotations
 
 import time
 import traceback
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
-from spm.run import interrupts
 from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
+from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
+from spm.plan.validate import ValidPhase, ValidSubtask, Workflow
+from spm.run import interrupts
 from spm.run.execution import RunContext
 from spm.run.guarded_arm import GuardedArm
-from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
 from spm.run.handover import HandOvers
 from spm.run.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
 from spm.run.record import RecordError, RunRecorder
 from spm.run.stall import StallWatch
 from spm.subtask import Refusal, SubtaskAbort
-from spm.plan.validate import ValidPhase, ValidSubtask, Workflow
 
 MAX_TICKS = 100_000
 """A machine that has not terminated after this many ticks is a plugin bug: it is failed."""
@@ -204,6 +204,8 @@ class Engine:
         for name, limits in self.wf.limits.items():
             arm = self.backend.arms[name]
             self.arms[name] = GuardedArm(arm, limits, self.event, self.backend.clock)
+            if self.operator is not None:
+                self.arms[name].interrupt = self._stop_mid_motion
             arm.enable(limits.move_timeout_s)
             arm.home(limits.move_timeout_s)
             op = arm.operating_state()
@@ -331,6 +333,17 @@ class Engine:
         self._hold_while_paused()
         if self.operator is not None and self.operator.stop_reason is not None:
             raise SubtaskAbort(self.operator.stop_reason)
+
+    def _stop_mid_motion(self) -> None:
+        """Polled by a guarded arm while its move is in progress (``spm run --console``): the
+        operator's stop interrupts the move, the arm holding where it is, and aborts the subtask
+        (its safe stop runs at once). A safe stop in progress is never interrupted."""
+        if self._stopping or self.operator is None:
+            return
+        reason = self.operator.stop_reason
+        if reason is not None:
+            self._record_operator_actions()  # the stop itself, before the interruption it causes
+            raise SubtaskAbort(reason)
 
     def _hand_over_on_console(self, sub: ValidSubtask, what: str, why: str) -> tuple[bool, str]:
         """Wait (every arm holding) until the operator confirms or declines the hand-over on the

@@ -4,12 +4,19 @@ Nothing reaches the backend without passing :class:`~spm.plan.motion.ArmLimits`:
 from the measured pose to the goal, the speed, the wrist angle, the jaw angle and speed. A move
 must also complete within its timeout (1.5 x its nominal duration + 1 s, capped by the arm's
 ``move_timeout_s``). Every command and the pose measured after it go to the run record.
+
+A move can be interrupted while it is in progress (the operator's stop on the console): with an
+:attr:`GuardedArm.interrupt` set and a backend motion that is an :class:`InterruptibleMotion`, the
+check is polled during the move; when it raises, the arm holds where it is, the record gets a
+``motion_interrupted`` event (no ``measured`` at the target: the move never completed) and the
+exception goes on to the engine (which runs the safe stop). Other motions are waited on whole.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 from spm.backend import Arm, ArmFault, GraspSensing, LimitViolation, SafeStopBracketing, State, move_duration
 from spm.geometry import Pose
@@ -20,6 +27,15 @@ Recorder = Callable[..., None]
 
 def move_timeout(nominal_s: float, cap_s: float) -> float:
     return min(cap_s, 1.5 * nominal_s + 1.0)
+
+
+@runtime_checkable
+class InterruptibleMotion(Protocol):
+    """A backend :class:`~spm.backend.Motion` whose wait can be cut short (optional for a backend)."""
+
+    def wait_interruptible(self, timeout_s: float, check: Callable[[], None]) -> None:
+        """As ``wait``, calling ``check()`` every few milliseconds of the move (the backend's time);
+        when it raises, the arm holds where it is and the exception propagates."""
 
 
 class GuardedArm:
@@ -33,6 +49,8 @@ class GuardedArm:
         """(what was held, why the grasp was lost) once a backend reported a lost grasp."""
         self.subtask: str | None = None
         """The subtask commanding the arm, recorded with each command."""
+        self.interrupt: Callable[[], None] | None = None
+        """Polled during a move (:class:`InterruptibleMotion`); raises to stop the arm where it is."""
 
     @property
     def name(self) -> str:
@@ -108,7 +126,7 @@ class GuardedArm:
                 angular_deg_s=round(math.degrees(turn), 4),
                 nominal_s=round(nominal, 4),
             )
-            self.arm.move_cp(step.target, step.speed_m_s, turn).wait(move_timeout(nominal, self.limits.move_timeout_s))
+            self._wait(self.arm.move_cp(step.target, step.speed_m_s, turn), move_timeout(nominal, self.limits.move_timeout_s), step)
             measured = self.arm.measured_cp()
             self._record(
                 "measured",
@@ -132,12 +150,46 @@ class GuardedArm:
                 grasp=step.grasp,
                 release=step.release,
             )
-            jaw.move_jp(step.angle_rad, step.speed_rad_s).wait(move_timeout(nominal, self.limits.move_timeout_s))
+            self._wait(jaw.move_jp(step.angle_rad, step.speed_rad_s), move_timeout(nominal, self.limits.move_timeout_s), step)
             self._record("measured", arm=self.name, jaw_deg=round(math.degrees(jaw.measured_js().position[0]), 4))
         elif isinstance(step, Dwell):
             self._record("command", arm=self.name, primitive=primitive, step=step.label, command="hold", duration_s=step.duration_s)
             self.arm.hold()
             self.clock.sleep(step.duration_s)
+
+    def _wait(self, motion, timeout_s: float, step: Step) -> None:
+        """Wait for ``motion``; with :attr:`interrupt` set and an interruptible motion, the move can
+        be stopped part-way: recorded as ``motion_interrupted`` (where the arm holds), re-raised."""
+        if self.interrupt is None or not isinstance(motion, InterruptibleMotion):
+            motion.wait(timeout_s)
+            return
+        raised: list[BaseException] = []
+
+        def check() -> None:
+            try:
+                self.interrupt()
+            except BaseException as exc:
+                raised.append(exc)
+                raise
+
+        try:
+            motion.wait_interruptible(timeout_s, check)
+        except BaseException as exc:
+            if raised and exc is raised[0]:
+                self._record_interrupted(step, exc)
+            raise
+
+    def _record_interrupted(self, step: Step, why: BaseException) -> None:
+        fields: dict = {"arm": self.name, "step": step.label, "reason": str(why)}
+        try:
+            if isinstance(step, Move):
+                pose = self.arm.measured_cp().pose
+                fields.update(pose=pose.to_json(), to_target_mm=round(pose.distance_to(step.target) * 1000, 4))
+            elif isinstance(step, JawMove) and self.arm.jaw is not None:
+                fields.update(jaw_deg=round(math.degrees(self.arm.jaw.measured_js().position[0]), 4), target_jaw_deg=round(math.degrees(step.angle_rad), 4))
+        except Exception as exc:  # noqa: BLE001 - the interruption is recorded even if the arm cannot say where it is
+            fields["where"] = f"unknown ({type(exc).__name__}: {exc})"
+        self._record("motion_interrupted", **fields)
 
     def safe_stop(self, reason: str) -> list[str]:
         """Stop, set the jaw as configured, retreat to the safe pose. Returns what could not be done.

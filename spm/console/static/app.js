@@ -65,6 +65,9 @@ function onEvent(e) {
       state.profile = e.profile_px; state.target = e.target ? e.target.px : null; draw(); break;
     case "iteration": addIteration(e); break;
     case "fault": addFault(`${e.subtask || e.arm || "run"}: ${e.reason}`); break;
+    case "motion_interrupted":
+      addFault(`${e.arm} held during ${e.step}` + (e.to_target_mm !== undefined ? `, ${e.to_target_mm.toFixed(1)} mm short of its target` : "") + `: ${e.reason}`); break;
+    case "line_lost": addFault(`${e.subtask}: ${e.reason}: mark the line again`); break;
     case "safe_stop": if (!e.already_safe) addFault(`safe stop ${e.arm}: ${e.reason}`, true); break;
     case "paused": $("paused-note").textContent = "PAUSED: every arm holds"; break;
     case "resumed": $("paused-note").textContent = ""; break;
