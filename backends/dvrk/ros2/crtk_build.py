@@ -118,17 +118,19 @@ def compile_all(out: Path, work: Path) -> None:
     cc, cxx = os.environ.get("CC", "cc"), os.environ.get("CXX", "c++")
     dep = lambda kind: [f"-l{d}__{kind}" for d in DEPENDENCIES]  # noqa: E731
     name = lambda kind: str(lib / f"lib{PACKAGE}__{kind}.so")  # noqa: E731
+    # each library's soname is its file name: rcutils dlopens the typesupport libraries by that
+    # name, which a library preloaded by :func:`~spm_builtins.backends.dvrk.ros2.env.activate` answers
     gen_c = sorted(str(p) for p in (out / "c" / "msg" / "detail").glob("*.c"))
-    _run([cc, *common, *gen_c, "-o", name("rosidl_generator_c"), *rpath_lib, *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
+    _run([cc, *common, *gen_c, "-o", name("rosidl_generator_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_generator_c.so", *rpath_lib, *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
     own = [f"-l{PACKAGE}__rosidl_generator_c"]
     intro = sorted(str(p) for p in (out / "introspection_c").rglob("*.c"))
-    _run([cc, *common, *intro, "-o", name("rosidl_typesupport_introspection_c"), *rpath_lib, *own, *dep("rosidl_typesupport_introspection_c"), "-lrosidl_typesupport_introspection_c", "-lrosidl_runtime_c"])
+    _run([cc, *common, *intro, "-o", name("rosidl_typesupport_introspection_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_introspection_c.so", *rpath_lib, *own, *dep("rosidl_typesupport_introspection_c"), "-lrosidl_typesupport_introspection_c", "-lrosidl_runtime_c"])
     fast = sorted(str(p) for p in (out / "fastrtps_c").rglob("*.cpp"))
-    _run([cxx, "-std=c++17", *common, *fast, "-o", name("rosidl_typesupport_fastrtps_c"), *rpath_lib, *own, *dep("rosidl_typesupport_fastrtps_c"), *dep("rosidl_generator_c"), "-lrosidl_typesupport_fastrtps_c", "-lrosidl_typesupport_fastrtps_cpp", "-lfastcdr", "-lrosidl_runtime_c", "-lrcutils"])
+    _run([cxx, "-std=c++17", *common, *fast, "-o", name("rosidl_typesupport_fastrtps_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_fastrtps_c.so", *rpath_lib, *own, *dep("rosidl_typesupport_fastrtps_c"), *dep("rosidl_generator_c"), "-lrosidl_typesupport_fastrtps_c", "-lrosidl_typesupport_fastrtps_cpp", "-lfastcdr", "-lrosidl_runtime_c", "-lrcutils"])
     disp = sorted(str(p) for p in (out / "typesupport_c").rglob("*.cpp"))
-    _run([cxx, "-std=c++17", *common, *disp, "-o", name("rosidl_typesupport_c"), *rpath_lib, *own, "-lrosidl_typesupport_c", "-lrosidl_runtime_c", "-lrcpputils", "-lrcutils"])
+    _run([cxx, "-std=c++17", *common, *disp, "-o", name("rosidl_typesupport_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_c.so", *rpath_lib, *own, "-lrosidl_typesupport_c", "-lrosidl_runtime_c", "-lrcpputils", "-lrcutils"])
     conv = sorted(str(p) for p in (out / "py" / "msg").glob("*_s.c"))
-    _run([cc, *common, *conv, "-o", name("rosidl_generator_py"), *rpath_lib, *own, f"-l{PACKAGE}__rosidl_typesupport_c", *dep("rosidl_generator_py"), *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
+    _run([cc, *common, *conv, "-o", name("rosidl_generator_py"), f"-Wl,-soname,lib{PACKAGE}__rosidl_generator_py.so", *rpath_lib, *own, f"-l{PACKAGE}__rosidl_typesupport_c", *dep("rosidl_generator_py"), *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
     pkg = _site_packages() / PACKAGE
     if pkg.exists():
         shutil.rmtree(pkg)
