@@ -420,3 +420,31 @@ def test_the_priority_is_restored_at_stop(ros):
     assert os.getpriority(os.PRIO_PROCESS, tid) == before
     b.stop()  # twice is harmless
     assert os.getpriority(os.PRIO_PROCESS, tid) == before
+
+
+def test_an_interrupted_wait_holds_the_arm_part_way_and_does_not_latch(homed):
+    """The operator's stop during a move (the guarded arm's interrupt, through
+    ``wait_interruptible``): the stream ends, the arm holds short of its goal and stays there, and
+    it is not latched: the safe stop's moves that follow are accepted."""
+    arm = homed.arms["psm1"]
+    start = arm.measured_cp().pose
+    goal = Pose.from_position(start.position + np.array([0.0, 0.0, -0.04]))  # 40 mm at 10 mm/s: 4 s of ROS time, 0.8 s of wall
+
+    class Stop(Exception):
+        pass
+
+    t0 = time.monotonic()
+
+    def check() -> None:
+        if time.monotonic() - t0 > 0.3:
+            raise Stop
+
+    with pytest.raises(Stop):
+        arm.move_cp(goal, 0.01).wait_interruptible(20.0, check)
+    time.sleep(0.2)  # the hold reaches the simulator
+    held = arm.measured_cp().pose
+    assert held.distance_to(start) > 0.002 and held.distance_to(goal) > 0.01, (held.distance_to(start), held.distance_to(goal))
+    time.sleep(0.3)
+    assert arm.measured_cp().pose.distance_to(held) < 1e-4, "the arm moved on after the stop"
+    arm.move_cp(start, 0.02).wait(10.0)
+    assert arm.measured_cp().pose.distance_to(start) < 1e-6

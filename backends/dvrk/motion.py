@@ -79,12 +79,27 @@ class Motion:
             self._thread.join(1.0)
 
     def wait(self, timeout_s: float) -> None:
+        self._wait(timeout_s, None)
+
+    def wait_interruptible(self, timeout_s: float, check) -> None:
+        """:meth:`wait`, calling ``check()`` every 10 ms (wall) of the move; when it raises (the
+        operator's stop), the stream ends and the arm holds where it is, not latched (the safe stop
+        that follows commands it), and the exception propagates."""
+        self._wait(timeout_s, check)
+
+    def _wait(self, timeout_s: float, check) -> None:
         arm = self.arm
         t0 = arm.clock.now()
         while self._thread.is_alive():
             self._thread.join(0.01)
             if not self._thread.is_alive():
                 break
+            if check is not None:
+                try:
+                    check()
+                except BaseException:
+                    arm.hold()
+                    raise
             if arm.clock.now() - t0 > timeout_s:
                 self.stop()
                 arm.link.hold()
