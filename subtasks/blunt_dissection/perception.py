@@ -56,7 +56,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -65,7 +65,7 @@ from pydantic import Field, model_validator
 from spm.plugins.lazy import lazy_import
 from spm.model.workflow import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.perception import PerceptionResult
-from spm_builtins.subtasks.blunt_dissection.curve import fit_line_curve
+from spm_builtins.subtasks.blunt_dissection.curve import CurveFit, fit_line_curve
 from spm_builtins.subtasks.blunt_dissection.refine import refine_along_line
 from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
 from spm_builtins.subtasks.blunt_dissection.signal import (
@@ -341,29 +341,141 @@ def locate_dissection(
     disp, Q, start, end = _check_inputs(disparity_px, Q, start_px, end_px, left_image, confidence_map, recent_targets)
     if right_image is not None and np.asarray(right_image).shape[:2] != disp.shape:
         raise ValueError(f"right_image has shape {np.asarray(right_image).shape}, the disparity {disp.shape}")
-    h, w = disp.shape
-    hw = p.cross_half_width_px
-
     d_start, d_end = (_patch_median(disp, pt, p.endpoint_patch_px) for pt in (start, end))
     z_start, z_end = (_depth(Q, pt[0], pt[1], d) for pt, d in ((start, d_start), (end, d_end)))
-    base = dict(start=start, end=end, d_start=d_start, d_end=d_end, shape=(h, w), params=p, t0=t0)
+    reason = _endpoint_refusal(start, end, z_start, z_end)
+    if reason is not None:
+        return _early_refusal(reason, start=start, end=end, d_start=d_start, d_end=d_end, shape=disp.shape, params=p, t0=t0)
+
+    m = _measure(disp, Q, start, end, (z_start, z_end), (d_start, d_end), left_image, right_image, p)
+    components = _confidence_components(m.roi, m.line, m.profile, confidence_map, left_image, p)
+    verdict = _Verdict(min(components.values()), [_REASONS[name](value, m.roi.z_range_mm) for name, value in components.items() if value < p.min_confidence])
+    contrast = _groove_contrast(m.line, m.groove, m.profile, p)
+    _gate_groove(verdict, contrast, m.groove, p)
+    exposure = _exposure_fraction(m.groove.depth_mm, p)
+    exposed = bool(not verdict.failing and exposure >= p.exposed_fraction)  # decided by the gates, not by the next target
+    target = None if verdict.failing else _next_target(verdict, exposed, Q, m, contrast.needed_px, recent_targets, p)
+    profile, groove = m.profile, m.groove
+    return DissectionResult(
+        status="refused" if verdict.failing else "ok", reason="; ".join(verdict.failing) if verdict.failing else None,
+        confidence=float(verdict.confidence), components=components,
+        groove_contrast_px=contrast.median_px, surface_noise_px=contrast.surface_noise_px,
+        start_px=start, end_px=end, start_disparity_px=d_start, end_disparity_px=d_end,
+        roi_depth_range_mm=m.roi.z_range_mm, roi_mask=m.roi.mask,
+        profile_px=profile.px, profile_offset_px=profile.offset, profile_disparity_px=profile.disparity,
+        profile_mm=groove.profile_mm, surface_mm=groove.surface_mm, groove_depth_mm=groove.depth_mm,
+        fallback_mask=~profile.found, outlier_mask=profile.outlier,
+        group_bounds=groove.bounds, group_depth_mm=groove.group_depth_mm,
+        target=target, exposed=exposed, exposure_fraction=exposure, params=p,
+        elapsed_ms=(time.perf_counter() - t0) * 1e3,
+    )
+
+
+# ------------------------------------------------------------------ the steps of locate_dissection
+
+
+@dataclass(frozen=True)
+class _Measurement:
+    """Steps 1-6: what the finder measured along the line, before any judgement."""
+
+    line: _Line
+    roi: _Roi
+    windows: _CrossWindows
+    profile: _Profile
+    groove: _Groove
+
+
+def _measure(disp: np.ndarray, Q: np.ndarray, start: np.ndarray, end: np.ndarray, z_ends_mm: tuple[float, float], d_ends_px: tuple[float, float],
+             left_image: np.ndarray | None, right_image: np.ndarray | None, p: DissectionPerceptionParams) -> _Measurement:
+    """ROI, profile minima, outliers, curve, re-match and groove depth along a line whose ends have depth."""
+    line = _sample_line(start, end, p)
+    roi = _roi_band(disp, Q, line, z_ends_mm, p)
+    windows = _cross_windows(roi.sampler, line, p)
+    profile = _window_minima(windows, roi.sampler, line, d_ends_px, p)
+    _replace_outliers(profile, p)
+    _place_on_curve(profile, roi.sampler, line, p)
+    if p.refine_disparity and left_image is not None and right_image is not None:
+        _refine_profile(profile, left_image, right_image, line, p)
+    groove = _measure_groove(Q, line, windows, profile, left_image, right_image, p)
+    return _Measurement(line, roi, windows, profile, groove)
+
+
+def _endpoint_refusal(start: np.ndarray, end: np.ndarray, z_start: float, z_end: float) -> str | None:
+    """Why the line cannot be profiled (no depth at one of its ends, Z in mm), or None."""
     for name, pt, z in (("start", start, z_start), ("end", end, z_end)):
         if not (np.isfinite(z) and z > 0):
-            return _early_refusal(f"no valid disparity around the {name} point ({pt[0]:.0f}, {pt[1]:.0f})", **base)
+            return f"no valid disparity around the {name} point ({pt[0]:.0f}, {pt[1]:.0f})"
+    return None
 
-    # --- geometry of the line and the cross windows
+
+@dataclass(frozen=True)
+class _Line:
+    """The surgeon's line sampled for the profile; pixels ``[u, v]`` of the left rectified image."""
+
+    start: np.ndarray
+    end: np.ndarray
+    length: float
+    """px, start to end."""
+    along: np.ndarray
+    """Unit tangent, start to end."""
+    normal: np.ndarray
+    """Unit normal ``(-t_v, t_u)``: the direction of positive across-line offsets."""
+    s: np.ndarray
+    """N: distance of each sample from the start (px)."""
+    points: np.ndarray
+    """N x 2: the samples."""
+    offsets: np.ndarray
+    """M: the cross window's offsets (px), -``cross_half_width_px`` .. +``cross_half_width_px``."""
+
+    @property
+    def n(self) -> int:
+        return len(self.s)
+
+    def at(self, offset: np.ndarray) -> np.ndarray:
+        """N x 2: the points ``offset`` (N, px) across the line from its samples."""
+        return self.points + offset[:, None] * self.normal
+
+
+def _sample_line(start: np.ndarray, end: np.ndarray, p: DissectionPerceptionParams) -> _Line:
+    """Samples every <= ``sample_step_px`` from start to end (both included, at least two)."""
     length = float(np.hypot(*(end - start)))
     along = (end - start) / length
-    normal = np.array([-along[1], along[0]])
     n = max(2, math.ceil(length / p.sample_step_px - 1e-9) + 1)
     s = np.linspace(0.0, length, n)
-    line = start + s[:, None] * along
-    offsets = np.arange(-hw, hw + 1, dtype=np.float64)
-    k_surf = p.surface_end_px
+    hw = p.cross_half_width_px
+    return _Line(start, end, length, along, np.array([-along[1], along[0]]), s, start + s[:, None] * along, np.arange(-hw, hw + 1, dtype=np.float64))
 
-    # --- ROI: the band around the line, valid disparity, depth in range (on the band's bounding box)
-    gap = p.surface_gap_px
-    reach = hw + gap + _BAND_SUPPORT_PX
+
+@dataclass(frozen=True)
+class _Roi:
+    """Step 1: the band around the line, on its bounding box ``[x0, x1) x [y0, y1)`` of the image."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    band: np.ndarray
+    """Box-sized bool: inside the band."""
+    valid: np.ndarray
+    """Box-sized bool: in the band, valid disparity, depth in ``z_range_mm``."""
+    mask: np.ndarray
+    """H x W bool: ``valid`` placed in the image."""
+    z_range_mm: tuple[float, float]
+    sampler: _Sampler
+    """Bilinear sampling of the disparity over ``valid``, in image pixels."""
+
+    @property
+    def band_count(self) -> int:
+        return max(int(self.band.sum()), 1)
+
+
+def _roi_band(disp: np.ndarray, Q: np.ndarray, line: _Line, z_ends_mm: tuple[float, float], p: DissectionPerceptionParams) -> _Roi:
+    """The band (cross windows + ``surface_gap_px`` + the sampling support) whose disparity is valid
+    and whose depth lies from ``roi_margin_mm`` nearer than the nearer end to ``max_groove_depth_mm``
+    deeper than the deeper one."""
+    h, w = disp.shape
+    start, end, along, normal = line.start, line.end, line.along, line.normal
+    reach = p.cross_half_width_px + p.surface_gap_px + _BAND_SUPPORT_PX
     corners = np.array([start - _BAND_SUPPORT_PX * along + reach * normal, end + _BAND_SUPPORT_PX * along + reach * normal,
                         end + _BAND_SUPPORT_PX * along - reach * normal, start - _BAND_SUPPORT_PX * along - reach * normal])
     x0, y0 = (max(0, math.floor(corners[:, i].min())) for i in (0, 1))
@@ -372,185 +484,312 @@ def locate_dissection(
     cv2.fillConvexPoly(band, np.round((corners - [x0, y0]) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
     band = band.astype(bool)
     crop = disp[y0:y1, x0:x1]
-    z_lo, z_hi = min(z_start, z_end) - p.roi_margin_mm, max(z_start, z_end) + p.max_groove_depth_mm
-    roi = band & _in_depth_range(Q, crop, x0, y0, max(z_lo, 0.0), z_hi)
-    roi_mask = np.zeros((h, w), bool)
-    roi_mask[y0:y1, x0:x1] = roi
-    band_count = max(int(band.sum()), 1)
-    sampler = _Sampler(np.where(roi, crop, 0.0).astype(np.float32), roi, x0, y0)
+    z_lo, z_hi = min(z_ends_mm) - p.roi_margin_mm, max(z_ends_mm) + p.max_groove_depth_mm
+    valid = band & _in_depth_range(Q, crop, x0, y0, max(z_lo, 0.0), z_hi)
+    mask = np.zeros((h, w), bool)
+    mask[y0:y1, x0:x1] = valid
+    sampler = _Sampler(np.where(valid, crop, 0.0).astype(np.float32), valid, x0, y0)
+    return _Roi(x0, y0, x1, y1, band, valid, mask, (float(z_lo), float(z_hi)), sampler)
 
-    # --- cross windows: one gather for all, then smoothing and the deepest local minimum
-    grid_u = line[:, 0:1] + offsets * normal[0]  # n x M
-    grid_v = line[:, 1:2] + offsets * normal[1]
-    raw = sampler(grid_u, grid_v)
-    beyond = sampler(*(line[:, i:i + 1] + np.concatenate([offsets[:k_surf] - gap, offsets[-k_surf:] + gap]) * normal[i] for i in (0, 1)))
-    smooth = moving_average(raw, p.smoothing_span)
-    pos, vertex, found = local_minimum(smooth)
+
+@dataclass(frozen=True)
+class _CrossWindows:
+    """The ROI disparity across the line at every sample (N x M), and beyond the windows' ends."""
+
+    grid_u: np.ndarray
+    grid_v: np.ndarray
+    """N x M: image pixel of each window sample."""
+    raw: np.ndarray
+    """N x M: disparity (px), NaN where invalid."""
+    beyond: np.ndarray
+    """N x 2k: disparity of the window's ``k = surface_end_px`` end samples shifted ``surface_gap_px`` outwards."""
+
+
+def _cross_windows(sampler: _Sampler, line: _Line, p: DissectionPerceptionParams) -> _CrossWindows:
+    """One gather for all the cross windows and one for the surface beyond their ends."""
+    offsets, normal, k, gap = line.offsets, line.normal, p.surface_end_px, p.surface_gap_px
+    grid_u = line.points[:, 0:1] + offsets * normal[0]  # n x M
+    grid_v = line.points[:, 1:2] + offsets * normal[1]
+    outwards = np.concatenate([offsets[:k] - gap, offsets[-k:] + gap])
+    beyond = sampler(*(line.points[:, i:i + 1] + outwards * normal[i] for i in (0, 1)))
+    return _CrossWindows(grid_u, grid_v, sampler(grid_u, grid_v), beyond)
+
+
+@dataclass
+class _Profile:
+    """The profile as the steps build it, one entry per line sample (px of the left rectified image)."""
+
+    offset: np.ndarray
+    """Across the line, along ``_Line.normal``."""
+    disparity: np.ndarray
+    found: np.ndarray
+    """A real minimum (not a fallback to the line)."""
+    outlier: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    minima_offset: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The minima's offsets after the Hampel filter, before the curve (what continuity judges)."""
+    curve: CurveFit | None = None
+    inside: np.ndarray | None = None
+    """Between the first and the last reliable minimum (with a fitted curve)."""
+    px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    refined: np.ndarray | None = None
+    """The re-matched disparity (NaN where refused); None without the re-match."""
+    match_sigma: np.ndarray | None = None
+
+    @property
+    def trusted(self) -> np.ndarray:
+        return self.found & ~self.outlier
+
+    @property
+    def fitted(self) -> bool:
+        return self.curve is not None and self.curve.fitted
+
+
+def _window_minima(windows: _CrossWindows, sampler: _Sampler, line: _Line, d_ends: tuple[float, float], p: DissectionPerceptionParams) -> _Profile:
+    """Step 2: the deepest interior local minimum of each smoothed window, or the line sample with
+    the disparity interpolated between the ends (``d_ends``, px) where there is none or the window
+    is mostly invalid."""
+    raw = windows.raw
+    pos, vertex, found = local_minimum(moving_average(raw, p.smoothing_span))
     found &= np.isfinite(raw).mean(axis=1) >= p.min_window_valid_fraction
-    offset = np.where(found, pos - hw, 0.0)
-    at = line + offset[:, None] * normal
+    offset = np.where(found, pos - p.cross_half_width_px, 0.0)
+    at = line.at(offset)
     d_prof = sampler(at[:, 0], at[:, 1])
     d_prof = np.where(np.isfinite(d_prof), d_prof, vertex)
-    d_line = d_start + (d_end - d_start) * s / length
-    d_prof = np.where(found, d_prof, d_line)
-    fallback = ~found
+    d_line = d_ends[0] + (d_ends[1] - d_ends[0]) * line.s / line.length
+    return _Profile(offset=offset, disparity=np.where(found, d_prof, d_line), found=found)
 
-    # --- Hampel on offset and disparity: an outlier in either takes both window medians
-    signals = np.stack([offset, d_prof])
+
+def _replace_outliers(profile: _Profile, p: DissectionPerceptionParams) -> None:
+    """Step 3: Hampel on offset and disparity; an outlier in either takes both window medians."""
+    signals = np.stack([profile.offset, profile.disparity])
     med, sig = rolling_median_sigma(signals, p.hampel_window)
     with np.errstate(invalid="ignore"):
         outlier = (np.abs(signals - med) > np.maximum(p.hampel_sigmas * sig, p.hampel_floor_px)).any(axis=0)
-    offset, d_prof = np.where(outlier, med, signals)
-    trusted = found & ~outlier
-    minima_offset = offset
+    profile.offset, profile.disparity = np.where(outlier, med, signals)
+    profile.outlier = outlier
+    profile.minima_offset = profile.offset
 
-    # --- one continuous curve through the reliable minima; the profile lies on it
-    curve = fit_line_curve(s, offset, trusted, p.curve_degree) if p.curve_degree is not None else None
-    if curve is not None and curve.fitted:
-        reliable = np.flatnonzero(trusted)
-        inside = (np.arange(n) >= reliable[0]) & (np.arange(n) <= reliable[-1])  # never extrapolated past the groove
-        offset = np.where(inside, curve.offset_px, offset)
-        on_curve = sampler(line[:, 0] + offset * normal[0], line[:, 1] + offset * normal[1])
-        d_prof = np.where(inside & np.isfinite(on_curve), on_curve, d_prof)
-    profile_px = line + offset[:, None] * normal
 
-    # --- sub-pixel disparity at the groove bottom, patches long along the curve
-    refined, match_sigma = None, None
-    if p.refine_disparity and left_image is not None and right_image is not None:
-        slope = np.gradient(offset, s) if n > 1 else np.zeros(n)
-        tangent = along[None, :] + slope[:, None] * normal[None, :]
-        if p.bottom_search_px > 0 and curve is not None and curve.fitted:
-            # the deepest re-matched point across the curve: SGBM's minimum leans towards the gentler wall
-            shift = _deepest_across(left_image, right_image, profile_px, tangent, normal, d_prof, p)
-            found_bottom = np.flatnonzero(np.isfinite(shift) & inside)
-            bottom = fit_line_curve(s, offset + shift, np.isfinite(shift) & inside, p.curve_degree)
-            if bottom.fitted:  # moved only where bottoms were found, and never further than the search reached
-                span = (np.arange(n) >= found_bottom[0]) & (np.arange(n) <= found_bottom[-1])
-                moved = np.clip(bottom.offset_px - offset, -p.bottom_search_px, p.bottom_search_px)
-                offset = np.where(span, offset + moved, offset)
-                curve = replace(curve, residual_sigma_px=bottom.residual_sigma_px)
-                profile_px = line + offset[:, None] * normal
-                tangent = along[None, :] + np.gradient(offset, s)[:, None] * normal[None, :]
-        refined, match_sigma = _refine_on_crops(left_image, right_image, profile_px, tangent, d_prof, p)
-        refined = _drop_jumps(refined, p)
-        match_sigma = np.where(np.isfinite(refined), match_sigma, np.nan)
-        d_prof = np.where(np.isfinite(refined), refined, d_prof)
+def _place_on_curve(profile: _Profile, sampler: _Sampler, line: _Line, p: DissectionPerceptionParams) -> None:
+    """Step 4: one continuous curve through the reliable minima; the profile lies on it between the
+    first and the last of them (never extrapolated past the groove)."""
+    if p.curve_degree is not None:
+        profile.curve = fit_line_curve(line.s, profile.offset, profile.trusted, p.curve_degree)
+    if profile.curve is not None and profile.curve.fitted:
+        reliable, index = np.flatnonzero(profile.trusted), np.arange(line.n)
+        inside = (index >= reliable[0]) & (index <= reliable[-1])
+        offset = np.where(inside, profile.curve.offset_px, profile.offset)
+        on_curve = sampler(line.points[:, 0] + offset * line.normal[0], line.points[:, 1] + offset * line.normal[1])
+        profile.disparity = np.where(inside & np.isfinite(on_curve), on_curve, profile.disparity)
+        profile.offset, profile.inside = offset, inside
+    profile.px = line.at(profile.offset)
 
-    # --- 3-D profile, the surface under it, groove depth
-    profile_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_prof)
-    k = k_surf
-    d_left, d_right = nanmedian_rows(np.stack([beyond[:, :k], beyond[:, -k:]]))
+
+def _refine_profile(profile: _Profile, left_image: np.ndarray, right_image: np.ndarray, line: _Line, p: DissectionPerceptionParams) -> None:
+    """Step 5: sub-pixel disparity at the groove bottom, patches long along the curve; a re-match
+    that jumps off its neighbours is dropped."""
+    slope = np.gradient(profile.offset, line.s) if line.n > 1 else np.zeros(line.n)
+    tangent = line.along[None, :] + slope[:, None] * line.normal[None, :]
+    if p.bottom_search_px > 0 and profile.fitted:
+        tangent = _follow_bottom(profile, left_image, right_image, line, tangent, p)
+    refined, match_sigma = _refine_on_crops(left_image, right_image, profile.px, tangent, profile.disparity, p)
+    refined = _drop_jumps(refined, p)
+    profile.refined = refined
+    profile.match_sigma = np.where(np.isfinite(refined), match_sigma, np.nan)
+    profile.disparity = np.where(np.isfinite(refined), refined, profile.disparity)
+
+
+def _follow_bottom(profile: _Profile, left_image: np.ndarray, right_image: np.ndarray, line: _Line, tangent: np.ndarray,
+                   p: DissectionPerceptionParams) -> np.ndarray:
+    """Move the profile onto the deepest re-matched point across the curve (SGBM's minimum leans
+    towards the gentler wall): only where bottoms were found, never further than the search
+    reached. Returns the profile's tangents (N x 2, not unit) after the move."""
+    assert profile.curve is not None and profile.inside is not None and p.curve_degree is not None
+    shift = _deepest_across(left_image, right_image, profile.px, tangent, line.normal, profile.disparity, p)
+    with_bottom = np.isfinite(shift) & profile.inside
+    bottom = fit_line_curve(line.s, profile.offset + shift, with_bottom, p.curve_degree)
+    if not bottom.fitted:
+        return tangent
+    found, index = np.flatnonzero(with_bottom), np.arange(line.n)
+    span = (index >= found[0]) & (index <= found[-1])
+    moved = np.clip(bottom.offset_px - profile.offset, -p.bottom_search_px, p.bottom_search_px)
+    profile.offset = np.where(span, profile.offset + moved, profile.offset)
+    profile.curve = replace(profile.curve, residual_sigma_px=bottom.residual_sigma_px)
+    profile.px = line.at(profile.offset)
+    return line.along[None, :] + np.gradient(profile.offset, line.s)[:, None] * line.normal[None, :]
+
+
+@dataclass(frozen=True)
+class _Groove:
+    """Step 6: the profile in 3-D and the surface under it (mm, left camera frame), per line sample."""
+
+    profile_mm: np.ndarray
+    surface_disparity_px: np.ndarray
+    surface_mm: np.ndarray
+    depth_mm: np.ndarray
+    """Profile Z - surface Z; NaN where the surface is unknown."""
+    bounds: np.ndarray
+    """G x 2: [first, stop) profile indices of each group."""
+    group_depth_mm: np.ndarray
+
+
+def _measure_groove(Q: np.ndarray, line: _Line, windows: _CrossWindows, profile: _Profile, left_image: np.ndarray | None,
+                    right_image: np.ndarray | None, p: DissectionPerceptionParams) -> _Groove:
+    """The surface disparity under each profile point, interpolated (in disparity, exact for a plane)
+    between the robust disparities beyond the two ends of its cross window; re-matched like the
+    profile when the profile was, or the groove depth mixes two matchers' biases."""
+    hw, gap, k = p.cross_half_width_px, p.surface_gap_px, p.surface_end_px
+    d_left, d_right = nanmedian_rows(np.stack([windows.beyond[:, :k], windows.beyond[:, -k:]]))
     o_left, o_right = -hw - gap + (k - 1) / 2, hw + gap - (k - 1) / 2
-    if refined is not None:  # the surface re-matched the same way, or the groove depth mixes two matchers' biases
-        tangent_line = np.broadcast_to(along, (n, 2))
-        every = np.arange(0, n, REMATCH_EVERY)  # the surface is smooth: re-matched at every third sample, interpolated between
-        both = _refine_on_crops(left_image, right_image, np.concatenate([line[every] + o_left * normal, line[every] + o_right * normal]),
-                                np.concatenate([tangent_line[every], tangent_line[every]]), np.concatenate([d_left[every], d_right[every]]), p)[0]
-        m = len(every)
-        d_left, d_right = (_keep_refined(_interpolated(every, _drop_jumps(part, p), n), d, p) for part, d in ((both[:m], d_left), (both[m:], d_right)))
+    if profile.refined is not None and left_image is not None and right_image is not None:
+        d_left, d_right = _rematched_surface(left_image, right_image, line, (o_left, o_right), (d_left, d_right), p)
     d_surf = np.where(np.isfinite(d_left) & np.isfinite(d_right),
-                      d_left + (d_right - d_left) * (offset - o_left) / (o_right - o_left),
+                      d_left + (d_right - d_left) * (profile.offset - o_left) / (o_right - o_left),
                       np.where(np.isfinite(d_left), d_left, d_right))
-    surface_mm = _reproject(Q, profile_px[:, 0], profile_px[:, 1], d_surf)
-    groove = profile_mm[:, 2] - surface_mm[:, 2]
+    profile_mm = _reproject(Q, profile.px[:, 0], profile.px[:, 1], profile.disparity)
+    surface_mm = _reproject(Q, profile.px[:, 0], profile.px[:, 1], d_surf)
+    depth = profile_mm[:, 2] - surface_mm[:, 2]
+    bounds = _group_bounds(line.n, p.group_size)
+    return _Groove(profile_mm, d_surf, surface_mm, depth, bounds, _group_means(depth, np.isfinite(depth), bounds))
 
-    # --- groups
-    bounds = _group_bounds(n, p.group_size)
-    finite = np.isfinite(groove)
+
+def _rematched_surface(left_image: np.ndarray, right_image: np.ndarray, line: _Line, offsets_px: tuple[float, float],
+                       sgbm_px: tuple[np.ndarray, np.ndarray], p: DissectionPerceptionParams) -> tuple[np.ndarray, np.ndarray]:
+    """The surface disparity on both sides (``offsets_px`` across the line) re-matched along the line
+    at every :data:`REMATCH_EVERY`-th sample (the surface is smooth), interpolated between; SGBM's
+    (``sgbm_px``) where the re-match does not hold."""
+    n = line.n
+    tangent_line = np.broadcast_to(line.along, (n, 2))
+    every = np.arange(0, n, REMATCH_EVERY)
+    points = np.concatenate([line.points[every] + o * line.normal for o in offsets_px])
+    both = _refine_on_crops(left_image, right_image, points, np.concatenate([tangent_line[every], tangent_line[every]]),
+                            np.concatenate([d[every] for d in sgbm_px]), p)[0]
+    m = len(every)
+    d_left, d_right = (_keep_refined(_interpolated(every, _drop_jumps(part, p), n), d, p) for part, d in ((both[:m], sgbm_px[0]), (both[m:], sgbm_px[1])))
+    return d_left, d_right
+
+
+def _group_means(values: np.ndarray, use: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """G: mean of ``values`` over the ``use`` samples of each group (NaN where none)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        group_depth = np.add.reduceat(np.where(finite, groove, 0.0), bounds[:, 0]) / np.add.reduceat(finite, bounds[:, 0])
+        return np.add.reduceat(np.where(use, values, 0.0), bounds[:, 0]) / np.add.reduceat(use, bounds[:, 0])
 
-    # --- exposure: counted only where the groove is deeper than the target depth by the margin its own noise calls for
-    exposure_margin = _exposure_margin_mm(groove, p)
+
+def _exposure_fraction(groove_mm: np.ndarray, p: DissectionPerceptionParams) -> float:
+    """Step 8: the share of the profile deeper than ``target_depth_mm`` by the margin its own noise calls for."""
+    margin = _exposure_margin_mm(groove_mm, p)
     with np.errstate(invalid="ignore"):
-        exposure = float(np.mean(groove - exposure_margin >= p.target_depth_mm))
+        return float(np.mean(groove_mm - margin >= p.target_depth_mm))
 
-    # --- confidence
-    spacing = length / (n - 1)
-    steps = np.abs(np.diff(minima_offset))  # the raw minima: noise has minima too, but they jump across the line
+
+def _confidence_components(roi: _Roi, line: _Line, profile: _Profile, confidence_map: np.ndarray | None, left_image: np.ndarray | None,
+                           p: DissectionPerceptionParams) -> dict[str, float]:
+    """Step 9: the confidence components, each in [0, 1]."""
+    spacing = line.length / (line.n - 1)
+    steps = np.abs(np.diff(profile.minima_offset))  # the raw minima: noise has minima too, but they jump across the line
     components = {
-        "roi_valid": float(roi.sum()) / band_count,
-        "minima": float(np.mean(found & ~outlier)),
+        "roi_valid": float(roi.valid.sum()) / roi.band_count,
+        "minima": float(np.mean(profile.trusted)),
         "continuity": float(np.mean(steps <= p.max_offset_slope * spacing + 1.0)),
     }
     if confidence_map is not None:
         cmap = np.asarray(confidence_map, np.float32)
-        c = _Sampler(np.nan_to_num(cmap, nan=0.0), np.isfinite(cmap), 0, 0)(profile_px[:, 0], profile_px[:, 1])
+        c = _Sampler(np.nan_to_num(cmap, nan=0.0), np.isfinite(cmap), 0, 0)(profile.px[:, 0], profile.px[:, 1])
         components["confidence_map"] = float(np.mean(np.nan_to_num(c, nan=0.0)))
     if p.texture_gradient_min is not None and left_image is not None:
-        g = _grey32(np.asarray(left_image)[y0:y1, x0:x1])
+        g = _grey32(np.asarray(left_image)[roi.y0:roi.y1, roi.x0:roi.x1])
         mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
-        components["texture"] = float((band & (mag >= p.texture_gradient_min)).sum()) / band_count
-    confidence = min(components.values())
-    failing = [_REASONS[name](value, (z_lo, z_hi)) for name, value in components.items() if value < p.min_confidence]
-    with np.errstate(invalid="ignore"):
-        contrast = float(np.nanmedian(d_surf - d_prof)) if np.isfinite(d_surf - d_prof).any() else float("nan")
-    noise = _surface_noise(s, d_surf)
-    needed = max(p.min_groove_contrast_px, p.groove_contrast_sigmas * noise) if np.isfinite(noise) else p.min_groove_contrast_px
-    if not failing and not contrast >= needed:
-        failing.append(
-            f"the groove is not resolved: its median disparity contrast {contrast:.2f} px is below {needed:.2f} px "
-            f"(at least {p.min_groove_contrast_px:g} px and {p.groove_contrast_sigmas:g} x the surface noise {noise:.2f} px; too far, or no groove yet)"
-        )
-        confidence = min(confidence, max(0.0, contrast / needed) * p.min_confidence if np.isfinite(contrast) else 0.0)
-    if not failing and not np.isfinite(group_depth).any():
-        failing = ["the groove depth could not be measured anywhere (no surface at the window ends)"]
-        confidence = 0.0
+        components["texture"] = float((roi.band & (mag >= p.texture_gradient_min)).sum()) / roi.band_count
+    return components
 
-    target = None
-    exposed = bool(not failing and exposure >= p.exposed_fraction)  # decided by the gates, not by the next target
-    if not failing:
-        # the target is looked for only where the groove is measured: re-matched (or a real, consistent
-        # minimum without the right image), resolved against the surface, away from the uncertain clicked ends
-        measured = np.isfinite(refined) if refined is not None else trusted
-        with np.errstate(invalid="ignore"):
-            candidate = measured & (d_surf - d_prof >= max(needed, p.target_min_contrast_px)) & (s >= p.end_margin_px) & (s <= length - p.end_margin_px)
-        with np.errstate(invalid="ignore", divide="ignore"):  # groups ranked by what was measured in them, not by the rest
-            candidate_depth = np.add.reduceat(np.where(candidate, groove, 0.0), bounds[:, 0]) / np.add.reduceat(candidate, bounds[:, 0])
-        usable = np.isfinite(candidate_depth)
-    if not failing and not exposed and not usable.any():
-        failing.append(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
-                       f"{max(needed, p.target_min_contrast_px):.2f} px, {p.end_margin_px:g} px or more from the clicked ends)")
-        confidence = min(confidence, p.min_confidence * 0.5)
-    if not failing and usable.any():
-        target = _choose_target(candidate_depth, bounds, list(recent_targets), p.recent_excluded, profile_px, profile_mm,
-                                np.where(candidate, groove, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
-                                minima_offset if curve is None or not curve.fitted else None)
-        target_mm = _target_point(Q, profile_px, np.where(candidate, d_prof, np.nan), target["index"], p.target_fit_half_px)
-        target["mm"] = [round(float(c), 4) for c in target_mm]
-        target["approach"], target["approach_from"] = _approach(Q, raw, grid_u, grid_v, bounds[target["group"]], k, target_mm)
-        error = expected_target_error(Q, target_mm, d_prof, bounds[target["group"]],
-                                      curve.residual_sigma_px if curve is not None and curve.fitted else float("nan"), p.error_model,
-                                      match_sigma, refined=refined is not None)
-        target["expected_error_mm"] = round(error.total_mm, 4)
-        target["expected_error"] = error.to_json()
-        confidence = hit_probability(error.total_mm, p.error_model.hit_radius_mm)  # the components gate; this is the chance of a hit
-        if not exposed and not (error.total_mm <= p.max_expected_error_mm):
-            confidence = min(confidence, p.min_confidence * 0.5)
-            failing.append(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
-                           f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
-                           f"line spread {error.lateral_mm:.2f} mm)")
-            target = None
-    return DissectionResult(
-        status="refused" if failing else "ok",
-        reason="; ".join(failing) if failing else None,
-        confidence=float(confidence),
-        components=components,
-        groove_contrast_px=contrast,
-        surface_noise_px=noise,
-        start_px=start, end_px=end, start_disparity_px=d_start, end_disparity_px=d_end,
-        roi_depth_range_mm=(float(z_lo), float(z_hi)),
-        roi_mask=roi_mask,
-        profile_px=profile_px, profile_offset_px=offset, profile_disparity_px=d_prof,
-        profile_mm=profile_mm, surface_mm=surface_mm, groove_depth_mm=groove,
-        fallback_mask=fallback, outlier_mask=outlier,
-        group_bounds=bounds, group_depth_mm=group_depth,
-        target=target,
-        exposed=exposed,
-        exposure_fraction=exposure,
-        params=p,
-        elapsed_ms=(time.perf_counter() - t0) * 1e3,
-    )
+
+@dataclass
+class _Verdict:
+    """The confidence so far and the reasons for a refusal (none: ok)."""
+
+    confidence: float
+    failing: list[str]
+
+    def refuse(self, reason: str, confidence_at_most: float) -> None:
+        self.failing.append(reason)
+        self.confidence = min(self.confidence, confidence_at_most)
+
+
+@dataclass(frozen=True)
+class _Contrast:
+    """How far the groove stands out of the surface (disparity, px)."""
+
+    median_px: float
+    surface_noise_px: float
+    needed_px: float
+    """At least ``min_groove_contrast_px`` and ``groove_contrast_sigmas`` x the surface noise."""
+
+
+def _groove_contrast(line: _Line, groove: _Groove, profile: _Profile, p: DissectionPerceptionParams) -> _Contrast:
+    d_surf = groove.surface_disparity_px
+    with np.errstate(invalid="ignore"):
+        contrast = float(np.nanmedian(d_surf - profile.disparity)) if np.isfinite(d_surf - profile.disparity).any() else float("nan")
+    noise = _surface_noise(line.s, d_surf)
+    needed = max(p.min_groove_contrast_px, p.groove_contrast_sigmas * noise) if np.isfinite(noise) else p.min_groove_contrast_px
+    return _Contrast(contrast, noise, needed)
+
+
+def _gate_groove(verdict: _Verdict, contrast: _Contrast, groove: _Groove, p: DissectionPerceptionParams) -> None:
+    """If the components passed: refuse a groove the rig cannot resolve, or one measured nowhere."""
+    if verdict.failing:
+        return
+    c, needed, noise = contrast.median_px, contrast.needed_px, contrast.surface_noise_px
+    if not c >= needed:
+        verdict.refuse(
+            f"the groove is not resolved: its median disparity contrast {c:.2f} px is below {needed:.2f} px "
+            f"(at least {p.min_groove_contrast_px:g} px and {p.groove_contrast_sigmas:g} x the surface noise {noise:.2f} px; too far, or no groove yet)",
+            max(0.0, c / needed) * p.min_confidence if np.isfinite(c) else 0.0,
+        )
+    elif not np.isfinite(groove.group_depth_mm).any():
+        verdict.refuse("the groove depth could not be measured anywhere (no surface at the window ends)", 0.0)
+
+
+def _target_candidates(line: _Line, profile: _Profile, groove: _Groove, contrast_px: float, p: DissectionPerceptionParams) -> np.ndarray:
+    """Where the groove is measured: re-matched (or a real, consistent minimum without the right
+    image), resolved against the surface by ``contrast_px``, away from the uncertain clicked ends."""
+    measured = np.isfinite(profile.refined) if profile.refined is not None else profile.trusted
+    with np.errstate(invalid="ignore"):
+        resolved = groove.surface_disparity_px - profile.disparity >= contrast_px
+    return measured & resolved & (line.s >= p.end_margin_px) & (line.s <= line.length - p.end_margin_px)
+
+
+def _next_target(verdict: _Verdict, exposed: bool, Q: np.ndarray, m: _Measurement, needed_px: float, recent_targets: Sequence[int],
+                 p: DissectionPerceptionParams) -> dict[str, Any] | None:
+    """Step 7: the next target and its approach, or None; a missing or too uncertain target of a
+    groove not yet exposed is a refusal (in ``verdict``). With a target, the confidence becomes
+    its hit probability."""
+    line, windows, profile, groove = m.line, m.windows, m.profile, m.groove
+    contrast_px = max(needed_px, p.target_min_contrast_px)
+    candidate = _target_candidates(line, profile, groove, contrast_px, p)
+    candidate_depth = _group_means(groove.depth_mm, candidate, groove.bounds)  # groups ranked by what was measured in them
+    if not np.isfinite(candidate_depth).any():
+        if not exposed:
+            verdict.refuse(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
+                           f"{contrast_px:.2f} px, {p.end_margin_px:g} px or more from the clicked ends)", p.min_confidence * 0.5)
+        return None
+    target = _choose_target(candidate_depth, groove.bounds, list(recent_targets), p.recent_excluded, profile.px, groove.profile_mm,
+                            np.where(candidate, groove.depth_mm, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
+                            None if profile.fitted else profile.minima_offset)
+    target_mm = _target_point(Q, profile.px, np.where(candidate, profile.disparity, np.nan), target["index"], p.target_fit_half_px)
+    target["mm"] = [round(float(c), 4) for c in target_mm]
+    bound = groove.bounds[target["group"]]
+    target["approach"], target["approach_from"] = _approach(Q, windows.raw, windows.grid_u, windows.grid_v, bound, p.surface_end_px, target_mm)
+    line_sigma = profile.curve.residual_sigma_px if profile.curve is not None and profile.curve.fitted else float("nan")
+    error = expected_target_error(Q, target_mm, profile.disparity, bound, line_sigma, p.error_model, profile.match_sigma, refined=profile.refined is not None)
+    target["expected_error_mm"] = round(error.total_mm, 4)
+    target["expected_error"] = error.to_json()
+    verdict.confidence = hit_probability(error.total_mm, p.error_model.hit_radius_mm)  # the components gate; this is the chance of a hit
+    if not exposed and not (error.total_mm <= p.max_expected_error_mm):
+        verdict.refuse(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
+                       f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
+                       f"line spread {error.lateral_mm:.2f} mm)", p.min_confidence * 0.5)
+        return None
+    return target
 
 
 _REASONS = {
