@@ -36,9 +36,10 @@ from __future__ import annotations
 import csv
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -47,8 +48,8 @@ from spm.backend import CalibrationSource, DrawsToolMarker, NoFrame, SimulatorTr
 from spm.calibration import POSES
 from spm.calibration.stereo import CRITERIA, Board, CalibrationError
 from spm.geometry import Pose
-from spm.run.guarded_arm import GuardedArm
 from spm.plan.motion import ArmLimits, Dwell, Move
+from spm.run.guarded_arm import GuardedArm
 
 CLEARANCE_MM = 15.0
 """Default: the farthest poses stay this far in front of the scene's nearest surface (camera z)."""
@@ -277,10 +278,28 @@ def plan_poses(
     rng: np.random.Generator,
 ) -> PosePlan:
     """``n`` tip positions (base frame, mm) where the camera sees the whole marker, inside the workspace."""
+    m = CANDIDATES_PER_POSE * n
+    cam = _visible_positions(m, P1, P2, image_size, board, depth_mm, rng)
     R, t = prior
+    base = cam @ R.T + t
+    pool = base[~limits._bad(base / 1000.0)]
+    if len(pool) < n:
+        raise CollectError(
+            f"only {len(pool)} of {m} sampled positions are both inside the workspace of {limits.name} and where the camera sees the whole marker "
+            f"(camera depth {depth_mm[0]:.0f}-{depth_mm[1]:.0f} mm); check the prior camera-to-arm transform, the workspace, or --depth-mm"
+        )
+    targets, via, unreachable = _visiting_order(_farthest_spread(pool, n, rng), limits)
+    if len(targets) < 3:
+        raise CollectError(f"only {len(targets)} of the chosen positions can be reached by straight moves inside the workspace of {limits.name}")
+    return PosePlan(targets, via, m, len(pool), unreachable)
+
+
+def _visible_positions(m: int, P1: np.ndarray, P2: np.ndarray, image_size: tuple[int, int], board: Board, depth_mm: tuple[float, float],
+                       rng: np.random.Generator) -> np.ndarray:
+    """Of ``m`` random left pixels at random depths in ``depth_mm``, the camera-frame points (K x 3,
+    mm) where the whole marker (its border and :data:`MARGIN_PX`) is inside both rectified images."""
     w, h = image_size
     near, far = depth_mm
-    m = CANDIDATES_PER_POSE * n
     f = float(P1[0, 0])
     z = rng.uniform(near, far, m)
     # the marker: (cols + 1) x (rows + 1) squares and a border of about a square
@@ -296,21 +315,23 @@ def plan_poses(
     inside = np.ones(m, bool)
     for x, y in ((u, v), (ur, vr)):
         inside &= (x >= margin) & (x <= w - 1 - margin) & (y >= margin) & (y <= h - 1 - margin)
-    base = cam[inside] @ R.T + t
-    ok = ~limits._bad(base / 1000.0)
-    pool = base[ok]
-    if len(pool) < n:
-        raise CollectError(
-            f"only {len(pool)} of {m} sampled positions are both inside the workspace of {limits.name} and where the camera sees the whole marker "
-            f"(camera depth {near:.0f}-{far:.0f} mm); check the prior camera-to-arm transform, the workspace, or --depth-mm"
-        )
+    return cam[inside]
+
+
+def _farthest_spread(pool: np.ndarray, n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """``n`` of the ``pool`` positions spread by farthest-point sampling, the first one at random."""
     chosen = [int(rng.integers(len(pool)))]
     dist = np.linalg.norm(pool - pool[chosen[0]], axis=1)
     while len(chosen) < n:
         k = int(np.argmax(dist))
         chosen.append(k)
         dist = np.minimum(dist, np.linalg.norm(pool - pool[k], axis=1))
-    remaining = [pool[k] for k in chosen]
+    return [pool[k] for k in chosen]
+
+
+def _visiting_order(remaining: list[np.ndarray], limits: ArmLimits) -> tuple[list[np.ndarray], list[bool], list[np.ndarray]]:
+    """The positions nearest first from the safe pose on, each by a straight leg inside the
+    workspace or else through the safe pose: (targets, via the safe pose, unreachable)."""
     safe = limits.safe_state().pose.position * 1000.0
     here = safe
     targets, via, unreachable = [], [], []
@@ -331,9 +352,7 @@ def plan_poses(
         here = remaining.pop(pick)
         targets.append(here)
         via.append(through_safe)
-    if len(targets) < 3:
-        raise CollectError(f"only {len(targets)} of the chosen positions can be reached by straight moves inside the workspace of {limits.name}")
-    return PosePlan(targets, via, m, len(pool), unreachable)
+    return targets, via, unreachable
 
 
 # ---------------------------------------------------------------------- the session
@@ -372,9 +391,48 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
     :class:`~spm.plan.validate.Workflow`. Raises :class:`CollectError` for bad input or too few good poses
     (the arms are safe by then), :class:`~spm.backend.BackendError` for a fault (after a safe stop),
     ``KeyboardInterrupt`` (after a safe stop)."""
+    t_start = time.perf_counter()
+    checked = _checked_settings(wf, settings)
+    session = _Session(wf, settings, checked, recorder, listener)
+    try:
+        session.backend.start()
+        optics = _optics(wf, session.backend, checked.camera, settings)
+        plan = session.plan(optics)
+        session.record_start(optics, plan)
+        session.enable_arms()
+        session.visit_all(plan, optics)
+        safe, reason = session.finish()
+    except BaseException as exc:
+        session.safe_stop(exc)
+        raise
+    finally:
+        try:
+            session.backend.stop()
+        finally:
+            session.timings["total_s"] = time.perf_counter() - t_start
+    result = CollectResult(
+        settings.arm, checked.camera, session.poses, session.record.events, optics.depth_mm, optics.prior_src, optics.calib_src, session.timings,
+        seed=settings.seed, candidates=plan.candidates, reachable=plan.reachable, safe=safe,
+    )
+    if reason is not None:
+        raise CollectError(reason + _skip_summary(result))
+    return result
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """What the checks of the settings decided, before anything is created or moves."""
+
+    camera: str
+    limits: ArmLimits
+    speed_mm_s: float
+
+
+def _checked_settings(wf, settings: CollectSettings) -> _Checked:
+    """The arm, the pose count, the camera, the safe pose, the speed and the depth range checked
+    against the workflow; a :class:`CollectError` naming the option otherwise."""
     from spm.diagnostics import did_you_mean
 
-    t_start = time.perf_counter()
     if settings.arm not in wf.limits:
         raise CollectError(f"unknown arm '{settings.arm}'{did_you_mean(settings.arm, wf.limits)}")
     if not POSES[0] <= settings.poses <= POSES[1]:
@@ -394,115 +452,171 @@ def collect_hand_eye(wf, settings: CollectSettings, recorder=None, listener: Cal
         raise CollectError(f"--speed-mm-s {speed:g}: must be positive and at most the limit {limits.max_speed * 1000:g} mm/s of {settings.arm}")
     if settings.depth_mm is not None and not 0 < settings.depth_mm[0] < settings.depth_mm[1]:
         raise CollectError(f"--depth-mm {settings.depth_mm[0]:g},{settings.depth_mm[1]:g}: expected 0 < NEAR < FAR")
+    return _Checked(camera, limits, speed)
 
-    plugin = wf.registry.backend(wf.backend)
-    backend = plugin.create(wf.setup, wf.backend_options, settings.seed, _with_marker(plugin, wf.scene, settings.arm, settings.board))
-    record = _Events(recorder, listener)
-    record.clock = backend.clock
-    if recorder is not None and recorder.sim_clock is None:
-        recorder.sim_clock = backend.clock.now
-    arms: dict[str, GuardedArm] = {}
-    poses: list[PoseRecord] = []
-    timings = {"detect_s": 0.0, "capture_s": 0.0}
-    try:
-        backend.start()
-        calib, calib_src = _calibration(wf, backend, camera)
-        prior, prior_src = _prior(wf, backend, settings.arm, camera)
-        depth = settings.depth_mm or _depth_range(backend, camera)
-        from spm.perception.rectify import Rectifier
 
-        size = list(cameras[camera].image_size_px)
-        if cameras[camera].calibration and list(calib.image_size) != size:
-            raise CollectError(f"setup.cameras.{camera}: image_size_px {size} but its calibration is for {calib.image_size}")
-        rectifier = Rectifier(calib)
-        P1, P2 = rectifier.rect.P1, rectifier.rect.P2
-        rng = np.random.default_rng(settings.seed)
+@dataclass(frozen=True)
+class _Optics:
+    """What the poses are planned and the marker measured with."""
+
+    calib_src: str
+    prior: tuple[np.ndarray, np.ndarray]
+    """The prior camera-to-arm transform: R, t (mm)."""
+    prior_src: str
+    depth_mm: tuple[float, float]
+    """Camera-z range of the poses."""
+    image_size: tuple[int, int]
+    """Width, height (px) of the calibrated images."""
+    rectifier: Any
+    P1: np.ndarray
+    P2: np.ndarray
+    """The rectified projection matrices (3 x 4, mm)."""
+
+
+def _optics(wf, backend, camera: str, settings: CollectSettings) -> _Optics:
+    """The camera's calibration and the prior transform (from the setup's files, else the backend's
+    own), the depth range (given, else from the scene) and the rectification."""
+    calib, calib_src = _calibration(wf, backend, camera)
+    prior, prior_src = _prior(wf, backend, settings.arm, camera)
+    depth = settings.depth_mm or _depth_range(backend, camera)
+    from spm.perception.rectify import Rectifier
+
+    size = list(wf.setup.cameras[camera].image_size_px)
+    if wf.setup.cameras[camera].calibration and list(calib.image_size) != size:
+        raise CollectError(f"setup.cameras.{camera}: image_size_px {size} but its calibration is for {calib.image_size}")
+    rectifier = Rectifier(calib)
+    width, height = calib.image_size
+    return _Optics(calib_src, prior, prior_src, (depth[0], depth[1]), (width, height), rectifier, rectifier.rect.P1, rectifier.rect.P2)
+
+
+class _Session:
+    """One collection on the workflow's backend: its guarded arms, the poses visited, the events
+    (kept, and forwarded to the recorder) and the wall-clock timings (s)."""
+
+    def __init__(self, wf, settings: CollectSettings, checked: _Checked, recorder, listener: Callable[[dict], None] | None):
+        self.wf, self.settings, self.checked = wf, settings, checked
+        self.plugin = wf.registry.backend(wf.backend)
+        self.backend = self.plugin.create(wf.setup, wf.backend_options, settings.seed, _with_marker(self.plugin, wf.scene, settings.arm, settings.board))
+        self.record = _Events(recorder, listener)
+        self.record.clock = self.backend.clock
+        if recorder is not None and recorder.sim_clock is None:
+            recorder.sim_clock = self.backend.clock.now
+        self.arms: dict[str, GuardedArm] = {}
+        self.poses: list[PoseRecord] = []
+        self.timings = {"detect_s": 0.0, "capture_s": 0.0}
+        self.safe_mm = checked.limits.safe_state().pose.position * 1000.0
+
+    @property
+    def arm(self) -> GuardedArm:
+        return self.arms[self.settings.arm]
+
+    def plan(self, optics: _Optics) -> PosePlan:
+        s = self.settings
+        rng = np.random.default_rng(s.seed)
         t0 = time.perf_counter()
-        plan = plan_poses(settings.poses, limits, prior, P1, P2, tuple(calib.image_size), settings.board, depth, rng)
-        timings["plan_s"] = time.perf_counter() - t0
-        record(
-            "collect_start", arm=settings.arm, camera=camera, poses=settings.poses, board={"cols": settings.board.cols, "rows": settings.board.rows, "square_mm": settings.board.square_mm},
-            seed=settings.seed, depth_mm=list(depth), prior=prior_src, calibration=calib_src, speed_mm_s=speed, candidates=plan.candidates, reachable=plan.reachable,
-            targets_mm=[np.round(p, 3).tolist() for p in plan.targets_mm], workflow=str(wf.path), backend=wf.backend,
+        plan = plan_poses(s.poses, self.checked.limits, optics.prior, optics.P1, optics.P2, optics.image_size, s.board, optics.depth_mm, rng)
+        self.timings["plan_s"] = time.perf_counter() - t0
+        return plan
+
+    def record_start(self, optics: _Optics, plan: PosePlan) -> None:
+        s, wf = self.settings, self.wf
+        self.record(
+            "collect_start", arm=s.arm, camera=self.checked.camera, poses=s.poses, board={"cols": s.board.cols, "rows": s.board.rows, "square_mm": s.board.square_mm},
+            seed=s.seed, depth_mm=list(optics.depth_mm), prior=optics.prior_src, calibration=optics.calib_src, speed_mm_s=self.checked.speed_mm_s,
+            candidates=plan.candidates, reachable=plan.reachable, targets_mm=[np.round(p, 3).tolist() for p in plan.targets_mm], workflow=str(wf.path), backend=wf.backend,
         )
-        record("backend", name=wf.backend, capabilities=capability_names(backend.capabilities), drives_hardware=plugin.drives_hardware)
-        for name, lim in wf.limits.items():
-            raw = backend.arms[name]
-            arms[name] = GuardedArm(raw, lim, record, backend.clock)
-            arms[name].subtask = PRIMITIVE
+        self.record("backend", name=wf.backend, capabilities=capability_names(self.backend.capabilities), drives_hardware=self.plugin.drives_hardware)
+
+    def enable_arms(self) -> None:
+        """Every arm of the setup guarded, enabled and homed (each one recorded)."""
+        for name, lim in self.wf.limits.items():
+            raw = self.backend.arms[name]
+            self.arms[name] = GuardedArm(raw, lim, self.record, self.backend.clock)
+            self.arms[name].subtask = PRIMITIVE
             raw.enable(lim.move_timeout_s)
             raw.home(lim.move_timeout_s)
             op = raw.operating_state()
-            record("state", arm=name, state=op.state.value, is_homed=op.is_homed)
-        arm = arms[settings.arm]
-        cam = backend.cameras[camera]
-        timeout = cameras[camera].frame_timeout_s
-        safe_mm = limits.safe_state().pose.position * 1000.0
+            self.record("state", arm=name, state=op.state.value, is_homed=op.is_homed)
+
+    def visit_all(self, plan: PosePlan, optics: _Optics) -> None:
+        """Every planned pose in order; the positions no straight move leads to are recorded as skipped."""
+        cam = self.backend.cameras[self.checked.camera]
         t_poses = time.perf_counter()
         for i, (target, via) in enumerate(zip(plan.targets_mm, plan.via_safe), start=1):
-            pose = PoseRecord(i, target.tolist())
-            poses.append(pose)
-            if via:
-                _move(arm, safe_mm, speed, f"pose_{i}_via_safe_pose")
-            _move(arm, target, speed, f"pose_{i}")
-            if settings.settle_s > 0:
-                arm.run_step(Dwell(settings.settle_s, f"pose_{i}_settle"), PRIMITIVE)
-            t0 = time.perf_counter()
-            try:
-                frame = cam.get_stereo(timeout)
-            except NoFrame as exc:
-                pose.status, pose.reason = "skipped", f"no frame: {exc}"
-                record("pose_skipped", arm=arm.name, pose=i, reason=pose.reason)
-                continue
-            timings["capture_s"] += time.perf_counter() - t0
-            record("capture", arm=arm.name, pose=i, camera=camera, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
-            robot_mm = arm.pose().position * 1000.0
-            t0 = time.perf_counter()
-            found = _measure(frame, rectifier, P1, P2, settings.board)
-            timings["detect_s"] += time.perf_counter() - t0
-            if isinstance(found, str):
-                pose.status, pose.reason = "skipped", found
-                record("pose_skipped", arm=arm.name, pose=i, reason=found)
-                continue
-            centre, n_corners, mismatch = found
-            pose.camera_mm, pose.robot_mm, pose.corners, pose.row_mismatch_px = centre.tolist(), robot_mm.tolist(), n_corners, mismatch
-            record("marker", arm=arm.name, pose=i, camera_mm=np.round(centre, 4).tolist(), robot_mm=np.round(robot_mm, 4).tolist(), corners=n_corners, row_mismatch_px=round(mismatch, 4))
+            self._visit(i, target, via, cam, optics)
         for target in plan.unreachable_mm:
-            pose = PoseRecord(len(poses) + 1, target.tolist(), "skipped", "no straight move inside the workspace leads there")
-            poses.append(pose)
-            record("pose_skipped", arm=arm.name, pose=pose.index, reason=pose.reason)
-        timings["poses_s"] = time.perf_counter() - t_poses
-        _move(arm, safe_mm, speed, "return_to_safe_pose")
-        safe = arm.pose().distance_to(limits.safe_state().pose) < 1e-3
-        good = sum(p.status == "used" for p in poses)
-        status = "succeeded" if good >= 3 else "failed"
-        reason = None if good >= 3 else f"the marker was found in both views at only {good} of {len(poses)} poses; at least 3 are needed"
-        record("collect_end", status=status, reason=reason, used=good, skipped=len(poses) - good, safe_pose_reached=safe)
-    except BaseException as exc:
-        reason = "interrupted by the operator" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-        if arms:
-            record("fault", reason=reason)
-            for g in arms.values():
-                try:
-                    problems = g.safe_stop(reason)
-                except Exception as stop_exc:  # noqa: BLE001 - a safe stop tries every arm
-                    problems = [repr(stop_exc)]
-                if problems:
-                    record("fault", arm=g.name, reason="safe stop incomplete: " + "; ".join(problems))
-            record("collect_end", status="aborted" if isinstance(exc, KeyboardInterrupt) else "failed", reason=reason)
-        raise
-    finally:
+            pose = PoseRecord(len(self.poses) + 1, target.tolist())
+            self.poses.append(pose)
+            self._skip(pose, "no straight move inside the workspace leads there")
+        self.timings["poses_s"] = time.perf_counter() - t_poses
+
+    def _visit(self, i: int, target: np.ndarray, via_safe: bool, cam, optics: _Optics) -> None:
+        """Move to pose ``i`` (through the safe pose if ``via_safe``), settle, capture, measure the marker."""
+        arm, speed = self.arm, self.checked.speed_mm_s
+        pose = PoseRecord(i, target.tolist())
+        self.poses.append(pose)
+        if via_safe:
+            _move(arm, self.safe_mm, speed, f"pose_{i}_via_safe_pose")
+        _move(arm, target, speed, f"pose_{i}")
+        if self.settings.settle_s > 0:
+            arm.run_step(Dwell(self.settings.settle_s, f"pose_{i}_settle"), PRIMITIVE)
+        frame = self._capture(pose, cam)
+        if frame is None:
+            return
+        robot_mm = arm.pose().position * 1000.0
+        t0 = time.perf_counter()
+        found = _measure(frame, optics.rectifier, optics.P1, optics.P2, self.settings.board)
+        self.timings["detect_s"] += time.perf_counter() - t0
+        if isinstance(found, str):
+            self._skip(pose, found)
+            return
+        centre, n_corners, mismatch = found
+        pose.camera_mm, pose.robot_mm, pose.corners, pose.row_mismatch_px = centre.tolist(), robot_mm.tolist(), n_corners, mismatch
+        self.record("marker", arm=arm.name, pose=i, camera_mm=np.round(centre, 4).tolist(), robot_mm=np.round(robot_mm, 4).tolist(),
+                    corners=n_corners, row_mismatch_px=round(mismatch, 4))
+
+    def _capture(self, pose: PoseRecord, cam):
+        """A stereo frame at ``pose`` (recorded), or None with the pose skipped."""
+        camera = self.checked.camera
+        t0 = time.perf_counter()
         try:
-            backend.stop()
-        finally:
-            timings["total_s"] = time.perf_counter() - t_start
-    result = CollectResult(
-        settings.arm, camera, poses, record.events, tuple(depth), prior_src, calib_src, timings,
-        seed=settings.seed, candidates=plan.candidates, reachable=plan.reachable, safe=safe,
-    )
-    if reason is not None:
-        raise CollectError(reason + _skip_summary(result))
-    return result
+            frame = cam.get_stereo(self.wf.setup.cameras[camera].frame_timeout_s)
+        except NoFrame as exc:
+            self._skip(pose, f"no frame: {exc}")
+            return None
+        self.timings["capture_s"] += time.perf_counter() - t0
+        self.record("capture", arm=self.arm.name, pose=pose.index, camera=camera, stamp_s=round(frame.stamp_s, 6), shape=list(frame.left.shape))
+        return frame
+
+    def _skip(self, pose: PoseRecord, reason: str) -> None:
+        pose.status, pose.reason = "skipped", reason
+        self.record("pose_skipped", arm=self.arm.name, pose=pose.index, reason=reason)
+
+    def finish(self) -> tuple[bool, str | None]:
+        """Back to the safe pose; whether it was reached, and why the collection failed (None: it did not)."""
+        limits = self.checked.limits
+        _move(self.arm, self.safe_mm, self.checked.speed_mm_s, "return_to_safe_pose")
+        safe = self.arm.pose().distance_to(limits.safe_state().pose) < 1e-3
+        good = sum(p.status == "used" for p in self.poses)
+        status = "succeeded" if good >= 3 else "failed"
+        reason = None if good >= 3 else f"the marker was found in both views at only {good} of {len(self.poses)} poses; at least 3 are needed"
+        self.record("collect_end", status=status, reason=reason, used=good, skipped=len(self.poses) - good, safe_pose_reached=safe)
+        return safe, reason
+
+    def safe_stop(self, exc: BaseException) -> None:
+        """After an error or an interruption: a fault event and a safe stop of every arm enabled so far."""
+        if not self.arms:
+            return
+        reason = "interrupted by the operator" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+        self.record("fault", reason=reason)
+        for g in self.arms.values():
+            try:
+                problems = g.safe_stop(reason)
+            except Exception as stop_exc:  # noqa: BLE001 - a safe stop tries every arm
+                problems = [repr(stop_exc)]
+            if problems:
+                self.record("fault", arm=g.name, reason="safe stop incomplete: " + "; ".join(problems))
+        self.record("collect_end", status="aborted" if isinstance(exc, KeyboardInterrupt) else "failed", reason=reason)
 
 
 def _skip_summary(result: CollectResult) -> str:
