@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from numbers import Real
 
-from spm.run.machine import TERMINAL_STATUS
 from spm.report.load import Record
+from spm.run.machine import TERMINAL_STATUS
 
 INCIDENT_TYPES = ("fault", "safe_stop", "release")
 META_FIELDS = frozenset({"seq", "type", "t_sim_s", "t_wall_s", "wall_time", "subtask"})
@@ -170,11 +171,48 @@ class Run:
 
 
 def build_run(record: Record) -> Run:
-    events = record.events
-    run = Run(n_events=len(events))
-    start = next((e for e in events if e["type"] == "run_start"), None)
-    by_id: dict[str, Subtask] = {}
-    if start is not None:
+    """The run the events (and ``summary.json``, if any) describe; see the module doc."""
+    builder = _Builder(record)
+    for ev in record.events:
+        builder.read(ev)
+    run = builder.run
+    _end_times(run, record.events)
+    _apply_summary(run, record.summary, builder.subtask)
+    _derive_missing(run)
+    return run
+
+
+@dataclass
+class _Seen:
+    """One event as the builder reads it."""
+
+    kind: str
+    event: dict
+    sid: str | None
+    """The subtask the event names."""
+    sub: Subtask | None
+    """That subtask, else the one running."""
+    t: float | None
+    """Simulated time (s)."""
+
+
+class _Builder:
+    """The run as its events are read in order: the plan from ``run_start``, then each event by
+    its kind (:data:`_HANDLERS`) and filed where the page shows it (:meth:`_file`)."""
+
+    def __init__(self, record: Record):
+        events = record.events
+        self.run = Run(n_events=len(events))
+        self.by_id: dict[str, Subtask] = {}
+        self.current: Subtask | None = None
+        start = next((e for e in events if e["type"] == "run_start"), None)
+        if start is not None:
+            self._read_plan(start)
+        self.run.started_at = _text(events[0].get("wall_time"))
+        self.phases = {ph.id: ph for ph in self.run.phases}
+
+    def _read_plan(self, start: dict) -> None:
+        run = self.run
         run.procedure = _text(start.get("procedure"))
         run.procedure_name = _text(start.get("procedure_name"))
         run.workflow = _text(start.get("workflow"))
@@ -185,56 +223,35 @@ def build_run(record: Record) -> Run:
                 continue
             subs = []
             for s in _items(ph.get("subtasks")):
-                if isinstance(s, dict) and isinstance(s.get("id"), str) and s["id"] not in by_id:
+                if isinstance(s, dict) and isinstance(s.get("id"), str) and s["id"] not in self.by_id:
                     sub = Subtask(s["id"], _text(s.get("name")), _text(s.get("type")), _text(s.get("arm")), _text(ph.get("id")))
-                    by_id[sub.id] = sub
+                    self.by_id[sub.id] = sub
                     subs.append(sub)
             run.phases.append(Phase(str(ph.get("id")), _text(ph.get("name")), subs))
-    run.started_at = _text(events[0].get("wall_time"))
 
-    def subtask(sid: str) -> Subtask:
-        if sid not in by_id:
-            by_id[sid] = Subtask(sid, in_plan=False)
-            run.extra.append(by_id[sid])
-        return by_id[sid]
+    def subtask(self, sid: str) -> Subtask:
+        """The subtask ``sid``; one not in the plan is added to ``run.extra``."""
+        if sid not in self.by_id:
+            self.by_id[sid] = Subtask(sid, in_plan=False)
+            self.run.extra.append(self.by_id[sid])
+        return self.by_id[sid]
 
-    current: Subtask | None = None
-    phases = {ph.id: ph for ph in run.phases}
-    for ev in events:
+    def read(self, ev: dict) -> None:
         kind = ev["type"]
         ev = _with_checked_iteration(ev)
         sid = ev.get("subtask") if isinstance(ev.get("subtask"), str) else None
-        sub = subtask(sid) if sid is not None else current
-        t = number(ev.get("t_sim_s"))
-        if kind == "backend":
-            run.backend = run.backend or _text(ev.get("name"))
-            run.capabilities = [str(c) for c in _items(ev.get("capabilities"))]
-        elif kind in ("subtask_start", "hand_over") and sub is not None:
-            sub.started, sub.t_start = True, t
-            sub.type = sub.type or _text(ev.get("subtask_type"))
-            sub.arm = sub.arm or _text(ev.get("arm"))
-            current = sub
-        elif kind == "state" and sid is not None and isinstance(ev.get("state"), str):
-            if not sub.started:
-                sub.started, sub.t_start = True, t
-            sub.transitions.append(Transition(_int(ev.get("seq")) or 0, t, _text(ev.get("source")), _text(ev.get("trigger")), ev["state"]))
-            current = sub
-        elif kind == "subtask_end" and sub is not None:
-            sub.ended, sub.t_end = True, t
-            if sub.t_start is None:
-                sub.t_start = t
-            sub.status, sub.reason = _text(ev.get("status")), _text(ev.get("reason"))
-            sub.iterations = _int(ev.get("iterations"))
-            sub.duration_s = number(ev.get("duration_s"))
-            if current is sub:
-                current = None
-        elif kind == "phase_end" and isinstance(ev.get("phase"), str) and ev["phase"] in phases:
-            phases[ev["phase"]].status = _text(ev.get("status"))
-        elif kind == "run_end":
-            run.finished = True
-            run.status, run.reason = _text(ev.get("status")) or "incomplete", _text(ev.get("reason"))
+        seen = _Seen(kind, ev, sid, self.subtask(sid) if sid is not None else self.current, number(ev.get("t_sim_s")))
+        handler = _HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, seen)
+        self._file(seen)
+
+    def _file(self, seen: _Seen) -> None:
+        """Where the page shows the event: incidents, iterations, the gallery, or the logs of
+        types it has no other place for."""
+        kind, ev, sub, t = seen.kind, seen.event, seen.sub, seen.t
         if kind in INCIDENT_TYPES:
-            (sub.incidents if sub is not None else run.incidents).append(ev)
+            (sub.incidents if sub is not None else self.run.incidents).append(ev)
         if sub is not None:
             if t is not None and sub.started and not sub.ended:
                 sub.t_last = t
@@ -244,20 +261,84 @@ def build_run(record: Record) -> Run:
         if sub is not None and is_media:
             sub.media.append(ev)
         elif kind not in KNOWN_TYPES and not is_media:
-            logs = sub.logs if sub is not None else run.logs
+            logs = sub.logs if sub is not None else self.run.logs
             if kind not in logs:
                 logs[kind] = EventLog(kind)
             logs[kind].add(ev, t)
-    last = events[-1]
-    end = next((e for e in reversed(events) if e["type"] == "run_end"), last)
+
+
+def _on_backend(b: _Builder, seen: _Seen) -> None:
+    b.run.backend = b.run.backend or _text(seen.event.get("name"))
+    b.run.capabilities = [str(c) for c in _items(seen.event.get("capabilities"))]
+
+
+def _on_subtask_start(b: _Builder, seen: _Seen) -> None:
+    """``subtask_start``, or ``hand_over`` (a subtask the surgeon performs)."""
+    sub = seen.sub
+    if sub is None:
+        return
+    sub.started, sub.t_start = True, seen.t
+    sub.type = sub.type or _text(seen.event.get("subtask_type"))
+    sub.arm = sub.arm or _text(seen.event.get("arm"))
+    b.current = sub
+
+
+def _on_state(b: _Builder, seen: _Seen) -> None:
+    ev, sub = seen.event, seen.sub
+    if seen.sid is None or sub is None or not isinstance(ev.get("state"), str):
+        return
+    if not sub.started:
+        sub.started, sub.t_start = True, seen.t
+    sub.transitions.append(Transition(_int(ev.get("seq")) or 0, seen.t, _text(ev.get("source")), _text(ev.get("trigger")), ev["state"]))
+    b.current = sub
+
+
+def _on_subtask_end(b: _Builder, seen: _Seen) -> None:
+    ev, sub = seen.event, seen.sub
+    if sub is None:
+        return
+    sub.ended, sub.t_end = True, seen.t
+    if sub.t_start is None:
+        sub.t_start = seen.t
+    sub.status, sub.reason = _text(ev.get("status")), _text(ev.get("reason"))
+    sub.iterations = _int(ev.get("iterations"))
+    sub.duration_s = number(ev.get("duration_s"))
+    if b.current is sub:
+        b.current = None
+
+
+def _on_phase_end(b: _Builder, seen: _Seen) -> None:
+    phase = seen.event.get("phase")
+    if isinstance(phase, str) and phase in b.phases:
+        b.phases[phase].status = _text(seen.event.get("status"))
+
+
+def _on_run_end(b: _Builder, seen: _Seen) -> None:
+    b.run.finished = True
+    b.run.status, b.run.reason = _text(seen.event.get("status")) or "incomplete", _text(seen.event.get("reason"))
+
+
+_HANDLERS: dict[str, Callable[[_Builder, _Seen], None]] = {
+    "backend": _on_backend,
+    "subtask_start": _on_subtask_start,
+    "hand_over": _on_subtask_start,
+    "state": _on_state,
+    "subtask_end": _on_subtask_end,
+    "phase_end": _on_phase_end,
+    "run_end": _on_run_end,
+}
+"""What an event of each kind changes in the run (every event is then filed: :meth:`_Builder._file`)."""
+
+
+def _end_times(run: Run, events: list[dict]) -> None:
+    """The run's wall-clock and simulated durations (s) from its ``run_end`` (else its last event)."""
+    end = next((e for e in reversed(events) if e["type"] == "run_end"), events[-1])
     t0 = number(events[0].get("t_sim_s")) or 0.0
     run.wall_s = number(end.get("t_wall_s"))
-    run.sim_s = None if number(end.get("t_sim_s")) is None else number(end.get("t_sim_s")) - t0
+    t_end = number(end.get("t_sim_s"))
+    run.sim_s = None if t_end is None else t_end - t0
     if not run.finished:
         run.reason = "the record ends without run_end: the run was cut short (crash or kill) or the record is incomplete"
-    _apply_summary(run, record.summary, subtask)
-    _derive_missing(run)
-    return run
 
 
 def _apply_summary(run: Run, summary: dict | None, subtask) -> None:
