@@ -34,12 +34,17 @@ def _warn_nice(text: str) -> None:
 
 
 def make_transport(options):
-    """The transport named by ``options.transport``."""
-    if options.transport == "ros1":
+    """The transport of ``options.transport_name()`` (``ros: 1|2``, ``$ROS_VERSION``)."""
+    name = options.transport_name()
+    if name == "ros1":
         from spm_builtins.backends.dvrk.ros1.transport import Ros1Transport
 
         return Ros1Transport(options.node_name)
-    raise BackendError(f"setup.backends.dvrk.transport: unknown transport {options.transport!r}")
+    if name == "ros2":
+        from spm_builtins.backends.dvrk.ros2.transport import Ros2Transport
+
+        return Ros2Transport(options.node_name)
+    raise BackendError(f"setup.backends.dvrk.transport: unknown transport {name!r}")
 
 
 class DvrkBackend:

@@ -65,8 +65,11 @@ class CameraOptions(StrictModel):
 class DvrkOptions(StrictModel):
     """``setup.backends.dvrk``: how to reach the arms and cameras, and the safety margins."""
 
-    transport: Literal["ros1"] = "ros1"
-    """The middleware (ROS 1 through rospy; a ROS 2 transport plugs in behind the same interface)."""
+    ros: Literal[1, 2] | None = None
+    """The ROS of the robot: 1 (rospy) or 2 (rclpy, ``make ros2``). None: ``$ROS_VERSION`` (set by
+    a ROS setup script, as the CRTK Python client reads it), else 1."""
+    transport: Literal["ros1", "ros2"] | None = None
+    """The middleware by name (overrides ``ros``)."""
     dvrk_version: Annotated[str, StringConstraints(pattern=r"^2\.\d+$")] = "2.2"
     """2.2 and later publish ``*_cp`` as geometry_msgs/PoseStamped, 2.0 and 2.1 as TransformStamped."""
     arms: dict[Id, ArmOptions] = {}
@@ -107,6 +110,15 @@ class DvrkOptions(StrictModel):
             for name in getattr(self, field)
             if name not in known
         ]
+
+    def transport_name(self) -> Literal["ros1", "ros2"]:
+        """``transport``, else ``ros``, else ``$ROS_VERSION`` (2 -> ros2), else ros1."""
+        import os
+
+        if self.transport:
+            return self.transport
+        version = self.ros or (2 if os.environ.get("ROS_VERSION", "").strip() == "2" else 1)
+        return "ros2" if version == 2 else "ros1"
 
     def cp_message(self) -> Literal["pose", "transform"]:
         major, minor = (int(p) for p in self.dvrk_version.split("."))

@@ -18,7 +18,7 @@ from pathlib import Path
 class CameraProcess:
     """Parent-side handle of the camera process."""
 
-    def __init__(self, workflow: Path, arms: list[str], topics: dict, fps: float, seed: int, marker_arm: str | None, truth_out: Path | None):
+    def __init__(self, workflow: Path, arms: list[str], topics: dict, fps: float, seed: int, marker_arm: str | None, truth_out: Path | None, ros: int = 1):
         ctx = mp.get_context("spawn")
         self.arms = arms
         self.sim_t = ctx.Value("d", 0.0, lock=False)
@@ -29,7 +29,7 @@ class CameraProcess:
         self.failed = ctx.Queue()
         self.process = ctx.Process(
             target=camera_main,
-            args=(str(workflow), arms, topics, fps, seed, marker_arm, str(truth_out) if truth_out else None, self.sim_t, self.tips, self.events, self.stop_event, self.ready, self.failed),
+            args=(str(workflow), arms, topics, fps, seed, marker_arm, str(truth_out) if truth_out else None, self.sim_t, self.tips, self.events, self.stop_event, self.ready, self.failed, ros),
             name="dvrk-sim-cameras",
             daemon=True,
         )
@@ -60,34 +60,73 @@ class CameraProcess:
             self.process.terminate()
 
 
-def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t, tips, events, stop_event, ready, failed) -> None:
+def _ros1_camera_node(topics):
+    """(publishers per camera and topic key, Image, CameraInfo, convert, stamp, shutdown) on ROS 1."""
+    import rospy
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from spm_builtins.backends.dvrk.ros1 import convert
+
+    rospy.init_node("dvrk_sim_cameras", disable_signals=True, disable_rostime=True)
+    pubs = {cam: {k: rospy.Publisher(t, Image if k in ("left", "right") else CameraInfo, queue_size=2, latch=k.endswith("info")) for k, t in t_.items()} for cam, t_ in topics.items()}
+
+    def stamp(msg, t):
+        msg.header.stamp = rospy.Time.from_sec(t)
+        return msg
+
+    return pubs, Image, CameraInfo, convert, stamp, lambda: rospy.signal_shutdown("dvrk-sim cameras stopped")
+
+
+def _ros2_camera_node(topics):
+    """The same on ROS 2: CameraInfo transient-local (ROS 1 latches it), images keep-last 2."""
+    from spm_builtins.backends.dvrk.ros2.env import activate
+
+    activate()
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from spm_builtins.backends.dvrk.ros2 import convert
+    from spm_builtins.backends.dvrk.ros2.transport import qos_profiles
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node("dvrk_sim_cameras", context=context, start_parameter_services=False)
+    latched, state, _command = qos_profiles()
+    images = QoSProfile(depth=2, reliability=state.reliability, durability=state.durability)
+    pubs = {cam: {k: node.create_publisher(Image if k in ("left", "right") else CameraInfo, t, images if k in ("left", "right") else latched) for k, t in t_.items()} for cam, t_ in topics.items()}
+
+    def stamp(msg, t):
+        msg.header.stamp = convert.time_msg(t)
+        return msg
+
+    def shutdown():
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+    return pubs, Image, CameraInfo, convert, stamp, shutdown
+
+
+def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t, tips, events, stop_event, ready, failed, ros=1) -> None:
     """The camera process: render the workflow's scene for each camera at ``fps`` (wall)."""
     import queue
 
     import numpy as np
 
     try:
-        import rospy
-        from sensor_msgs.msg import CameraInfo, Image
-
         from spm.geometry import Pose
         from spm.plan.validate import validate_file
 
         from spm_builtins.backends.dvrk.pacing import WallPacer
-        from spm_builtins.backends.dvrk.ros1 import convert
         from spm_builtins.backends.dvrk.sim.world import SimWorld
 
         wf = validate_file(workflow, backend="dvrk")
         world = SimWorld(wf.setup, wf.scene, seed, marker_arm)
-        rospy.init_node("dvrk_sim_cameras", disable_signals=True, disable_rostime=True)
-        pubs = {cam: {k: rospy.Publisher(t, Image if k in ("left", "right") else CameraInfo, queue_size=2, latch=k.endswith("info")) for k, t in t_.items()} for cam, t_ in topics.items()}
+        pubs, Image, CameraInfo, convert, stamp, shutdown = (_ros2_camera_node if ros == 2 else _ros1_camera_node)(topics)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which names it
         failed.put(f"{type(exc).__name__}: {exc}")
         return
-
-    def stamp(msg, t):
-        msg.header.stamp = rospy.Time.from_sec(t)
-        return msg
 
     def update_tips() -> None:
         for k, arm in enumerate(arms):
@@ -121,4 +160,4 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
             break
     if truth_out:
         Path(truth_out).write_text(json.dumps({"frames": frames, "dissections": world.dissections, "exposure": world.exposure()}, indent=1))
-    rospy.signal_shutdown("dvrk-sim cameras stopped")
+    shutdown()

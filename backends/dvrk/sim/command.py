@@ -61,6 +61,7 @@ class DvrkSim(Command):
             help="real-time priority (SCHED_FIFO, 1-99) of the arm node, as the dVRK console's control loop; 0: none (default 10; "
             "needs root or CAP_SYS_NICE, else a warning and --nice alone: on a loaded machine the state may then be late)",
         )
+        p.add_argument("--ros", type=int, choices=(1, 2), default=None, help="ROS 1 (a master, ROS_MASTER_URI) or ROS 2 (rclpy, make ros2; ROS_DOMAIN_ID); default: the workflow's setup.backends.dvrk.ros, else $ROS_VERSION, else 1")
         p.add_argument("--duration-s", type=float, help="stop after this many wall seconds")
 
     def run(self, args: argparse.Namespace) -> int:
@@ -78,7 +79,7 @@ class DvrkSim(Command):
             triggers = [faults.parse(f) for f in args.fault]
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        cameras, truth, camera_topics, version = None, {}, {}, args.dvrk_version
+        cameras, truth, camera_topics, version, ros = None, {}, {}, args.dvrk_version, args.ros
         common = dict(move_speed_m_s=args.move_speed_mm_s / 1000.0, angular_speed_rad_s=math.radians(args.angular_speed_deg_s), homing_s=args.homing_s, engage_s=args.engage_s, ready=not args.disabled)
         no_tool = {a.lower() for a in args.no_tool}
         psms = {}
@@ -86,6 +87,7 @@ class DvrkSim(Command):
             wf = self._workflow(args.scene)
             opts = wf.backend_options
             version = version or opts.dvrk_version
+            ros = ros or (None if opts.ros is None and opts.transport is None else int(opts.transport_name()[-1]))
             for arm, cfg in wf.setup.arms.items():
                 ns = opts.namespace(arm)
                 tool = arm not in no_tool and ns.strip("/").lower() not in no_tool
@@ -114,20 +116,24 @@ class DvrkSim(Command):
             cp_message = DvrkOptions(dvrk_version=version or "2.2").cp_message()
         except Exception:  # noqa: BLE001 - pydantic's message names the pattern
             raise UsageError(f"--dvrk-version {version!r}: expected 2.N") from None
-        from spm_builtins.backends.dvrk.ros1.node import import_ros
-
-        from spm_builtins.backends.dvrk.sim.node import SimNode
-
+        ros = ros or int(DvrkOptions().transport_name()[-1])  # $ROS_VERSION, else 1
         log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
         try:
-            import_ros()
-            from spm_builtins.backends.dvrk.ros1.node import check_master
+            if ros == 2:
+                from spm_builtins.backends.dvrk.ros2.env import activate
+                from spm_builtins.backends.dvrk.ros2.sim_node import Ros2SimNode as SimNode
 
-            check_master()
+                activate()
+            else:
+                from spm_builtins.backends.dvrk.ros1.node import check_master, import_ros
+                from spm_builtins.backends.dvrk.sim.node import SimNode
+
+                import_ros()
+                check_master()
             if camera_topics:
                 from spm_builtins.backends.dvrk.sim.cameras import CameraProcess
 
-                cameras = CameraProcess(args.scene, list(psms), camera_topics, args.fps, args.seed, args.marker, args.truth_out)
+                cameras = CameraProcess(args.scene, list(psms), camera_topics, args.fps, args.seed, args.marker, args.truth_out, ros=ros)
                 try:
                     cameras.start()
                 except RuntimeError as exc:
@@ -147,7 +153,7 @@ class DvrkSim(Command):
         previous = {s: signal.signal(s, lambda *_: node.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
         arms = ", ".join(f"{k} on {ns}" for k, (ns, _p) in psms.items())
         cams = ", ".join(f"{c} on {t['left']} / {t['right']}" for c, t in camera_topics.items()) or "none"
-        log(f"dvrk-sim: serving {arms} (dVRK {version or '2.2'}, {'PoseStamped' if cp_message == 'pose' else 'TransformStamped'}); cameras: {cams}; rate {args.rate:g}x")
+        log(f"dvrk-sim: serving {arms} (ROS {ros}, dVRK {version or '2.2'}, {'PoseStamped' if cp_message == 'pose' else 'TransformStamped'}); cameras: {cams}; rate {args.rate:g}x")
         try:
             node.run(args.duration_s)
         finally:

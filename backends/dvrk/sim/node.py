@@ -83,7 +83,7 @@ class SimNode:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, Empty, String
 
-        self.m = {"cp": PoseStamped if self.cp_message == "pose" else TransformStamped, "js": JointState, "Bool": Bool, "String": String}
+        self.m = {"cp": PoseStamped if self.cp_message == "pose" else TransformStamped, "js": JointState, "Bool": Bool, "String": String, "OperatingState": OperatingState()}
         P = self._publisher
         self.clock_pub = P("/clock", Clock)
         self.Clock = Clock
@@ -206,8 +206,12 @@ class SimNode:
                 self.log(f"dvrk-sim: {trig.kind} on {key} at its move command {trig.at_command}")
 
     # -- publishing ------------------------------------------------------------------------
+    def _time_msg(self, t_s: float):
+        """The middleware's time message of ``t_s`` (ROS 1: rospy.Time)."""
+        return self.rospy.Time.from_sec(t_s)
+
     def _stamp(self, msg, t: float | None = None):
-        msg.header.stamp = self.rospy.Time.from_sec(self.sim_t if t is None else t)
+        msg.header.stamp = self._time_msg(self.sim_t if t is None else t)
         return msg
 
     def _flush(self, key: str) -> None:
@@ -216,7 +220,7 @@ class SimNode:
         pubs = self.pubs[key]
         for topic, value in psm.outbox:
             if topic == "operating_state":
-                msg = self._stamp(OperatingState()(), 0.0 if psm.unstamped else None)
+                msg = self._stamp(self.m["OperatingState"](), 0.0 if psm.unstamped else None)
                 msg.state, msg.is_homed, msg.is_busy = psm.state.value, psm.is_homed, psm.is_busy
                 pubs["operating_state"].publish(msg)
             elif topic == "goal_reached":
@@ -240,7 +244,7 @@ class SimNode:
         pubs["jaw/setpoint_js"].publish(self._stamp(js(position=[st["jaw_setpoint"]]), t))
 
     def _publish_clock(self) -> None:
-        self.clock_pub.publish(self.Clock(clock=self.rospy.Time.from_sec(self.sim_t)))
+        self.clock_pub.publish(self.Clock(clock=self._time_msg(self.sim_t)))
 
     # -- loops ---------------------------------------------------------------------------------
     def _tick(self) -> None:
