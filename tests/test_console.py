@@ -1,7 +1,7 @@
 """The surgeon's console (``spm run --console``) driven in a real headless Chromium (Debian's, through
 Playwright): the token, one commanding page, the line marked on the live image (and refused with
-the reason, then marked again), a hand-over confirmed, pause and resume, stop mid-run and its safe
-stop in the record. The run is the real CLI in a subprocess on the dry-run backend."""
+the reason, then marked again), a hand-over confirmed, pause and resume, stop mid-penetration and its
+safe stop in the record, and the line marked again after the scene jumped too far to track it. The run is the real CLI in a subprocess on the dry-run backend."""
 
 from __future__ import annotations
 
@@ -250,6 +250,44 @@ def test_console_refuses_a_bad_line_then_stop_mid_penetration_is_the_safe_stop(b
     summary = json.loads((run.out / "summary.json").read_text())
     assert summary["status"] == "aborted"
     assert next(s for s in summary["subtasks"] if s["id"] == "inspect_critical_view")["status"] == "skipped"
+
+
+JUMP_MM = 20
+"""The scene's jump between the first and the second frame of the dissection (captures 2 and 3: the
+retraction's grasp frame is capture 1): 20 mm at 350 mm is 69 px, too far to track (25 px)."""
+JUMPED_LINE = [(u + round(1200 * JUMP_MM / 350), v) for u, v in GOOD_LINE]
+
+
+def test_console_re_marks_the_line_after_a_jump_too_large_to_track(browser, tmp_path):
+    path = small_workflow(tmp_path)
+    path.write_text(path.read_text().replace("      seed: 7\n", f"      seed: 7\n      motion: {{shift_mm: [{JUMP_MM}, 0, 0], from_capture: 3, until_capture: 3}}\n", 1))
+    run = ConsoleRun(path, tmp_path / "run")
+    try:
+        page = browser.new_page()
+        page.goto(run.url)
+        for subtask in ("dock_robot", "identify_calot"):
+            _confirm_hand_over(page, subtask)
+        _mark(page, "grasp_point", [GRASP])
+        _mark(page, "line", GOOD_LINE)
+        page.wait_for_function("() => document.getElementById('mark-problem').textContent.includes('mark the line again')", timeout=30_000)
+        assert "jumped" in page.inner_text("#mark-problem") and "track_max_jump_px 25" in page.inner_text("#mark-problem")
+        assert "mark the line again" in page.inner_text("#faults")
+        _mark(page, "line", JUMPED_LINE)
+        page.wait_for_selector("#mark", state="hidden")
+        _confirm_hand_over(page, "inspect_critical_view")
+        page.wait_for_selector("#run-status[data-status]", timeout=60_000)
+        assert page.get_attribute("#run-status", "data-status") == "succeeded", page.inner_text("#run-status")
+        code, err = run.wait()
+    finally:
+        run.kill()
+    assert code == 0, err
+    evs = events(run.out)
+    lost = next(e for e in evs if e["type"] == "line_lost")
+    marks = [e for e in evs if e["type"] == "operator_mark" and e["kind"] == "line"]
+    assert len(marks) == 2 and marks[0]["seq"] < lost["seq"] < marks[1]["seq"]
+    assert marks[1]["pixels"][0] == pytest.approx(list(JUMPED_LINE[0]), abs=1) and marks[1]["frame"] != marks[0]["frame"]
+    later = [e for e in evs if e["type"] == "perception" and e["seq"] > marks[1]["seq"]]
+    assert later and later[0]["status"] == "ok" and later[0]["profile_px"][0][0] > JUMPED_LINE[0][0] - 5, "perception reads along the new mark"
 
 
 def test_operator_marks_need_the_console_and_a_console_refuses_yes(tmp_path):

@@ -83,6 +83,7 @@ class PhantomCamera:
         from spm_builtins.backends.phantom import render
 
         _next_frame(self, timeout_s)
+        self.phantom.before_capture()  # the scene's motion between captures (setup.scene.phantom.motion)
         frame = render(self.phantom, self.rig, self.rng)
         meta = {"ground_truth": frame}
         if self.marker is not None:  # the pair's ground truth stays the phantom's; the marker's is its own

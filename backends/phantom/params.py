@@ -14,9 +14,9 @@ import numpy as np
 from annotated_types import Len
 from pydantic import AfterValidator, Field, model_validator
 
+from spm.model.workflow import StrictModel
 from spm_builtins.backends.phantom.geometry import arc_through, rotation_matrix
 from spm_builtins.backends.phantom.photos import TEXTURES
-from spm.model.workflow import StrictModel
 
 Vec2 = Annotated[list[float], Len(2, 2)]
 Seed = Annotated[int, Field(ge=0)]
@@ -58,7 +58,7 @@ class LineParams(StrictModel):
     quarter of the chord (an arc of at most 106 deg). 0: straight (:class:`~spm_builtins.backends.phantom.geometry.Segment`)."""
 
     @model_validator(mode="after")
-    def _length(self) -> "LineParams":
+    def _length(self) -> LineParams:
         chord = math.dist(self.start_mm, self.end_mm)
         if chord < 5.0:
             raise ValueError("the dissection line must be at least 5 mm long")
@@ -93,6 +93,36 @@ class DissectionParams(StrictModel):
     """A dissection off the groove (beyond its half width) counts less: Gaussian fall-off of this sigma."""
 
 
+class PhantomMotion(StrictModel):
+    """Scene motion between captures (``setup.scene.phantom.motion``): the tissue drifting under a
+    still camera and still arms (breathing, a retraction that gives), so that following the
+    operator's marks from frame to frame can be tested.
+
+    Before each capture from ``from_capture`` to ``until_capture`` (counted over every camera that
+    renders the phantom; the first capture is 1, and shows the scene as the params place it), the
+    phantom is shifted by ``shift_mm`` (camera frame: x right, y down, z away from the camera) and
+    turned by ``turn_deg`` about the viewing axis (camera z) through its centre (positive: clockwise
+    in the image, as ``rotation_deg``). The arms' mounts and the hand-eye transforms stay as they
+    are: only the tissue moves."""
+
+    shift_mm: Annotated[list[Annotated[float, Field(ge=-100, le=100)]], Len(3, 3)] = [0.0, 0.0, 0.0]
+    turn_deg: float = Field(0.0, ge=-90, le=90)
+    from_capture: int = Field(2, ge=2, le=1_000_000)
+    """The first capture that sees the phantom moved (2: it moves between the first and the second)."""
+    until_capture: int | None = Field(None, ge=2, le=1_000_000)
+    """The last capture before which it moves (None: it never stops)."""
+
+    @model_validator(mode="after")
+    def _range(self) -> PhantomMotion:
+        if self.until_capture is not None and self.until_capture < self.from_capture:
+            raise ValueError(f"until_capture {self.until_capture} is before from_capture {self.from_capture}: the phantom would never move")
+        return self
+
+    def moves_before(self, capture: int) -> bool:
+        """Whether the phantom moves just before capture number ``capture`` (1-based)."""
+        return capture >= self.from_capture and (self.until_capture is None or capture <= self.until_capture)
+
+
 class PhantomParams(StrictModel):
     """Two silicone layers joined along a dissection line; the top layer retracted so a groove is open."""
 
@@ -125,9 +155,12 @@ class PhantomParams(StrictModel):
     texel_mm: float = Field(0.2, ge=0.05, le=0.5)
     """Resolution of the texture and of the height field."""
     seed: Seed = 0
+    motion: PhantomMotion | None = None
+    """Scene motion between captures (None: the phantom stays where it is); the dry-run backend
+    simulates it (see :class:`PhantomMotion`)."""
 
     @model_validator(mode="after")
-    def _consistent(self) -> "PhantomParams":
+    def _consistent(self) -> PhantomParams:
         w, h = self.size_mm
         if not (20 <= w <= 300 and 20 <= h <= 300):
             raise ValueError(f"size_mm {self.size_mm}: each side must be in [20, 300] mm")
@@ -197,7 +230,7 @@ class StereoRigParams(StrictModel):
     seed: Seed = 0
 
     @model_validator(mode="after")
-    def _size(self) -> "StereoRigParams":
+    def _size(self) -> StereoRigParams:
         w, h = self.image_size_px
         if not (16 <= w <= 4096 and 16 <= h <= 4096):
             raise ValueError(f"image_size_px {self.image_size_px}: each side must be in [16, 4096]")

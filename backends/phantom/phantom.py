@@ -7,6 +7,7 @@ phantom plane ``(u, v)`` in mm from its centre, ``w`` into the phantom).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,6 +40,10 @@ class Phantom:
         uu, vv = np.meshgrid(self.grid.u_mm, self.grid.v_mm)
         self._s_texel, self._r_texel = (a.astype(np.float32) for a in self.segment.coordinates(uu, vv))
         self._cache: dict[str, tuple[int, object]] = {}
+        self.captures = 0
+        """Captures counted by :meth:`before_capture` (the scene motion's clock)."""
+        self.moves = 0
+        """How many times the phantom has moved (:meth:`move`)."""
 
     # -- the true state -------------------------------------------------------------------------
 
@@ -85,6 +90,24 @@ class Phantom:
         (see :meth:`GrooveState.dissect`)."""
         s, r = self.line_position(at)
         return self.groove.dissect(s, r, jaw_open_deg, jaw_length_mm)
+
+    def move(self, shift_mm: Sequence[float], turn_deg: float = 0.0) -> None:
+        """Move the phantom in the camera frame: turn it by ``turn_deg`` about the viewing axis
+        (camera z) through its centre (positive: clockwise in the image, as ``rotation_deg``), then
+        shift it by ``shift_mm`` (x, y, z). The groove and the texture move with it; the fields the
+        renderer caches in the camera's view are made again."""
+        a = math.radians(turn_deg)
+        turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        self.pose = PlanePose(turn @ self.pose.rotation, self.pose.origin_mm + np.asarray(shift_mm, float))
+        self._cache = {key: hit for key, hit in self._cache.items() if hit[0] == -1}  # the static ones are in the plane's own frame
+        self.moves += 1
+
+    def before_capture(self) -> None:
+        """Count a capture of the phantom; apply ``params.motion`` if it is due before this one."""
+        self.captures += 1
+        motion = self.params.motion
+        if motion is not None and motion.moves_before(self.captures):
+            self.move(motion.shift_mm, motion.turn_deg)
 
     def nearest_depth_mm(self) -> float:
         """Depth (camera z, mm) of the phantom's nearest corner: where a calibration target may go."""

@@ -38,6 +38,9 @@ class PyBulletBackend:
         scene = scene if scene is not None else SceneSpec()
         if scene.phantom is None:
             raise BackendError("setup.scene.phantom: the pybullet backend simulates the phantom; it cannot be null")
+        if scene.phantom.motion is not None:
+            raise BackendError("setup.scene.phantom.motion: the pybullet backend does not move its physical phantom (its layers, fibres and "
+                               "grasped flap) between captures; scene motion is simulated by the dry-run backend")
         missing = [name for name in setup.arms if scene.mount(name) is None]
         if missing:
             raise BackendError(f"setup.scene.arms: no mount for arm(s) {', '.join(missing)} (only psm1 and psm2 have default mounts)")
