@@ -39,7 +39,8 @@ band around the line (``roi_only``, the default); experiment 1 also runs StereoP
 frame to measure depth over the whole plane.
 
 How to run
-    .venv/bin/python bench/accuracy.py            # tables on stderr, one JSON object on stdout
+    .venv/bin/python bench/accuracy.py            # tables on stderr (and in docs/benchmarks.md), JSON on stdout
+    .venv/bin/python bench/accuracy.py --no-docs  # the same, docs/benchmarks.md left as it is
     .venv/bin/python bench/accuracy.py --quick    # fewer seeds in experiments 1-4
     .venv/bin/python bench/accuracy.py --only worlds --renderers raycast   # the worlds, one renderer
     .venv/bin/python bench/accuracy.py --out DIR --only depth,targets
@@ -63,6 +64,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _docs
 from _common import (
     PALETTE,
     Chart,
@@ -822,7 +824,7 @@ def exp_worlds(seeds: int, renderers: tuple[str, ...], fit: bool, out: Path, fir
     for i, case in enumerate(grid):
         rows.append(_worlds.run_case(case))
         if (i + 1) % 50 == 0:
-            print(f"   worlds: {i + 1}/{len(grid)} cases", file=sys.stderr)
+            _docs.progress(f"   worlds: {i + 1}/{len(grid)} cases")
     _worlds.print_tables(rows)
     result = {"splits": {k: list(v) for k, v in splits.items()}, "renderers": list(renderers), "rigs": [r.name for r in _worlds.RIGS],
               "cases": rows, "summary": {split: _worlds.summarise([r for r in rows if r["split"] == split]) for split in splits},
@@ -927,6 +929,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world-first-seed", type=int, default=0, help="worlds: the first seed (cases never run before: phantoms, crops and clicks no one has looked at)")
     ap.add_argument("--world-split", choices=("tune", "held_out"), help="worlds: one texture split only")
     ap.add_argument("--fit-error-model", action="store_true", help="worlds: fit the expected-error weights on the tune split and print them")
+    _docs.add_docs_arguments(ap)
+    argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     only = [x.strip() for x in args.only.split(",") if x.strip()]
     bad = [x for x in only if x not in EXPERIMENTS]
@@ -951,16 +955,17 @@ def main(argv: list[str] | None = None) -> int:
         "worlds": lambda: exp_worlds(args.world_seeds or 1, tuple(x.strip() for x in args.renderers.split(",") if x.strip()),
                                      args.fit_error_model, args.out, args.world_first_seed, args.world_split),
     }
-    for name in EXPERIMENTS:
-        if name in only:
-            t = time.perf_counter()
-            results[name] = runners[name]()
-            timings[name] = round(time.perf_counter() - t, 2)
-    gl = goals(results)
-    table("goals", ["goal", "ours", "paper", "met"], [[x["goal"], x["ours"], x["paper"], "met" if x["met"] else "MISSED"] for x in gl])
-    total, cpu = time.perf_counter() - t_all, time.process_time() - cpu_all
-    print(f"\nruntime {total:.1f} s wall, {cpu:.1f} s CPU ({', '.join(f'{k} {v:.1f} s' for k, v in timings.items())}); figures in {args.out}", file=sys.stderr)
-    sys.stderr.flush()
+    with _docs.BenchSection("accuracy", "accuracy.py", argv, args.docs, enabled=not (args.json_only or args.no_docs)):
+        for name in EXPERIMENTS:
+            if name in only:
+                t = time.perf_counter()
+                results[name] = runners[name]()
+                timings[name] = round(time.perf_counter() - t, 2)
+        gl = goals(results)
+        table("goals", ["goal", "ours", "paper", "met"], [[x["goal"], x["ours"], x["paper"], "met" if x["met"] else "MISSED"] for x in gl])
+        total, cpu = time.perf_counter() - t_all, time.process_time() - cpu_all
+        print(f"\nruntime {total:.1f} s wall, {cpu:.1f} s CPU ({', '.join(f'{k} {v:.1f} s' for k, v in timings.items())}); figures in {args.out}", file=sys.stderr)
+        sys.stderr.flush()
     report = {
         "benchmark": "accuracy vs ground truth (Elek et al. 2017 experiments)",
         "quick": args.quick,

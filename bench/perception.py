@@ -16,7 +16,10 @@ What it measures
 
 How to run
     make bench
-    .venv/bin/python bench/perception.py [--frames 30] [--json-only]
+    .venv/bin/python bench/perception.py [--frames 30] [--json-only] [--no-docs]
+
+The tables go to stderr and into this benchmark's section of docs/benchmarks.md (not with
+--json-only or --no-docs); the JSON to stdout.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+import _docs  # bench/ is on sys.path: this file runs as a script
 from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_1200
 from spm_builtins.backends.phantom.worlds import phantom_for_rig
@@ -133,12 +137,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=30, help="frames per setup (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true")
+    _docs.add_docs_arguments(ap)
     args = ap.parse_args()
     results = []
-    for setup in SETUPS:
-        results.append(measure(setup, args.frames))
-        if not args.json_only:
-            report(results[-1])
+    with _docs.BenchSection("perception", "perception.py", sys.argv[1:], args.docs, enabled=not (args.json_only or args.no_docs)):
+        for setup in SETUPS:
+            results.append(measure(setup, args.frames))
+            if not args.json_only:
+                report(results[-1], sys.stderr)
     print(json.dumps({"setups": results}, indent=2))
     return 0
 

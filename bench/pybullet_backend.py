@@ -22,7 +22,10 @@ What it measures (all in one run, so the machine's load is shared by backend and
 
 How to run
     make bench
-    .venv/bin/python bench/pybullet_backend.py [--json-only] [--no-scenario]
+    .venv/bin/python bench/pybullet_backend.py [--json-only] [--no-scenario] [--no-docs]
+
+The tables go to stderr and into this benchmark's section of docs/benchmarks.md (not with
+--json-only or --no-docs); the JSON to stdout.
 """
 
 from __future__ import annotations
@@ -50,6 +53,9 @@ _spec = importlib.util.spec_from_file_location("_common", HERE / "_common.py")
 _common = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_common)
 rounded, table = _common.rounded, _common.table
+_spec = importlib.util.spec_from_file_location("_docs", HERE / "_docs.py")
+_docs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_docs)
 
 from pybullet_support import enabled, make_backend, to_base  # noqa: E402
 
@@ -230,7 +236,16 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--renders", type=int, default=10)
     ap.add_argument("--variants", type=int, default=6, help="randomised scenarios of bench/scenario.py to run on pybullet (0: none)")
+    _docs.add_docs_arguments(ap)
     args = ap.parse_args()
+    with _docs.BenchSection("pybullet_backend", "pybullet_backend.py", sys.argv[1:], args.docs, enabled=not (args.json_only or args.no_docs)):
+        summary = measure_and_print(args)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def measure_and_print(args: argparse.Namespace) -> dict:
+    """Run the measurements ``args`` ask for; print their tables on stderr unless ``--json-only``."""
     import pybullet
 
     summary = {"machine": {"python": platform.python_version(), "pybullet_api": pybullet.getAPIVersion(), "cpus": __import__("os").cpu_count()}}
@@ -265,8 +280,7 @@ def main() -> int:
             for v in summary["variants"]:
                 if v["pybullet"]["status"] != "succeeded":
                     print(f"  #{v['index']} pybullet {v['pybullet']['status']}: {v['pybullet']['reason']}", file=sys.stderr)
-    print(json.dumps(summary, indent=2))
-    return 0
+    return summary
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ What it measures
     The target is at most 100 ms per stereo pair (median) for ``static`` and ``dissected``.
 
 How to run
-    .venv/bin/python bench/render.py                 # table on stderr, one JSON object on stdout
+    .venv/bin/python bench/render.py                 # table on stderr (and in docs/benchmarks.md), JSON on stdout
+    .venv/bin/python bench/render.py --no-docs       # the same, docs/benchmarks.md left as it is
     .venv/bin/python bench/render.py --json-only
     .venv/bin/python bench/render.py --repeat 30 --textures tissue,specular
 
@@ -36,6 +37,7 @@ import time
 import cv2
 import numpy as np
 
+import _docs  # bench/ is on sys.path: this file runs as a script
 from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams
 from spm_builtins.backends.phantom.renderer import StereoRenderer
 
@@ -107,16 +109,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--textures", default=",".join(TEXTURES), help="comma-separated textures (default: %(default)s)")
     ap.add_argument("--repeat", type=int, default=20, help="renders per measurement (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON object (no table)")
+    _docs.add_docs_arguments(ap)
+    argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     textures = [t.strip() for t in args.textures.split(",") if t.strip()]
     if not textures or any(t not in TEXTURES for t in textures):
         ap.error(f"--textures takes some of {', '.join(TEXTURES)}")
     if args.repeat < 2:
         ap.error("--repeat must be at least 2")
-    report = run(textures, args.repeat)
-    if not args.json_only:
-        print(table(report), file=sys.stderr)
-        sys.stderr.flush()
+    with _docs.BenchSection("render", "render.py", argv, args.docs, enabled=not (args.json_only or args.no_docs)):
+        report = run(textures, args.repeat)
+        if not args.json_only:
+            print(table(report), file=sys.stderr)
+            sys.stderr.flush()
     print(json.dumps(report, indent=2))
     return 0
 

@@ -21,8 +21,8 @@ What it measures
     shared cores other jobs take CPU from the 2-worker and Ray runs.
 
 How to run
-    .venv/bin/python bench/sweep.py               # table on stderr, JSON on stdout
-    .venv/bin/python bench/sweep.py -n 8 --no-ray
+    .venv/bin/python bench/sweep.py               # table on stderr (and in docs/benchmarks.md), JSON on stdout
+    .venv/bin/python bench/sweep.py -n 8 --no-ray --no-docs   # a quick look, docs/benchmarks.md left as it is
 
 The exit code is 0 whether or not the goals are met (a benchmark, not a test).
 """
@@ -47,6 +47,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT / "tests"))
 import _common  # noqa: E402
+import _docs  # noqa: E402
 from sweep_support import write_spec  # noqa: E402 - the tests' small SPEC
 
 GOAL_SCALING = 1.8
@@ -111,7 +112,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=4, help="dissection iterations per sample (max_iterations)")
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--json-only", action="store_true")
+    _docs.add_docs_arguments(ap)
+    argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
+    with _docs.BenchSection("sweep", "sweep.py", argv, args.docs, enabled=not (args.json_only or args.no_docs)):
+        report = measure_and_print(args)
+    json.dump(report, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
+def measure_and_print(args: argparse.Namespace) -> dict:
+    """Time the pool of 1 and 2 workers and Ray; print the table on stderr unless ``--json-only``; the report."""
     from spm.sweep.executors import PoolExecutor, RayExecutor
     from spm.sweep.spec import load_spec
 
@@ -123,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         for workers in (1, 2):
             results[f"pool_{workers}"] = measure(spec, PoolExecutor(workers), work / f"pool{workers}")
             if not args.json_only:
-                print(f"  pool of {workers}: {results[f'pool_{workers}']}", file=sys.stderr, flush=True)
+                _docs.progress(f"  pool of {workers}: {results[f'pool_{workers}']}")
         if not args.no_ray:
             cluster = LocalRay()
             try:
@@ -132,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 cluster.stop()
             if not args.json_only:
-                print(f"  ray: {results['ray_2']}", file=sys.stderr, flush=True)
+                _docs.progress(f"  ray: {results['ray_2']}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     load["after"] = os.getloadavg()
@@ -157,9 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ray start: {results['ray_2']['ray_start_s']} s (once, not in the Ray figures)", file=sys.stderr)
         for g in goals:
             print(f"  [{'met' if g['met'] else 'MISSED'}] {g['goal']}: {g['value']}", file=sys.stderr)
-    json.dump({"config": {"samples": args.samples, "iterations": args.iterations, "python": platform.python_version(), "cpus": os.cpu_count(), "load_average": load}, "results": results, "goals": goals}, sys.stdout, indent=1)
-    sys.stdout.write("\n")
-    return 0
+    return {"config": {"samples": args.samples, "iterations": args.iterations, "python": platform.python_version(), "cpus": os.cpu_count(), "load_average": load}, "results": results, "goals": goals}
 
 
 if __name__ == "__main__":

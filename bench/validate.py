@@ -31,8 +31,9 @@ What it measures
     first and is not timed, so that loading the plugins is not charged to the smallest size.
 
 How to run
-    make bench
-    .venv/bin/python bench/validate.py                # table on stderr, one JSON object on stdout
+    make bench                                        # also writes the table into docs/benchmarks.md
+    .venv/bin/python bench/validate.py                # table on stderr (and in docs/benchmarks.md), JSON on stdout
+    .venv/bin/python bench/validate.py --no-docs      # the same, docs/benchmarks.md left as it is
     .venv/bin/python bench/validate.py --json-only    # JSON only
     .venv/bin/python bench/validate.py --sizes 10,1000 --repeat 7 --startup-repeat 9
 
@@ -392,6 +393,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="runs per size (default: %(default)s)")
     ap.add_argument("--startup-repeat", type=int, default=7, help="runs of each process for start-up, 0 to skip (default: %(default)s)")
     ap.add_argument("--json-only", action="store_true", help="print only the JSON object (no table)")
+    import _docs  # here, not at the top: tests load this file by path, without bench/ on sys.path
+
+    _docs.add_docs_arguments(ap)
+    argv = sys.argv[1:] if argv is None else argv
     args = ap.parse_args(argv)
     try:
         sizes = [int(s.replace("_", "")) for s in args.sizes.split(",") if s.strip()]
@@ -400,10 +405,11 @@ def main(argv: list[str] | None = None) -> int:
     if not sizes or min(sizes) < 1 or args.repeat < 1 or args.startup_repeat < 0:
         ap.error("sizes and --repeat must be positive, --startup-repeat at least 0")
 
-    report = run(sizes, args.repeat, args.startup_repeat)
-    if not args.json_only:
-        print(table(report), file=sys.stderr)
-        sys.stderr.flush()
+    with _docs.BenchSection("validate", "validate.py", argv, args.docs, enabled=not (args.json_only or args.no_docs)):
+        report = run(sizes, args.repeat, args.startup_repeat)
+        if not args.json_only:
+            print(table(report), file=sys.stderr)
+            sys.stderr.flush()
     print(json.dumps(report, indent=2))
     return 0
 
