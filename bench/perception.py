@@ -31,16 +31,16 @@ import sys
 import time
 from dataclasses import dataclass
 
+import _docs  # bench/ is on sys.path: this file runs as a script
 import cv2
 import numpy as np
 
-import _docs  # bench/ is on sys.path: this file runs as a script
-from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
-from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_1200
-from spm_builtins.backends.phantom.worlds import phantom_for_rig
 from spm.perception.calibration import StereoCalibration
 from spm.perception.disparity import matcher
 from spm.perception.params import DisparityParams, StereoParams
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
+from spm_builtins.backends.phantom.rig import LAPAROSCOPE_RIG, PAPER_RIG_1200
+from spm_builtins.backends.phantom.worlds import phantom_for_rig
 from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams
 from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams, DissectionPipeline, disparity_range
 

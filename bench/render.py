@@ -34,10 +34,10 @@ import statistics
 import sys
 import time
 
+import _docs  # bench/ is on sys.path: this file runs as a script
 import cv2
 import numpy as np
 
-import _docs  # bench/ is on sys.path: this file runs as a script
 from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams
 from spm_builtins.backends.phantom.renderer import StereoRenderer
 
@@ -97,7 +97,7 @@ def table(report: dict) -> str:
         "| --- | ---: | ---: | ---: | ---: | :---: |",
     ]
     for r in report["results"]:
-        cell = lambda k: f"{r[k + '_median_ms']:.1f} ({r[k + '_best_ms']:.1f})"  # noqa: E731
+        cell = lambda k: f"{r[k + '_median_ms']:.1f} ({r[k + '_best_ms']:.1f})"
         lines.append(f"| {r['texture']} | {cell('create')} | {cell('first')} | {cell('static')} | {cell('dissected')} | {'met' if r['meets_target'] else 'NOT met'} |")
     lines.append("")
     lines.append("verdict: " + ("every texture within the target" if report["all_meet_target"] else "target NOT met for some texture"))

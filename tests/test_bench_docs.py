@@ -92,8 +92,12 @@ def test_a_real_benchmark_run_replaces_only_its_own_section(tmp_path):
     assert re.search(r"\d+ CPUs, load average [\d.]+ before and [\d.]+ after", section)
     printed_table = [line for line in done.stderr.splitlines() if line.startswith("| tissue |")]
     assert printed_table and printed_table[0] in section
-    outside = lambda text: re.sub(r"(render begin[^\n]*\n).*?(<!-- bench:render end)", r"\1\2", text, flags=re.DOTALL)  # noqa: E731
-    assert outside(written) == outside(page)
+    assert without_render_section(written) == without_render_section(page)
+
+
+def without_render_section(page: str) -> str:
+    """``page`` with the text between the render section's markers removed."""
+    return re.sub(r"(render begin[^\n]*\n).*?(<!-- bench:render end)", r"\1\2", page, flags=re.DOTALL)
 
 
 def test_no_docs_leaves_the_page_as_it_is(tmp_path):
