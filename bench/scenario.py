@@ -46,8 +46,27 @@ What it measures
     within 2 mm of the true line (the paper: 21 of 25 on the profile, misses <= 3 mm); < 10 s per
     scenario (validate + run, wall clock).
 
+Moving scene (``--moving``)
+    The tissue drifts between captures (``setup.scene.phantom.motion``): scenario i shifts by
+    ``MOTION_SHIFT_MM`` per capture in a direction drawn for it (in the image plane, camera x/y)
+    and turns by a per-capture angle drawn in +-``MOTION_TURN_DEG``, from the second capture to
+    capture ``MOTION_UNTIL_CAPTURE`` (then it rests: a drift of ~9 mm and up to ~5 deg in all).
+    Each scenario runs twice on the same motion:
+
+    * ``tracking on``: ``line: operator``: an in-process operator (the console's
+      :class:`~spm.console.operator.Operator`, no browser) clicks the true line ends in the frame
+      it is shown (+ the same click noise) when asked; between iterations the subtask tracks the
+      line by optical flow and asks again when the track is lost (``remarks`` counts those);
+    * ``tracking off``: the line's pixels fixed in the workflow as clicked on the first frame; the
+      profile is read there while the tissue moves away.
+
+    With an operator the moves are waited on in 20 ms slices (the stop may interrupt them): the
+    tracking-on runs pay that in CPU time. Dissection errors are taken in the phantom's own plane
+    at the time of each dissection (``tip_plane_mm``), so they are exact under motion.
+
 How to run
     .venv/bin/python bench/scenario.py               # 36 scenarios: table on stderr, JSON on stdout
+    .venv/bin/python bench/scenario.py --moving -n 6 # the moving scene, tracking on and off
     .venv/bin/python bench/scenario.py --quick       # 6 scenarios
     .venv/bin/python bench/scenario.py --json-only   # JSON only
     .venv/bin/python bench/scenario.py -n 12 --seed 3 --keep /tmp/records --fixed-mounts
@@ -90,6 +109,12 @@ REF_DISTANCE_MM = 350.0
 GOAL_SUCCESS = 0.98
 GOAL_LINE_MM = 2.0
 GOAL_WALL_S = 10.0
+MOTION_SHIFT_MM = 0.8
+"""The moving scene's shift per capture (mm, camera x/y plane; its direction drawn per scenario)."""
+MOTION_TURN_DEG = 0.4
+"""Bound of the moving scene's turn per capture (deg, drawn per scenario in +-this)."""
+MOTION_UNTIL_CAPTURE = 12
+"""The last capture before which the scene moves (11 moves: 8.8 mm and up to 4.4 deg in all)."""
 
 
 # ----------------------------------------------------------------------------- variants
@@ -124,6 +149,16 @@ def draw_scenarios(n: int, seed: int) -> list[dict]:
     return out
 
 
+def draw_motions(scenarios: list[dict], seed: int) -> None:
+    """Give each scenario its scene motion (``sc["motion"]``: a ``setup.scene.phantom.motion``),
+    from a generator of its own, so the static draw stays what it was."""
+    rng = np.random.default_rng([seed, 1])
+    for sc in scenarios:
+        heading = rng.uniform(0.0, 2.0 * math.pi)
+        shift = [round(MOTION_SHIFT_MM * math.cos(heading), 3), round(MOTION_SHIFT_MM * math.sin(heading), 3), 0.0]
+        sc["motion"] = {"shift_mm": shift, "turn_deg": round(float(rng.uniform(-MOTION_TURN_DEG, MOTION_TURN_DEG)), 3), "from_capture": 2, "until_capture": MOTION_UNTIL_CAPTURE}
+
+
 def true_line_px(phantom_params: dict, camera: dict) -> tuple[np.ndarray, np.ndarray]:
     """The true line's end points in the left image of the phantom as the run will first see it."""
     from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
@@ -142,8 +177,9 @@ def set_param(params: dict, dotted: str, value) -> None:
     params[last] = value
 
 
-def make_variant(base: dict, sc: dict, fixed_mounts: bool, overrides: dict | None = None) -> tuple[dict, dict]:
-    """The workflow document for scenario ``sc`` and what was set in it."""
+def make_variant(base: dict, sc: dict, fixed_mounts: bool, overrides: dict | None = None, mode: str = "static") -> tuple[dict, dict]:
+    """The workflow document for scenario ``sc`` and what was set in it. ``mode``: ``static``,
+    or the moving scene with ``tracking on`` (``line: operator``) or ``tracking off``."""
     doc = json.loads(json.dumps(base))  # a deep copy of plain data
     scene = doc["setup"]["scene"]
     scene["phantom"].update(texture=sc["texture"], rotation_deg=sc["rotation_deg"], distance_mm=sc["distance_mm"], seed=sc["phantom_seed"])
@@ -157,6 +193,10 @@ def make_variant(base: dict, sc: dict, fixed_mounts: bool, overrides: dict | Non
     noise = np.asarray(sc["click_noise_px"])
     clicks = [np.round(start + noise[0]).tolist(), np.round(end + noise[1]).tolist()]
     sub["params"]["line"] = {"start_px": clicks[0], "end_px": clicks[1]}
+    if mode != "static":
+        scene["phantom"]["motion"] = sc["motion"]  # the first capture sees it unmoved: the clicks above hold for it
+    if mode == "tracking on":
+        sub["params"]["line"] = "operator"
     sub["params"]["depth_range_mm"] = [d - DEPTH_MARGIN_MM[0], d + DEPTH_MARGIN_MM[1]]
     for dotted, value in (overrides or {}).items():
         set_param(sub["params"], dotted, value)
@@ -165,6 +205,8 @@ def make_variant(base: dict, sc: dict, fixed_mounts: bool, overrides: dict | Non
         "line_px": clicks,
         "depth_range_mm": sub["params"]["depth_range_mm"],
         "mounts_z_mm": {arm: m["position_mm"][2] for arm, m in scene["arms"].items()},
+        "mode": mode,
+        **({"motion": sc["motion"]} if mode != "static" else {}),
     }
     return doc, setting
 
@@ -225,15 +267,46 @@ class GroundTruthProbe:
         }
 
 
+class ClickingOperator:
+    """The operator of a ``tracking on`` run: a record listener that answers each line request of
+    the console's :class:`~spm.console.operator.Operator` at once with the true line ends in the
+    frame the request shows (the phantom has not moved since that capture) plus the scenario's
+    click noise, as a surgeon clicking on the page would."""
+
+    def __init__(self, operator, camera: dict, click_noise_px):
+        self.operator, self.camera, self.noise = operator, camera, np.asarray(click_noise_px, float)
+        self.engine = None
+        self.requests = 0
+
+    def __call__(self, event: dict) -> None:
+        if event["type"] != "operator_request" or event.get("kind") != "line":
+            return
+        from spm_builtins.backends.phantom import StereoRigParams, render
+
+        cam = self.camera
+        rig = StereoRigParams(image_size_px=list(cam["image_size_px"]), focal_px=cam["focal_px"], baseline_mm=cam["baseline_mm"])
+        line = render(self.engine.backend.phantom, rig).line_px
+        w, h = cam["image_size_px"]
+        points = [np.clip(np.round(end + noise), [0, 0], [w - 1, h - 1]).tolist() for end, noise in ((line[0], self.noise[0]), (line[-1], self.noise[1]))]
+        self.requests += 1
+        problem = self.operator.command("mark", "bench", request=event["request"], points=points)
+        if problem is not None:
+            raise RuntimeError(f"the bench's mark was refused: {problem}")
+
+
 def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dict[int, np.ndarray]) -> list[dict]:
+    """Each dissection of ``arm`` against the true line, in the phantom's plane as it was then
+    (``tip_plane_mm``: exact when the scene moves; camera-frame distances use the line points as
+    they were at the jaw opening, ``snapshots``, and at the end, carried into the plane)."""
     length = phantom.line_length_mm
-    end_line = phantom.line_points()[1]
+    end_line = phantom.pose.to_plane(phantom.line_points()[1])
     out = []
     for i, d in enumerate(dissections):
         if d["arm"] != arm:
             continue
         tip = np.asarray(d["tip_camera_mm"], float)
-        s, offset = phantom.line_position(tip)
+        tip_plane = np.asarray(d.get("tip_plane_mm", phantom.pose.to_plane(tip)), float)
+        s, offset = phantom.line_position(tip_plane[:2])
         beyond = max(0.0, -s, s - length)
         at_time = snapshots.get(i)
         out.append(
@@ -242,7 +315,7 @@ def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dic
                 "offset_mm": round(abs(offset), 3),
                 "line_mm": round(math.hypot(offset, beyond), 3),
                 "d3_mm": None if at_time is None else round(float(np.min(np.linalg.norm(at_time - tip, axis=1))), 3),
-                "d3_end_mm": round(float(np.min(np.linalg.norm(end_line - tip, axis=1))), 3),
+                "d3_end_mm": round(float(np.min(np.linalg.norm(end_line - tip_plane, axis=1))), 3),
                 "below_surface_mm": round(d["below_surface_mm"], 3),
                 "depth_before_mm": round(d["step"].depth_before_mm, 3),
                 "gain": round(d["step"].gain, 3),
@@ -251,13 +324,14 @@ def dissection_errors(phantom, dissections: list[dict], arm: str, snapshots: dic
     return out
 
 
-def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides: dict | None = None) -> dict:
+def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides: dict | None = None, mode: str = "static") -> dict:
+    from spm.console.operator import Operator
     from spm.diagnostics import WorkflowError
     from spm.plan.validate import validate_file
     from spm.run.engine import Engine
 
-    doc, setting = make_variant(base, sc, fixed_mounts, overrides)
-    folder = work / f"scenario_{sc['index']:03d}"
+    doc, setting = make_variant(base, sc, fixed_mounts, overrides, mode)
+    folder = work / f"scenario_{sc['index']:03d}" / mode.replace(" ", "_")
     folder.mkdir(parents=True)
     shutil.copytree(WORKFLOW.parent / "lib", folder / "lib")
     path = folder / "workflow.yaml"
@@ -277,8 +351,16 @@ def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides
     camera = doc["setup"]["cameras"][sub_spec["params"].get("camera", "stereo")]
     target_depth = next(s for s in wf.subtasks() if s.id == sub_id).plan_ctx.params.target_depth_mm
     snaps = GroundTruthProbe(arm, sub_id, camera, target_depth)
-    engine = Engine(wf, folder / "run", seed=sc["engine_seed"], listeners=[snaps])
+    listeners: list = [snaps]
+    operator = clicker = None
+    if mode == "tracking on":
+        operator = Operator()
+        clicker = ClickingOperator(operator, camera, sc["click_noise_px"])
+        listeners.append(clicker)
+    engine = Engine(wf, folder / "run", seed=sc["engine_seed"], listeners=listeners, operator=operator)
     snaps.engine = engine
+    if clicker is not None:
+        clicker.engine = engine
     c1 = time.process_time()
     result = engine.run()
     t2 = time.perf_counter()
@@ -312,7 +394,21 @@ def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides
         dissections=dissection_errors(phantom, backend.dissections, arm, snaps.before),
         other_dissections=sum(1 for d in backend.dissections if d["arm"] != arm),
     )
+    if mode != "static":
+        counts = _count_events(folder / "run", ("line_tracked", "line_lost"))
+        row.update(line_marks=clicker.requests if clicker else None, remarks=max(0, clicker.requests - 1) if clicker else None,
+                   line_tracked=counts["line_tracked"], line_lost=counts["line_lost"], scene_moves=phantom.moves)
     return row
+
+
+def _count_events(run_dir: Path, types: tuple[str, ...]) -> dict[str, int]:
+    counts = dict.fromkeys(types, 0)
+    with open(run_dir / "events.jsonl") as fh:
+        for line in fh:
+            kind = json.loads(line)["type"]
+            if kind in counts:
+                counts[kind] += 1
+    return counts
 
 
 def _last_perceived_exposure(run_dir: Path) -> float | None:
@@ -496,6 +592,42 @@ def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict
         print(f"  [{verdict}] {g['goal']}: {g['value']}", file=out)
 
 
+MOVING_MODES = ("tracking on", "tracking off")
+
+
+def moving_comparison(mode: str, rows: list[dict], agg: dict) -> dict:
+    """One mode's line of the moving-scene comparison."""
+    return {
+        "mode": mode,
+        "scenarios": agg["scenarios"],
+        "succeeded": agg["succeeded"],
+        "statuses": agg["statuses"],
+        "duct_exposed": agg["duct_exposed"],
+        "dissections": agg["dissections"],
+        "within_2mm": agg["within_2mm"],
+        "line_mm_median": agg["line_mm"].get("median"),
+        "line_mm_max": agg["line_mm"].get("max"),
+        "iterations_mean": agg["iterations_to_exposure"].get("mean"),
+        "line_tracked": sum(r.get("line_tracked") or 0 for r in rows),
+        "line_lost": sum(r.get("line_lost") or 0 for r in rows),
+        "remarks": sum(r.get("remarks") or 0 for r in rows) if mode == "tracking on" else None,
+        "wall_s_mean": agg["wall_s"].get("mean"),
+        "run_cpu_s_mean": agg["run_cpu_s"].get("mean"),
+    }
+
+
+def print_comparison(comparison: list[dict], config: dict, out=sys.stderr) -> None:
+    print(f"\nmoving scene: {config['motion_shift_mm_per_capture']:g} mm per capture (direction drawn per scenario), a turn in "
+          f"+-{config['motion_turn_deg_per_capture_max']:g} deg per capture, captures 2..{config['motion_until_capture']}", file=out)
+    table(
+        "tracking on against tracking off",
+        ["mode", "scenarios", "succeeded", "duct exposed", "dissections", "<=2mm", "median line mm", "max line mm", "mean iter", "tracked", "lost", "re-marks", "mean wall s", "mean cpu s"],
+        [[c["mode"], c["scenarios"], c["succeeded"], c["duct_exposed"], c["dissections"], c["within_2mm"], c["line_mm_median"], c["line_mm_max"], c["iterations_mean"],
+          c["line_tracked"], c["line_lost"], c["remarks"] if c["remarks"] is not None else "-", c["wall_s_mean"], c["run_cpu_s_mean"]] for c in comparison],
+        out,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("-n", "--scenarios", type=int, default=36)
@@ -506,6 +638,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixed-mounts", action="store_true", help="keep the workflow's arm mounts at every distance")
     ap.add_argument("--param", action="append", default=[], metavar="DOTTED=JSON", help="an experiment: set a blunt-dissection param in every variant (e.g. timeout_s=1500, perception.profile.min_groove_contrast_px=0.1); the workflow is not changed")
     ap.add_argument("--only", help="comma-separated scenario indices to run (after the same draw)")
+    ap.add_argument("--moving", action="store_true", help="the moving scene: every scenario with the tissue drifting between captures, run with tracking on (line: operator) and off (fixed pixels)")
     args = ap.parse_args(argv)
     overrides = {}
     for item in args.param:
@@ -517,6 +650,8 @@ def main(argv: list[str] | None = None) -> int:
 
     base = yaml.safe_load(WORKFLOW.read_text())
     scenarios = draw_scenarios(n, args.seed)
+    draw_motions(scenarios, args.seed)
+    modes = MOVING_MODES if args.moving else ("static",)
     if args.only:
         keep = {int(i) for i in args.only.split(",")}
         scenarios = [sc for sc in scenarios if sc["index"] in keep]
@@ -541,25 +676,41 @@ def main(argv: list[str] | None = None) -> int:
         "duct_depth_mm": DUCT_DEPTH_MM,
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
+        "modes": list(modes),
+        **({"motion_shift_mm_per_capture": MOTION_SHIFT_MM, "motion_turn_deg_per_capture_max": MOTION_TURN_DEG, "motion_until_capture": MOTION_UNTIL_CAPTURE} if args.moving else {}),
     }
     PhantomParams.model_validate(base["setup"]["scene"]["phantom"])  # fail early on a bad base
     rows = []
     try:
         for sc in scenarios:
-            row = run_scenario(base, sc, work, args.fixed_mounts, overrides)
-            rows.append(row)
-            if not args.json_only:
-                nd = len(row["dissections"])
-                worst = max((d["line_mm"] for d in row["dissections"]), default=float("nan"))
-                print(f"  #{sc['index']:2d} {sc['texture']:12s} rot {sc['rotation_deg']:5.1f} dist {sc['distance_mm']:5.1f}: {row['status']:9s} {row['iterations']} it, {nd} diss, worst {worst:.2f} mm, {row['wall_s']:.2f} s", file=sys.stderr, flush=True)
+            for mode in modes:
+                row = run_scenario(base, sc, work, args.fixed_mounts, overrides, mode)
+                rows.append(row)
+                if not args.json_only:
+                    nd = len(row["dissections"])
+                    worst = max((d["line_mm"] for d in row["dissections"]), default=float("nan"))
+                    label = "" if mode == "static" else f" {mode:12s}"
+                    print(f"  #{sc['index']:2d} {sc['texture']:12s} rot {sc['rotation_deg']:5.1f} dist {sc['distance_mm']:5.1f}{label}: {row['status']:9s} {row['iterations']} it, {nd} diss, worst {worst:.2f} mm, {row['wall_s']:.2f} s", file=sys.stderr, flush=True)
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
-    agg = aggregate(rows)
-    verdicts = goals(agg, rows)
-    if not args.json_only:
-        print_report(rows, agg, verdicts, config)
-    json.dump({"config": config, "aggregate": agg, "goals": verdicts, "scenarios": rows}, sys.stdout, indent=1)
+    if not args.moving:
+        agg = aggregate(rows)
+        verdicts = goals(agg, rows)
+        if not args.json_only:
+            print_report(rows, agg, verdicts, config)
+        json.dump({"config": config, "aggregate": agg, "goals": verdicts, "scenarios": rows}, sys.stdout, indent=1)
+    else:
+        by_mode = {mode: [r for r in rows if r["mode"] == mode] for mode in modes}
+        aggs = {mode: aggregate(sel) for mode, sel in by_mode.items()}
+        verdicts = {mode: goals(aggs[mode], sel) for mode, sel in by_mode.items()}
+        comparison = [moving_comparison(mode, by_mode[mode], aggs[mode]) for mode in modes]
+        if not args.json_only:
+            for mode in modes:
+                print(f"\n===== moving scene, {mode} =====", file=sys.stderr)
+                print_report(by_mode[mode], aggs[mode], verdicts[mode], config)
+            print_comparison(comparison, config)
+        json.dump({"config": config, "comparison": comparison, "aggregate": aggs, "goals": verdicts, "scenarios": rows}, sys.stdout, indent=1)
     sys.stdout.write("\n")
     return 0
 

@@ -88,7 +88,9 @@ class DryRunBackend:
         if done is None:
             return  # opened in the air above the tissue
         step, below = done
-        self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "below_surface_mm": below, "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
+        plane = self.phantom.pose.to_plane(tip_cam)  # where on the phantom, whatever it does later (setup.scene.phantom.motion)
+        self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "tip_plane_mm": plane.tolist(), "below_surface_mm": below,
+                                 "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
 
     def camera_calibration(self, camera: str):
         """The simulated camera's exact (rectified pinhole) calibration."""
