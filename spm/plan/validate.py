@@ -10,22 +10,23 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from pydantic import BaseModel
 
-from spm.load.compose import Composer, Unresolved
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
-from spm.model.workflow import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
-from spm.plan.origins import fields_for, origin_of
-from spm.plan.motion import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plans
-from spm.primitive import PlanInput
-from spm.plugins.registry import Registry
-from spm.model.schema_errors import validate_model
-from spm.subtask import PlanContext, PlanError, PrimitiveCall, SubtaskPlugin
+from spm.load.compose import Composer, Unresolved
 from spm.load.yamlio import MarkedDict, MarkedList, locate, read_yaml_file
+from spm.model.schema_errors import validate_model
+from spm.model.workflow import DocumentSpec, PhaseSpec, ProcedureSpec, SetupSpec, SubtaskSpec
+from spm.plan.motion import ArmLimits, ArmState, Move, PlanBatch, Violation, safe_stop_plans
+from spm.plan.origins import fields_for, origin_of
+from spm.plugins.registry import Registry
+from spm.primitive import PlanInput
+from spm.subtask import PlanContext, PlanError, PrimitiveCall, SubtaskPlugin
 
 
 @dataclass
@@ -290,13 +291,113 @@ class Validator:
                 self.params_seen[key] = validated
         return validated
 
-    def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: "_WalkState") -> ValidSubtask | None:
+    # ---------------------------------------------------------------- the document's parts
+    def arm_limits(self, setup_node: Any, setup: SetupSpec | None) -> dict[str, ArmLimits]:
+        """Each arm's limits; a safe pose outside its workspace is an error (every retreat and safe stop goes there)."""
+        limits = {name: ArmLimits(name, cfg) for name, cfg in (setup.arms.items() if setup else [])}
+        arms_node = setup_node.get("arms") if isinstance(setup_node, MarkedDict) else None
+        for name, lim in limits.items():
+            for problem in lim.point_violations(lim.safe_state().pose.position[None, :]):
+                arm_node = arms_node.get(name) if isinstance(arms_node, MarkedDict) else None
+                mark = arm_node.mark_of("safe_pose") if isinstance(arm_node, MarkedDict) else None
+                self.error(mark, ("setup", "arms", name, "safe_pose"), f"the safe pose must be inside the workspace: {problem}")
+        return limits
+
+    def expanded_phases(self, proc_node: Any, path: Path) -> Any:
+        """``procedure.phases`` with every ``use:`` expanded (relative to the file's folder)."""
+        composer = Composer(path.parent.resolve(), path.parent)
+        phases_node = composer.expand(proc_node.get("phases"), "phase", path.resolve(), ("procedure", "phases")) if isinstance(proc_node, MarkedDict) else None
+        self.errors.extend(composer.errors)
+        return phases_node
+
+    def phases(self, phases_node: Any, walk: _WalkState) -> list[ValidPhase]:
+        phases: list[ValidPhase] = []
+        phase_ids: dict[str, Mark] = {}
+        for pi, pnode in enumerate(phases_node if isinstance(phases_node, MarkedList) else []):
+            if isinstance(pnode, Unresolved):
+                continue
+            phase = self.phase(pnode, ("procedure", "phases", pi), phases_node.mark_of(pi), walk, phase_ids)
+            if phase is not None:
+                phases.append(phase)
+        return phases
+
+    def phase(self, pnode: Any, ploc: tuple, pmark: Mark, walk: _WalkState, phase_ids: dict[str, Mark]) -> ValidPhase | None:
+        """One phase: a new id, its subtasks in order, and the release of what they still hold at its end."""
+        pspec = validate_model(PhaseSpec, pnode, ploc, self.errors, pmark)
+        if pspec is None:
+            return None
+        if pspec.id in phase_ids:
+            self.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
+        phase_ids.setdefault(pspec.id, pmark)
+        walk.holders, walk.written, walk.marked = {}, {}, {}
+        subs: list[ValidSubtask] = []
+        snodes = pnode["subtasks"]
+        for si, snode in enumerate(snodes):
+            if isinstance(snode, Unresolved):
+                continue
+            sub = self.subtask(snode, ploc + ("subtasks", si), snodes.mark_of(si), walk)
+            if sub is not None:
+                subs.append(sub)
+        return ValidPhase(pspec, subs, self.releases(walk), Loc(ploc))
+
+    def releases(self, walk: _WalkState) -> list[tuple[ValidSubtask, list[PrimitiveCall]]]:
+        """The plans that release what the phase's holders still hold at its end, each checked from
+        where its holder left the arm (a holder whose point the operator marks: at run time)."""
+        releases = []
+        for holder in walk.holders.values():
+            arm = holder.spec.arm
+            marked = walk.marked.get(holder.id) == arm and walk.arm_state.get(arm) is None  # its release is checked at run time
+            if not marked and (arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id):
+                continue
+            assert holder.plugin is not None and holder.plan_ctx is not None
+            written = walk.written[holder.id]
+            try:
+                calls = holder.plugin.release_plan(holder.plan_ctx)
+            except PlanError as exc:
+                self.plan_error(exc, written)
+                continue
+            if not marked:
+                walk.arm_state[arm] = self.check_calls(calls, walk.arm_state[arm], walk.limits[arm], holder.id, written)
+            releases.append((holder, calls))
+        return releases
+
+    def subtask(self, node: Any, loc: tuple, mark: Mark, ctx: _WalkState) -> ValidSubtask | None:
+        """One subtask: its schema, its place in the order, its plugin, arm and primitives, its params
+        and requirements, and its plan (checked against its arm's limits when it is known now)."""
         spec = validate_model(SubtaskSpec, node, loc, self.errors, mark)
         if spec is None:
-            if isinstance(node, MarkedDict) and isinstance(node.get("id"), str):
-                ctx.seen[node["id"]] = mark  # so later 'after' does not cascade
-                ctx.order.append(node["id"])
+            ctx.remember_invalid(node, mark)
             return None
+        self.check_order(spec, node, loc, mark, ctx)
+        if spec.performed_by == "surgeon":
+            return ValidSubtask(spec, None, None, None, Loc(loc), mark)
+        plugin: SubtaskPlugin | None = self.registry.subtask(spec.type or "")
+        if plugin is None:
+            self.error(node.mark_of("type"), loc + ("type",), f"unknown subtask type '{spec.type}'{did_you_mean(spec.type or '', self.registry.names('subtask'))}")
+            return None
+        limits, arm_ok = self.arm_of(plugin, spec, node, loc, mark, ctx)
+        primitives_ok = self.primitives_fit(plugin, spec, node, loc, mark)
+        params = self.params_once(plugin.Params, node["params"] if "params" in node else None, loc + ("params",), mark)
+        calls = self.primitive_calls(node, spec, loc, limits)
+        if params is None or not (arm_ok and primitives_ok):
+            ctx.invalid.add(spec.id)
+            return None
+        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
+        self.requirements(plugin, pctx, node, loc, ctx)
+        self.plugin_checks(plugin, pctx, node, loc, mark, ctx)
+        written = _Written(node, Loc(loc), mark, pctx)
+        try:
+            plan = plugin.static_plan(pctx)
+        except PlanError as exc:
+            self.plan_error(exc, written)
+            return None
+        sub = ValidSubtask(spec, plugin, pctx, plan, Loc(loc), mark)
+        if limits is not None and spec.arm is not None:
+            self.follow_arm(sub, plugin, spec.arm, limits, written, ctx)
+        return sub
+
+    def check_order(self, spec: SubtaskSpec, node: MarkedDict, loc: tuple, mark: Mark, ctx: _WalkState) -> None:
+        """A new id, and ``after`` naming only earlier subtasks; then the subtask counts as seen."""
         if spec.id in ctx.seen:
             self.error(node.mark_of("id"), loc + ("id",), f"duplicate subtask id '{spec.id}' (first defined at line {ctx.seen[spec.id].line})")
         for j, dep in enumerate(spec.after):
@@ -311,63 +412,57 @@ class Validator:
                 self.error(dmark, loc + ("after", j), f"unknown subtask '{dep}'{did_you_mean(dep, ctx.seen)}")
         ctx.seen.setdefault(spec.id, mark)
         ctx.order.append(spec.id)
-        if spec.performed_by == "surgeon":
-            return ValidSubtask(spec, None, None, None, Loc(loc), mark)
-        plugin: SubtaskPlugin | None = self.registry.subtask(spec.type or "")
-        if plugin is None:
-            self.error(node.mark_of("type"), loc + ("type",), f"unknown subtask type '{spec.type}'{did_you_mean(spec.type or '', self.registry.names('subtask'))}")
-            return None
-        limits = None
-        ok = True
-        if plugin.needs_arm:
-            if spec.arm is None:
-                self.error(mark, loc, f"subtask type '{spec.type}' needs an 'arm'")
-                ok = False
-            elif spec.arm not in ctx.limits:
-                if ctx.setup_ok:
-                    self.error(node.mark_of("arm"), loc + ("arm",), f"unknown arm '{spec.arm}'{did_you_mean(spec.arm, ctx.limits)}")
-                ok = False
-            else:
-                limits = ctx.limits[spec.arm]
-        elif spec.arm is not None:
-            self.error(node.mark_of("arm"), loc + ("arm",), f"subtask type '{spec.type}' uses no arm")
+
+    def arm_of(self, plugin: SubtaskPlugin, spec: SubtaskSpec, node: MarkedDict, loc: tuple, mark: Mark, ctx: _WalkState) -> tuple[ArmLimits | None, bool]:
+        """The limits of the subtask's arm (None: it uses none, or it is unknown), and whether the
+        arm is as the subtask's type needs."""
+        if not plugin.needs_arm:
+            if spec.arm is not None:
+                self.error(node.mark_of("arm"), loc + ("arm",), f"subtask type '{spec.type}' uses no arm")
+            return None, True
+        if spec.arm is None:
+            self.error(mark, loc, f"subtask type '{spec.type}' needs an 'arm'")
+            return None, False
+        if spec.arm not in ctx.limits:
+            if ctx.setup_ok:
+                self.error(node.mark_of("arm"), loc + ("arm",), f"unknown arm '{spec.arm}'{did_you_mean(spec.arm, ctx.limits)}")
+            return None, False
+        return ctx.limits[spec.arm], True
+
+    def primitives_fit(self, plugin: SubtaskPlugin, spec: SubtaskSpec, node: MarkedDict, loc: tuple, mark: Mark) -> bool:
+        """Whether the subtask has a ``primitives`` list exactly when its type takes one."""
         if plugin.accepts_primitives and spec.primitives is None:
             self.error(mark, loc, f"subtask type '{spec.type}' needs a 'primitives' list")
-            ok = False
-        elif not plugin.accepts_primitives and spec.primitives is not None:
+            return False
+        if not plugin.accepts_primitives and spec.primitives is not None:
             self.error(node.mark_of("primitives"), loc + ("primitives",), f"subtask type '{spec.type}' takes no 'primitives' (its plan comes from its params)")
-            ok = False
-        params = self.params_once(plugin.Params, node["params"] if "params" in node else None, loc + ("params",), mark)
-        calls = self.primitive_calls(node, spec, loc, limits)
-        if params is None or not ok:
-            ctx.invalid.add(spec.id)
-            return None
-        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
-        self.requirements(plugin, pctx, node, loc, ctx)
+            return False
+        return True
+
+    def plugin_checks(self, plugin: SubtaskPlugin, pctx: PlanContext, node: MarkedDict, loc: tuple, mark: Mark, ctx: _WalkState) -> None:
+        """The plugin's own checks against the setup, each at the param it names."""
+        if ctx.setup is None:
+            return
         params_node = node.get("params")
-        for field_name, message in plugin.check(pctx, ctx.setup) if ctx.setup is not None else []:
+        for field_name, message in plugin.check(pctx, ctx.setup):
             where = params_node.mark_of(field_name) if isinstance(params_node, MarkedDict) and field_name in params_node else mark
             self.error(where, loc + ("params", field_name), message)
-        written = _Written(node, Loc(loc), mark, pctx)
-        try:
-            plan = plugin.static_plan(pctx)
-        except PlanError as exc:
-            self.plan_error(exc, written)
-            return None
-        sub = ValidSubtask(spec, plugin, pctx, plan, Loc(loc), mark)
-        if limits is not None and spec.arm is not None:
-            state = ctx.arm_state.get(spec.arm) or limits.safe_state()
-            if plan is None:
-                ctx.arm_state[spec.arm] = None  # unknown until run time; assume the safe pose next
-                if plugin.holds_tissue and _marked_by_the_operator(params):  # holds from run time on, at the operator's point
-                    ctx.holders[spec.id], ctx.written[spec.id], ctx.marked[spec.id] = sub, written, spec.arm
-            else:
-                ctx.arm_state[spec.arm] = self.check_calls(plan, state, limits, spec.id, written)
-                end = ctx.arm_state[spec.arm]
-                if plugin.holds_tissue and end is not None and end.holding == spec.id:
-                    ctx.holders[spec.id] = sub
-                    ctx.written[spec.id] = written
-        return sub
+
+    def follow_arm(self, sub: ValidSubtask, plugin: SubtaskPlugin, arm: str, limits: ArmLimits, written: _Written, ctx: _WalkState) -> None:
+        """The subtask's plan checked from where the previous one left ``arm``; where it leaves the
+        arm, and whether it still holds tissue there (released at the end of the phase)."""
+        assert sub.plan_ctx is not None
+        state = ctx.arm_state.get(arm) or limits.safe_state()
+        if sub.plan is None:
+            ctx.arm_state[arm] = None  # unknown until run time; assume the safe pose next
+            if plugin.holds_tissue and _marked_by_the_operator(sub.plan_ctx.params):  # holds from run time on, at the operator's point
+                ctx.holders[sub.id], ctx.written[sub.id], ctx.marked[sub.id] = sub, written, arm
+            return
+        end = self.check_calls(sub.plan, state, limits, sub.id, written)
+        ctx.arm_state[arm] = end
+        if plugin.holds_tissue and end is not None and end.holding == sub.id:
+            ctx.holders[sub.id] = sub
+            ctx.written[sub.id] = written
 
     def plan_error(self, exc: PlanError, written: _Written) -> None:
         """A plugin's :class:`PlanError`, at the param it names if it names one."""
@@ -376,7 +471,7 @@ class Validator:
         else:
             self.error(written.mark, written.loc, str(exc))
 
-    def requirements(self, plugin: SubtaskPlugin, pctx: PlanContext, node: MarkedDict, loc: tuple, ctx: "_WalkState") -> None:
+    def requirements(self, plugin: SubtaskPlugin, pctx: PlanContext, node: MarkedDict, loc: tuple, ctx: _WalkState) -> None:
         params_node = node.get("params")
 
         def where(field: str | None) -> tuple[Mark, tuple]:
@@ -543,6 +638,13 @@ class _WalkState:
     invalid: set[str] = field(default_factory=set)
     """Subtasks whose params or arm were refused: a requirement naming one is not reported again."""
 
+    def remember_invalid(self, node: Any, mark: Mark) -> None:
+        """A subtask whose schema was refused still counts as seen, if it has an id: a later
+        ``after`` naming it is not reported again."""
+        if isinstance(node, MarkedDict) and isinstance(node.get("id"), str):
+            self.seen[node["id"]] = mark
+            self.order.append(node["id"])
+
 
 def _all_ids(phases: Any) -> set[str]:
     ids: set[str] = set()
@@ -566,78 +668,35 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
 
         registry = get_registry()
     path = Path(path)
+    doc, errors = _read_document(path)
+    v = Validator(registry, backend)
+    v.base_dir = path.parent
+    v.errors.extend(errors)
+    if not _top_level(doc, v.errors):
+        raise WorkflowError(v.errors)
+    setup, backend_name, options = v.setup(doc["setup"])
+    limits = v.arm_limits(doc["setup"], setup)
+    procedure = validate_model(ProcedureSpec, doc["procedure"], ("procedure",), v.errors)
+    phases_node = v.expanded_phases(doc["procedure"], path)
+    walk = _WalkState(setup, limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
+    phases = v.phases(phases_node, walk)
+    v.flush_plan_checks()
+    v.check_safe_stops(limits)
+    if v.errors or procedure is None or setup is None or backend_name is None or options is None:
+        raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
+    return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits, v.scene)
+
+
+def _read_document(path: Path) -> tuple[MarkedDict, list[Diagnostic]]:
+    """The document's top-level mapping and the problems reading it found (duplicate keys, ...);
+    :class:`WorkflowError` if it has no top-level mapping."""
     display = str(path)
     doc, errors = read_yaml_file(path, display)
     if doc is None and errors:
         raise WorkflowError(errors)
     if not isinstance(doc, MarkedDict):
         raise WorkflowError(errors + [Diagnostic.at(getattr(doc, "mark", Mark(display, 1, 1)), "", "the top level must be a mapping with 'spm', 'procedure' and 'setup'")])
-    v = Validator(registry, backend)
-    v.base_dir = path.parent
-    v.errors.extend(errors)
-    if not _top_level(doc, v.errors):
-        raise WorkflowError(v.errors)
-
-    setup, backend_name, options = v.setup(doc["setup"])
-    limits = {name: ArmLimits(name, cfg) for name, cfg in (setup.arms.items() if setup else [])}
-    arms_node = doc["setup"].get("arms") if isinstance(doc["setup"], MarkedDict) else None
-    for name, lim in limits.items():  # every retreat and safe stop goes to the safe pose
-        for problem in lim.point_violations(lim.safe_state().pose.position[None, :]):
-            arm_node = arms_node.get(name) if isinstance(arms_node, MarkedDict) else None
-            mark = arm_node.mark_of("safe_pose") if isinstance(arm_node, MarkedDict) else None
-            v.error(mark, ("setup", "arms", name, "safe_pose"), f"the safe pose must be inside the workspace: {problem}")
-    proc_node = doc["procedure"]
-    procedure = validate_model(ProcedureSpec, proc_node, ("procedure",), v.errors)
-    composer = Composer(path.parent.resolve(), path.parent)
-    phases_node = composer.expand(proc_node.get("phases"), "phase", path.resolve(), ("procedure", "phases")) if isinstance(proc_node, MarkedDict) else None
-    v.errors.extend(composer.errors)
-
-    walk = _WalkState(setup, limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
-    phases: list[ValidPhase] = []
-    phase_ids: dict[str, Mark] = {}
-    for pi, pnode in enumerate(phases_node if isinstance(phases_node, MarkedList) else []):
-        ploc = ("procedure", "phases", pi)
-        pmark = phases_node.mark_of(pi)
-        if isinstance(pnode, Unresolved):
-            continue
-        pspec = validate_model(PhaseSpec, pnode, ploc, v.errors, pmark)
-        if pspec is None:
-            continue
-        if pspec.id in phase_ids:
-            v.error(pnode.mark_of("id"), ploc + ("id",), f"duplicate phase id '{pspec.id}' (first defined at line {phase_ids[pspec.id].line})")
-        phase_ids.setdefault(pspec.id, pmark)
-        walk.holders, walk.written, walk.marked = {}, {}, {}
-        subs: list[ValidSubtask] = []
-        snodes = pnode["subtasks"]
-        for si, snode in enumerate(snodes):
-            if isinstance(snode, Unresolved):
-                continue
-            sub = v.subtask(snode, ploc + ("subtasks", si), snodes.mark_of(si), walk)
-            if sub is not None:
-                subs.append(sub)
-        releases = []
-        for holder in walk.holders.values():
-            arm = holder.spec.arm
-            marked = walk.marked.get(holder.id) == arm and walk.arm_state.get(arm) is None  # its release is checked at run time
-            if not marked and (arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id):
-                continue
-            assert holder.plugin is not None and holder.plan_ctx is not None
-            written = walk.written[holder.id]
-            try:
-                calls = holder.plugin.release_plan(holder.plan_ctx)
-            except PlanError as exc:
-                v.plan_error(exc, written)
-                continue
-            if not marked:
-                walk.arm_state[arm] = v.check_calls(calls, walk.arm_state[arm], limits[arm], holder.id, written)
-            releases.append((holder, calls))
-        phases.append(ValidPhase(pspec, subs, releases, Loc(ploc)))
-
-    v.flush_plan_checks()
-    v.check_safe_stops(limits)
-    if v.errors or procedure is None or setup is None or backend_name is None or options is None:
-        raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
-    return Workflow(path, procedure, phases, setup, backend_name, options, registry, limits, v.scene)
+    return doc, errors
 
 
 def _marked_by_the_operator(params) -> bool:
