@@ -25,7 +25,7 @@ from spm.plan.validate import validate_file
 from spm.plugins import build_registry, new_plugin_manager
 from spm.report import RecordError, build_report
 from spm.report.embed import MAX_EMBEDDED_GROUPS, pick_subset
-from spm.report.model import LOG_HEAD, LOG_TAIL
+from spm.report.model import LOG_HEAD, LOG_TAIL, OPERATOR_HEAD, OPERATOR_TAIL
 from spm.report.plot import line_plot, nice_ticks
 from spm.report.sections import FIELD_CHARS, STRIP_SLOTS
 from spm.report.views import MIN_MARGIN_PX, ColourBar, image_view
@@ -477,3 +477,97 @@ def test_a_view_the_report_cannot_use_is_a_warning_and_the_image_is_whole(tmp_pa
     images = figure.find_all("img")
     assert len(images) == 1 and _decode(images[0]).shape[:2] == (480, 640)
     assert "cropped" not in figure.text() and "colour" not in figure.find("figcaption").text()
+
+
+# ---------------------------------------------------------------------- the operator's actions (spm run --console)
+def _console_record(tmp_path) -> list[dict]:
+    """A console run's record as the engine and the subtasks write it: the operator pauses, the run
+    holds and resumes, a mark is refused then taken, a hand-over is confirmed and the run stopped;
+    names and reasons with markup check the escaping."""
+    def at(t: float, wall: str) -> dict:
+        return {"t_sim_s": t, "t_wall_s": t + 5.0, "wall_time": f"2025-03-01T10:00:{wall}+00:00"}
+
+    events = [
+        {"type": "run_start", **at(0.0, "00.000"), "procedure": "p", "phases": [{"id": "ph", "subtasks": [
+            {"id": "dissect", "type": "blunt_dissection", "arm": "psm1"}, {"id": "inspect"}]}]},
+        {"type": "subtask_start", **at(1.0, "01.000"), "subtask": "dissect", "subtask_type": "blunt_dissection", "arm": "psm1"},
+        {"type": "state", **at(1.0, "01.000"), "subtask": "dissect", "source": None, "trigger": None, "state": "perceive"},
+        {"type": "operator", **at(2.0, "02.100"), "action": "pause", "who": "<b>Dr. Smith</b>"},
+        {"type": "paused", **at(2.0, "02.200"), "subtask": "dissect", "arms": ["psm1", "psm2"]},
+        {"type": "operator", **at(2.0, "09.500"), "action": "resume", "who": "<b>Dr. Smith</b>"},
+        {"type": "resumed", **at(2.0, "09.600"), "subtask": "dissect"},
+        {"type": "operator_mark_refused", **at(3.0, "12.000"), "subtask": "dissect", "kind": "line", "request": 1, "who": "ana & <i>co</i>",
+         "pixels": [[10, 10], [11, 10]], "reason": "<script>alert(1)</script> too short"},
+        {"type": "operator_mark", **at(4.0, "20.000"), "subtask": "dissect", "kind": "line", "request": 2, "who": "ana & <i>co</i>",
+         "when": "2025-03-01T10:00:19.500+00:00", "frame": "images/f.png", "pixels": [[219, 241], [420, 238]]},
+        {"type": "state", **at(5.0, "21.000"), "subtask": "dissect", "source": "perceive", "trigger": "go", "state": "done"},
+        {"type": "subtask_end", **at(6.0, "22.000"), "subtask": "dissect", "status": "succeeded", "iterations": 1},
+        {"type": "hand_over", **at(6.0, "22.000"), "subtask": "inspect"},
+        {"type": "operator", **at(7.0, "30.000"), "action": "confirm_hand_over", "who": "bob", "subtask": "inspect"},
+        {"type": "subtask_end", **at(7.0, "30.100"), "subtask": "inspect", "status": "succeeded"},
+        {"type": "operator", **at(8.0, "31.000"), "action": "stop", "who": "bob"},
+        {"type": "run_end", **at(8.0, "31.100"), "status": "aborted", "reason": "stopped by the operator (bob) from the console"},
+    ]
+    (tmp_path / "events.jsonl").write_text("".join(json.dumps({"seq": i + 1, **e}) + "\n" for i, e in enumerate(events)))
+    return events
+
+
+def test_the_operators_actions_have_a_section_and_markers_escaped(tmp_path):
+    events = _console_record(tmp_path)
+    html = build_report(tmp_path, on_warning=lambda message: None).read_text()
+    tree = parse(html)
+    h2 = next(h for h in tree.find_all("h2") if h.text() == "Operator actions")
+    assert h2.attrs["id"] == "operator"
+    rows = tree.find("table", "operator").rows()
+    assert rows[0] == ["#", "t (s)", "when (UTC)", "who", "subtask", "what", "details"]
+    assert [r[3:6] for r in rows[1:]] == [
+        ["<b>Dr. Smith</b>", "dissect", "paused the run"],
+        ["—", "dissect", "the run paused: every arm holds"],
+        ["<b>Dr. Smith</b>", "dissect", "resumed the run"],
+        ["—", "dissect", "the run resumed"],
+        ["ana & <i>co</i>", "dissect", "the line refused: <script>alert(1)</script> too short"],
+        ["ana & <i>co</i>", "dissect", "marked the line"],
+        ["bob", "inspect", "confirmed the hand-over"],
+        ["bob", "—", "stopped the run"],
+    ]
+    operator_events = [e for e in events if e["type"] in ("operator", "paused", "resumed", "operator_mark", "operator_mark_refused")]
+    assert [r[1] for r in rows[1:]] == [f"{e['t_sim_s']:.4g}" for e in operator_events]
+    assert rows[1][2] == "2025-03-01T10:00:02.100+00:00"  # when the operator clicked
+    assert rows[6][2] == "2025-03-01T10:00:19.500+00:00"  # the mark's own time, not the event's
+    assert rows[2][6] == "arms [psm1, psm2]" and rows[6][6] == "request 2 · frame images/f.png · pixels [[219, 241], [420, 238]]"
+    # the record's markup is text, never an element
+    assert not tree.find_all("script") and not tree.find("table", "operator").find_all("b") and not tree.find("table", "operator").find_all("i")
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html and "&lt;b&gt;Dr. Smith&lt;/b&gt;" in html
+    # on the run's timeline: a marker per action (the stop after the last subtask too), its tooltip who and what
+    titles = [g.find("title").text() for g in tree.find("header").find("svg", "strip").find_all("g")]
+    assert titles == ["<b>Dr. Smith</b>: paused the run (t = 2.00 s)", "the run paused: every arm holds (t = 2.00 s)",
+                      "<b>Dr. Smith</b>: resumed the run (t = 2.00 s)", "the run resumed (t = 2.00 s)",
+                      "ana & <i>co</i>: the line refused: <script>alert(1)</script> too short (t = 3.00 s)",
+                      "ana & <i>co</i>: marked the line (t = 4.00 s)", "bob: confirmed the hand-over (t = 7.00 s)", "bob: stopped the run (t = 8.00 s)"]
+    # on the subtask's state strip: its own actions; the subtask link leads to its section
+    section = _subtask_section(tree, "dissect")
+    assert len(section.find("svg", "strip").find_all("g")) == 6
+    assert tree.find("table", "operator").find("a").attrs["href"] == "#" + section.attrs["id"]
+    # shown in their own place, not again among the generic recorded events
+    assert not [d for d in tree.find_all("details", "log") if d.find("summary").find("span", "tag").text().startswith(("operator", "paused", "resumed"))]
+
+
+def test_a_record_without_operator_actions_has_no_such_section(tmp_path):
+    events = [{"seq": 1, "type": "run_start", "t_sim_s": 0.0, "procedure": "p", "phases": []},
+              {"seq": 2, "type": "run_end", "t_sim_s": 1.0, "status": "succeeded"}]
+    (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    html = build_report(tmp_path, on_warning=lambda message: None).read_text()
+    assert "Operator actions" not in html and 'class="grid small log operator"' not in html
+
+
+def test_a_flood_of_operator_events_is_listed_head_and_tail(tmp_path):
+    n = OPERATOR_HEAD + OPERATOR_TAIL + 1000
+    events = [{"seq": 1, "type": "run_start", "t_sim_s": 0.0, "procedure": "p", "phases": []}]
+    events += [{"seq": i + 2, "type": "operator", "t_sim_s": i * 1e-3, "action": "pause" if i % 2 == 0 else "resume", "who": f"op{i}"} for i in range(n)]
+    (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    tree = parse(build_report(tmp_path, on_warning=lambda message: None).read_text())
+    rows = tree.find("table", "operator").rows()[1:]
+    assert len(rows) == OPERATOR_HEAD + 1 + OPERATOR_TAIL
+    assert rows[0][3] == "op0" and rows[OPERATOR_HEAD - 1][0] == f"{OPERATOR_HEAD:,}"
+    assert rows[OPERATOR_HEAD] == [f"… 1,000 operator actions left out (#{OPERATOR_HEAD + 1:,} – #{OPERATOR_HEAD + 1000:,}) …"]
+    assert rows[-1][0] == f"{n:,}" and rows[-1][3] == f"op{n - 1}"

@@ -15,6 +15,8 @@ Iterations are numbered from 1, as the console numbers them.
 - :mod:`spm.report.timeline` draws state strips (inline SVG);
 - :mod:`spm.report.embed` embeds images as data URIs (cropped) and picks the subset of a large run;
 - :mod:`spm.report.views` reads ``image_views`` (crop region, colour bar) and draws colour bars;
+- :mod:`spm.report.operator_actions` shows the operator's actions of a console run (who, when, what)
+  in a section of their own and as markers on the timelines;
 - :mod:`spm.report.sections` and :mod:`spm.report.html` assemble the page;
 - :mod:`spm.report.build` ties them together: :func:`build_report`.
 """

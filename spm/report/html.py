@@ -1,5 +1,6 @@
 """The page: header (procedure, backend, seed, status, durations, run strip), the SPM hierarchy
-with every subtask's status, then a section per subtask that left more than its status. One HTML
+with every subtask's status, the operator's actions (a console run), then a section per subtask
+that left more than its status. One HTML
 file with its CSS inline, no script, no external resource."""
 
 from __future__ import annotations
@@ -7,9 +8,10 @@ from __future__ import annotations
 from collections import Counter
 
 from spm import __version__
-from spm.report import fmt
+from spm.report import fmt, operator_actions
 from spm.report.fmt import esc
 from spm.report.model import Run, Subtask
+from spm.report.operator_actions import operator_section
 from spm.report.sections import Page, event_logs, incident_list, subtask_section
 from spm.report.timeline import STATUS_COLOURS, Marker, Segment, strip_svg
 
@@ -62,6 +64,8 @@ def render(run: Run, page: Page, record_warnings: list[str], has_summary: bool) 
     """The whole page. ``record_warnings`` are shown at the top; image problems are sent to ``page.warn``."""
     title = run.procedure_name or run.procedure or "run"
     body = [_header(run, title), _hierarchy(page, run)]
+    if run.operator.count:
+        body.append(operator_section(run.operator, page.anchors))
     detailed = [s for s in run.subtasks if s.has_details]
     body.append("<h2>Subtasks</h2>")
     if not detailed:
@@ -120,7 +124,8 @@ def _run_strip(run: Run) -> str:
                for s in run.subtasks for e in s.incidents if e["type"] == "fault"]
     markers += [Marker(e.get("t_sim_s") if isinstance(e.get("t_sim_s"), (int, float)) else None, "#c62828", f"fault: {fmt.value(e.get('reason'))}")
                 for e in run.incidents if e["type"] == "fault"]
-    return strip_svg(segs, markers, aria="subtasks over time")
+    by_operator = operator_actions.markers(run.operator.kept)
+    return strip_svg(segs, markers + by_operator, aria="subtasks over time", reach=[m.t for m in by_operator if m.t is not None])
 
 
 def _hierarchy(page: Page, run: Run) -> str:

@@ -17,15 +17,22 @@ from spm.report.load import Record
 from spm.run.machine import TERMINAL_STATUS
 
 INCIDENT_TYPES = ("fault", "safe_stop", "release")
+OPERATOR_TYPES = ("operator", "operator_mark", "operator_mark_refused", "paused", "resumed")
+"""What the operator did on the console (``spm run --console``): an action taken (``operator``), a
+mark given or refused, and the run's pause (every arm holding) and resume."""
 META_FIELDS = frozenset({"seq", "type", "t_sim_s", "t_wall_s", "wall_time", "subtask"})
 KNOWN_TYPES = frozenset({"run_start", "run_end", "backend", "phase_start", "phase_end", "subtask_start", "subtask_end",
-                         "hand_over", "state", "iteration", *INCIDENT_TYPES})
+                         "hand_over", "state", "iteration", *INCIDENT_TYPES, *OPERATOR_TYPES})
 """Event types the report shows in their own places; any other type (a plugin's ``ctx.record``)
 goes to the generic "Recorded events" list, unless it carries ``images`` or ``series`` (the gallery)."""
 LOG_HEAD = 20
 """Events of one type (per subtask) listed from the start ..."""
 LOG_TAIL = 5
 """... and from the end; the ones in between are counted, not kept."""
+OPERATOR_HEAD = 500
+"""The operator's actions listed from the start of the run ..."""
+OPERATOR_TAIL = 100
+"""... and from its end; the ones in between (a record no console writes) are counted, not kept."""
 MAX_ITERATION = 2**53
 """The largest iteration index taken as one (every whole number up to it is exact as a float)."""
 
@@ -93,6 +100,44 @@ class EventLog:
         return self.count - len(self.head) - len(self.tail)
 
 
+@dataclass(frozen=True)
+class OperatorAction:
+    """One operator event of the record (:data:`OPERATOR_TYPES`), as the page shows it."""
+
+    kind: str
+    """The event's type."""
+    t: float | None
+    """Simulated time (s, the backend's clock)."""
+    when: str | None
+    """Wall-clock time (UTC, ISO 8601) of the operator's click where the record has it, else of the event."""
+    who: str | None
+    subtask: str | None
+    """The subtask it names, else the one running."""
+    event: dict
+
+
+@dataclass
+class OperatorLog:
+    """The operator's actions in order: the first :data:`OPERATOR_HEAD` and the last
+    :data:`OPERATOR_TAIL` kept, all counted."""
+
+    count: int = 0
+    head: list[OperatorAction] = field(default_factory=list)
+    tail: deque = field(default_factory=lambda: deque(maxlen=OPERATOR_TAIL))
+
+    def add(self, action: OperatorAction) -> None:
+        self.count += 1
+        (self.head if len(self.head) < OPERATOR_HEAD else self.tail).append(action)
+
+    @property
+    def kept(self) -> list[OperatorAction]:
+        return [*self.head, *self.tail]
+
+    @property
+    def left_out(self) -> int:
+        return self.count - len(self.head) - len(self.tail)
+
+
 @dataclass
 class Transition:
     seq: int
@@ -127,6 +172,8 @@ class Subtask:
     """Events with an ``images`` or a ``series`` mapping."""
     logs: dict[str, EventLog] = field(default_factory=dict)
     """Events of types the report does not otherwise show (a plugin's own ``ctx.record``), per type."""
+    operator: list[OperatorAction] = field(default_factory=list)
+    """The operator's actions during it (those the run's :class:`OperatorLog` kept)."""
 
     @property
     def has_details(self) -> bool:
@@ -161,6 +208,8 @@ class Run:
     """Faults and safe stops outside any subtask."""
     logs: dict[str, EventLog] = field(default_factory=dict)
     """Events of unknown types outside any subtask, per type."""
+    operator: OperatorLog = field(default_factory=OperatorLog)
+    """Every operator action of a console run, in the order recorded."""
     n_events: int = 0
     from_summary: bool = False
     finished: bool = False
@@ -176,6 +225,9 @@ def build_run(record: Record) -> Run:
     for ev in record.events:
         builder.read(ev)
     run = builder.run
+    for action in run.operator.kept:
+        if action.subtask is not None:
+            builder.subtask(action.subtask).operator.append(action)
     _end_times(run, record.events)
     _apply_summary(run, record.summary, builder.subtask)
     _derive_missing(run)
@@ -318,6 +370,13 @@ def _on_run_end(b: _Builder, seen: _Seen) -> None:
     b.run.status, b.run.reason = _text(seen.event.get("status")) or "incomplete", _text(seen.event.get("reason"))
 
 
+def _on_operator(b: _Builder, seen: _Seen) -> None:
+    """Any of :data:`OPERATOR_TYPES`: kept in the run's operator log."""
+    ev = seen.event
+    when = ev.get("when") if isinstance(ev.get("when"), str) else ev.get("wall_time")
+    b.run.operator.add(OperatorAction(seen.kind, seen.t, _text(when), _text(ev.get("who")), seen.sub.id if seen.sub is not None else None, ev))
+
+
 _HANDLERS: dict[str, Callable[[_Builder, _Seen], None]] = {
     "backend": _on_backend,
     "subtask_start": _on_subtask_start,
@@ -326,6 +385,7 @@ _HANDLERS: dict[str, Callable[[_Builder, _Seen], None]] = {
     "subtask_end": _on_subtask_end,
     "phase_end": _on_phase_end,
     "run_end": _on_run_end,
+    **dict.fromkeys(OPERATOR_TYPES, _on_operator),
 }
 """What an event of each kind changes in the run (every event is then filed: :meth:`_Builder._file`)."""
 

@@ -76,6 +76,35 @@ def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, i
         return None
     if len(xs) < n:
         xs = np.concatenate([xs, np.full(n - len(xs), np.nan)])
+    w, h = size
+    frame = _Frame.inside(_axes(xs, ys, integer_x), w, h)
+    img = np.full((h, w, 3), 255, np.uint8)
+    _draw_axes(img, frame)
+    legend = []
+    for i, (name, y) in enumerate(zip(names, ys)):
+        colour = PALETTE[i % len(PALETTE)]
+        _draw_series(img, frame, xs, y, colour)
+        legend.append((name, colour))
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover - encoding an 8-bit BGR image does not fail
+        return None
+    return Plot(buf.tobytes(), legend, w, h)
+
+
+@dataclass(frozen=True)
+class _Axes:
+    """The plotted ranges and their ticks (data units)."""
+
+    x_lo: float
+    x_hi: float
+    y_lo: float
+    y_hi: float
+    xticks: list[float]
+    yticks: list[float]
+
+
+def _axes(xs: np.ndarray, ys: list[np.ndarray], integer_x: bool | None) -> _Axes:
+    """Ranges padded around the finite values (y by 5 %) and widened to their round ticks."""
     finite_y = np.concatenate([y[np.isfinite(y)] for y in ys])
     finite_x = xs[np.isfinite(xs)]
     y_lo, y_hi = float(finite_y.min()), float(finite_y.max())
@@ -87,60 +116,75 @@ def line_plot(series: dict[str, list], x: list | None = None, size: tuple[int, i
     y_lo, y_hi = min(y_lo, yticks[0]), max(y_hi, yticks[-1])
     if integer_x is None:
         integer_x = bool(finite_x.size) and bool(np.all(finite_x == np.round(finite_x)))
-    xticks = nice_ticks(x_lo, x_hi, 8, integer=integer_x)
+    return _Axes(x_lo, x_hi, y_lo, y_hi, nice_ticks(x_lo, x_hi, 8, integer=integer_x), yticks)
 
-    w, h = size
-    left = 12 + max(cv2.getTextSize(tick_label(t), FONT, 0.4, 1)[0][0] for t in yticks)
-    right, top, bottom = 14, 10, 26
-    img = np.full((h, w, 3), 255, np.uint8)
-    pw, ph = w - left - right, h - top - bottom
 
-    def px(xv, yv):
-        return (left + (xv - x_lo) / (x_hi - x_lo) * pw, top + (y_hi - yv) / (y_hi - y_lo) * ph)
+@dataclass(frozen=True)
+class _Frame:
+    """The axes' box in a ``w`` x ``h`` image (px: ``left``, ``top``, ``pw`` x ``ph``) and the map of data into it."""
 
+    axes: _Axes
+    w: int
+    h: int
+    left: int
+    top: int
+    pw: int
+    ph: int
+
+    @classmethod
+    def inside(cls, axes: _Axes, w: int, h: int) -> _Frame:
+        left = 12 + max(cv2.getTextSize(tick_label(t), FONT, 0.4, 1)[0][0] for t in axes.yticks)
+        right, top, bottom = 14, 10, 26
+        return cls(axes, w, h, left, top, w - left - right, h - top - bottom)
+
+    def px(self, xv: float, yv: float) -> tuple[float, float]:
+        a = self.axes
+        return (self.left + (xv - a.x_lo) / (a.x_hi - a.x_lo) * self.pw, self.top + (a.y_hi - yv) / (a.y_hi - a.y_lo) * self.ph)
+
+
+def _draw_axes(img: np.ndarray, f: _Frame) -> None:
+    """Grid lines and tick labels, the zero line if zero is inside, the box."""
+    a, left, top, pw, ph = f.axes, f.left, f.top, f.pw, f.ph
     grey, dark = (225, 225, 225), (90, 90, 90)
-    for t in yticks:
-        _, yy = px(x_lo, t)
+    for t in a.yticks:
+        _, yy = f.px(a.x_lo, t)
         yy = int(round(yy))
         cv2.line(img, (left, yy), (left + pw, yy), grey, 1)
         label = tick_label(t)
         tw = cv2.getTextSize(label, FONT, 0.4, 1)[0][0]
         cv2.putText(img, label, (left - 6 - tw, yy + 4), FONT, 0.4, dark, 1, cv2.LINE_AA)
-    for t in xticks:
-        xx, _ = px(t, y_lo)
+    for t in a.xticks:
+        xx, _ = f.px(t, a.y_lo)
         xx = int(round(xx))
         if left <= xx <= left + pw:
             cv2.line(img, (xx, top), (xx, top + ph), grey, 1)
             cv2.line(img, (xx, top + ph), (xx, top + ph + 4), dark, 1)
             label = tick_label(t)
             tw = cv2.getTextSize(label, FONT, 0.4, 1)[0][0]
-            cv2.putText(img, label, (min(max(xx - tw // 2, 0), w - tw), h - 8), FONT, 0.4, dark, 1, cv2.LINE_AA)
-    if y_lo < 0 < y_hi:
-        _, y0 = px(x_lo, 0.0)
+            cv2.putText(img, label, (min(max(xx - tw // 2, 0), f.w - tw), f.h - 8), FONT, 0.4, dark, 1, cv2.LINE_AA)
+    if a.y_lo < 0 < a.y_hi:
+        _, y0 = f.px(a.x_lo, 0.0)
         cv2.line(img, (left, int(round(y0))), (left + pw, int(round(y0))), (170, 170, 170), 1)
     cv2.rectangle(img, (left, top), (left + pw, top + ph), dark, 1)
 
-    legend = []
+
+def _draw_series(img: np.ndarray, f: _Frame, xs: np.ndarray, y: np.ndarray, colour: str) -> None:
+    """One series: a line through each run of finite points, a dot for a point between two gaps."""
     shift = 4  # sub-pixel precision for anti-aliased lines
-    for i, (name, y) in enumerate(zip(names, ys)):
-        colour = PALETTE[i % len(PALETTE)]
-        legend.append((name, colour))
-        ok = np.isfinite(y) & np.isfinite(xs[: len(y)])
-        pts = [_fixed(px(xv, yv), shift) if good else None for xv, yv, good in zip(xs[: len(y)], y, ok)]
-        run: list[tuple[int, int]] = []
-        for j in range(len(y) + 1):
-            if j < len(y) and ok[j]:
-                run.append(pts[j])
-                continue
-            if len(run) == 1:
-                cv2.circle(img, run[0], 3 << shift, _bgr(colour), -1, cv2.LINE_AA, shift)
-            elif run:
-                cv2.polylines(img, [np.array(run, np.int32)], False, _bgr(colour), 2, cv2.LINE_AA, shift)
-            run = []
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:  # pragma: no cover - encoding an 8-bit BGR image does not fail
-        return None
-    return Plot(buf.tobytes(), legend, w, h)
+    ok = np.isfinite(y) & np.isfinite(xs[: len(y)])
+    pts = [_fixed(f.px(xv, yv), shift) if good else None for xv, yv, good in zip(xs[: len(y)], y, ok)]
+    run: list[tuple[int, int]] = []
+    for j in range(len(y) + 1):
+        if j < len(y) and ok[j]:
+            point = pts[j]
+            assert point is not None
+            run.append(point)
+            continue
+        if len(run) == 1:
+            cv2.circle(img, run[0], 3 << shift, _bgr(colour), -1, cv2.LINE_AA, shift)
+        elif run:
+            cv2.polylines(img, [np.array(run, np.int32)], False, _bgr(colour), 2, cv2.LINE_AA, shift)
+        run = []
 
 
 def _fixed(point: tuple[float, float], shift: int) -> tuple[int, int]:

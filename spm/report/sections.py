@@ -8,17 +8,17 @@ counts from 0 (``ctx.iterations`` before the iteration ends), the page shows ``i
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
-from spm.report import embed, fmt
+from spm.report import embed, fmt, operator_actions
 from spm.report.fmt import esc
-from spm.run.machine import TERMINAL_STATUS
 from spm.report.model import LOG_HEAD, LOG_TAIL, META_FIELDS, EventLog, Subtask, number
 from spm.report.plot import line_plot
 from spm.report.timeline import Marker, bin_segments, first_cycle, state_colours, state_segments, state_totals, strip_svg
 from spm.report.views import ColourBar, View, colour_bar_png, parse_view
+from spm.run.machine import TERMINAL_STATUS
 
 PREFERRED_FIELDS = ("status", "reason", "confidence", "exposure_fraction", "exposed", "target")
 HIDDEN_MEDIA_FIELDS = META_FIELDS | {"iteration", "images", "series", "image_views"}
@@ -95,6 +95,7 @@ def _timeline(sub: Subtask) -> str:
     final = sub.transitions[-1].state
     markers = [Marker(number(e.get("t_sim_s")), "#c62828" if e["type"] == "fault" else "#ef6c00", f"{e['type']}: {fmt.value(e.get('reason'))}")
                for e in sub.incidents if e["type"] in ("fault", "safe_stop")]
+    markers += operator_actions.markers(sub.operator)
     # the final (terminal) state is the end label, not a zero-width segment
     body = segs[:-1] if len(segs) > 1 and segs[-1].start == segs[-1].end else segs
     end = (final, colours[final]) if sub.ended or final in TERMINAL_STATUS else ("record ends", "#777777")

@@ -4,6 +4,7 @@ faults and a time axis. Without usable times the segments get equal widths."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from html import escape
 
@@ -76,67 +77,109 @@ def _text_colour(hex_colour: str) -> str:
     return "#000" if 0.299 * r + 0.587 * g + 0.114 * b > 150 else "#fff"
 
 
+BAR_Y, BAR_H = 16, 26
+"""The strip's bar: top and height (px of the picture)."""
+ROW_H = 14
+"""Height of a row of labels below the bar (px)."""
+
+
 def strip_svg(
     segments: list[Segment],
-    markers: list[Marker] = (),
+    markers: Sequence[Marker] = (),
     end_label: tuple[str, str] | None = None,
     outside_labels: bool = False,
     width: int = 1000,
     aria: str = "timeline",
+    reach: Sequence[float] = (),
 ) -> str:
-    """The strip as an ``<svg>`` element (scales to its container's width)."""
-    times = [t for s in segments for t in (s.start, s.end) if t is not None]
-    timed = bool(times) and max(times) > min(times) and all(s.start is not None and s.end is not None for s in segments)
-    t0, t1 = (min(times), max(times)) if timed else (0.0, float(len(segments) or 1))
-    left, right = 16, 90 if end_label else 22  # room for the first and last tick labels
-    bar_y, bar_h = 16, 26
-    span = width - left - right
-
-    def xof(t: float) -> float:
-        return left + (t - t0) / (t1 - t0) * span
-
+    """The strip as an ``<svg>`` element (scales to its container's width); its time axis spans the
+    segments and the times in ``reach`` (s: markers that must show even outside every segment)."""
+    scale = _Scale.of(segments, reach, width, end_label is not None)
     rows_below = 3 if outside_labels else 0
-    axis_y = bar_y + bar_h + 6 + rows_below * 14
+    axis_y = BAR_Y + BAR_H + 6 + rows_below * ROW_H
     height = axis_y + 26
     parts = [f'<svg class="strip" viewBox="0 0 {width} {height}" width="100%" role="img" aria-label="{escape(aria)}" font-family="sans-serif" font-size="11">']
-    parts.append(f'<rect x="{left}" y="{bar_y}" width="{span}" height="{bar_h}" fill="#f3f3f3"/>')
-    row_end = [-1e9] * rows_below
-    for i, s in enumerate(segments):
-        a, b = (xof(s.start), xof(s.end)) if timed else (xof(i), xof(i + 1))
-        w = max(b - a, 0.6)
-        parts.append(f'<rect x="{a:.2f}" y="{bar_y}" width="{w:.2f}" height="{bar_h}" fill="{s.colour}"><title>{escape(s.title)}</title></rect>')
-        need = len(s.label) * CHAR_W + 6
-        if w >= need:
-            parts.append(f'<text x="{a + w / 2:.2f}" y="{bar_y + bar_h / 2 + 4}" text-anchor="middle" fill="{_text_colour(s.colour)}" pointer-events="none">{escape(s.label)}</text>')
-        elif outside_labels:
-            cx = a + w / 2
-            lx = min(max(cx, need / 2), width - need / 2)  # the label stays inside the picture
-            for r in range(rows_below):
-                if lx - need / 2 > row_end[r]:
-                    row_end[r] = lx + need / 2
-                    ly = bar_y + bar_h + 12 + r * 14
-                    parts.append(f'<path d="M{cx:.2f},{bar_y + bar_h} L{cx:.2f},{bar_y + bar_h + 3} L{lx:.2f},{ly - 9}" fill="none" stroke="#888" stroke-width="0.7"/>')
-                    parts.append(f'<text x="{lx:.2f}" y="{ly}" text-anchor="middle" fill="#333">{escape(s.label)}</text>')
-                    break
-    for m in markers:
-        if m.t is None or not timed or not t0 - 1e-9 <= m.t <= t1 + 1e-9:
-            continue  # outside this strip: the list below the strip has it
-        x = xof(m.t)
-        parts.append(f'<g><title>{escape(m.title)}</title><line x1="{x:.2f}" y1="{bar_y - 4}" x2="{x:.2f}" y2="{bar_y + bar_h + 2}" stroke="{m.colour}" stroke-width="2"/>'
-                     f'<path d="M{x - 5:.2f},{bar_y - 12} L{x + 5:.2f},{bar_y - 12} L{x:.2f},{bar_y - 3} Z" fill="{m.colour}"/></g>')
+    parts.append(f'<rect x="{scale.left}" y="{BAR_Y}" width="{scale.span}" height="{BAR_H}" fill="#f3f3f3"/>')
+    parts += _segment_parts(segments, scale, rows_below, width)
+    parts += _marker_parts(markers, scale)
     if end_label:
         text, colour = end_label
-        parts.append(f'<text x="{left + span + 8}" y="{bar_y + bar_h / 2 + 4}" fill="{colour}" font-weight="bold">→ {escape(text)}</text>')
-    parts.append(f'<line x1="{left}" y1="{axis_y}" x2="{left + span}" y2="{axis_y}" stroke="#666"/>')
-    if timed:
-        for t in nice_ticks(t0, t1, 9):
-            x = xof(t)
-            parts.append(f'<line x1="{x:.2f}" y1="{axis_y}" x2="{x:.2f}" y2="{axis_y + 4}" stroke="#666"/>')
-            parts.append(f'<text x="{x:.2f}" y="{axis_y + 16}" text-anchor="middle" fill="#444">{escape(tick_label(t))} s</text>')
-    else:
-        parts.append(f'<text x="{left}" y="{axis_y + 16}" fill="#444">no simulated time elapsed or recorded: one equal slot per step</text>')
+        parts.append(f'<text x="{scale.left + scale.span + 8}" y="{BAR_Y + BAR_H / 2 + 4}" fill="{colour}" font-weight="bold">→ {escape(text)}</text>')
+    parts += _axis_parts(scale, axis_y)
     parts.append("</svg>")
     return "".join(parts)
+
+
+@dataclass(frozen=True)
+class _Scale:
+    """Simulated time (s) to x (px) along the strip; untimed, slot ``i`` of equal width spans [i, i + 1]."""
+
+    t0: float
+    t1: float
+    timed: bool
+    left: int
+    span: int
+
+    @classmethod
+    def of(cls, segments: list[Segment], reach: Sequence[float], width: int, end_label: bool) -> _Scale:
+        times = [t for s in segments for t in (s.start, s.end) if t is not None] + list(reach)
+        timed = bool(times) and max(times) > min(times) and all(s.start is not None and s.end is not None for s in segments)
+        t0, t1 = (min(times), max(times)) if timed else (0.0, float(len(segments) or 1))
+        left, right = 16, 90 if end_label else 22  # room for the first and last tick labels
+        return cls(t0, t1, timed, left, width - left - right)
+
+    def x(self, t: float) -> float:
+        return self.left + (t - self.t0) / (self.t1 - self.t0) * self.span
+
+
+def _segment_parts(segments: list[Segment], scale: _Scale, rows_below: int, width: int) -> list[str]:
+    """A rect per segment with its tooltip; its label inside where it fits, else (with
+    ``rows_below``) on the first row below the bar where it does not overlap another."""
+    parts = []
+    row_end = [-1e9] * rows_below
+    for i, s in enumerate(segments):
+        a, b = (scale.x(s.start), scale.x(s.end)) if scale.timed and s.start is not None and s.end is not None else (scale.x(i), scale.x(i + 1))
+        w = max(b - a, 0.6)
+        parts.append(f'<rect x="{a:.2f}" y="{BAR_Y}" width="{w:.2f}" height="{BAR_H}" fill="{s.colour}"><title>{escape(s.title)}</title></rect>')
+        need = len(s.label) * CHAR_W + 6
+        if w >= need:
+            parts.append(f'<text x="{a + w / 2:.2f}" y="{BAR_Y + BAR_H / 2 + 4}" text-anchor="middle" fill="{_text_colour(s.colour)}" pointer-events="none">{escape(s.label)}</text>')
+            continue
+        cx = a + w / 2
+        lx = min(max(cx, need / 2), width - need / 2)  # the label stays inside the picture
+        r = next((r for r in range(rows_below) if lx - need / 2 > row_end[r]), None)
+        if r is not None:
+            row_end[r] = lx + need / 2
+            ly = BAR_Y + BAR_H + 12 + r * ROW_H
+            parts.append(f'<path d="M{cx:.2f},{BAR_Y + BAR_H} L{cx:.2f},{BAR_Y + BAR_H + 3} L{lx:.2f},{ly - 9}" fill="none" stroke="#888" stroke-width="0.7"/>')
+            parts.append(f'<text x="{lx:.2f}" y="{ly}" text-anchor="middle" fill="#333">{escape(s.label)}</text>')
+    return parts
+
+
+def _marker_parts(markers: Sequence[Marker], scale: _Scale) -> list[str]:
+    """A line and a triangle per marker inside the strip's time span, with its tooltip."""
+    parts = []
+    for m in markers:
+        if m.t is None or not scale.timed or not scale.t0 - 1e-9 <= m.t <= scale.t1 + 1e-9:
+            continue  # outside this strip: the list below the strip has it
+        x = scale.x(m.t)
+        parts.append(f'<g><title>{escape(m.title)}</title><line x1="{x:.2f}" y1="{BAR_Y - 4}" x2="{x:.2f}" y2="{BAR_Y + BAR_H + 2}" stroke="{m.colour}" stroke-width="2"/>'
+                     f'<path d="M{x - 5:.2f},{BAR_Y - 12} L{x + 5:.2f},{BAR_Y - 12} L{x:.2f},{BAR_Y - 3} Z" fill="{m.colour}"/></g>')
+    return parts
+
+
+def _axis_parts(scale: _Scale, axis_y: int) -> list[str]:
+    """The time axis with round ticks (s), or a note when no time is known."""
+    left, span = scale.left, scale.span
+    parts = [f'<line x1="{left}" y1="{axis_y}" x2="{left + span}" y2="{axis_y}" stroke="#666"/>']
+    if not scale.timed:
+        parts.append(f'<text x="{left}" y="{axis_y + 16}" fill="#444">no simulated time elapsed or recorded: one equal slot per step</text>')
+        return parts
+    for t in nice_ticks(scale.t0, scale.t1, 9):
+        x = scale.x(t)
+        parts.append(f'<line x1="{x:.2f}" y1="{axis_y}" x2="{x:.2f}" y2="{axis_y + 4}" stroke="#666"/>')
+        parts.append(f'<text x="{x:.2f}" y="{axis_y + 16}" text-anchor="middle" fill="#444">{escape(tick_label(t))} s</text>')
+    return parts
 
 
 def state_totals(segments: list[Segment]) -> list[tuple[str, str, int, float | None]]:
