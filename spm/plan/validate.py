@@ -346,18 +346,19 @@ class Validator:
         releases = []
         for holder in walk.holders.values():
             arm = holder.spec.arm
-            marked = walk.marked.get(holder.id) == arm and walk.arm_state.get(arm) is None  # its release is checked at run time
-            if not marked and (arm is None or walk.arm_state.get(arm) is None or walk.arm_state[arm].holding != holder.id):
+            assert arm is not None and holder.plugin is not None and holder.plan_ctx is not None  # a holder has its arm (follow_arm)
+            state = walk.arm_state.get(arm)
+            marked = walk.marked.get(holder.id) == arm and state is None  # its release is checked at run time
+            if not marked and (state is None or state.holding != holder.id):
                 continue
-            assert holder.plugin is not None and holder.plan_ctx is not None
             written = walk.written[holder.id]
             try:
                 calls = holder.plugin.release_plan(holder.plan_ctx)
             except PlanError as exc:
                 self.plan_error(exc, written)
                 continue
-            if not marked:
-                walk.arm_state[arm] = self.check_calls(calls, walk.arm_state[arm], walk.limits[arm], holder.id, written)
+            if state is not None and not marked:
+                walk.arm_state[arm] = self.check_calls(calls, state, walk.limits[arm], holder.id, written)
             releases.append((holder, calls))
         return releases
 
