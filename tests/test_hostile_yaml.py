@@ -275,3 +275,23 @@ def test_relative_paths_to_sibling_folders_keep_working(write, tmp_path):
     res = run_spm("validate", path)
     assert res.code == 0, res.err
     assert "shared" in res.out
+
+
+@pytest.mark.parametrize("value", ["0x_", ".inf", "no", "[1, 2]"])
+def test_a_scalar_where_a_primitives_params_belong_is_placed_at_it(write, value):
+    """Found by ``make fuzz``: ``- open_jaw: 0x_`` was reported at ``<unknown>:0:0``."""
+    text = workflow(f"""
+id: p
+phases:
+  - id: ph
+    subtasks:
+      - id: probe
+        type: sequence
+        arm: psm1
+        primitives:
+          - move_to: {{position_mm: [10, -5, -110], speed_mm_s: 20}}
+          - open_jaw: {value}  #!
+          - close_jaw: {{}}
+""")
+    line, column = validate_bad(write(text), "open_jaw: Input should be a valid dictionary", marked_line(text))
+    assert column == text.splitlines()[line - 1].index(value) + 1

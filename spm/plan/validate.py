@@ -263,7 +263,7 @@ class Validator:
                 self.error(item.key_mark_of(name), loc + ("primitives", i), f"unknown primitive '{name}'{did_you_mean(str(name), known)}")
                 continue
             call_loc = loc + ("primitives", i, name)
-            validated = self.params_once(primitive.Params, params, call_loc, item.mark_of(name) if params is None else None)
+            validated = self.params_once(primitive.Params, params, call_loc, item.mark_of(name))
             if validated is None:
                 continue
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
@@ -272,21 +272,22 @@ class Validator:
             calls.append(PrimitiveCall(name, primitive, validated, Loc(call_loc), item.key_mark_of(name)))
         return calls
 
-    def params_once(self, model: type[BaseModel], params: Any, loc: tuple, absent_at: Mark | None = None) -> BaseModel | None:
-        """``params`` validated by a plugin's ``model`` (None: no params were written, at
-        ``absent_at``). For a frozen model and params of plain scalars only, once per distinct
+    def params_once(self, model: type[BaseModel], params: Any, loc: tuple, written_at: Mark | None = None) -> BaseModel | None:
+        """``params`` validated by a plugin's ``model`` (None: no params were written); an error
+        on params that carry no mark (None, or a scalar where a mapping belongs) is placed at
+        ``written_at``. For a frozen model and params of plain scalars only, once per distinct
         params in the workflow, the same object then being shared."""
         if params is None:
             key = ()
-            params = MarkedDict(mark=absent_at)
+            params = MarkedDict(mark=written_at)
         else:
             key = _plain_key(params)
         if key is None or not model.model_config.get("frozen"):
-            return validate_model(model, params, loc, self.errors)
+            return validate_model(model, params, loc, self.errors, written_at)
         key = (model, key)
         validated = self.params_seen.get(key)
         if validated is None:
-            validated = validate_model(model, params, loc, self.errors)
+            validated = validate_model(model, params, loc, self.errors, written_at)
             if validated is not None:
                 self.params_seen[key] = validated
         return validated
