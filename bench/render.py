@@ -56,9 +56,9 @@ def bench_texture(texture: str, rig: StereoRigParams, repeat: int) -> dict:
     create, first = [], []
     for i in range(max(repeat // 5, 2)):
         holder = {}
-        create.append(_ms(lambda: holder.setdefault("p", Phantom(params.model_copy(update={"seed": i})))))
+        create.append(_ms(lambda holder=holder, i=i: holder.setdefault("p", Phantom(params.model_copy(update={"seed": i})))))
         renderer = StereoRenderer(rig)  # fresh: no cached ray tables
-        first.append(_ms(lambda: renderer.render(holder["p"])))
+        first.append(_ms(lambda renderer=renderer, holder=holder: renderer.render(holder["p"])))
     phantom = holder["p"]
     rng = np.random.default_rng(0)
     static = [_ms(lambda: renderer.render(phantom, rng)) for _ in range(repeat)]
@@ -97,7 +97,7 @@ def table(report: dict) -> str:
         "| --- | ---: | ---: | ---: | ---: | :---: |",
     ]
     for r in report["results"]:
-        cell = lambda k: f"{r[k + '_median_ms']:.1f} ({r[k + '_best_ms']:.1f})"
+        cell = lambda k, r=r: f"{r[k + '_median_ms']:.1f} ({r[k + '_best_ms']:.1f})"
         lines.append(f"| {r['texture']} | {cell('create')} | {cell('first')} | {cell('static')} | {cell('dissected')} | {'met' if r['meets_target'] else 'NOT met'} |")
     lines.append("")
     lines.append("verdict: " + ("every texture within the target" if report["all_meet_target"] else "target NOT met for some texture"))

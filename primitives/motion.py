@@ -11,7 +11,7 @@ from pydantic import Field
 
 from spm.geometry import Pose
 from spm.model.workflow import NonNegativeFloat, PositiveFloat, Vec3
-from spm.plan.motion import ArmState, Dwell, MotionPlan, Move
+from spm.plan.motion import ArmState, Dwell, MotionPlan, Move, Step
 from spm.primitive import PlanInput, PrimitiveParams, PrimitivePlugin
 
 
@@ -125,7 +125,7 @@ class Retreat(PrimitivePlugin):
 
     def plan(self, params: RetreatParams, given: PlanInput) -> MotionPlan:
         speed = params.speed_mm_s / 1000.0
-        steps = []
+        steps: list[Step] = []
         pose = given.state.pose
         if params.withdraw_mm > 0:
             pose = _along_tool_axis(pose, -params.withdraw_mm)

@@ -46,6 +46,7 @@ on hardware every surgeon hand-over waits for the operator unless ``spm run --ye
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
@@ -185,7 +186,10 @@ class Jaw(Protocol):
 @runtime_checkable
 class Arm(Protocol):
     name: str
-    jaw: Jaw | None
+
+    @property
+    def jaw(self) -> Jaw | None:
+        """The arm's jaw, None for an arm without one (read-only: a backend's own jaw class conforms)."""
 
     def operating_state(self) -> OperatingState: ...
 
@@ -236,10 +240,19 @@ class Backend(Protocol):
     dVRK finds a simulator)."""
 
     name: str
-    arms: dict[str, Arm]
-    cameras: dict[str, Camera]
-    clock: Clock
-    capabilities: frozenset[Capability]
+
+    # read-only to the engine (properties here, so a backend's dict of its own arm class conforms)
+    @property
+    def arms(self) -> Mapping[str, Arm]: ...
+
+    @property
+    def cameras(self) -> Mapping[str, Camera]: ...
+
+    @property
+    def clock(self) -> Clock: ...
+
+    @property
+    def capabilities(self) -> frozenset[Capability]: ...
 
     def start(self) -> None:
         """Connect. May refuse (raise :class:`BackendError`) when the hardware is not ready; must
@@ -343,8 +356,8 @@ class BackendPlugin:
 
     name: ClassVar[str]
     summary: ClassVar[str]
-    Options: ClassVar[type]
-    Scene: ClassVar[type | None] = None
+    Options: ClassVar[type[BaseModel]]
+    Scene: ClassVar[type[BaseModel] | None] = None
     capabilities: ClassVar[frozenset[Capability]] = frozenset()
     drives_hardware: ClassVar[bool] = True
 
@@ -352,11 +365,12 @@ class BackendPlugin:
         super().__init_subclass__(**kwargs)
         cls.capabilities = as_capabilities(cls.capabilities, f"{cls.__qualname__}.capabilities")
 
-    def create(self, setup: SetupSpec, options: BaseModel, seed: int | None, scene: BaseModel | None) -> Backend:  # pragma: no cover - abstract
+    def create(self, setup: SetupSpec, options: Any, seed: int | None, scene: Any) -> Backend:  # pragma: no cover - abstract
         """Build (or prepare to connect to) the backend described by ``setup``; must move nothing
         and should not connect (:meth:`Backend.start` does). ``options``: the validated
-        ``setup.backends.<name>``; ``seed``: for simulated noise and scenes (None: unseeded);
-        ``scene``: the validated ``setup.scene`` (None when ``Scene`` is None)."""
+        ``setup.backends.<name>``, an instance of ``Options``; ``seed``: for simulated noise and
+        scenes (None: unseeded); ``scene``: the validated ``setup.scene``, an instance of ``Scene``
+        (None when ``Scene`` is None). Typed Any here: each plugin annotates its own models."""
         raise NotImplementedError
 
     def describe(self) -> dict:

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, SETUP, events, run_spm, workflow
-from spm.run.engine import Engine
+
 from spm.plan.validate import validate_file
+from spm.run.engine import Engine
 
 TWO_ARM = """
 id: proc
@@ -121,8 +121,8 @@ def test_arm_faults_fail_the_subtask_and_stop_the_run(write, tmp_path, fault, st
 
 
 def test_camera_without_frame_is_a_fault(tmp_path):
-    from spm.run.execution import RunContext  # noqa: F401 - the API a perception subtask uses
     from spm.backend import NoFrame
+    from spm.run.execution import RunContext  # noqa: F401 - the API a perception subtask uses
 
     text = workflow(TWO_ARM, SETUP + "  backends:\n    dry-run:\n      faults: [{kind: camera_no_frame, camera: stereo, at_command: 1}]\n")
     path = tmp_path / "w.yaml"

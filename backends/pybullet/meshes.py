@@ -140,9 +140,9 @@ def write_textures(phantom: Phantom, folder: Path, texel_mm: float = 0.4) -> dic
     scale = phantom.grid.texel_mm / texel_mm
     if scale < 1.0:  # TinyRenderer samples the nearest texel: pre-filter to about a pixel's footprint
         albedo = cv2.resize(albedo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    connective = 0.5 * albedo + 0.5 * np.float32(CONNECTIVE_BGR)
+    connective = 0.5 * albedo + 0.5 * np.asarray(CONNECTIVE_BGR, np.float32)
     duct_params = phantom.params.duct
-    duct_bgr = np.float32(duct_params.color_bgr if duct_params is not None else (70, 180, 170)) / 255.0
+    duct_bgr = np.asarray(duct_params.color_bgr if duct_params is not None else (70, 180, 170), np.float32) / 255.0
     duct = 0.3 * albedo + 0.7 * duct_bgr
     out = {}
     for name, image in (("surface", albedo), ("connective", connective), ("duct", duct)):

@@ -169,7 +169,7 @@ def _fine_blocks(lattice: _Lattice) -> np.ndarray:
     # a node on a block edge belongs to both blocks: dilate by one node before pooling
     grooved = cv2.dilate(grooved.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     inner = grooved[: rows - 1, : cols - 1]
-    return inner.reshape((rows - 1) // b, b, (cols - 1) // b, b).any(axis=(1, 3))
+    return np.asarray(inner.reshape((rows - 1) // b, b, (cols - 1) // b, b).any(axis=(1, 3)))
 
 
 def _quads(lattice: _Lattice, i0: np.ndarray, j0: np.ndarray, size: int) -> np.ndarray:
@@ -435,7 +435,7 @@ class _LoadedPhantom:
     """What the client holds: the mesh body of one phantom state, and its textures (one per texture
     sampling asked for so far: rigs of other focal lengths or distances need another pre-filter)."""
 
-    phantom: weakref.ref
+    phantom: weakref.ref[Phantom]
     version: int
     body: int
     mesh: SurfaceMesh
@@ -608,7 +608,7 @@ def plane_coordinates(depth_mm: np.ndarray, phantom: Phantom, rig: StereoRigPara
     out = []
     for k in range(3):
         gain = r[0, k] * xt + r[1, k] * yt + r[2, k]
-        out.append(cv2.subtract(cv2.multiply(depth_mm, gain), float(offset[k])))
+        out.append(cv2.subtract(cv2.multiply(depth_mm, gain), float(offset[k])))  # type: ignore[call-overload]  # a scalar operand: OpenCV takes one, its stubs list arrays only
     return out[0], out[1], out[2]
 
 
@@ -669,7 +669,7 @@ def ground_truth(phantom: Phantom, rig: StereoRigParams, depth_mm: np.ndarray, d
     uv = np.full(shape + (2,), np.nan, np.float32)
     if block.size:
         with np.errstate(divide="ignore", invalid="ignore"):
-            d = cv2.divide(np.float32(f * b), block)
+            d = cv2.divide(np.float32(f * b), block)  # type: ignore[call-overload]  # a float32 scalar over the block, as OpenCV takes it (its stubs: arrays)
             xs = np.arange(cols.start, cols.stop, dtype=np.float32)[None, :]
             d[~(xs - d >= 0)] = np.nan
         disparity[rows, cols] = d
@@ -707,10 +707,10 @@ def add_sensor_noise(left: np.ndarray, right: np.ndarray, sigma: float, rng: np.
         return left, right
     cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
     noise = np.empty(left.shape, np.float32)
-    flat = noise.reshape(noise.shape[0], -1)
+    flat = noise.reshape(len(noise), -1)
     out = []
     for image in (left, right):
-        cv2.randn(flat, 0.0, sigma)
+        cv2.randn(flat, 0.0, sigma)  # type: ignore[call-overload]  # scalar mean and sigma: OpenCV takes them, its stubs list arrays only
         out.append(cv2.add(image, noise, dtype=cv2.CV_8U))
     return out[0], out[1]
 

@@ -74,6 +74,7 @@ class PyBulletBackend:
         self.arms = {}
         for name, cfg in setup.arms.items():
             mount = scene.mount(name)
+            assert mount is not None  # an arm without a mount was refused above
             body = PSMBody(self.world, name, np.asarray(mount.position_mm, float), mount.rotation(), folder, gains)
             home = Pose.from_position(np.asarray(cfg.safe_pose.position_mm, float) / 1000.0)
             try:
@@ -108,7 +109,8 @@ class PyBulletBackend:
         from spm.perception.calibration import StereoCalibration
 
         cfg = self.setup.cameras[camera]
-        return StereoCalibration.rectified_pinhole(tuple(cfg.image_size_px), cfg.focal_px, cfg.baseline_mm)
+        width_px, height_px = cfg.image_size_px
+        return StereoCalibration.rectified_pinhole((width_px, height_px), cfg.focal_px, cfg.baseline_mm)
 
     def hand_eye(self, arm: str, camera: str):
         """The true camera-to-arm transform, (R, t_mm): p_base = R p_camera + t."""

@@ -18,6 +18,7 @@ unbroken, when the tip leaves its bin.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,7 +74,7 @@ class Tissue:
         """(element, its next neighbour along the line) -> (constraint, rest offset in the world, mm)."""
         self.breaks: list[dict] = []
         """Every broken fibre: bin, layer, arc position and depth (mm), time (s), the arm that broke it."""
-        self.tips: dict[str, callable] = {}
+        self.tips: dict[str, Callable[[], np.ndarray]] = {}
         """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
         self._steps = 0
         self._arm_near: dict[int, str] = {}

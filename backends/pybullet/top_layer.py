@@ -95,8 +95,11 @@ class TopLayer:
         self.events.append({"event": "grasped", "arm": arm.name, "t_s": round(self.world.now(), 4)})
 
     def _release(self, why: str) -> None:
-        self.world.client.removeConstraint(self.grasp["constraint"])
-        self.events.append({"event": why, "arm": self.grasp["arm"].name, "t_s": round(self.world.now(), 4)})
+        grasp = self.grasp
+        if grasp is None:  # nothing held
+            return
+        self.world.client.removeConstraint(grasp["constraint"])
+        self.events.append({"event": why, "arm": grasp["arm"].name, "t_s": round(self.world.now(), 4)})
         self.grasp = None
 
     def why_empty(self, arm) -> str | None:

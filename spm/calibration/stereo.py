@@ -184,6 +184,7 @@ def calibrate_stereo(lefts: list[Path], rights: list[Path], board: Board) -> Ste
     if len(detected) < 3:
         raise CalibrationError(f"a board was found in only {len(detected)} pairs; at least 3 are needed")
     obj = board.object_points()
+    assert size is not None  # the first pair's, set before any board was detected
     used = list(detected)
     rejected: list[tuple[str, str, float]] = []
     for attempt in range(2):

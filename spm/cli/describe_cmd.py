@@ -95,14 +95,14 @@ def _described(text: str, indent: str) -> list[str]:
     return textwrap.indent(inspect.cleandoc(text), indent).splitlines()
 
 
-def _fields(schema: dict, defs: dict | None = None, indent: str = "  ", inside: tuple[str, ...] = ()) -> list[str]:
+def _fields(schema: dict, defs: dict | None = None, indent: str = "  ", inside: tuple[str | None, ...] = ()) -> list[str]:
     """One line per field (type, constraints, required or default) and its description below;
     the fields of a nested model indented under it (``inside``: the models around, not shown
     again if a model contains itself)."""
     defs = schema.get("$defs", {}) if defs is None else defs
     if "$ref" in schema and "properties" not in schema:  # a model that contains itself is in $defs too
         schema = defs.get(_ref_name(schema["$ref"]), {})
-        inside = inside + (schema.get("title"),)
+        inside = (*inside, schema.get("title"))
     props = schema.get("properties", {})
     required = set(schema.get("required", []))
     lines = []
@@ -119,7 +119,7 @@ def _fields(schema: dict, defs: dict | None = None, indent: str = "  ", inside: 
         if description:
             lines += _described(description, indent + "    ")
         if model is not None and model.get("title") not in inside:
-            lines += _fields(model, defs, indent + "  ", inside + (model.get("title"),))
+            lines += _fields(model, defs, indent + "  ", (*inside, model.get("title")))
     return lines
 
 

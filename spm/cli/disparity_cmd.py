@@ -261,11 +261,12 @@ def run(args: argparse.Namespace) -> int:
     timings = {k: round(v, 2) for k, v in result.timings_ms.items()}
     if choice.coarse_ms is not None:
         timings["coarse_pass_ms"] = round(choice.coarse_ms, 2)
+    d = {"min": float(np.nanmin(disparity)) if valid.any() else None, "median": float(np.nanmedian(disparity)) if valid.any() else None, "max": float(np.nanmax(disparity)) if valid.any() else None}
     summary = {
         "out": str(out),
         "shape": list(disparity.shape),
         "valid_fraction": round(float(valid.mean()), 4),
-        "disparity_px": {"min": float(np.nanmin(disparity)) if valid.any() else None, "median": float(np.nanmedian(disparity)) if valid.any() else None, "max": float(np.nanmax(disparity)) if valid.any() else None},
+        "disparity_px": d,
         "timings_ms": timings,
         "rectified": args.calib is not None,
         "search_range_px": choice.search_range.to_json(),
@@ -275,7 +276,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     else:
-        d = summary["disparity_px"]
         print(f"{out}: {disparity.shape[1]}x{disparity.shape[0]} float32, {summary['valid_fraction']:.1%} valid" + (f", {d['min']:.1f}..{d['max']:.1f} px (median {d['median']:.1f})" if d["min"] is not None else "")
               + f"; searched {choice.search_range.label()} ({choice.search_range.source.replace('_', ' ')})")
     return 0

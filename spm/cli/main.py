@@ -42,8 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
         module.add_parser(sub)
     builtin = set(sub.choices)
     registry = get_registry()
+    commands = registry.components("command")
     for name in registry.names("command"):
-        command = registry.get("command", name)
+        command = commands[name]
         if name in builtin:
             raise RegistryError(f"plugin {registry.entries['command'][name].plugin!r} registers command {name!r}, a built-in command")
         p = sub.add_parser(name, help=command.summary, description=command.summary)

@@ -4,6 +4,7 @@ the hooks it implements and what it registers."""
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from spm.cli.common import print_json
 from spm.plugins import load, plugin_infos
@@ -17,7 +18,7 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     pm, registry = load()
-    rows = []
+    rows: list[dict[str, Any]] = []
     for info in plugin_infos(pm):
         callers = pm.get_hookcallers(pm.get_plugin(info.name)) or []
         rows.append(

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     events = read_events(run_dir)
     overrides = read_overrides(args.params)
     types = subtask_types(events)
-    with_pairs = list(dict.fromkeys(e.get("subtask") for e in events if e.get("type") == "perception" and e.get("stereo_pair")))
+    with_pairs = list(dict.fromkeys(s for e in events if e.get("type") == "perception" and e.get("stereo_pair") and isinstance(s := e.get("subtask"), str)))
     if args.subtask is not None:
         if args.subtask not in types:
             raise UsageError(f"--subtask {args.subtask}: not a subtask of the record ({', '.join(types) or 'none'})")

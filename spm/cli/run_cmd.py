@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from spm.backend import OpensWindow
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
 
     # SIGINT and SIGTERM are spm.cli.main's (spm.run.interrupts): the engine takes every arm through
     # its safe stop; a KeyboardInterrupt that leaves it came before the run started or as it ended
-    listeners = [] if (args.quiet or args.json) else [Progress()]
+    listeners: list[Callable[[dict], None]] = [] if (args.quiet or args.json) else [Progress()]
     hand_overs, console, operator = HandOvers.for_backend(plugin, operator=args.confirm), None, None
     if args.console:
         console, operator, problem = start_console(args, out)

@@ -136,7 +136,7 @@ def _document_path(spec, dotted: str) -> str:
 
 def _spec_sites(spec) -> list[tuple[tuple, str, str]]:
     """(SPEC loc, dotted path as written, as the validator names it) of every path the SPEC sets."""
-    out = [(("set", k), k, _document_path(spec, k)) for k in spec.model.set]
+    out: list[tuple[tuple, str, str]] = [(("set", k), k, _document_path(spec, k)) for k in spec.model.set]
     for name, factor in spec.model.vary.items():
         for j, dotted in enumerate(factor.paths):
             loc = ("vary", name, "path") + ((j,) if isinstance(factor.path, list) else ())

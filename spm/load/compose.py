@@ -155,7 +155,7 @@ class Composer:
                     found = candidate
                     break
         if found is None:
-            ids = [c.get("id") for c in listing or [] if isinstance(c, MarkedDict) and isinstance(c.get("id"), str)]
+            ids = [cid for c in listing or [] if isinstance(c, MarkedDict) and isinstance(cid := c.get("id"), str)]
             self.errors.append(
                 Diagnostic.at(mark, here, f"{rel} has no {kind} with id '{wanted}'{did_you_mean(wanted, ids)}")
             )

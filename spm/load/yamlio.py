@@ -21,8 +21,9 @@ import copy
 import functools
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import yaml
 from yaml._yaml import CParser
@@ -49,6 +50,9 @@ GENERATED = Mark("<generated>", 0, 0)
 _as_mark = functools.partial(tuple.__new__, Mark)
 """``_as_mark((file, line, column))``: the :class:`Mark` of a stored mark."""
 
+_plain_mark = cast("Callable[[Mark | tuple[str, int, int]], tuple[str, int, int]]", tuple)
+"""``tuple``, typed: a :class:`Mark` as the plain ``(file, line, column)`` the containers store."""
+
 
 class MarkedDict(dict):
     """A dict that knows the :class:`Mark` of itself, of each key and of each value.
@@ -63,9 +67,9 @@ class MarkedDict(dict):
     _marks: dict[Any, tuple[tuple[str, int, int], tuple[str, int, int]]]
     """Each key's ``(key mark, value mark)``."""
 
-    def __init__(self, mark: Mark | None = None):
+    def __init__(self, mark: Mark | tuple[str, int, int] | None = None):
         super().__init__()
-        self._mark = tuple(mark or GENERATED)
+        self._mark = _plain_mark(mark or GENERATED)
         self._marks = {}
 
     @property
@@ -90,11 +94,11 @@ class MarkedDict(dict):
     def set(self, key: Any, value: Any, key_mark: Mark, value_mark: Mark) -> None:
         """``self[key] = value``, ``key`` written at ``key_mark`` and the value at ``value_mark``."""
         self[key] = value
-        self._marks[key] = (tuple(key_mark), tuple(value_mark))
+        self._marks[key] = (_plain_mark(key_mark), _plain_mark(value_mark))
 
     def set_marks(self, key: Any, key_mark: Mark, value_mark: Mark) -> None:
         """Where ``key`` (already in the mapping) and its value are written."""
-        self._marks[key] = (tuple(key_mark), tuple(value_mark))
+        self._marks[key] = (_plain_mark(key_mark), _plain_mark(value_mark))
 
     def __copy__(self) -> MarkedDict:
         new = type(self).__new__(type(self))
@@ -118,9 +122,9 @@ class MarkedList(list):
     _mark: tuple[str, int, int]
     _item_marks: list[tuple[str, int, int]]
 
-    def __init__(self, *args: Any, mark: Mark | None = None):
+    def __init__(self, *args: Any, mark: Mark | tuple[str, int, int] | None = None):
         super().__init__(*args)
-        self._mark = tuple(mark or GENERATED)
+        self._mark = _plain_mark(mark or GENERATED)
         self._item_marks = []
 
     @property
@@ -137,7 +141,7 @@ class MarkedList(list):
     def add(self, value: Any, mark: Mark) -> None:
         """Append ``value``, written at ``mark``."""
         self.append(value)
-        self._item_marks.append(tuple(mark))
+        self._item_marks.append(_plain_mark(mark))
 
     def __copy__(self) -> MarkedList:
         new = MarkedList(self)
@@ -279,7 +283,8 @@ class _Frame:
     __slots__ = ("value", "is_map", "size", "anchor", "key", "key_mark", "has_key")
 
     def __init__(self, value: MarkedDict | MarkedList, is_map: bool, anchor: str | None):
-        self.value = value
+        self.value: Any = value
+        """A MarkedDict if ``is_map``, else a MarkedList (Any: the loops branch on ``is_map``)."""
         self.is_map = is_map
         self.size = 1
         self.anchor = anchor
@@ -345,8 +350,8 @@ class _Builder:
             except _ScalarError as exc:
                 self.fail(mark, str(exc), self.loc())
                 value = text
-            if type(value) is str and event.style in ('"', "'", "|", ">") and _CONTROL.search(value):
-                bad = _CONTROL.search(value).group()
+            if type(value) is str and event.style in ('"', "'", "|", ">") and (control := _CONTROL.search(value)):
+                bad = control.group()
                 self.fail(mark, f"control character U+{ord(bad):04X} in a string: not allowed", self.loc())
         if event.anchor is not None:
             self.anchors[event.anchor] = (value, 1)
@@ -443,7 +448,7 @@ def _build(text: str, file: str) -> tuple[Any, _Builder]:
     other goes through :class:`_Builder`'s methods, which check everything."""
     builder = _Builder(file)
     parser = CParser(text)
-    get_event = parser.get_event
+    get_event: Callable[[], Any] = parser.get_event  # libyaml's events (the stubs type them Event | None)
     stack = builder.stack
     plain_values: dict[str, Any] = {}
     """Each plain scalar's value, by its text, resolved once (workflows repeat most of them)."""

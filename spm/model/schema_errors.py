@@ -6,6 +6,7 @@ import types
 from typing import Annotated, Any, Union, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from spm.diagnostics import Diagnostic, Mark, did_you_mean, format_loc
 from spm.load.yamlio import locate, mark_of_node
@@ -51,7 +52,7 @@ def _fields_at(model: type[BaseModel], path: tuple) -> list[str]:
     return []
 
 
-def _message(err: dict, model: type[BaseModel]) -> str:
+def _message(err: ErrorDetails, model: type[BaseModel]) -> str:
     kind = err["type"]
     loc = tuple(err["loc"])
     value = err.get("input")

@@ -26,14 +26,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from spm.perception.params import DisparityParams
 from spm.plugins.lazy import lazy_import
 
-cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
 _MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "sgbm_3way": "STEREO_SGBM_MODE_SGBM_3WAY", "hh": "STEREO_SGBM_MODE_HH", "hh4": "STEREO_SGBM_MODE_HH4"}
 """OpenCV's name of each SGBM mode (looked up when used: OpenCV loads lazily)."""
@@ -60,7 +63,7 @@ def _grey(img: np.ndarray) -> np.ndarray:
 
 def matcher(params: DisparityParams) -> cv2.StereoSGBM:
     b = params.block_size
-    return cv2.StereoSGBM_create(
+    return cv2.StereoSGBM.create(
         minDisparity=params.min_disparity,
         numDisparities=params.num_disparities,
         blockSize=b,

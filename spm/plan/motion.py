@@ -19,7 +19,9 @@ RCM, instrument along -z at zero joints).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -440,7 +442,7 @@ class ArmLimits:
         suspect |= (speeds > 0) & ~(nominal <= self.move_timeout_s * (1.0 - 1e-9))
         return np.flatnonzero(suspect)
 
-    def scalar_candidates(self, steps: list[Step]) -> list[int]:
+    def scalar_candidates(self, steps: Sequence[Step]) -> list[int]:
         """Indices of the steps other than moves that may break a jaw or hold limit, as
         :meth:`move_candidates` does for moves (here with the exact comparisons). A step of
         any other kind is always a candidate."""
@@ -480,7 +482,10 @@ class ArmLimits:
         return problems, plan.end or state
 
 
-class _Queued:
+QueuedStep = TypeVar("QueuedStep", bound="Move | JawMove | Dwell")
+
+
+class _Queued(Generic[QueuedStep]):
     """Queued steps, ``(plan order, tag, step index, step, state before it)`` each, kept in five
     lists rather than one tuple per step: a workflow queues tens of thousands of steps, and every
     full garbage collection would walk each tuple."""
@@ -491,10 +496,10 @@ class _Queued:
         self.orders: list[int] = []
         self.tags: list[object] = []
         self.indices: list[int] = []
-        self.steps: list[Step] = []
+        self.steps: list[QueuedStep] = []
         self.states: list[ArmState] = []
 
-    def append(self, order: int, tag: object, index: int, step: Step, state: ArmState) -> None:
+    def append(self, order: int, tag: object, index: int, step: QueuedStep, state: ArmState) -> None:
         self.orders.append(order)
         self.tags.append(tag)
         self.indices.append(index)
@@ -526,9 +531,9 @@ class PlanBatch:
 
     def __init__(self, limits: ArmLimits):
         self.limits = limits
-        self._moves = _Queued()
+        self._moves: _Queued[Move] = _Queued()
         """Every straight move queued."""
-        self._others = _Queued()
+        self._others: _Queued[JawMove | Dwell] = _Queued()
         """The jaw moves and holds queued."""
         self._order = 0
 
@@ -538,15 +543,20 @@ class PlanBatch:
         self._order += 1
         steps = plan.steps
         if len(steps) == 1 and plan.end is not None:  # most primitives: one step
-            step = steps[0]
-            (self._moves if isinstance(step, Move) else self._others).append(order, tag, 0, step, state)
+            self._queue(order, tag, 0, steps[0], state)
             return plan.end
         last = len(steps) - 1
         for i, step in enumerate(steps):
-            (self._moves if isinstance(step, Move) else self._others).append(order, tag, i, step, state)
+            self._queue(order, tag, i, step, state)
             if i < last or plan.end is None:  # the state after the last step is the plan's end
                 state = apply_step(step, state)
         return plan.end or state
+
+    def _queue(self, order: int, tag: object, index: int, step: Step, state: ArmState) -> None:
+        if isinstance(step, Move):
+            self._moves.append(order, tag, index, step, state)
+        else:
+            self._others.append(order, tag, index, step, state)
 
     def problems(self, from_outside: bool = True) -> list[tuple[object, int, Violation]]:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # huge or NaN values are violations, not warnings

@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from spm.backend import Backend, BackendError, MoveTimeout, NoFrame, capability_names
 from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
@@ -192,6 +193,8 @@ class Engine:
 
     def _connect(self) -> None:
         plugin = self.wf.registry.backend(self.wf.backend)
+        if plugin is None:  # spm validate refuses an unknown backend: a workflow built by hand may not
+            raise BackendError(f"no backend plugin named {self.wf.backend!r}")
         self.backend = plugin.create(self.wf.setup, self.wf.backend_options, self.seed, self.wf.scene)
         self.backend.start()
         self.event(
@@ -572,7 +575,7 @@ class Engine:
         does not cut it short, nor change the outcome decided by then."""
         assert self.recorder is not None
         with self._safe_stopping(honour_signal=False):
-            summary = {
+            summary: dict[str, Any] = {
                 "status": status,
                 "reason": reason,
                 "procedure": self.wf.procedure.id,

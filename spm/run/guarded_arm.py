@@ -160,14 +160,15 @@ class GuardedArm:
     def _wait(self, motion, timeout_s: float, step: Step) -> None:
         """Wait for ``motion``; with :attr:`interrupt` set and an interruptible motion, the move can
         be stopped part-way: recorded as ``motion_interrupted`` (where the arm holds), re-raised."""
-        if self.interrupt is None or not isinstance(motion, InterruptibleMotion):
+        interrupt = self.interrupt
+        if interrupt is None or not isinstance(motion, InterruptibleMotion):
             motion.wait(timeout_s)
             return
         raised: list[BaseException] = []
 
         def check() -> None:
             try:
-                self.interrupt()
+                interrupt()
             except BaseException as exc:
                 raised.append(exc)
                 raise

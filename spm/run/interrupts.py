@@ -24,6 +24,10 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 class _State:
     def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state before :func:`install`: no handler, no signal received."""
         self.installed = False
         self.raised: str | None = None
         """The name of the signal that raised the KeyboardInterrupt, once one did."""
@@ -54,14 +58,14 @@ def install() -> Callable[[], None]:
     puts the previous handlers back (and forgets the signals received). SIGINT is handled even when
     the shell that started the process ignores it (a background job): Ctrl-C must always stop the
     robot safely."""
-    _state.__init__()
+    _state.reset()
     previous = {sig: signal.signal(sig, _on_signal) for sig in SIGNALS}
     _state.installed = True
 
     def restore() -> None:
         for sig, handler in previous.items():
             signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
-        _state.__init__()
+        _state.reset()
 
     return restore
 

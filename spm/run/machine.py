@@ -181,7 +181,7 @@ def mermaid(plugin: SubtaskPlugin) -> str:
 
     model = _Model()
     GraphMachine(model=model, auto_transitions=False, graph_engine="mermaid", show_conditions=True, **machine_definition(plugin))
-    text = model.get_graph().draw(None)
+    text = model.get_graph().draw(None)  # type: ignore[attr-defined]  # GraphMachine adds get_graph to the model
     if text.startswith("---"):  # transitions writes a bare title line; Mermaid front matter wants 'title:'
         end = text.index("---", 3) + 3
         text = f"---\ntitle: {plugin.name}\n---" + text[end:]

@@ -169,27 +169,28 @@ class RunRecorder:
         if self.failure is not None or self._fd is None:
             self.unwritten += 1
             return
+        fd = self._fd
         try:
-            _write_all(self._fd, line)  # one write: a regular file is short only when it cannot grow
+            _write_all(fd, line)  # one write: a regular file is short only when it cannot grow
         except OSError as exc:
-            self._undo_partial_line()
+            self._undo_partial_line(fd)
             self._fail("events.jsonl", exc)
             self.unwritten += 1
             return
         self._size += len(line)
         self._written_seq = self._seq
         if fsync:
-            self._sync()
+            self._sync(fd)
 
-    def _undo_partial_line(self) -> None:
+    def _undo_partial_line(self, fd: int) -> None:
         try:
-            os.ftruncate(self._fd, self._size)
+            os.ftruncate(fd, self._size)
         except OSError:  # the torn tail stays; a reader names its line
             pass
 
-    def _sync(self) -> None:
+    def _sync(self, fd: int) -> None:
         try:
-            os.fsync(self._fd)
+            os.fsync(fd)
         except OSError as exc:
             self._fail("events.jsonl", exc)
 

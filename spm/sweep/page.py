@@ -163,7 +163,7 @@ def scatter_figure(rows: list[dict], factor: str, column: str, goal: float | Non
     plt, fig, ax = _figure(4.6, 3.0)
     for status in dict.fromkeys(s for _, _, s in points):
         sel = [(x, y) for x, y, s in points if s == status]
-        ax.scatter([x for x, _ in sel], [y for _, y in sel], s=16, color=STATUS_COLOURS.get(status, "#c9a400"), label=f"{status} ({len(sel)})", alpha=0.8)
+        ax.scatter([x for x, _ in sel], [y for _, y in sel], s=16, color=STATUS_COLOURS.get(str(status), "#c9a400"), label=f"{status} ({len(sel)})", alpha=0.8)
     if goal is not None:
         ax.axhline(goal, color="#c62828", linestyle="--", linewidth=1.0)
     ax.set_xlabel(factor)

@@ -231,6 +231,7 @@ def load_spec(path: str | Path, samples: int | None = None) -> Spec:
         model = model.model_copy(update={"samples": samples})
     if model.replay is not None:
         return _replay_spec(path, node, model)
+    assert model.workflow is not None  # SweepSpec._workflow_or_replay: one of the two is given
     wf_path = (path.parent / model.workflow).resolve()
     spec = Spec(model, path, node, wf_path, {}, "")
     if not wf_path.is_file():
@@ -294,11 +295,11 @@ def check_spec(spec: Spec) -> list[Diagnostic]:
             out.append(spec.error(("vary", name), f"factor name '{name}' is a column every sample has; choose another"))
         if name == "seed" and (factor.kind not in ("grid", "cycle", "choice", "integers") or factor.paths):
             out.append(spec.error(("vary", name), "the factor 'seed' is the engine's seed: whole numbers (grid, cycle, choice or integers), no path"))
-    registry = get_registry()
+    functions = get_registry().components("sweep_function")
     for section, role in (("derive", "derive"), ("measure", "measure")):
         for i, call in enumerate(getattr(m, section)):
-            fn = registry.get("sweep_function", call.fn)
-            names = [n for n in registry.names("sweep_function") if registry.get("sweep_function", n).role == role]
+            fn = functions.get(call.fn)
+            names = [n for n, f in functions.items() if f.role == role]
             if fn is None or fn.role != role:
                 from spm.diagnostics import did_you_mean
 
@@ -333,7 +334,7 @@ def check_spec(spec: Spec) -> list[Diagnostic]:
 
     for section in ("derive", "measure"):
         for i, call in enumerate(getattr(m, section)):
-            fn = registry.get("sweep_function", call.fn)
+            fn = functions[call.fn]  # each one was found above
             try:
                 params = call_params(fn, call.with_, first.values)
             except KeyError as exc:

@@ -138,7 +138,9 @@ def absolute_references(doc: dict, base_dir: Path) -> dict:
                 fix_use(v)
 
     fix_use(doc.get("procedure"))
-    setup = doc.get("setup") if isinstance(doc.get("setup"), dict) else {}
+    setup = doc.get("setup")
+    if not isinstance(setup, dict):
+        setup = {}
     for cam in (setup.get("cameras") or {}).values():
         if isinstance(cam, dict) and isinstance(cam.get("calibration"), str):
             cam["calibration"] = fix(cam["calibration"])

@@ -140,10 +140,13 @@ class Subject:
         from spm.plan.validate import validate_file
 
         wf = validate_file(path, backend=backend)
-        return cls(wf.registry.backend(wf.backend), wf.setup, wf.backend_options, wf.scene, seed)
+        plugin = wf.registry.backend(wf.backend)
+        if plugin is None:  # validate_file refuses an unknown backend
+            raise ConformanceError(f"no backend plugin named {wf.backend!r}")
+        return cls(plugin, wf.setup, wf.backend_options, wf.scene, seed)
 
 
-def _require(ok: bool, message: str) -> None:
+def _require(ok: bool | np.bool_, message: str) -> None:
     if not ok:
         raise ConformanceError(message)
 
@@ -186,7 +189,8 @@ def check_plugin_protocols(subject: Subject) -> str:
         _require(isinstance(opened, plugin.Options), f"with_window must return a {plugin.Options.__name__}, got {type(opened).__name__}")
         found.append("OpensWindow")
     if isinstance(plugin, DrawsToolMarker):
-        _require(plugin.Scene is not None, "a DrawsToolMarker plugin must take a scene (Scene is None)")
+        if plugin.Scene is None:
+            raise ConformanceError("a DrawsToolMarker plugin must take a scene (Scene is None)")
         arm = next(iter(subject.setup.arms))
         scene = plugin.with_tool_marker(subject.scene, arm, (3, 3), 2.5)
         _require(isinstance(scene, plugin.Scene), f"with_tool_marker must return a {plugin.Scene.__name__}, got {type(scene).__name__}")
@@ -240,8 +244,8 @@ def check_at_rest(backend: Backend, settle_s: float = AT_REST_S) -> str:
     backend.clock.sleep(settle_s)
     after = _poses(backend)
     moved = {name: after[name].distance_to(before[name]) for name in before}
-    worst = max(moved, key=moved.get, default=None)
-    _require(worst is None or moved[worst] < STILL_M, f"arm {worst} moved {moved.get(worst, 0) * 1000:.2f} mm in {settle_s:g} s without a command")
+    worst = max(moved, key=lambda name: moved[name], default=None)
+    _require(worst is None or moved[worst] < STILL_M, f"arm {worst} moved {(moved[worst] if worst else 0.0) * 1000:.2f} mm in {settle_s:g} s without a command")
     return f"no arm busy; the largest drift in {settle_s:g} s was {max(moved.values(), default=0.0) * 1000:.3f} mm"
 
 
@@ -279,20 +283,20 @@ def _implementers(backend: Backend, where: str) -> list[tuple[str, Any]]:
     return [(f"the jaw of {name}", arm.jaw) for name, arm in backend.arms.items() if arm.jaw is not None]
 
 
-def _answers_safe_stop_bracketing(backend: Backend, setup) -> None:
+def _answers_safe_stop_bracketing(backend: Any, setup) -> None:
     for arm in backend.arms.values():
         arm.begin_safe_stop()
         arm.end_safe_stop()
 
 
-def _answers_grasp_sensing(backend: Backend, setup) -> None:
+def _answers_grasp_sensing(backend: Any, setup) -> None:
     for name, arm in backend.arms.items():
         if arm.jaw is not None:
             answer = arm.jaw.holding_lost()
             _require(answer is None or isinstance(answer, str), f"the jaw of {name}: holding_lost() must return None or a reason (str), got {answer!r}")
 
 
-def _answers_calibration(backend: Backend, setup) -> None:
+def _answers_calibration(backend: Any, setup) -> None:
     from spm.perception.calibration import StereoCalibration
 
     for camera, cfg in setup.cameras.items():
@@ -310,13 +314,14 @@ def _answers_calibration(backend: Backend, setup) -> None:
             _require(t.shape == (3,) and np.all(np.isfinite(t)), f"hand_eye({arm!r}, {camera!r}): t must be 3 finite values (mm), got {t.tolist()}")
 
 
-def _answers_simulator_truth(backend: Backend, setup) -> None:
+def _answers_simulator_truth(backend: Any, setup) -> None:
     for camera in setup.cameras:
         depth = backend.scene_depth_mm(camera)
         _require(depth is None or (isinstance(depth, float) and depth > 0), f"scene_depth_mm({camera!r}) must be a positive float (mm) or None, got {depth!r}")
 
 
-CHECK_ANSWERS: dict[type, Callable[[Backend, Any], None]] = {
+# each check is given a backend that claims the capability (Any: the members are checked, not assumed)
+CHECK_ANSWERS: dict[type, Callable[[Any, Any], None]] = {
     SafeStopBracketing: _answers_safe_stop_bracketing,
     GraspSensing: _answers_grasp_sensing,
     CalibrationSource: _answers_calibration,

@@ -226,10 +226,12 @@ setup:
 def command_lines(commands: tuple[str, ...], files: list[str]) -> st.SearchStrategy[list[str]]:
     """Command lines for ``commands``, built from each command's own argparse definition: every
     option may appear with a hostile value (numbers, paths to files of the wrong kind, text)."""
+    import argparse
+
     from spm.cli.main import build_parser
 
     parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")  # argparse has no public accessor
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # argparse has no public accessor
     values = st.sampled_from(
         ["nan", "inf", "-inf", "-1", "0", "1e300", "1e-300", "99999999999x6", "3x", "x", "", "1,2", "nan,1", "9" * 40]
         + files

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 
@@ -35,6 +35,9 @@ class RetractionParams(StrictModel):
     retreat_after_release: bool = True
 
 
+Trigger = TypeVar("Trigger", bound=str)
+
+
 class RetractionRun(SubtaskRun):
     """approach (open, go to the approach pose and the grasp point) -> grasp -> retract -> done."""
 
@@ -46,7 +49,7 @@ class RetractionRun(SubtaskRun):
         self.request = None
         self.frame = None
 
-    def _stage(self, trigger: str) -> str:
+    def _stage(self, trigger: Trigger) -> Trigger:
         count = self.STAGES[self.state]
         for call in self.remaining[:count]:
             self.ctx.execute(call)
@@ -86,10 +89,12 @@ class RetractionRun(SubtaskRun):
             ctx.wait_for_operator()
             return "waiting"
         request, pixel = self.request, points[0]
+        arm = ctx.arm
+        assert arm is not None  # retraction requires a jaw, so an arm: validation refuses a subtask without one
         try:
-            calib, hand_eye = ctx.camera_calibration(p.camera), ctx.hand_eye(ctx.arm.name, p.camera)
+            calib, hand_eye = ctx.camera_calibration(p.camera), ctx.hand_eye(arm.name, p.camera)
             if calib is None or hand_eye is None:
-                raise GraspMarkError(f"no {'calibration' if calib is None else 'hand-eye transform'} for camera {p.camera} and arm {ctx.arm.name}")
+                raise GraspMarkError(f"no {'calibration' if calib is None else 'hand-eye transform'} for camera {p.camera} and arm {arm.name}")
             camera_mm = camera_point_mm(self.frame, calib, pixel, tuple(p.depth_range_mm))
             base_mm = base_point_mm(camera_mm, hand_eye)
             calls = grasp_calls(ctx.plan_ctx, p, base_mm)
@@ -163,7 +168,7 @@ def grasp_calls(ctx: PlanContext, p: RetractionParams, grasp: np.ndarray) -> lis
     pull: positions in mm in the arm's base frame."""
     axis = grasp / max(np.linalg.norm(grasp), 1e-9)
     approach = grasp - axis * p.approach_offset_mm
-    grasp_args = {} if p.grasp_jaw_deg is None else {"angle_deg": p.grasp_jaw_deg}
+    grasp_args: dict[str, Any] = {} if p.grasp_jaw_deg is None else {"angle_deg": p.grasp_jaw_deg}
     to_grasp = {"position_mm": "grasp_point_mm", "speed_mm_s": "speed_mm_s"}  # computed, capped: named (spm validate points there)
     return [
         ctx.call("move_to", "approach", position_mm=approach.tolist(), speed_mm_s=p.speed_mm_s, from_param={"position_mm": "grasp_point_mm"}),
