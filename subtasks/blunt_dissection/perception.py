@@ -62,18 +62,18 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from spm.plugins.lazy import lazy_import
 from spm.model.workflow import NonNegativeFloat, PositiveFloat, StrictModel
 from spm.perception import PerceptionResult
+from spm.plugins.lazy import lazy_import
 from spm_builtins.subtasks.blunt_dissection.curve import CurveFit, fit_line_curve
 from spm_builtins.subtasks.blunt_dissection.refine import refine_along_line
-from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
 from spm_builtins.subtasks.blunt_dissection.signal import (
     local_minimum,
     moving_average,
     nanmedian_rows,
     rolling_median_sigma,
 )
+from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
