@@ -34,6 +34,7 @@ class Peer:
 
         self.inject_pub = self.node.create_publisher(String, "/dvrk_sim/inject", 10)
         self.String = String
+        self.subs: dict = {}
         self.wait(lambda: self.node.count_subscribers("/dvrk_sim/inject") > 0, 10.0)
 
     def spin(self, duration_s: float) -> None:
@@ -54,8 +55,10 @@ class Peer:
         self.spin(0.05)
 
     def heard(self, cls, topic: str, qos) -> list:
+        """A list that the messages on ``topic`` are appended to (while this peer spins); its
+        subscription is in :attr:`subs` under ``topic``."""
         got: list = []
-        self.node.create_subscription(cls, topic, got.append, qos)
+        self.subs[topic] = self.node.create_subscription(cls, topic, got.append, qos)
         return got
 
 
@@ -67,7 +70,6 @@ def backend(peer: Peer, *, home: bool = True, watchdog_s: float = 0.2):
     """A started backend for psm1 and psm2 (reset to DISABLED first; ``home``: enabled and homed
     here). ``home: true`` in the options lets it start with DISABLED arms, as in the ROS 1 tests."""
     from spm.model.workflow import SetupSpec
-
     from spm_builtins.backends.dvrk.backend import DvrkBackend
     from spm_builtins.backends.dvrk.options import DvrkOptions
 
@@ -99,15 +101,18 @@ def case_types(peer: Peer) -> dict:
 
     peer.spin(0.5)  # the simulator has published its state long before this subscriber exists
     types = {name: kinds for name, kinds in peer.node.get_topic_names_and_types() if name.startswith(("/PSM1/", "/clock", "/spm_parameters"))}
-    late = peer.heard(OperatingState, "/PSM1/operating_state", latched_qos())
+    from spm_builtins.backends.dvrk.ros2.transport import op_state_qos
+
+    late = peer.heard(OperatingState, "/PSM1/operating_state", op_state_qos())
     volatile = peer.heard(OperatingState, "/PSM1/operating_state", latched_qos(DurabilityPolicy.VOLATILE))
     poses = peer.heard(PoseStamped, "/PSM1/measured_cp", QoSProfile(depth=1))
     peer.wait(lambda: late and poses, 5.0)
     peer.spin(0.3)
-    op, pose = late[0], poses[-1]
+    op, pose = late[-1], poses[-1]
     return {
         "types": types,
         "late_latched": len(late),
+        "late_states": [m.state for m in late],
         "late_volatile": len(volatile),
         "state": [op.state, bool(op.is_homed), bool(op.is_busy)],
         "pose_m": [pose.pose.position.x, pose.pose.position.y, pose.pose.position.z],
@@ -127,6 +132,9 @@ def case_busy_protocol(peer: Peer) -> dict:
     commands = peer.heard(StringStamped, "/PSM1/state_command", latched_qos())
     moves = peer.heard(PoseStamped, "/PSM1/move_cp", QoSProfile(depth=10))
     try:
+        # the backend's command writers are volatile: the peer hears what is sent once they matched it
+        subs = [peer.subs["/PSM1/state_command"], peer.subs["/PSM1/move_cp"]]
+        assert peer.wait(lambda: all(sub.get_publisher_count() > 0 for sub in subs), 10.0), "the peer's subscriptions did not match the backend's publishers"
         arm = b.arms["psm1"]
         first = arm.operating_state()
         seq_home = arm.feed.seq()
@@ -140,9 +148,11 @@ def case_busy_protocol(peer: Peer) -> dict:
         arm.move_cp(goal, 0.01).wait(10.0)
         elapsed = b.clock.now() - t0
         move_busy = busy(arm, seq0)
+        time.sleep(0.05)  # measured_cp and operating_state are two DDS writers: the pose of the tick that ended the move may come after its state
         error_m = arm.measured_cp().pose.distance_to(goal)
         seq1 = arm.feed.seq()
         arm.jaw.move_jp(np.radians(40), np.radians(80)).wait(5.0)
+        time.sleep(0.05)
         jaw_rad = arm.jaw.measured_js().position[0]
         jaw_busy = busy(arm, seq1)
         peer.wait(lambda: moves and len(commands) >= 1, 3.0)
@@ -186,7 +196,7 @@ def case_watchdog(peer: Peer) -> dict:
 
 
 def case_fault_mid_move(peer: Peer) -> dict:
-    """FAULT injected 0.3 s (wall) into a 4 s (simulated) move: the move ends as a fault part-way."""
+    """FAULT injected once the arm has moved 10 mm of a 40 mm move: the move ends as a fault part-way."""
     from spm.backend import ArmFault
     from spm.geometry import Pose
 
@@ -195,7 +205,10 @@ def case_fault_mid_move(peer: Peer) -> dict:
         arm = b.arms["psm1"]
         start = arm.measured_cp().pose
         motion = arm.move_cp(Pose.from_position([0.0, 0.0, -0.08]), 0.01)
-        time.sleep(0.3)
+        deadline = time.monotonic() + 10.0
+        while arm.measured_cp().pose.distance_to(start) < 0.01 and time.monotonic() < deadline:
+            time.sleep(0.002)
+        at_inject_m = arm.measured_cp().pose.distance_to(start)
         peer.inject("PSM1 fault")
         try:
             motion.wait(10.0)
@@ -204,7 +217,7 @@ def case_fault_mid_move(peer: Peer) -> dict:
             fault = str(exc)
         time.sleep(0.1)
         stopped = arm.measured_cp().pose
-        return {"fault": fault, "moved_m": stopped.distance_to(start), "state": arm.operating_state().state.value}
+        return {"fault": fault, "at_inject_m": at_inject_m, "moved_m": stopped.distance_to(start), "state": arm.operating_state().state.value}
     finally:
         b.stop()
 

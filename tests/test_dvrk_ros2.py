@@ -59,7 +59,8 @@ class Sim2:
             time.sleep(0.05)
 
     def log(self) -> str:
-        self.log_file.flush()
+        if not self.log_file.closed:
+            self.log_file.flush()
         return self.path.read_text()
 
     def stop(self) -> int:
@@ -100,7 +101,8 @@ def test_message_types_fields_and_the_latched_state(sim):
     assert types["/PSM1/jaw/measured_js"] == ["sensor_msgs/msg/JointState"]
     assert types["/PSM1/goal_reached"] == ["std_msgs/msg/Bool"]
     assert types["/clock"] == ["rosgraph_msgs/msg/Clock"]
-    assert r["late_latched"] == 1 and r["late_volatile"] == 0  # transient-local: only the late subscriber that asks for it
+    assert r["late_latched"] >= 1 and r["late_volatile"] == 0  # transient-local: only the late subscriber that asks for it
+    assert r["late_latched"] <= 10 and r["late_states"][-1] == "DISABLED"  # the last states, the current one last
     assert r["state"] == ["DISABLED", False, False]  # the simulator started --disabled
     assert r["pose_m"] == pytest.approx([0.0, 0.0, -0.04], abs=1e-9) and r["pose_stamp_s"] > 0.0  # stamped in simulated time
 
@@ -126,7 +128,8 @@ def test_the_watchdog_over_ros2(sim):
 def test_fault_mid_move_over_ros2(sim):
     r = run_case(sim, "fault_mid_move")
     assert r["fault"] and re.search(r"went to FAULT during the move_cp|reported an error during the move_cp: PSM1: simulated fault", r["fault"]), r
-    assert 0.005 < r["moved_m"] < 0.035  # stopped part-way along the 40 mm
+    assert r["at_inject_m"] >= 0.01
+    assert r["at_inject_m"] <= r["moved_m"] < 0.035  # stopped part-way along the 40 mm, soon after the fault
     assert r["state"] == "FAULT"
 
 

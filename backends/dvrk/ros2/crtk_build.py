@@ -116,8 +116,8 @@ def compile_all(out: Path, work: Path) -> None:
     rpath_lib = ["-Wl,-rpath,$ORIGIN"]
     common = ["-O2", "-fPIC", "-shared", "-w", *includes, f"-L{lib}"]
     cc, cxx = os.environ.get("CC", "cc"), os.environ.get("CXX", "c++")
-    dep = lambda kind: [f"-l{d}__{kind}" for d in DEPENDENCIES]  # noqa: E731
-    name = lambda kind: str(lib / f"lib{PACKAGE}__{kind}.so")  # noqa: E731
+    dep = lambda kind: [f"-l{d}__{kind}" for d in DEPENDENCIES]
+    name = lambda kind: str(lib / f"lib{PACKAGE}__{kind}.so")
     # each library's soname is its file name: rcutils dlopens the typesupport libraries by that
     # name, which a library preloaded by :func:`~spm_builtins.backends.dvrk.ros2.env.activate` answers
     gen_c = sorted(str(p) for p in (out / "c" / "msg" / "detail").glob("*.c"))

@@ -18,7 +18,7 @@ import threading
 
 from spm_builtins.backends.dvrk.ros2 import convert
 from spm_builtins.backends.dvrk.ros2.env import activate
-from spm_builtins.backends.dvrk.ros2.transport import PARAMETERS_TOPIC, qos_profiles
+from spm_builtins.backends.dvrk.ros2.transport import PARAMETERS_TOPIC, op_state_qos, qos_profiles
 from spm_builtins.backends.dvrk.sim.node import NS, SimNode
 
 LATCHED_TOPICS = ("operating_state", "error", "warning", "status")
@@ -47,7 +47,7 @@ class Ros2SimNode(SimNode):
         self.clock_pub = node.create_publisher(Clock, "/clock", state)
         self.pubs, self.subs = {}, []
         for key, (ns, psm) in self.psms.items():
-            P = lambda cls, name: node.create_publisher(cls, f"{ns}/{name}", latched if name in LATCHED_TOPICS else state)  # noqa: E731
+            P = lambda cls, name, ns=ns: node.create_publisher(cls, f"{ns}/{name}", op_state_qos() if name == "operating_state" else latched if name in LATCHED_TOPICS else state)
             self.pubs[key] = {name: P(cls, name) for name, cls in (
                 ("measured_cp", cp), ("setpoint_cp", cp), ("measured_js", JointState), ("setpoint_js", JointState),
                 ("jaw/measured_js", JointState), ("jaw/setpoint_js", JointState), ("operating_state", OperatingState),

@@ -2,7 +2,8 @@
 
 The same CRTK topics as :mod:`spm_builtins.backends.dvrk.ros1.transport`, with the QoS of the dVRK's
 ROS 2 stack: reliable everywhere; ``operating_state``, ``error``, ``warning``, ``status`` and
-``state_command`` transient-local (ROS 1 latches them: a late subscriber still gets the last one);
+``state_command`` transient-local (ROS 1 latches them: a late subscriber still gets the last one;
+``operating_state`` keeps its last :data:`OP_STATE_DEPTH`);
 the 100 Hz state (``measured_cp``, ``setpoint_cp``, ``jaw/measured_js``) keeps the last message only.
 
 The node lives in an :class:`rclpy.context.Context` of its own (a process may hold other rclpy nodes),
@@ -21,16 +22,20 @@ import time
 
 from spm.backend import State
 from spm.geometry import Pose
-
 from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
 from spm_builtins.backends.dvrk.ros2 import convert
 from spm_builtins.backends.dvrk.ros2.env import activate
 
 PARAMETERS_TOPIC = "/spm_parameters"
 """std_msgs/String (JSON object of absolute parameter names), transient-local."""
-DISCOVERY_S = 1.0
-"""How long (wall s) the transport waits at start for a publisher of :data:`PARAMETERS_TOPIC` to
-be discovered (on a real robot there is none: this much is added to every start)."""
+DISCOVERY_S = 5.0
+"""At most this long (wall s) the transport waits at start to learn whether a simulator is there."""
+SETTLE_S = 1.0
+"""It stops waiting this long after the first other node was discovered when nothing of a
+simulator was (a real robot's console: start takes that much longer on a robot)."""
+SIMULATOR_NODE = "dvrk_sim"
+"""``spm dvrk-sim``'s nodes are named ``dvrk_sim`` and ``dvrk_sim_cameras``: once one of them,
+``/clock`` or a :data:`PARAMETERS_TOPIC` publisher is seen, the transport waits for the parameters."""
 PARAMETERS_WAIT_S = 5.0
 """How long (wall s) it then waits for that publisher's sample."""
 
@@ -40,6 +45,24 @@ def _state(text: str) -> State:
         return State(text.upper())
     except ValueError:
         return State.FAULT  # an unknown state is not one to move in
+
+
+OP_STATE_DEPTH = 10
+"""The writer's history of ``operating_state`` (transient-local): a busy state followed within a
+tick by the not-busy one must both arrive (with depth 1 on either side, one replaced the busy
+state before it was taken on a loaded machine, and the busy protocol missed its acknowledgement:
+measured in this project's tests). Joining late, a subscriber is sent up to this many past
+states, oldest first: :meth:`Ros2Transport.arm` lets that replay pass before the backend reads
+(an ENABLED from before a reset must not pass for the arm's state)."""
+REPLAY_QUIET_S = 0.15
+"""The replay is over when no ``operating_state`` came for this long (wall s)."""
+
+
+def op_state_qos():
+    """``operating_state``'s QoS: transient-local, reliable, keep-last :data:`OP_STATE_DEPTH`."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=OP_STATE_DEPTH, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 def qos_profiles():
@@ -70,7 +93,7 @@ class Ros2ArmLink:
         self._subs = [
             sub(self._cp_type, t("measured_cp"), self._on_measured_cp, state),
             sub(self._cp_type, t("setpoint_cp"), self._on_setpoint_cp, state),
-            sub(OperatingState, t("operating_state"), self._on_op_state, latched),
+            sub(OperatingState, t("operating_state"), self._on_op_state, op_state_qos()),
             sub(Bool, t("goal_reached"), self._on_goal_reached, command),
         ]
         for kind in ("error", "warning", "status"):
@@ -250,9 +273,12 @@ class Ros2Transport:
     def _discover_parameters(self, discovery_s: float) -> None:
         """Wait for a parameters publisher (``discovery_s``), then for its sample; set the node's
         ``use_sim_time`` when the parameters ask for it."""
-        deadline = time.monotonic() + discovery_s
-        while self.node.count_publishers(PARAMETERS_TOPIC) == 0 and not self._params_event.is_set():
-            if time.monotonic() > deadline:
+        deadline, first_seen = time.monotonic() + discovery_s, None
+        while not self._params_event.is_set() and not self._simulator_seen():
+            now = time.monotonic()
+            if first_seen is None and len(self.node.get_node_names_and_namespaces()) > 1:
+                first_seen = now
+            if now > deadline or (first_seen is not None and now - first_seen > SETTLE_S):
                 return
             time.sleep(0.01)
         self._params_event.wait(PARAMETERS_WAIT_S)
@@ -261,9 +287,26 @@ class Ros2Transport:
 
             self.node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
 
-    def arm(self, namespace: str, cp_message: str, jaw: bool) -> Ros2ArmLink:
+    def _simulator_seen(self) -> bool:
+        """Something of ``spm dvrk-sim`` is in the graph (its nodes, ``/clock``, the parameters)."""
+        if self.node.count_publishers(PARAMETERS_TOPIC) or self.node.count_publishers("/clock"):
+            return True
+        return any(name.startswith(SIMULATOR_NODE) for name, _ns in self.node.get_node_names_and_namespaces())
+
+    def arm(self, namespace: str, cp_message: str, jaw: bool, replay_wait_s: float = 2.0) -> Ros2ArmLink:
+        """The arm's link, once the transient-local replay of its past states is over (bounded:
+        ``replay_wait_s`` for the first state, as long again for the replay; the backend reports an
+        arm that stays silent)."""
         link = Ros2ArmLink(self.node, namespace, cp_message, jaw)
         self._links.append(link)
+        feed = link.feed
+        if feed.wait(lambda: feed.op_state is not None, replay_wait_s) is not None:
+            deadline = time.monotonic() + replay_wait_s
+            while time.monotonic() < deadline:
+                seq = feed.seq()
+                time.sleep(REPLAY_QUIET_S)
+                if not feed.since(seq, "operating_state"):
+                    break
         return link
 
     def stereo(self, topics: dict[str, str], tolerance_s: float, with_info: bool) -> Ros2StereoLink:
