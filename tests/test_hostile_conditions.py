@@ -411,3 +411,26 @@ def test_a_camera_without_frames_ends_with_both_arms_safe(tmp_path):
     assert_safe(events, {"psm1", "psm2"})
     assert [e["subtask"] for e in events if e["type"] == "safe_stop" and e["arm"] == "psm2" and not e.get("already_safe")] == ["retract_gallbladder"]
     assert json.loads((out / "summary.json").read_text())["status"] == "failed"
+
+
+def test_an_image_the_disk_cannot_take_stops_the_run_safely_and_the_events_go_on(tmp_path):
+    """No file may grow past 300 kB: the first stereo pair (a PNG of about 450 kB) cannot be
+    written. Before the fix ``cv2.imwrite`` returned False unread and the run went on without it.
+    Now the record names the image, the dissection ends through its safe stop, the events of the
+    safe stop are still written (events.jsonl is far from the limit), and no torn PNG is left."""
+    out = tmp_path / "run"
+    wf = ROOT / "workflows" / "cholecystectomy.yaml"
+    proc = subprocess.run(spm_command("run", wf, "--out", out, "--seed", "1"), cwd=ROOT, capture_output=True, text=True, timeout=120, preexec_fn=file_size_limit(300_000))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
+    problem = re.search(r"is incomplete: writing (images/\S+_left\.png) failed after event (\d+): \[Errno 27\] File too large", proc.stderr)
+    assert problem, proc.stderr
+    assert "psm1 at its safe pose; psm2 at its safe pose" in proc.stderr
+    events = record_lines(out)
+    after = [e for e in events if e["seq"] > int(problem[2])]
+    assert {e["arm"] for e in after if e["type"] == "safe_stop"} == {"psm1", "psm2"}, "the safe stop is recorded"
+    assert not (out / problem[1]).exists() and all(p.stat().st_size < 300_000 for p in (out / "images").iterdir())
+    summary = json.loads((out / "summary.json").read_text())
+    status = {s["id"]: (s["status"], s["reason"]) for s in summary["subtasks"]}
+    assert status["dissect_calot_triangle"][0] == "failed" and "the run record could not be written" in status["dissect_calot_triangle"][1]
+    assert summary["record"]["complete"] is False and summary["record"]["events_not_written"] == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ from spm.backend import ArmFault, Backend, CalibrationSource, LimitViolation, No
 from spm.plan.motion import ArmState, apply_step
 from spm.primitive import PlanInput
 from spm.run.guarded_arm import GuardedArm
-from spm.run.record import RunRecorder
+from spm.run.record import RecordError, RunRecorder
 from spm.subtask import PlanContext, PrimitiveCall
 
 
@@ -142,18 +143,14 @@ class RunContext:
         return self.backend.hand_eye(arm, camera) if isinstance(self.backend, CalibrationSource) else None
 
     def save_image(self, name: str, image) -> str:
-        """Write ``image`` into the run record's ``images/`` folder; returns the path relative to it.
-
-        ``.jpg`` names are written at quality 92 (about 4x faster than PNG here: this runs on every
-        iteration), ``.png`` names losslessly.
-        """
-        import cv2
-
-        folder = self.recorder.dir / "images"
-        folder.mkdir(exist_ok=True)
-        flags = [cv2.IMWRITE_JPEG_QUALITY, 92] if name.endswith(".jpg") else [cv2.IMWRITE_PNG_COMPRESSION, 1]
-        cv2.imwrite(str(folder / f"{self.spec.id}_{name}"), image, flags)
-        return f"images/{self.spec.id}_{name}"
+        """Write ``image`` as ``images/<subtask>_<name>`` in the run record (``.jpg``: quality 92,
+        else a lossless PNG); returns the path relative to the record. Raises :class:`RecordError`
+        if the record cannot take it (a full disk): the subtask then ends through its safe stop."""
+        path = self.recorder.write_image(f"{self.spec.id}_{name}", image)
+        if path is None:
+            failure = self.recorder.failure
+            raise RecordError(f"the run record could not be written ({failure.describe() if failure else name})")
+        return path
 
     def save_stereo_pair(self, frame: StereoFrame, name: str, decision: bool = True) -> dict[str, str] | None:
         """Keep ``frame``'s two images losslessly (PNG, ``images/<subtask>_<name>_left.png`` and
@@ -167,7 +164,8 @@ class RunContext:
             return known[1]
         if self.record_images == "none" or (not decision and self.record_images != "all"):
             return None
-        kept = {side: self.save_image(f"{name}_{side}.png", getattr(frame, side)) for side in ("left", "right")}
+        with ThreadPoolExecutor(max_workers=2) as pool:  # the two PNGs encode at once (OpenCV frees the GIL): a third of the demo's time was PNG writing
+            kept = dict(zip(("left", "right"), pool.map(lambda side: self.save_image(f"{name}_{side}.png", getattr(frame, side)), ("left", "right"))))
         self._saved_pairs[id(frame)] = (frame, kept)  # the frame itself is held, so its id is not reused
         while len(self._saved_pairs) > 4:
             self._saved_pairs.pop(next(iter(self._saved_pairs)))

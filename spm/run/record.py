@@ -37,7 +37,7 @@ class RecordFailure:
     """Why and where the record stopped being written."""
 
     file: str
-    """``events.jsonl`` or ``summary.json``."""
+    """``events.jsonl``, ``summary.json`` or the image (``images/...``)."""
     error: str
     """The operating system's words, e.g. ``[Errno 28] No space left on device``."""
     last_seq: int
@@ -130,6 +130,7 @@ class RunRecorder:
         self.sim_clock = sim_clock
         self.listeners: list[Callable[[dict], None]] = []
         self.failure: RecordFailure | None = None
+        self._events_stopped = False
         self.unwritten = 0
         """Events not written since :attr:`failure` (they still reached the listeners)."""
 
@@ -166,7 +167,7 @@ class RunRecorder:
     def _append(self, line: bytes, fsync: bool) -> None:
         """One ``write`` of ``line``; a short or failed write is undone (the file is truncated
         back to its last complete line) and ends the writing of the record."""
-        if self.failure is not None or self._fd is None:
+        if self._events_stopped or self._fd is None:
             self.unwritten += 1
             return
         fd = self._fd
@@ -195,8 +196,35 @@ class RunRecorder:
             self._fail("events.jsonl", exc)
 
     def _fail(self, file: str, exc: OSError) -> None:
+        """Keep the first failure; events stop being written only when ``events.jsonl`` failed (an
+        image that could not be written leaves room for the events of the safe stop)."""
         if self.failure is None:
             self.failure = RecordFailure(file, _os_error(exc), self._written_seq)
+        self._events_stopped = self._events_stopped or file == "events.jsonl"
+
+    def write_image(self, name: str, image: Any) -> str | None:
+        """Write ``image`` (an OpenCV array) as ``DIR/images/NAME``: ``.jpg`` at quality 92 (about
+        4x faster than PNG: illustrations written every iteration), any other name as a PNG
+        (lossless, what ``spm replay`` re-runs). Returns the path relative to ``DIR``, or None if
+        it could not be written: then the record has failed (:attr:`failure` names the image and
+        the operating system's words, e.g. a full disk) and the engine stops the run safely."""
+        import cv2
+
+        if self.failure is not None:
+            return None
+        relative = f"images/{name}"
+        flags = [cv2.IMWRITE_JPEG_QUALITY, 92] if name.endswith(".jpg") else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        encoded, data = cv2.imencode(".jpg" if name.endswith(".jpg") else ".png", image, flags)
+        if not encoded:
+            raise ValueError(f"OpenCV cannot encode an image of shape {getattr(image, 'shape', None)} as {name}")
+        try:
+            (self.dir / "images").mkdir(exist_ok=True)
+            (self.dir / relative).write_bytes(data.tobytes())
+        except OSError as exc:
+            self._fail(relative, exc)
+            (self.dir / relative).unlink(missing_ok=True)  # no torn image left behind
+            return None
+        return relative
 
     def write_summary(self, summary: dict) -> Path | None:
         """``DIR/summary.json`` written whole or not at all (never a partial or empty file, even
