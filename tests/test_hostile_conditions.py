@@ -297,7 +297,7 @@ MID_RUN = {
 }
 
 
-@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM", "SIGHUP"])  # SIGHUP: the terminal was closed
 @pytest.mark.parametrize("moment", list(MID_RUN))
 def test_a_signal_mid_run_safe_stops_and_exits_130(write, tmp_path, signame, moment):
     out = tmp_path / "run"

@@ -1,7 +1,7 @@
 """Entry point of the ``spm`` console script.
 
-The signal handlers go in before anything heavy is imported (:mod:`spm.run.interrupts`): SIGINT or
-SIGTERM at any moment of a command, its start-up imports included, ends it with exit 130 and one
+The signal handlers go in before anything heavy is imported (:mod:`spm.run.interrupts`): SIGINT,
+SIGTERM or SIGHUP at any moment of a command, its start-up imports included, ends it with exit 130 and one
 line, never a traceback. The modules of the commands are imported inside :func:`main` for that.
 """
 

@@ -1,4 +1,5 @@
-"""SIGINT and SIGTERM as the ``spm`` command line handles them.
+"""SIGINT, SIGTERM and SIGHUP as the ``spm`` command line handles them (SIGHUP: the terminal
+that ran ``spm run`` was closed; without a handler it would end the process with no safe stop).
 
 - The first signal becomes one :class:`KeyboardInterrupt` wherever the process is (start-up
   imports included): the engine turns it into a safe stop of every arm and exit 130.
@@ -18,7 +19,7 @@ import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 # no dataclasses here: this module is imported before the handlers go in, so it must be quick
 
 
@@ -54,7 +55,7 @@ def _on_signal(signum: int, frame) -> None:
 
 
 def install() -> Callable[[], None]:
-    """Handle SIGINT and SIGTERM as this module says, from a clean state; returns a function that
+    """Handle :data:`SIGNALS` as this module says, from a clean state; returns a function that
     puts the previous handlers back (and forgets the signals received). SIGINT is handled even when
     the shell that started the process ignores it (a background job): Ctrl-C must always stop the
     robot safely."""
@@ -71,7 +72,7 @@ def install() -> Callable[[], None]:
 
 
 def settle() -> None:
-    """The process ends now, with its command's exit code: SIGINT and SIGTERM are ignored from
+    """The process ends now, with its command's exit code: :data:`SIGNALS` are ignored from
     here on (the interpreter's shutdown would otherwise put their default back, and a late
     SIGTERM would kill the process instead of letting it exit)."""
     if _state.raised is None:
