@@ -118,15 +118,18 @@ class DvrkSim(Command):
             raise UsageError(f"--dvrk-version {version!r}: expected 2.N") from None
         ros = ros or int(DvrkOptions().transport_name()[-1])  # $ROS_VERSION, else 1
         log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+        from spm_builtins.backends.dvrk.sim.node import SimNode
+
+        node_class: type[SimNode] = SimNode
         try:
             if ros == 2:
                 from spm_builtins.backends.dvrk.ros2.env import activate
-                from spm_builtins.backends.dvrk.ros2.sim_node import Ros2SimNode as SimNode
+                from spm_builtins.backends.dvrk.ros2.sim_node import Ros2SimNode
 
                 activate()
+                node_class = Ros2SimNode
             else:
                 from spm_builtins.backends.dvrk.ros1.node import check_master, import_ros
-                from spm_builtins.backends.dvrk.sim.node import SimNode
 
                 import_ros()
                 check_master()
@@ -144,7 +147,7 @@ class DvrkSim(Command):
             # ROS threads, started by node.start(), inherit this thread's
             set_nice(args.nice, lambda why: log(f"dvrk-sim: warning: --nice {args.nice}: {why}; the state may be late on a loaded machine"))
             set_realtime(args.rt_priority, lambda why: log(f"dvrk-sim: warning: --rt-priority {args.rt_priority}: {why}; the state may be late on a loaded machine"))
-            node = SimNode(psms, rate=args.rate, state_rate_hz=args.state_rate_hz, cp_message=cp_message, cameras=cameras, truth=truth, triggers=triggers, truth_out=args.truth_out, log=log)
+            node = node_class(psms, rate=args.rate, state_rate_hz=args.state_rate_hz, cp_message=cp_message, cameras=cameras, truth=truth, triggers=triggers, truth_out=args.truth_out, log=log)
             node.start()
         except BackendError as exc:
             if cameras is not None:
