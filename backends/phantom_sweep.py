@@ -117,7 +117,10 @@ class PhantomTruth(SweepMeasure):
         backend = engine.backend
         phantom = getattr(backend, "phantom", None)
         if phantom is None:
-            return {"dissections": None, "line_mm": None, "line_mm_max": None, "line_mm_mean": None, "d3_mm_max": None, "true_exposure": None, "duct_exposed": None, "perceived_exposure": state.perceived}
+            return {
+                "dissections": None, "line_mm": None, "line_mm_max": None, "line_mm_mean": None, "d3_mm_max": None, "true_exposure": None, "duct_exposed": None,
+                "perceived_exposure": state.perceived,
+            }
         length = phantom.line_length_mm
         line, d3 = [], []
         for i, d in enumerate(getattr(backend, "dissections", [])):

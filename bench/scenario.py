@@ -344,7 +344,10 @@ def run_scenario(base: dict, sc: dict, work: Path, fixed_mounts: bool, overrides
     try:
         wf = validate_file(path)
     except WorkflowError as exc:
-        row.update(success=False, status="invalid", reason="; ".join(str(e) for e in exc.errors)[:500], exit_code=2, iterations=None, validate_s=time.perf_counter() - t0, run_s=0.0, wall_s=time.perf_counter() - t0, dissections=[])
+        row.update(
+            success=False, status="invalid", reason="; ".join(str(e) for e in exc.errors)[:500], exit_code=2, iterations=None,
+            validate_s=time.perf_counter() - t0, run_s=0.0, wall_s=time.perf_counter() - t0, dissections=[],
+        )
         return row
     t1 = time.perf_counter()
     sub_spec = dissection_subtask(doc)
@@ -430,7 +433,10 @@ def _stats(values: list[float]) -> dict:
     if not v:
         return {"n": 0}
     a = np.asarray(v)
-    return {"n": len(v), "mean": round(float(a.mean()), 3), "median": round(float(np.median(a)), 3), "p95": round(float(np.percentile(a, 95)), 3), "max": round(float(a.max()), 3), "min": round(float(a.min()), 3)}
+    return {
+        "n": len(v), "mean": round(float(a.mean()), 3), "median": round(float(np.median(a)), 3), "p95": round(float(np.percentile(a, 95)), 3),
+        "max": round(float(a.max()), 3), "min": round(float(a.min()), 3),
+    }
 
 
 def _group_summary(sel: list[dict]) -> dict:
@@ -567,7 +573,8 @@ def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict
     if far:
         print(f"\ndissections more than {GOAL_LINE_MM:g} mm from the true line:", file=out)
         for r, d in far:
-            print(f"  #{r['index']} {r['texture']} rot {r['rotation_deg']} dist {r['distance_mm']}: line {d['line_mm']} mm (offset {d['offset_mm']}, s {d['s_mm']} of {config['line_length_mm']:g}), 3-D {d['d3_mm']} mm", file=out)
+            print(f"  #{r['index']} {r['texture']} rot {r['rotation_deg']} dist {r['distance_mm']}: line {d['line_mm']} mm "
+                  f"(offset {d['offset_mm']}, s {d['s_mm']} of {config['line_length_mm']:g}), 3-D {d['d3_mm']} mm", file=out)
     table(
         "by texture / distance",
         ["group", "scenarios", "succeeded", "duct exposed", "mean iter", "depth bias mm", "dissections", "<=2mm", "max line mm"],
@@ -582,7 +589,11 @@ def print_report(rows: list[dict], agg: dict, verdicts: list[dict], config: dict
     table(
         "aggregate",
         ["quantity", "n", "mean", "median", "p95", "max", "unit"],
-        [s("iterations_to_exposure", "iterations"), s("line_mm", "mm"), s("offset_mm", "mm"), s("d3_mm", "mm"), s("d3_end_mm", "mm"), s("below_surface_mm", "mm"), s("true_exposure_duct", "fraction"), s("depth_bias_first_mm", "mm"), s("depth_bias_last_mm", "mm"), s("wall_s", "s"), s("run_s", "s"), s("run_cpu_s", "s"), s("validate_s", "s")],
+        [
+            s("iterations_to_exposure", "iterations"), s("line_mm", "mm"), s("offset_mm", "mm"), s("d3_mm", "mm"), s("d3_end_mm", "mm"),
+            s("below_surface_mm", "mm"), s("true_exposure_duct", "fraction"), s("depth_bias_first_mm", "mm"), s("depth_bias_last_mm", "mm"), s("wall_s", "s"),
+            s("run_s", "s"), s("run_cpu_s", "s"), s("validate_s", "s"),
+        ],
         out,
     )
     print(f"\ndissections within 2 mm: {agg['within_2mm']}/{agg['dissections']} ({(agg['within_2mm_fraction'] or 0):.1%}); within 3 mm: {agg['within_3mm']}", file=out)
@@ -636,7 +647,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json-only", action="store_true", help="no table on stderr")
     ap.add_argument("--keep", type=Path, help="keep the variants and run records in this folder")
     ap.add_argument("--fixed-mounts", action="store_true", help="keep the workflow's arm mounts at every distance")
-    ap.add_argument("--param", action="append", default=[], metavar="DOTTED=JSON", help="an experiment: set a blunt-dissection param in every variant (e.g. timeout_s=1500, perception.profile.min_groove_contrast_px=0.1); the workflow is not changed")
+    ap.add_argument(
+        "--param", action="append", default=[], metavar="DOTTED=JSON",
+        help="an experiment: set a blunt-dissection param in every variant (e.g. timeout_s=1500, perception.profile.min_groove_contrast_px=0.1); the workflow is not changed",
+    )
     ap.add_argument("--only", help="comma-separated scenario indices to run (after the same draw)")
     ap.add_argument("--moving", action="store_true", help="the moving scene: every scenario with the tissue drifting between captures, run with tracking on (line: operator) and off (fixed pixels)")
     args = ap.parse_args(argv)
@@ -671,7 +685,8 @@ def main(argv: list[str] | None = None) -> int:
         "fixed_mounts": args.fixed_mounts,
         "param_overrides": overrides,
         "only": args.only,
-        "mounts": "workflow's" if args.fixed_mounts else "z shifted by d - 350 mm (psm1 z = d - 120 mm, psm2 z = d - 110 mm): the fixed mounts put the phantom beyond psm1's 200 mm insertion at 450 mm",
+        "mounts": "workflow's" if args.fixed_mounts else ("z shifted by d - 350 mm (psm1 z = d - 120 mm, psm2 z = d - 110 mm): "
+                                                          "the fixed mounts put the phantom beyond psm1's 200 mm insertion at 450 mm"),
         "line_length_mm": math.dist(*[base["setup"]["scene"]["phantom"]["line"][k] for k in ("start_mm", "end_mm")]),
         "duct_depth_mm": DUCT_DEPTH_MM,
         "python": platform.python_version(),
@@ -690,7 +705,8 @@ def main(argv: list[str] | None = None) -> int:
                     nd = len(row["dissections"])
                     worst = max((d["line_mm"] for d in row["dissections"]), default=float("nan"))
                     label = "" if mode == "static" else f" {mode:12s}"
-                    print(f"  #{sc['index']:2d} {sc['texture']:12s} rot {sc['rotation_deg']:5.1f} dist {sc['distance_mm']:5.1f}{label}: {row['status']:9s} {row['iterations']} it, {nd} diss, worst {worst:.2f} mm, {row['wall_s']:.2f} s", file=sys.stderr, flush=True)
+                    print(f"  #{sc['index']:2d} {sc['texture']:12s} rot {sc['rotation_deg']:5.1f} dist {sc['distance_mm']:5.1f}{label}: {row['status']:9s} "
+                          f"{row['iterations']} it, {nd} diss, worst {worst:.2f} mm, {row['wall_s']:.2f} s", file=sys.stderr, flush=True)
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -94,7 +94,9 @@ class LocalRay:
             self.port = s.getsockname()[1]
         self.ray = str(Path(sys.executable).with_name("ray"))
         t0 = time.perf_counter()
-        done = subprocess.run([self.ray, "start", "--head", "--port", str(self.port), "--num-cpus", "2", "--node-ip-address", "127.0.0.1", "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", str(self.folder / "ray")], capture_output=True, text=True, timeout=300)
+        command = [self.ray, "start", "--head", "--port", str(self.port), "--num-cpus", "2", "--node-ip-address", "127.0.0.1",
+                   "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", str(self.folder / "ray")]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=300)
         self.start_s = time.perf_counter() - t0
         if done.returncode != 0:
             self.stop()
@@ -152,7 +154,10 @@ def measure_and_print(args: argparse.Namespace) -> dict:
     scaling = p2["throughput_per_min"] / p1["throughput_per_min"]
     goals = [
         {"goal": f"2 workers >= {GOAL_SCALING}x the throughput of 1", "value": f"{scaling:.2f}x", "met": scaling >= GOAL_SCALING},
-        {"goal": f"per-sample overhead <= {GOAL_OVERHEAD_S} s", "value": ", ".join(f"{k} {v['overhead_per_sample_s']:.3f} s" for k, v in results.items()), "met": all(v["overhead_per_sample_s"] <= GOAL_OVERHEAD_S for v in results.values())},
+        {
+            "goal": f"per-sample overhead <= {GOAL_OVERHEAD_S} s", "value": ", ".join(f"{k} {v['overhead_per_sample_s']:.3f} s" for k, v in results.items()),
+            "met": all(v["overhead_per_sample_s"] <= GOAL_OVERHEAD_S for v in results.values()),
+        },
     ]
     if "ray_2" in results:
         ratio = results["ray_2"]["throughput_per_min"] / p2["throughput_per_min"]
@@ -161,7 +166,8 @@ def measure_and_print(args: argparse.Namespace) -> dict:
         _common.table(
             f"spm sweep executors: {args.samples} dry-run samples (320x240, {args.iterations} iterations); load average {load['before'][0]:.1f} -> {load['after'][0]:.1f} on {os.cpu_count()} cores",
             ["executor", "slots", "wall s", "samples/min", "sample wall s", "sample cpu s", "overhead s/sample", "succeeded"],
-            [[v["executor"], v["slots"], v["wall_s"], v["throughput_per_min"], v["sample_wall_s_mean"], v["sample_cpu_s_mean"], v["overhead_per_sample_s"], f"{v['succeeded']}/{v['samples']}"] for v in results.values()],
+            [[v["executor"], v["slots"], v["wall_s"], v["throughput_per_min"], v["sample_wall_s_mean"], v["sample_cpu_s_mean"], v["overhead_per_sample_s"],
+              f"{v['succeeded']}/{v['samples']}"] for v in results.values()],
             sys.stderr,
             digits=3,
         )

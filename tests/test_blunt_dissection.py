@@ -35,7 +35,10 @@ def _scenario() -> tuple[dict, dict]:
     return doc["setup"], sub["params"]
 
 
-def workflow_text(setup: dict | None = None, params: dict | None = None, retractor: str = "retract_gallbladder", before: str = "", retraction: str = "- use: lib/calot.yaml#retract_gallbladder", arm: str = "psm1") -> str:
+def workflow_text(
+    setup: dict | None = None, params: dict | None = None, retractor: str = "retract_gallbladder", before: str = "",
+    retraction: str = "- use: lib/calot.yaml#retract_gallbladder", arm: str = "psm1",
+) -> str:
     """The one-phase scenario; ``before`` (YAML items) goes between the retraction and the
     dissection; the ``retractor:`` line carries the ``#!`` marker."""
     base_setup, base_params = _scenario()

@@ -141,7 +141,10 @@ def test_workflow_files_are_checked_by_validate(write, tmp_path):
       - id: p
         subtasks: [{id: a, performed_by: surgeon}]
     """
-    setup = SETUP.replace("    stereo: {image_size_px: [320, 240], focal_px: 400, baseline_mm: 5}", "    stereo: {image_size_px: [320, 240], focal_px: 400, baseline_mm: 5, calibration: missing.yaml}  #!")
+    setup = SETUP.replace(
+        "    stereo: {image_size_px: [320, 240], focal_px: 400, baseline_mm: 5}",
+        "    stereo: {image_size_px: [320, 240], focal_px: 400, baseline_mm: 5, calibration: missing.yaml}  #!",
+    )
     text = workflow(body, setup + "  hand_eye: {psm1: he.yaml}\n")
     (tmp_path / "he.yaml").write_text("R: [[1, 0, 0], [0, 1, 0]]\nt_mm: [0, 0, 0]\n")
     res = run_spm("validate", write(text))

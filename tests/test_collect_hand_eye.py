@@ -166,8 +166,9 @@ def test_sigterm_mid_collection_safe_stops_and_exits_130(tmp_path):
     import time
 
     rec, pairs = tmp_path / "record", tmp_path / "pairs.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "spm.cli.main", "calibrate", "collect-hand-eye", str(WF), "--arm", "psm1", "--poses", "300", "-o", str(pairs), "--seed", "1", "--record", str(rec), "-q"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    command = [sys.executable, "-m", "spm.cli.main", "calibrate", "collect-hand-eye", str(WF), "--arm", "psm1", "--poses", "300", "-o", str(pairs), "--seed", "1",
+               "--record", str(rec), "-q"]
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

@@ -19,7 +19,11 @@ import pytest
 from conftest import ROOT, events, run_spm
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the console extra (pip install -e '.[test]') brings Playwright") if not os.environ.get("SPM_REQUIRE_BROWSER") else __import__("playwright.sync_api", fromlist=["sync_playwright"])
+playwright_api = (
+    pytest.importorskip("playwright.sync_api", reason="the console extra (pip install -e '.[test]') brings Playwright")
+    if not os.environ.get("SPM_REQUIRE_BROWSER")
+    else __import__("playwright.sync_api", fromlist=["sync_playwright"])
+)
 
 GOOD_LINE = [(219, 241), (420, 238)]
 """Where the phantom's dissection line lies in the 640x480 left image (as in workflows/cholecystectomy.yaml)."""

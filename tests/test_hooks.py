@@ -186,8 +186,16 @@ def test_no_trace_unless_asked():
 @pytest.mark.slow
 def test_a_type_checker_refuses_a_component_of_the_wrong_kind(tmp_path):
     """``register: Register[SubtaskPlugin]`` accepts a subtask and refuses a primitive (mypy, about 15 s of CPU)."""
-    mypy = pytest.importorskip("mypy.api")
-    head = "from spm_builtins.primitives.motion import MoveTo\nfrom spm.hookspecs import Register, hookimpl\nfrom spm.subtask import SubtaskPlugin\nfrom spm_builtins.subtasks.sequence.plugin import Sequence\n\n\n@hookimpl\ndef spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:\n"
+    from mypy import api as mypy  # the test extra brings it (make lint runs it too): never skipped
+
+    head = (
+        "from spm_builtins.primitives.motion import MoveTo\n"
+        "from spm.hookspecs import Register, hookimpl\n"
+        "from spm.subtask import SubtaskPlugin\n"
+        "from spm_builtins.subtasks.sequence.plugin import Sequence\n"
+        "\n\n@hookimpl\n"
+        "def spm_register_subtasks(register: Register[SubtaskPlugin]) -> None:\n"
+    )
     (tmp_path / "good.py").write_text(head + "    register(Sequence())\n")
     (tmp_path / "bad.py").write_text(head + "    register(MoveTo())\n")
     out, err, code = mypy.run(["--no-incremental", "--follow-imports=silent", "--ignore-missing-imports", str(tmp_path / "good.py"), str(tmp_path / "bad.py")])

@@ -22,7 +22,10 @@ RANGE_KEYS = {"search_range_px", "search_range_source", "warnings"}
 def hamlyn_calib(tmp_path: Path) -> Path:
     load = lambda name: np.loadtxt(HAMLYN / name)
     T = load("calib.l2r.4x4")
-    calib = StereoCalibration.from_arrays((360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"), T[:3, :3], T[:3, 3])
+    calib = StereoCalibration.from_arrays(
+        (360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"),
+        T[:3, :3], T[:3, 3],
+    )
     calib.save(tmp_path / "hamlyn.yaml")
     return tmp_path / "hamlyn.yaml"
 
@@ -60,7 +63,10 @@ def test_locate_finds_the_groove_and_prints_one_json_object(tmp_path):
     left, right, start, end, (f, b) = grooved_pair(tmp_path)
     params = tmp_path / "params.yaml"  # 300 mm at f 700 px, B 50 mm: disparities about 116 px
     params.write_text("stereo:\n  disparity: {min_disparity: 80, num_disparities: 64}\n")
-    res = run_spm("locate", left, right, "--start", f"{start[0]:.1f},{start[1]:.1f}", "--end", f"{end[0]:.1f},{end[1]:.1f}", "--focal-px", f, "--baseline-mm", b, "--params", params, "--json", "--preview", tmp_path / "p.png")
+    res = run_spm(
+        "locate", left, right, "--start", f"{start[0]:.1f},{start[1]:.1f}", "--end", f"{end[0]:.1f},{end[1]:.1f}", "--focal-px", f, "--baseline-mm", b,
+        "--params", params, "--json", "--preview", tmp_path / "p.png",
+    )
     assert res.code == 0, res.out + res.err
     doc = json.loads(res.out)
     assert set(doc) == KEYS | RANGE_KEYS and doc["status"] == "ok" and doc["reason"] is None

@@ -105,7 +105,10 @@ def test_reproject_image_to_3d_with_q_gives_the_true_points(dissected):
 def test_q_and_the_right_camera_are_what_stereo_rectify_gives():
     """OpenCV's own rectification of this pair (right camera at +B: X_right = X_left - (B, 0, 0))."""
     k = camera_matrix(RIG)
-    _, _, _, p2, q, *_ = cv2.stereoRectify(k, np.zeros((1, 5)), k, np.zeros((1, 5)), tuple(RIG.image_size_px), np.eye(3), np.array([[-RIG.baseline_mm], [0.0], [0.0]]), flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
+    _, _, _, p2, q, *_ = cv2.stereoRectify(
+        k, np.zeros((1, 5)), k, np.zeros((1, 5)), tuple(RIG.image_size_px), np.eye(3), np.array([[-RIG.baseline_mm], [0.0], [0.0]]),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1,
+    )
     np.testing.assert_allclose(q_matrix(RIG), q, atol=1e-9)
     pts = np.array([[10.0, -5.0, 300.0], [-20.0, 12.0, 420.0]])
     right = (p2 @ np.column_stack([pts, np.ones(2)]).T).T

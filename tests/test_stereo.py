@@ -184,9 +184,15 @@ def test_cli_disparity_with_calibration_rectifies(tmp_path):
     folder = DATA / "hamlyn_heart_phantom"
     load = lambda name: np.loadtxt(folder / name)
     T = load("calib.l2r.4x4")
-    calib = StereoCalibration.from_arrays((360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"), T[:3, :3], T[:3, 3])
+    calib = StereoCalibration.from_arrays(
+        (360, 288), load("calib.left.intrinsic.txt"), load("calib.left.distortion.txt"), load("calib.right.intrinsic.txt"), load("calib.right.distortion.txt"),
+        T[:3, :3], T[:3, 3],
+    )
     calib.save(tmp_path / "calib.yaml")
-    res = run_spm("disparity", folder / "f7_dynamic_deint_L_0100.png", folder / "f7_dynamic_deint_R_0100.png", "-o", tmp_path / "h.npy", "--calib", tmp_path / "calib.yaml", "--num-disparities", "32", "--json")
+    res = run_spm(
+        "disparity", folder / "f7_dynamic_deint_L_0100.png", folder / "f7_dynamic_deint_R_0100.png", "-o", tmp_path / "h.npy", "--calib",
+        tmp_path / "calib.yaml", "--num-disparities", "32", "--json",
+    )
     assert res.code == 0, res.err
     assert res.json()["rectified"] is True and np.load(tmp_path / "h.npy").shape == (288, 360)
 

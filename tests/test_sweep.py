@@ -126,7 +126,10 @@ def spm_in_process(capsys, *args) -> tuple[int, str]:
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("path: setup.scene.phantom.rotation_deg, uniform", "path: setup.scene.phantm.rotation_deg, uniform", "vary.rotation_deg.path: setup.scene.phantm.rotation_deg: unknown field 'phantm' (did you mean 'phantom'?)"),
+        (
+            "path: setup.scene.phantom.rotation_deg, uniform", "path: setup.scene.phantm.rotation_deg, uniform",
+            "vary.rotation_deg.path: setup.scene.phantm.rotation_deg: unknown field 'phantm' (did you mean 'phantom'?)",
+        ),
         ("uniform: [0, 40], stratified: true", "uniform: [40, 0], stratified: true", "low 40"),
         ("cycle: [tissue, kraft]", "cycle: [tissue, kraft], uniform: [0, 1]", "give exactly one of"),
         ("fn: around,", "fn: arround,", "unknown derive function 'arround' (did you mean 'around'?)"),
@@ -158,7 +161,8 @@ def test_a_missing_workflow_is_named(tmp_path, capsys):
 
 def test_an_invalid_first_variant_runs_nothing(tmp_path, capsys):
     path = write_spec(tmp_path)
-    path.write_text(path.read_text().replace("  subtasks.dissect_calot_triangle.params.max_iterations: 1", "  subtasks.dissect_calot_triangle.params.jaw_open_deg: 500\n  subtasks.dissect_calot_triangle.params.max_iterations: 1"))
+    iterations = "  subtasks.dissect_calot_triangle.params.max_iterations: 1"
+    path.write_text(path.read_text().replace(iterations, "  subtasks.dissect_calot_triangle.params.jaw_open_deg: 500\n" + iterations))
     code, err = spm_in_process(capsys, "sweep", path, "-o", tmp_path / "out")
     assert code == 2, err
     assert "the first sample's workflow" in err and "jaw_open_deg" in err and "nothing was run" in err

@@ -172,7 +172,10 @@ def test_a_param_left_at_its_default_is_named_at_the_subtask(write):
                 arm: psm2
                 params: {grasp_point_mm: [10, -5, -120], pull_mm: [0, 12, 8]}
         """,
-        SETUP.replace("speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n  cameras", "speed_limits: {linear_mm_s: 5, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n  cameras"),
+        SETUP.replace(
+            "speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n  cameras",
+            "speed_limits: {linear_mm_s: 5, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n  cameras",
+        ),
     )
     errors = errors_of(write(text))
     assert [(e["line"], e["loc"], e["message"]) for e in errors] == [

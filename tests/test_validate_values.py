@@ -65,7 +65,10 @@ def test_a_safe_stop_jaw_angle_beyond_the_jaw_range(library, write):
 
 
 def test_a_safe_stop_jaw_angle_just_beyond_the_range_of_a_custom_jaw(write):
-    setup = SETUP.replace("      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:", "      jaw: {min_deg: -10, max_deg: 20}\n      safe_pose: {position_mm: [0, 0, -40]}\n      safe_stop: {jaw_open_deg: 25}  #!\n    psm2:")
+    setup = SETUP.replace(
+        "      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:",
+        "      jaw: {min_deg: -10, max_deg: 20}\n      safe_pose: {position_mm: [0, 0, -40]}\n      safe_stop: {jaw_open_deg: 25}  #!\n    psm2:",
+    )
     text = workflow("id: p\nphases: [{id: a, subtasks: [{id: s, performed_by: surgeon}]}]", setup)
     refused(write, text, "setup.arms.psm1.safe_stop.jaw_open_deg", "jaw angle 25.0 deg outside [-10.0, 20.0] deg")
 
@@ -77,7 +80,10 @@ def test_a_safe_pose_jaw_angle_beyond_the_jaw_range(library, write):
 
 
 def test_a_grasp_angle_beyond_the_jaw_range(write):
-    setup = SETUP.replace("      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:", "      jaw: {min_deg: -10, max_deg: 20, grasp_deg: -30}  #!\n      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:")
+    setup = SETUP.replace(
+        "      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:",
+        "      jaw: {min_deg: -10, max_deg: 20, grasp_deg: -30}  #!\n      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:",
+    )
     text = workflow("id: p\nphases: [{id: a, subtasks: [{id: s, performed_by: surgeon}]}]", setup)
     refused(write, text, "setup.arms.psm1.jaw.grasp_deg", "grasp_deg -30 is outside the jaw's range [-10, 20] deg")
 
@@ -268,8 +274,9 @@ def test_a_safe_stop_withdraw_that_leaves_the_workspace_from_a_planned_waypoint(
 
 def test_a_safe_stop_withdraw_that_leaves_the_workspace_from_the_safe_pose(write):
     """A fault on the very first command safe-stops the arm at its safe pose (in FAULT: not already safe)."""
-    setup = SETUP.replace("      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [25, 200]}\n      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:",
-                          "      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [35, 200]}\n      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n      safe_stop: {withdraw_mm: 8}  #!\n    psm2:")
+    limits = "      speed_limits: {linear_mm_s: 30, jaw_deg_s: 90}\n      safe_pose: {position_mm: [0, 0, -40]}\n"
+    setup = SETUP.replace("      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [25, 200]}\n" + limits + "    psm2:",
+                          "      workspace: {yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [35, 200]}\n" + limits + "      safe_stop: {withdraw_mm: 8}  #!\n    psm2:")
     text = workflow("id: p\nphases: [{id: a, subtasks: [{id: s, performed_by: surgeon}]}]", setup)
     refused(write, text, "setup.arms.psm1.safe_stop.withdraw_mm", "safe stop of psm1 from its safe pose", "insertion 34.0 mm outside [35.0, 200.0] mm")
 
@@ -285,7 +292,10 @@ def test_a_safe_stop_retreat_whose_path_leaves_the_workspace(write):
 def test_a_safe_stop_too_slow_for_the_move_timeout(write):
     text = sequence("move_to: {position_mm: [0, 0, -110], speed_mm_s: 20}", "move_to: {position_mm: [0, 0, -150], speed_mm_s: 20}",
                     psm1="      safe_stop: {speed_mm_s: 1}  #!\n")
-    error = refused(write, text, "setup.arms.psm1.safe_stop.speed_mm_s", "safe stop of psm1 from waypoint 1 (move_to)", "(and from 1 other planned pose)", "retreat:", "longer than move_timeout_s 30.0 s")
+    error = refused(
+        write, text, "setup.arms.psm1.safe_stop.speed_mm_s", "safe stop of psm1 from waypoint 1 (move_to)", "(and from 1 other planned pose)", "retreat:",
+        "longer than move_timeout_s 30.0 s",
+    )
     assert "the move takes 70.0 s" in error["message"]  # the first pose it starts from: [0, 0, -110]
 
 

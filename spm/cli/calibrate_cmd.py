@@ -26,7 +26,10 @@ def add_parser(sub) -> None:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=run_stereo)
     h = cs.add_parser("hand-eye", help="camera-to-robot registration from corresponding points")
-    h.add_argument("--pairs", type=input_file, required=True, help="CSV camera_x_mm,...,robot_z_mm (or _m); UTF-8 (with or without a byte-order mark), UTF-16 with a byte-order mark, or Windows-1252; separated by commas, semicolons or tabs")
+    h.add_argument(
+        "--pairs", type=input_file, required=True,
+        help="CSV camera_x_mm,...,robot_z_mm (or _m); UTF-8 (with or without a byte-order mark), UTF-16 with a byte-order mark, or Windows-1252; separated by commas, semicolons or tabs",
+    )
     h.add_argument("-o", "--out", type=output_file, required=True, help="handeye.yaml to write")
     h.add_argument("--json", action="store_true")
     h.set_defaults(func=run_hand_eye)

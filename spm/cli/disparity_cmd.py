@@ -276,6 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     else:
-        print(f"{out}: {disparity.shape[1]}x{disparity.shape[0]} float32, {summary['valid_fraction']:.1%} valid" + (f", {d['min']:.1f}..{d['max']:.1f} px (median {d['median']:.1f})" if d["min"] is not None else "")
+        spread = f", {d['min']:.1f}..{d['max']:.1f} px (median {d['median']:.1f})" if d["min"] is not None else ""
+        print(f"{out}: {disparity.shape[1]}x{disparity.shape[0]} float32, {summary['valid_fraction']:.1%} valid" + spread
               + f"; searched {choice.search_range.label()} ({choice.search_range.source.replace('_', ' ')})")
     return 0

@@ -75,13 +75,14 @@ def field_error(title: str, problems: list[tuple[tuple[str | int, ...], str, Any
     )
 
 
-def field_of_view_problem(width_px: int, focal_px: float) -> str | None:
-    """Why a pinhole camera ``width_px`` wide with focal length ``focal_px`` is implausible: a
-    horizontal field of view outside :data:`FIELD_OF_VIEW_DEG` (None: it is plausible)."""
+def field_of_view_problem(width_px: float, focal_px: float) -> str | None:
+    """Why a pinhole camera ``width_px`` wide with focal length ``focal_px`` (> 0, px) is
+    implausible: a horizontal field of view, 2 atan(w / 2 f), outside :data:`FIELD_OF_VIEW_DEG`
+    (None: it is plausible). The workflow's camera model and calibration files share it."""
     fov = math.degrees(2 * math.atan(width_px / (2 * focal_px)))
     lo, hi = FIELD_OF_VIEW_DEG
     if not lo <= fov <= hi:
-        return f"focal_px {focal_px:g} with a {width_px} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"
+        return f"focal_px {focal_px:g} with a {width_px:g} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"
     return None
 
 
@@ -188,7 +189,10 @@ class ArmConfig(StrictModel):
         """The safe pose's jaw angle is one the jaw can take (the safe stop's own angles are
         checked with its plan, see :func:`spm.plan.motion.safe_stop_plan`)."""
         if self.jaw is not None and self.jaw.outside(self.safe_pose.jaw_deg):
-            raise field_error("ArmConfig", [(("safe_pose", "jaw_deg"), f"safe_pose.jaw_deg {self.safe_pose.jaw_deg:g} is outside the jaw's range [{self.jaw.min_deg:g}, {self.jaw.max_deg:g}] deg", self.safe_pose.jaw_deg)])
+            raise field_error(
+                "ArmConfig",
+                [(("safe_pose", "jaw_deg"), f"safe_pose.jaw_deg {self.safe_pose.jaw_deg:g} is outside the jaw's range [{self.jaw.min_deg:g}, {self.jaw.max_deg:g}] deg", self.safe_pose.jaw_deg)],
+            )
         return self
 
 

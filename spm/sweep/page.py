@@ -228,7 +228,9 @@ def render_page(meta: dict, rows: list[dict]) -> str:
     body = [f"<header><h1>Sweep: {esc(Path(meta.get('spec', '?')).name)}</h1>"]
     facts = [
         ("SPEC", esc(meta.get("spec"))),
-        ("workflow", esc(meta.get("workflow"))) if meta.get("mode") != "replay" else ("replayed", "the kept stereo pairs of recorded runs, with each sample's perception params; succeeded: no decision changed"),
+        ("workflow", esc(meta.get("workflow")))
+        if meta.get("mode") != "replay"
+        else ("replayed", "the kept stereo pairs of recorded runs, with each sample's perception params; succeeded: no decision changed"),
         ("backend", esc(meta.get("backend") or "the workflow's")),
         ("samples", f"{n} in the table of {meta.get('samples_in_spec')} in the SPEC (seed {esc(meta.get('seed'))})"),
         ("succeeded", esc(_pct(ok, n))),
@@ -242,7 +244,8 @@ def render_page(meta: dict, rows: list[dict]) -> str:
     for name in report.get("factors") or list(factors):
         info = factors.get(name, {})
         groups = groups_of(rows, name, bool(info.get("numeric")))
-        body.append(f'<div class="group"><h3>{esc(name)} <span class="muted small">{esc(info.get("kind", ""))}</span></h3><div class="figs">{_img(rate_figure(name, groups), f"success rate by {name}")}{_rate_table(groups)}</div></div>')
+        figure = _img(rate_figure(name, groups), f"success rate by {name}")
+        body.append(f'<div class="group"><h3>{esc(name)} <span class="muted small">{esc(info.get("kind", ""))}</span></h3><div class="figs">{figure}{_rate_table(groups)}</div></div>')
 
     body.append("<h2>Distributions</h2><div class=\"figs\">")
     its = {"succeeded": [float(r["iterations"]) for r in rows if r.get("success") and isinstance(r.get("iterations"), (int, float))],
@@ -283,7 +286,8 @@ def _worst(rows: list[dict], error: str | None, count: int, factors: list[str]) 
     if not chosen:
         return ""
     shown = [f for f in factors if all(not isinstance(r.get(f), list) and fmt.is_compact(r.get(f), 40) for r in chosen)]
-    head = "<tr><th>sample</th>" + "".join(f"<th>{esc(f)}</th>" for f in shown) + "<th>status</th><th>reason</th><th>iterations</th>" + (f"<th>worst {esc(error)}</th>" if error else "") + "<th>wall</th></tr>"
+    head = ("<tr><th>sample</th>" + "".join(f"<th>{esc(f)}</th>" for f in shown) + "<th>status</th><th>reason</th><th>iterations</th>"
+            + (f"<th>worst {esc(error)}</th>" if error else "") + "<th>wall</th></tr>")
     lines = []
     for r in chosen:
         cells = [f"<td>{_link(r)}</td>"] + [f"<td>{fmt.cell(r.get(f))}</td>" for f in shown]
@@ -292,4 +296,5 @@ def _worst(rows: list[dict], error: str | None, count: int, factors: list[str]) 
             cells.append(f"<td>{fmt.cell(worst_error(r, error))}</td>")
         cells.append(f"<td>{esc(fmt.duration(r.get('wall_s')))}</td>")
         lines.append("<tr>" + "".join(cells) + "</tr>")
-    return f'<h2>Worst samples</h2><p class="muted">Not succeeded first, then by the largest {esc(error or "error")}; each links to its run report.</p><div class="scroll"><table class="grid small">{head}{"".join(lines)}</table></div>'
+    return (f'<h2>Worst samples</h2><p class="muted">Not succeeded first, then by the largest {esc(error or "error")}; each links to its run report.</p>'
+            f'<div class="scroll"><table class="grid small">{head}{"".join(lines)}</table></div>')

@@ -111,7 +111,8 @@ def run_sample(task: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - a derive function that fails on this sample's values
         return _finish(row, t_start, status="invalid", reason=f"building the variant: {type(exc).__name__}: {exc}", exit_code=2)
     (run_dir / WORKFLOW_NAME).write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    (run_dir / "sample.json").write_text(json.dumps({"sample_id": task["id"], "index": task["index"], "seed": task["seed"], "values": task["values"], "spec": task["spec"]}, indent=1), encoding="utf-8")
+    sample = {"sample_id": task["id"], "index": task["index"], "seed": task["seed"], "values": task["values"], "spec": task["spec"]}
+    (run_dir / "sample.json").write_text(json.dumps(sample, indent=1), encoding="utf-8")
     try:
         return _run(task, row, run_dir, registry, t_start)
     except Exception as exc:  # noqa: BLE001 - recorded in the table; the sweep goes on

@@ -208,8 +208,14 @@ def check_required_members(backend: Backend, setup) -> str:
     _require(not missing, f"the backend lacks {', '.join(missing)} (spm.backend.Backend)")
     _require(isinstance(backend, Backend), f"{type(backend).__name__} is not a spm.backend.Backend")
     _require(isinstance(backend.name, str) and backend.name != "", f"Backend.name must be a non-empty string, got {backend.name!r}")
-    _require(isinstance(backend.arms, dict) and set(backend.arms) == set(setup.arms), f"Backend.arms must be keyed by the arms of the setup {sorted(setup.arms)}, got {sorted(backend.arms) if isinstance(backend.arms, dict) else backend.arms!r}")
-    _require(isinstance(backend.cameras, dict) and set(backend.cameras) == set(setup.cameras), f"Backend.cameras must be keyed by the cameras of the setup {sorted(setup.cameras)}, got {sorted(backend.cameras) if isinstance(backend.cameras, dict) else backend.cameras!r}")
+    _require(
+        isinstance(backend.arms, dict) and set(backend.arms) == set(setup.arms),
+        f"Backend.arms must be keyed by the arms of the setup {sorted(setup.arms)}, got {sorted(backend.arms) if isinstance(backend.arms, dict) else backend.arms!r}",
+    )
+    _require(
+        isinstance(backend.cameras, dict) and set(backend.cameras) == set(setup.cameras),
+        f"Backend.cameras must be keyed by the cameras of the setup {sorted(setup.cameras)}, got {sorted(backend.cameras) if isinstance(backend.cameras, dict) else backend.cameras!r}",
+    )
     for name, arm in backend.arms.items():
         _require(isinstance(arm, Arm), f"arm {name}: {type(arm).__name__} is not a spm.backend.Arm")
         _require(arm.name == name, f"arm {name}: Arm.name is {arm.name!r}")
@@ -310,7 +316,10 @@ def _answers_calibration(backend: Any, setup) -> None:
                 continue
             _require(isinstance(answer, tuple) and len(answer) == 2, f"hand_eye({arm!r}, {camera!r}) must return (R, t_mm) or None, got {answer!r}")
             rot, t = np.asarray(answer[0], float), np.asarray(answer[1], float)
-            _require(rot.shape == (3, 3) and np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) and np.linalg.det(rot) > 0, f"hand_eye({arm!r}, {camera!r}): R must be a 3 x 3 rotation, got {rot.tolist()}")
+            _require(
+                rot.shape == (3, 3) and np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) and np.linalg.det(rot) > 0,
+                f"hand_eye({arm!r}, {camera!r}): R must be a 3 x 3 rotation, got {rot.tolist()}",
+            )
             _require(t.shape == (3,) and np.all(np.isfinite(t)), f"hand_eye({arm!r}, {camera!r}): t must be 3 finite values (mm), got {t.tolist()}")
 
 
@@ -347,7 +356,10 @@ def check_arm(backend: Backend, setup, name: str) -> str:
     nominal = move_duration(start.pose, goal, speed, limits.max_angular_speed)
     error = end.distance_to(goal)
     _require(error < GOAL_TOLERANCE_M, f"a {STEP_M * 1000:g} mm move_cp ended {error * 1000:.2f} mm from its goal, {end.distance_to(start.pose) * 1000:.2f} mm from its start (positions are in m)")
-    _require(took >= 0.5 * nominal, f"a {STEP_M * 1000:g} mm move_cp at {speed * 1000:g} mm/s lasted {took:.3f} s of backend time, less than half its {nominal:.3f} s (speeds are in m/s, the clock in s)")
+    _require(
+        took >= 0.5 * nominal,
+        f"a {STEP_M * 1000:g} mm move_cp at {speed * 1000:g} mm/s lasted {took:.3f} s of backend time, less than half its {nominal:.3f} s (speeds are in m/s, the clock in s)",
+    )
     setpoint = arm.setpoint_cp()
     _require(isinstance(setpoint, Pose) and setpoint.distance_to(goal) < GOAL_TOLERANCE_M, f"setpoint_cp() after the move must be its goal, got {setpoint!r}")
     arm.hold()
@@ -406,7 +418,10 @@ def check_jaw(backend: Backend, setup, name: str) -> str:
 
 def _jaw_angle(jaw: Jaw, name: str) -> float:
     js = jaw.measured_js()
-    _require(isinstance(js, JointState) and isinstance(js.position, tuple) and len(js.position) >= 1, f"the jaw of {name}: measured_js() must return a JointState with the angle as position[0], got {js!r}")
+    _require(
+        isinstance(js, JointState) and isinstance(js.position, tuple) and len(js.position) >= 1,
+        f"the jaw of {name}: measured_js() must return a JointState with the angle as position[0], got {js!r}",
+    )
     angle = float(js.position[0])
     _require(math.isfinite(angle) and abs(angle) <= math.pi, f"the jaw of {name}: measured_js() reads {angle:g}: angles are in rad")
     return angle
