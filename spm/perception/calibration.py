@@ -17,18 +17,14 @@ import yaml
 from annotated_types import Len
 from pydantic import ConfigDict, ValidationError, model_validator
 
-from spm.model.workflow import StrictModel
+from spm.model.workflow import BASELINE_MM, FIELD_OF_VIEW_DEG, IMAGE_SIDE_PX, StrictModel, field_of_view_problem
 
 Matrix3 = Annotated[list[Annotated[list[float], Len(3, 3)]], Len(3, 3)]
 Matrix34 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(3, 3)]
 Matrix4 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(4, 4)]
 
-IMAGE_SIDE_PX = (16, 8192)
-"""The smallest and largest side of a calibrated image, px."""
-FIELD_OF_VIEW_DEG = (1.0, 170.0)
-"""The plausible horizontal field of view of a camera, deg (2 atan(w / 2 fx))."""
-BASELINE_MM = (0.1, 1000.0)
-"""The plausible baseline of a stereo rig, mm (a stereo laparoscope: 4-5 mm; the paper's rig: 50 mm)."""
+# IMAGE_SIDE_PX, FIELD_OF_VIEW_DEG and BASELINE_MM are the workflow's (spm.model.workflow): a
+# calibration file is held to the same plausible camera as a workflow's camera model.
 ROTATION_TOLERANCE = 1e-3
 """Largest entry of R R^T - I for R to count as a rotation (a YAML of 6-digit decimals is within 1e-5)."""
 
@@ -55,11 +51,8 @@ def pinhole_problems(width_px: float, height_px: float, focal_px: float, cx: flo
     out = []
     if not focal_px > 0:
         out.append(("focal", f"{focal_px:g} px must be positive"))
-    else:
-        fov = field_of_view_deg(width_px, focal_px)
-        if not FIELD_OF_VIEW_DEG[0] <= fov <= FIELD_OF_VIEW_DEG[1]:
-            lo, hi = FIELD_OF_VIEW_DEG
-            out.append(("focal", f"{focal_px:g} px with a {width_px:g} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"))
+    elif (problem := field_of_view_problem(width_px, focal_px)) is not None:
+        out.append(("focal", problem))
     if not (0 <= cx <= width_px and 0 <= cy <= height_px):
         out.append(("principal point", f"({cx:g}, {cy:g}) px is outside the {width_px:g}x{height_px:g} image"))
     return out
