@@ -17,7 +17,7 @@ import yaml
 from annotated_types import Len
 from pydantic import ConfigDict, ValidationError, model_validator
 
-from spm.model.workflow import BASELINE_MM, FIELD_OF_VIEW_DEG, IMAGE_SIDE_PX, StrictModel, field_of_view_problem
+from spm.model.workflow import BASELINE_MM, IMAGE_SIDE_PX, StrictModel, field_of_view_problem
 
 Matrix3 = Annotated[list[Annotated[list[float], Len(3, 3)]], Len(3, 3)]
 Matrix34 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(3, 3)]
