@@ -71,3 +71,20 @@ def test_without_ros2_a_run_says_how_to_install_it(tmp_path):
     assert res.code != 0
     assert "Traceback" not in res.err
     assert "ROS 2 is not installed for this Python" in res.out + res.err and "make ros2" in res.out + res.err
+
+
+def test_a_process_that_uses_ros1_refuses_ros2():
+    import subprocess
+    import sys
+
+    probe = "import std_msgs.msg, sys; sys.exit(0 if 'dist-packages' in std_msgs.__file__ else 3)"
+    if subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode != 0:
+        pytest.skip("ROS 1 (Debian's std_msgs) is not installed: make ros")
+    code = (
+        "import std_msgs.msg\n"
+        "from spm_builtins.backends.dvrk.ros2.env import Ros2Unavailable, activate\n"
+        "try:\n    activate()\nexcept Ros2Unavailable as exc:\n    print(exc)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "this process already imported ROS 1 (std_msgs" in proc.stdout, proc.stdout + proc.stderr

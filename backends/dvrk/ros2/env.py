@@ -77,6 +77,9 @@ def activate() -> Path | None:
     with _lock:
         if _active is not None or "rclpy" in sys.modules:
             return _active
+        loaded = [n for n in ROS1_NAMES if n in sys.modules and "dist-packages" in str(getattr(sys.modules[n], "__file__", "") or "")]
+        if loaded:
+            raise Ros2Unavailable(f"this process already imported ROS 1 ({', '.join(loaded)}): one process uses one ROS (run ROS 2 in a process of its own)")
         root = prefix()
         if not (site_packages(root) / "rclpy").is_dir():
             try:
@@ -84,20 +87,11 @@ def activate() -> Path | None:
             except ImportError as exc:
                 raise Ros2Unavailable(f"ROS 2 is not installed for this Python ({exc}; nothing at {root}): run `make ros2`") from None
             return None
-        loaded = [n for n in ROS1_NAMES if n in sys.modules and "dist-packages" in str(getattr(sys.modules[n], "__file__", "") or "")]
-        if loaded:
-            raise Ros2Unavailable(f"this process already imported ROS 1 ({', '.join(loaded)}): one process uses one ROS (run ROS 2 in a process of its own)")
         dirs = library_dirs(root)
         os.environ["LD_LIBRARY_PATH"] = os.pathsep.join([*map(str, dirs), *filter(None, os.environ.get("LD_LIBRARY_PATH", "").split(os.pathsep))])
         os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join([str(root), *filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep))])
-        os.environ["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"  # children need no re-exec either
         sys.path.insert(0, str(site_packages(root)))
         _preload(dirs)
         _active = root
         return root
 
-
-def child_env(env: dict | None = None) -> dict:
-    """An environment for a child Python that will :func:`activate` ROS 2 itself (nothing to add:
-    each process activates on its own); a copy of ``env`` or of this process's."""
-    return dict(os.environ if env is None else env)
