@@ -71,6 +71,8 @@ ROS2_CHECK := from spm_builtins.backends.dvrk.ros2 import env; env.activate(); i
 
 ros2: $(STAMP)
 	$(BIN)/python -c "$(ROS2_CHECK)" 2>/dev/null || { \
+	  { command -v cc && command -v c++; } >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+	    $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc g++; } && \
 	  $(BIN)/python -m pip install --quiet --no-warn-script-location --prefix $(ROS2_PREFIX) $(foreach p,$(ROS2_PACKAGES),'$(p)') && \
 	  $(BIN)/python -m spm_builtins.backends.dvrk.ros2.crtk_build; }
 	$(BIN)/python -c "$(ROS2_CHECK); print('ROS 2: rclpy', rclpy.__file__)"
