@@ -423,7 +423,7 @@ def test_an_image_the_disk_cannot_take_stops_the_run_safely_and_the_events_go_on
     proc = subprocess.run(spm_command("run", wf, "--out", out, "--seed", "1"), cwd=ROOT, capture_output=True, text=True, timeout=120, preexec_fn=file_size_limit(300_000))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
-    problem = re.search(r"is incomplete: writing (images/\S+_left\.png) failed after event (\d+): \[Errno 27\] File too large", proc.stderr)
+    problem = re.search(r"is incomplete: writing (images/\S+_(?:left|right)\.png) failed after event (\d+): \[Errno 27\] File too large", proc.stderr)
     assert problem, proc.stderr
     assert "psm1 at its safe pose; psm2 at its safe pose" in proc.stderr
     events = record_lines(out)

@@ -20,7 +20,10 @@ from typing import Protocol, runtime_checkable
 
 from spm.backend import Arm, ArmFault, GraspSensing, LimitViolation, SafeStopBracketing, State, move_duration
 from spm.geometry import Pose
-from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, Move, Step
+from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, Move, Step, safe_stop_plan
+
+SAFE_STOP_STEP = {"safe_stop_jaw": "jaw", "withdraw": "withdraw", "retreat": "retreat"}
+"""The label of each step of a safe-stop plan -> the name its problem is reported under."""
 
 Recorder = Callable[..., None]
 
@@ -209,6 +212,8 @@ class GuardedArm:
             self.arm.end_safe_stop()
 
     def _safe_stop(self, reason: str) -> list[str]:
+        """The steps of :func:`~spm.plan.motion.safe_stop_plan` from the measured state, the plan
+        that validation checked; each step is tried even if an earlier one failed."""
         cfg = self.limits.config.safe_stop
         problems: list[str] = []
         if self._already_safe():
@@ -219,27 +224,24 @@ class GuardedArm:
             self.arm.hold()
         except Exception as exc:  # noqa: BLE001 - a safe stop tries everything it can
             problems.append(f"hold: {exc}")
-        if self.arm.jaw is not None and cfg.jaw != "keep":
-            angle = math.radians(cfg.jaw_open_deg) if cfg.jaw == "open" else self.limits.grasp_jaw
+        try:
+            start, unmeasured = self.state(), None
+        except Exception as exc:  # noqa: BLE001 - the jaw and the retreat do not need the pose
+            start, unmeasured = self.limits.safe_state(), exc
+        for step in safe_stop_plan(self.limits, start).steps:
+            what = SAFE_STOP_STEP[step.label]
+            if isinstance(step, JawMove) and self.arm.jaw is None:
+                continue
+            if what == "withdraw" and unmeasured is not None:
+                problems.append(f"withdraw: the pose to withdraw from cannot be measured: {unmeasured}")
+                continue
             try:
-                self.run_step(JawMove(angle, self.limits.max_jaw_speed / 2, release=cfg.jaw == "open", label="safe_stop_jaw"), "safe_stop")
-                if cfg.jaw == "open":
+                self.run_step(step, "safe_stop")
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"{what}: {exc}")
+            else:
+                if isinstance(step, JawMove) and step.release:
                     self.holding = None
-            except Exception as exc:  # noqa: BLE001
-                problems.append(f"jaw: {exc}")
-        if cfg.withdraw_mm > 0:
-            try:
-                pose = self.state().pose
-                back = pose.translated(-pose.tool_axis * cfg.withdraw_mm / 1000.0)
-                self.run_step(Move(back, min(self.limits.max_speed, cfg.speed_mm_s / 1000.0), "withdraw"), "safe_stop")
-            except Exception as exc:  # noqa: BLE001
-                problems.append(f"withdraw: {exc}")
-        if cfg.retreat:
-            target = self.limits.safe_state().pose
-            try:
-                self.run_step(Move(target, min(self.limits.max_speed, cfg.speed_mm_s / 1000.0), "retreat"), "safe_stop")
-            except Exception as exc:  # noqa: BLE001
-                problems.append(f"retreat: {exc}")
         return problems
 
     def _already_safe(self) -> bool:
