@@ -2,7 +2,7 @@
 kind it tried, how many findings of each kind (internal errors, hangs over 5 s, errors without a
 real line, workflows that validated and then failed on the dry run), and the first case of each.
 
-    python bench/fuzz.py [--workflow-cases 10000] [--cli-cases 1000] [--record-cases 300] [--seed 0]
+    python bench/fuzz.py [--workflow-cases 10000] [--cli-cases 1000] [--run-cases 1000] [--record-cases 300] [--seed 0]
 
 The generators and the judge are :mod:`spm.testing.fuzz`, the same as the bounded suite in the
 tests; here Hypothesis draws many more cases, without shrinking (a finding is printed as drawn).
@@ -54,7 +54,7 @@ def main() -> int:
     ap.add_argument("--workflow-cases", type=int, default=10_000)
     ap.add_argument("--cli-cases", type=int, default=1_000)
     ap.add_argument("--record-cases", type=int, default=300)
-    ap.add_argument("--run-cases", type=int, default=200, help="mutations of a small workflow run on the dry run when they validate")
+    ap.add_argument("--run-cases", type=int, default=1_000, help="mutations of a small workflow run on the dry run when they validate")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -68,7 +68,7 @@ def main() -> int:
     try:
         campaign("workflow: mutated shipped", fuzz.mutated(shipped), lambda t: fuzz.validate_text(t, scratch).findings, half, args.seed, tally)
         campaign("workflow: random documents", fuzz.random_documents(), lambda t: fuzz.validate_text(t, scratch).findings, args.workflow_cases - half, args.seed, tally)
-        campaign("workflow: validated, then run", fuzz.mutated(fuzz.SMALL_RUN), lambda t: fuzz.run_if_valid(t, scratch).findings, args.run_cases, args.seed, tally)
+        campaign("workflow: validated, then run", fuzz.mutated(fuzz.SMALL_RUN), lambda t: _run_counted(t, scratch, tally), args.run_cases, args.seed, tally)
         commands = ("validate", "describe", "disparity", "locate", "calibrate", "report", "replay", "plugins")
         campaign("command line", fuzz.command_lines(commands, files), lambda argv: fuzz.judge(*fuzz.run_cli(argv)), args.cli_cases, args.seed, tally)
         record = _small_record(scratch)
@@ -77,14 +77,21 @@ def main() -> int:
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
-    out = {k: {"cases": v["cases"], "findings": dict(v["findings"]), "seconds": v["seconds"], "first": v["first"]} for k, v in tally.items()}
+    out = {k: {"cases": v["cases"], **({"ran": v["ran"]} if "ran" in v else {}), "findings": dict(v["findings"]), "seconds": v["seconds"], "first": v["first"]} for k, v in tally.items()}
     print(json.dumps(out, indent=2))
-    print(f"\n{'campaign':32} {'cases':>7} {'findings':>9} {'s':>7}")
+    print(f"\n{'campaign':32} {'cases':>7} {'run':>6} {'findings':>9} {'s':>7}")
     for name, v in out.items():
-        print(f"{name:32} {v['cases']:7d} {sum(v['findings'].values()):9d} {v['seconds']:7.1f}")
+        print(f"{name:32} {v['cases']:7d} {v.get('ran', ''):>6} {sum(v['findings'].values()):9d} {v['seconds']:7.1f}")
     total = sum(sum(v["findings"].values()) for v in out.values())
     print(f"\n{sum(v['cases'] for v in out.values())} cases, {total} findings")
     return 1 if total else 0
+
+
+def _run_counted(text: str, scratch: Path, tally: dict) -> list[str]:
+    """:func:`spm.testing.fuzz.run_if_valid`, counting the cases that validated and were run."""
+    outcome = fuzz.run_if_valid(text, scratch)
+    tally["workflow: validated, then run"]["ran"] = tally["workflow: validated, then run"].get("ran", 0) + outcome.ran
+    return outcome.findings
 
 
 def _small_record(scratch: Path) -> Path:

@@ -45,6 +45,8 @@ class Outcome:
     out: str
     seconds: float
     findings: list[str] = field(default_factory=list)
+    ran: bool = False
+    """The workflow validated and was run on the dry run (:func:`run_if_valid`)."""
 
 
 def run_cli(argv: list[str]) -> tuple[int, str, float]:
@@ -132,7 +134,7 @@ def run_if_valid(text: str, folder: Path) -> Outcome:
     found = judge(code, out, seconds + outcome.seconds)
     if code != 0:
         found.append(f"validated, then the dry run ended with exit {code}: {out.strip()[-300:]}")
-    return Outcome(code, out, seconds, found)
+    return Outcome(code, out, seconds, found, ran=True)
 
 
 # --------------------------------------------------------------------------- workflows
