@@ -51,7 +51,10 @@ class Sim2:
     def __init__(self, env: dict, *args: str, log_dir: Path, start_timeout_s: float = 60.0):
         self.path = log_dir / f"dvrk-sim-ros2-{time.monotonic_ns()}.log"
         self.log_file = open(self.path, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "spm.cli.main", "dvrk-sim", "--ros", "2", "--nice", "0", "--rt-priority", "0", *args], cwd=ROOT, env=env, stdout=self.log_file, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "spm.cli.main", "dvrk-sim", "--ros", "2", "--nice", "0", "--rt-priority", "0", *args], cwd=ROOT, env=env,
+            stdout=self.log_file, stderr=subprocess.STDOUT,
+        )
         deadline = time.monotonic() + start_timeout_s
         while "dvrk-sim: serving" not in self.log():
             if self.proc.poll() is not None or time.monotonic() > deadline:

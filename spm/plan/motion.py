@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -558,11 +558,12 @@ class PlanBatch:
         else:
             self._others.append(order, tag, index, step, state)
 
-    def problems(self, from_outside: bool = True) -> list[tuple[object, int, Violation]]:
+    def problems(self, from_outside: bool = True) -> list[tuple[Any, int, Violation]]:
+        """``(tag, step index, violation)`` of every problem, the tag as :meth:`add` was given it."""
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # huge or NaN values are violations, not warnings
             return self._problems(from_outside)
 
-    def _problems(self, from_outside: bool) -> list[tuple[object, int, Violation]]:
+    def _problems(self, from_outside: bool) -> list[tuple[Any, int, Violation]]:
         limits = self.limits
         found: list[tuple[int, object, int, Violation]] = []
         moves = self._moves
