@@ -31,8 +31,9 @@ PARAMETERS_TOPIC = "/spm_parameters"
 DISCOVERY_S = 5.0
 """At most this long (wall s) the transport waits at start to learn whether a simulator is there."""
 SETTLE_S = 1.0
-"""It stops waiting this long after the first other node was discovered when nothing of a
-simulator was (a real robot's console: start takes that much longer on a robot)."""
+"""It stops waiting this long after a publisher of an arm's ``measured_cp`` was discovered when
+nothing of a simulator was (a real robot's console: its endpoints come together, so start takes
+that much longer on a robot; other nodes, a test's peer or a camera driver, do not count)."""
 SIMULATOR_NODE = "dvrk_sim"
 """``spm dvrk-sim``'s nodes are named ``dvrk_sim`` and ``dvrk_sim_cameras``: once one of them,
 ``/clock`` or a :data:`PARAMETERS_TOPIC` publisher is seen, the transport waits for the parameters."""
@@ -276,7 +277,7 @@ class Ros2Transport:
         deadline, first_seen = time.monotonic() + discovery_s, None
         while not self._params_event.is_set() and not self._simulator_seen():
             now = time.monotonic()
-            if first_seen is None and len(self.node.get_node_names_and_namespaces()) > 1:
+            if first_seen is None and self._arm_publisher_seen():
                 first_seen = now
             if now > deadline or (first_seen is not None and now - first_seen > SETTLE_S):
                 return
@@ -286,6 +287,11 @@ class Ros2Transport:
             from rclpy.parameter import Parameter
 
             self.node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+
+    def _arm_publisher_seen(self) -> bool:
+        """Some node publishes a ``.../measured_cp`` (a dVRK console, or the simulator)."""
+        names = [name for name, _types in self.node.get_topic_names_and_types() if name.endswith("/measured_cp")]
+        return any(self.node.count_publishers(name) for name in names)
 
     def _simulator_seen(self) -> bool:
         """Something of ``spm dvrk-sim`` is in the graph (its nodes, ``/clock``, the parameters)."""
