@@ -41,8 +41,9 @@ def require_ros2() -> None:
         pytest.skip(reason)
 
 
-def ros2_env(domain: int) -> dict:
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_VERSION="2", ROS_LOG_DIR=os.environ.get("ROS_LOG_DIR", "/tmp"))
+def ros2_env(domain: int, log_dir: Path) -> dict:
+    """This run's DDS domain, discovery on the loopback only, ROS 2 chosen, rcl's logs in ``log_dir``."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_VERSION="2", ROS_LOG_DIR=str(log_dir))
 
 
 class Sim2:
@@ -81,8 +82,9 @@ class Sim2:
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     require_ros2()
-    env = ros2_env(1 + os.getpid() % 100)
-    s = Sim2(env, "--arms", "PSM1,PSM2", "--rate", RATE, "--disabled", log_dir=tmp_path_factory.mktemp("ros2"))
+    logs = tmp_path_factory.mktemp("ros2")
+    env = ros2_env(1 + os.getpid() % 100, logs)
+    s = Sim2(env, "--arms", "PSM1,PSM2", "--rate", RATE, "--disabled", log_dir=logs)
     yield env, s
     assert s.stop() == 0, s.log()
 
@@ -138,7 +140,7 @@ def test_fault_mid_move_over_ros2(sim):
 
 def test_calot_scenario_over_ros2(tmp_path):
     require_ros2()
-    env = ros2_env(1 + (os.getpid() + 50) % 100)
+    env = ros2_env(1 + (os.getpid() + 50) % 100, tmp_path)
     wf = short_calot(tmp_path)
     truth = tmp_path / "truth.json"
     s = Sim2(env, "--scene", wf, "--rate", RATE, "--truth-out", str(truth), log_dir=tmp_path)
