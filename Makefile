@@ -25,8 +25,10 @@ demo: $(STAMP)
 	$(BIN)/spm validate workflows/cholecystectomy.yaml
 	$(BIN)/spm run workflows/cholecystectomy.yaml --seed 1
 
+# one worker per core, each test file whole on one worker (its module fixtures: a ROS master, a
+# browser, a Ray cluster, are started once)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # ruff over the repository; mypy over spm/ and the builtins as installed (spm_builtins.*, through typecheck/)
 lint: $(STAMP)
