@@ -147,16 +147,3 @@ def test_motion_is_validated_with_its_location(tmp_path):
     res = run_spm("validate", path)
     assert res.code == 2 and "until_capture 3 is before from_capture 5" in res.err, res.err
 
-
-def test_the_pybullet_backend_refuses_scene_motion_with_the_reason():
-    pytest.importorskip("pybullet")
-    from spm.backend import BackendError
-    from spm.model.workflow import SetupSpec
-    from spm_builtins.backends.phantom.scene import SceneSpec
-    from spm_builtins.backends.pybullet.options import PyBulletOptions
-    from spm_builtins.backends.pybullet.plugin import PyBulletBackend
-
-    setup = SetupSpec.model_validate({"arms": {"psm1": {}, "psm2": {}}})
-    scene = SceneSpec(phantom=PhantomParams(motion=PhantomMotion(shift_mm=[1.0, 0.0, 0.0])))
-    with pytest.raises(BackendError, match=r"setup.scene.phantom.motion: the pybullet backend does not move its physical phantom"):
-        PyBulletBackend(setup, PyBulletOptions(), 0, scene)

@@ -6,11 +6,16 @@ K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] (cx, cy = the image centre, (w - 1) / 2 
 the world origin looking along +z with y down (the world *is* the left camera frame), the right one
 ``baseline_mm`` along +x. Each capture adds Gaussian sensor noise. The depth buffer of the left view
 comes with the frame as ground truth (``meta["depth_mm"]``: camera z, mm; NaN where nothing is hit).
+Before each frame it calls ``before_capture`` (the backend's scene motion, ``setup.scene.phantom.motion``),
+then lets one frame period of physics pass, then renders: a capture that an injected
+``camera_no_frame`` fault swallows does not count for the motion, as on the dry run.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from collections.abc import Callable
 
 from spm.backend import NoFrame, StereoFrame
 from spm.model.workflow import CameraConfig
@@ -53,8 +58,11 @@ def linear_depth(buffer: np.ndarray) -> np.ndarray:
 class StereoCamera:
     FRAME_PERIOD_S = 1.0 / 30.0
 
-    def __init__(self, name: str, config: CameraConfig, world: World, noise_sigma: float, seed: int, specular: float = 0.0, renderer: str = "tiny", faults=()):
+    def __init__(self, name: str, config: CameraConfig, world: World, noise_sigma: float, seed: int, specular: float = 0.0, renderer: str = "tiny", faults=(),
+                 before_capture: Callable[[], None] | None = None):
         self.name = name
+        self.before_capture = before_capture
+        """Called before each frame is rendered (the scene's motion); None: nothing moves."""
         self.config = config
         self.world = world
         self.noise_sigma = noise_sigma
@@ -98,6 +106,8 @@ class StereoCamera:
         if any(f.kind == "camera_no_frame" and f.camera in (None, self.name) and f.at_command == self.captures for f in self.faults):
             self.world.sleep(timeout_s)
             raise NoFrame(f"camera {self.name} returned no frame within {timeout_s:.2f} s (injected fault)")
+        if self.before_capture is not None:
+            self.before_capture()
         self.world.sleep(self.FRAME_PERIOD_S)
         t0 = time.perf_counter()
         left, depth = self.render("left")

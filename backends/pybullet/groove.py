@@ -3,7 +3,9 @@ connective elements that fills it.
 
 Coordinates (mm): the phantom plane ``(u, v, w)`` of :mod:`spm_builtins.backends.phantom.geometry` (``w`` into the
 phantom) and, along the dissection line, ``(s, r, w)``: arc position ``s`` from the line's start,
-lateral offset ``r`` along the segment's normal, depth ``w``. World = left camera frame.
+lateral offset ``r`` along the segment's normal, depth ``w``. "World" here is the tissue frame: the
+left camera frame as it was before any scene motion (see :mod:`spm_builtins.backends.pybullet.placement`;
+without motion the two are the same).
 
 The groove in the bottom layer has a trapezoidal cross-section, ``groove_surface_width_mm`` wide at
 the surface and ``groove_bottom_width_mm`` at ``max_depth_mm`` (the phantom's
@@ -37,11 +39,14 @@ class GrooveGeometry:
         self.w_edges = np.minimum(tissue.layer_mm * np.arange(n_layers + 1), self.max_depth_mm)
         self.shape = (n_bins, n_layers)
         seg, pose = phantom.segment, phantom.pose
+        self.pose = pose
+        """The phantom plane where the tissue was built (the tissue frame; scene motion moves the
+        phantom's own pose, and the bodies by a :class:`~spm_builtins.backends.pybullet.placement.Placement`)."""
         plane = np.array([[seg.direction[0], seg.normal[0], 0.0], [seg.direction[1], seg.normal[1], 0.0], [0.0, 0.0, 1.0]])
         self.rotation = pose.rotation @ plane
+        """Columns: the s, r and w axes in the tissue frame."""
         self.origin_mm = pose.to_camera(np.array([*seg.start_mm, 0.0]))
-        """The line's start in world (camera) mm: the origin of the line coordinates."""
-        """Columns: the s, r and w axes in the world (camera) frame."""
+        """The line's start in the tissue frame (mm): the origin of the line coordinates."""
 
     # -- the groove ---------------------------------------------------------------------------
     def width_at(self, w_mm):
@@ -66,11 +71,11 @@ class GrooveGeometry:
 
     # -- frames -------------------------------------------------------------------------------
     def to_world(self, srw_mm: np.ndarray) -> np.ndarray:
-        """(..., 3) line coordinates (s, r, w) -> (..., 3) world (camera) mm."""
+        """(..., 3) line coordinates (s, r, w) -> (..., 3) tissue-frame mm."""
         return (np.asarray(srw_mm, float) @ self.rotation.T) + self.origin_mm
 
     def to_line(self, xyz_mm: np.ndarray) -> np.ndarray:
-        """(..., 3) world mm -> (..., 3) line coordinates (s, r, w)."""
+        """(..., 3) tissue-frame mm -> (..., 3) line coordinates (s, r, w)."""
         return (np.asarray(xyz_mm, float) - self.origin_mm) @ self.rotation
 
     def element_box(self, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +92,7 @@ class GrooveGeometry:
         return np.array([(s0 + s1) / 2, 0.0, (w0 + w1) / 2]), np.array([(s1 - s0) / 2, float(self.width_at(w0)) / 2, (w1 - w0) / 2])
 
     def texture_uv(self, world_mm: np.ndarray) -> np.ndarray:
-        """(N, 3) world points -> (N, 2) texture coordinates of the phantom's texture image."""
-        uvw = self.phantom.pose.to_plane(world_mm)
+        """(N, 3) tissue-frame points -> (N, 2) texture coordinates of the phantom's texture image."""
+        uvw = self.pose.to_plane(world_mm)
         w, h = self.phantom.params.size_mm
         return np.column_stack([(uvw[:, 0] + w / 2) / w, 1.0 - (uvw[:, 1] + h / 2) / h])

@@ -53,7 +53,7 @@ def _axis(half_mm: float, fine_lo: float, fine_hi: float, fine_mm: float, coarse
 
 
 def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5, coarse_mm: float = 5.0) -> Mesh:
-    """The bottom layer's top surface in the world frame: the plane with the empty groove cut in it.
+    """The bottom layer's top surface in the tissue frame (the world before any scene motion): the plane with the empty groove cut in it.
 
     A tensor grid: ``spacing_mm`` apart around the groove (its bounding box in the plane, plus a
     margin), ``coarse_mm`` elsewhere, where the surface is flat (TinyRenderer's time grows with the
@@ -67,7 +67,7 @@ def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5, coarse_mm: f
     vs = _axis(h / 2, lo[1], hi[1], spacing_mm, coarse_mm)
     uu, vv = np.meshgrid(us, vs)
     depth = geometry.base_depth(uu, vv)
-    world = phantom.pose.to_camera(np.stack([uu, vv, depth], -1)).reshape(-1, 3)
+    world = geometry.pose.to_camera(np.stack([uu, vv, depth], -1)).reshape(-1, 3)
     nu, nv = len(us), len(vs)
     a = (np.arange(nv - 1)[:, None] * nu + np.arange(nu - 1)[None, :]).ravel()
     b, c, d = a + 1, a + nu, a + nu + 1
@@ -75,7 +75,7 @@ def surface_mesh(geometry: GrooveGeometry, spacing_mm: float = 0.5, coarse_mm: f
     d_v, d_u = np.gradient(depth, vs, us)
     n_plane = np.stack([d_u, d_v, -np.ones_like(d_u)], -1)
     n_plane /= np.linalg.norm(n_plane, axis=-1, keepdims=True)
-    normals = (n_plane.reshape(-1, 3) @ phantom.pose.rotation.T)
+    normals = (n_plane.reshape(-1, 3) @ geometry.pose.rotation.T)
     return Mesh(world, indices, geometry.texture_uv(world), normals)
 
 

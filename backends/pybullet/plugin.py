@@ -24,6 +24,15 @@ class PyBulletBackend:
     groove depth), :attr:`top_layer` (the flap, its tension, grasp events). Its jaws sense the
     grasp (:class:`~spm.backend.GraspSensing`); it is a :class:`~spm.backend.CalibrationSource` and
     a :class:`~spm.backend.SimulatorTruth`.
+
+    Scene motion (``setup.scene.phantom.motion``): before each capture the motion is due for (counted
+    over every camera, as on the dry run), :attr:`phantom` moves (the dry run's definition: a turn
+    about the camera's z axis through the phantom's centre, then a shift, camera frame) and every
+    body of the physical phantom follows it rigidly (:meth:`_follow_phantom`): the bottom layer, the
+    connective elements and their fibres, the flap (a grasped flap stays in the jaws; see
+    :mod:`~spm_builtins.backends.pybullet.top_layer`). The camera and the arms' bases stay, so the
+    hand-eye transforms still hold. The truth follows: :meth:`Tissue.line_points` and
+    ``phantom.line_points()`` are where the line is now; the groove depths are along the line.
     """
 
     name = "pybullet"
@@ -38,9 +47,6 @@ class PyBulletBackend:
         scene = scene if scene is not None else SceneSpec()
         if scene.phantom is None:
             raise BackendError("setup.scene.phantom: the pybullet backend simulates the phantom; it cannot be null")
-        if scene.phantom.motion is not None:
-            raise BackendError("setup.scene.phantom.motion: the pybullet backend does not move its physical phantom (its layers, fibres and "
-                               "grasped flap) between captures; scene motion is simulated by the dry-run backend")
         missing = [name for name in setup.arms if scene.mount(name) is None]
         if missing:
             raise BackendError(f"setup.scene.arms: no mount for arm(s) {', '.join(missing)} (only psm1 and psm2 have default mounts)")
@@ -94,9 +100,25 @@ class PyBulletBackend:
         rng = np.random.default_rng(seed)
         specular = self.phantom.texture.material.specular
         self.cameras = {
-            name: StereoCamera(name, cfg, self.world, options.noise_sigma, int(rng.integers(2**31)), specular, options.renderer, [f for f in options.faults if f.kind == "camera_no_frame"])
+            name: StereoCamera(name, cfg, self.world, options.noise_sigma, int(rng.integers(2**31)), specular, options.renderer,
+                               [f for f in options.faults if f.kind == "camera_no_frame"], before_capture=self._scene_motion)
             for name, cfg in setup.cameras.items()
         }
+
+    def _scene_motion(self) -> None:
+        """Count a capture of the phantom; if its motion is due, move the physical phantom with it."""
+        moves = self.phantom.moves
+        self.phantom.before_capture()
+        if self.phantom.moves != moves:
+            self._follow_phantom()
+
+    def _follow_phantom(self) -> None:
+        """Place every body of the physical phantom where :attr:`phantom`'s pose now says."""
+        from spm_builtins.backends.pybullet.placement import Placement
+
+        placement = Placement.between(self.tissue.geometry.pose, self.phantom.pose)
+        self.tissue.follow(placement)
+        self.top_layer.follow(placement)
 
     def _inject_grip_loss(self) -> None:
         while self._grip_faults and self.world.now() >= self._grip_faults[0].at_s:

@@ -14,6 +14,12 @@ along the line, from the top down to :data:`BELOW_TIP_MM` below the tip. The oth
 elements are drawn, static and collision-free, as one mesh of one box per bin (its intact stack
 below the live elements), rebuilt whenever elements go live or back; an element returns to it,
 unbroken, when the tip leaves its bin.
+
+Scene motion (``setup.scene.phantom.motion``): every body here is built in the tissue frame (the
+world as it was before any motion) and placed in the world by :attr:`Tissue.placement`;
+:meth:`Tissue.follow` moves them all (the bottom layer, the static stacks, the live elements with
+their velocities) by one rigid increment, so that every fibre and cohesion constraint stays exactly
+as stretched as it was. Anchors, rest offsets and the reach test are kept in the tissue frame.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from spm_builtins.backends.phantom import Phantom
 from spm_builtins.backends.pybullet.groove import GrooveGeometry
 from spm_builtins.backends.pybullet.meshes import Mesh, box_mesh, boxes_mesh, surface_mesh, write_textures
 from spm_builtins.backends.pybullet.options import TissueOptions
+from spm_builtins.backends.pybullet.placement import Placement
 from spm_builtins.backends.pybullet.units import FORCE_PER_N
 from spm_builtins.backends.pybullet.world import World
 
@@ -48,7 +55,8 @@ CREASE_MM = 0.5
 class Live:
     body: int
     fibre: int
-    anchor_world: np.ndarray
+    anchor_mm: np.ndarray
+    """Where the element rests, in the tissue frame (mm)."""
 
 
 class Tissue:
@@ -66,22 +74,26 @@ class Tissue:
         self.base = c.createMultiBody(0, -1, surface.visual_shape(c), useMaximalCoordinates=True)
         c.changeVisualShape(self.base, -1, textureUniqueId=self.textures["surface"], rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
         self.orientation = quaternion.from_matrix(g.rotation)
+        """The line frame's orientation in the tissue frame (x, y, z, w)."""
+        self.placement = Placement.identity()
+        """Where the tissue frame is in the world now (scene motion; :meth:`follow`)."""
         self.intact = g.initially_intact()
         self.dormant_bodies: list[int] = []
         """The intact elements that are not live, drawn as one static mesh per texture."""
         self.live: dict[tuple[int, int], Live] = {}
         self.cohesion: dict[tuple[tuple[int, int], tuple[int, int]], tuple[int, np.ndarray]] = {}
-        """(element, its next neighbour along the line) -> (constraint, rest offset in the world, mm)."""
+        """(element, its next neighbour along the line) -> (constraint, rest offset in the tissue frame, mm)."""
         self.breaks: list[dict] = []
         """Every broken fibre: bin, layer, arc position and depth (mm), time (s), the arm that broke it."""
         self.tips: dict[str, Callable[[], np.ndarray]] = {}
-        """Arm name -> function returning its tool tip in the world (mm); registered by the backend."""
+        """Arm name -> function returning its tool tip in the world (mm); registered by the backend.
+        The tissue compares it in its own frame (:attr:`placement`)."""
         self._steps = 0
         self._arm_near: dict[int, str] = {}
         self._layout: tuple | None = None
         """The live set as arrays for the per-step fibre check (:meth:`_live_layout`); None: stale."""
         self._stack_meshes: dict[tuple[int, int], Mesh] = {}
-        """(bin, its first static layer) -> that stack's mesh in the world frame (built once)."""
+        """(bin, its first static layer) -> that stack's mesh in the tissue frame (built once)."""
         self._rebuild_dormant()
 
     # -- the truth ----------------------------------------------------------------------------
@@ -106,6 +118,35 @@ class Tissue:
         g = self.geometry
         on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
         return float(np.mean(self.groove_depth_mm()[on_line] >= target_depth_mm - 1e-9))
+
+    def line_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true dissection line now: the bins' arc positions on the line (N,) and the groove's
+        bottom there in the world (N, 3), mm (it follows the scene's motion)."""
+        g = self.geometry
+        on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
+        s = g.s_centres[on_line]
+        srw = np.column_stack([s, np.zeros_like(s), self.groove_depth_mm()[on_line]])
+        return s, self.placement.to_world(g.to_world(srw))
+
+    def to_line(self, xyz_world_mm: np.ndarray) -> np.ndarray:
+        """(..., 3) world points (mm) -> line coordinates (s, r, w) of the tissue where it is now."""
+        return self.geometry.to_line(self.placement.to_tissue(xyz_world_mm))
+
+    # -- scene motion ---------------------------------------------------------------------------
+    def follow(self, placement: Placement) -> None:
+        """Move every body of the tissue to ``placement`` (tissue frame -> world) in one rigid step:
+        the bottom layer and the static stacks to it, each live element by the same increment (its
+        velocity turned with it), so that no fibre or cohesion constraint is stretched by the move."""
+        c = self.world.client
+        step = self.placement.inverse().then(placement)
+        self.placement = placement
+        for body in [self.base, *self.dormant_bodies]:
+            c.resetBasePositionAndOrientation(body, placement.translation_mm.tolist(), placement.orientation)
+        for live in self.live.values():
+            position, orientation = c.getBasePositionAndOrientation(live.body)
+            linear, angular = c.getBaseVelocity(live.body)
+            c.resetBasePositionAndOrientation(live.body, *step.world_pose(position, orientation))
+            c.resetBaseVelocity(live.body, step.rotate(linear).tolist(), step.rotate(angular).tolist())
 
     # -- arms ---------------------------------------------------------------------------------
     def add_arm(self, name: str, body_id: int, jaw_links: list[int], other_links: list[int], tip) -> None:
@@ -132,7 +173,7 @@ class Tissue:
         top = self.top_depth_mm()
         wanted: dict[int, tuple[str, int]] = {}
         for arm, tip in self.tips.items():
-            s, r, w = g.to_line(tip())
+            s, r, w = self.to_line(tip())
             if w < -(ABOVE_MM + REACH_MM) or abs(r) > g.tissue.groove_surface_width_mm / 2 + REACH_MM:
                 continue
             deepest = int(np.searchsorted(g.w_edges[:-1], w + BELOW_TIP_MM, side="right")) - 1
@@ -169,7 +210,7 @@ class Tissue:
             self._layout = (
                 keys,
                 [self.live[key].body for key in keys],
-                np.array([self.live[key].anchor_world for key in keys]).reshape(-1, 3),
+                np.array([self.live[key].anchor_mm for key in keys]).reshape(-1, 3),
                 pairs,
                 np.array([index[p[0]] for p in pairs], int),
                 np.array([index[p[1]] for p in pairs], int),
@@ -180,7 +221,7 @@ class Tissue:
     def _check_fibres(self) -> None:
         c = self.world.client
         keys, bodies, anchors, pairs, ia, ib, rest = self._live_layout()
-        positions = np.array([c.getBasePositionAndOrientation(body)[0] for body in bodies])
+        positions = self.placement.to_tissue(np.array([c.getBasePositionAndOrientation(body)[0] for body in bodies]).reshape(-1, 3))
         if pairs:
             for n in np.flatnonzero(np.linalg.norm(positions[ib] - positions[ia] - rest, axis=1) > self.options.cohesion_break_mm):
                 c.removeConstraint(self.cohesion.pop(pairs[n])[0])
@@ -220,11 +261,13 @@ class Tissue:
 
     def _visual_body(self, centre_srw, half_srw, k: int, mass: float = 0.0, collision: bool = False) -> tuple[int, np.ndarray]:
         c = self.world.client
-        mesh, centre_world = box_mesh(self.geometry, centre_srw, half_srw, CREASE_MM)
+        """A box body (line coordinates) where the tissue is now; returns (body, its centre in the tissue frame)."""
+        mesh, centre_tissue = box_mesh(self.geometry, centre_srw, half_srw, CREASE_MM)
         shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=half_srw.tolist()) if collision else -1
-        body = c.createMultiBody(mass, shape, mesh.visual_shape(c), centre_world.tolist(), self.orientation, useMaximalCoordinates=True)
+        position, orientation = self.placement.world_pose(centre_tissue, self.orientation)
+        body = c.createMultiBody(mass, shape, mesh.visual_shape(c), position, orientation, useMaximalCoordinates=True)
         c.changeVisualShape(body, -1, textureUniqueId=self._texture_for(k), rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
-        return body, centre_world
+        return body, centre_tissue
 
     def _rebuild_dormant(self) -> None:
         """Redraw the static intact elements: per bin, the stack below its live elements."""
@@ -242,7 +285,7 @@ class Tissue:
                 stacks.setdefault(self._texture_for(k0), []).append(self._stack_meshes[(i, k0)])
         for texture, meshes in stacks.items():
             mesh = Mesh.merge(meshes)
-            body = c.createMultiBody(0, -1, mesh.visual_shape(c), [0, 0, 0], useMaximalCoordinates=True)
+            body = c.createMultiBody(0, -1, mesh.visual_shape(c), self.placement.translation_mm.tolist(), self.placement.orientation, useMaximalCoordinates=True)
             c.setCollisionFilterGroupMask(body, -1, 0, 0)
             c.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], specularColor=self.specular)
             self.dormant_bodies.append(body)
@@ -257,12 +300,13 @@ class Tissue:
             if key in self.live:
                 continue
             centre, half = self.geometry.element_box(i, int(k))
-            body, centre_world = self._visual_body(centre, half, int(k), mass=ELEMENT_MASS_KG, collision=True)
+            body, centre_tissue = self._visual_body(centre, half, int(k), mass=ELEMENT_MASS_KG, collision=True)
             c.setCollisionFilterGroupMask(body, -1, GROUP_ELEMENT, GROUP_JAW)
             c.changeDynamics(body, -1, linearDamping=0.9, angularDamping=0.9)
-            fibre = c.createConstraint(body, -1, self.base, -1, c.JOINT_FIXED, [0, 0, 0], [0, 0, 0], centre_world.tolist(), childFrameOrientation=self.orientation)
+            # the child frame is in the bottom layer's own frame, which is the tissue frame wherever the layer is
+            fibre = c.createConstraint(body, -1, self.base, -1, c.JOINT_FIXED, [0, 0, 0], [0, 0, 0], centre_tissue.tolist(), childFrameOrientation=self.orientation)
             c.changeConstraint(fibre, maxForce=strength)
-            self.live[key] = Live(body, fibre, centre_world)
+            self.live[key] = Live(body, fibre, centre_tissue)
             new.append(key)
         if new:
             self._layout = None
@@ -281,7 +325,7 @@ class Tissue:
                 la, lb = self.live[a], self.live[b]
                 cid = c.createConstraint(la.body, -1, lb.body, -1, c.JOINT_FIXED, [0, 0, 0], [ds, 0.0, 0.0], [0, 0, 0])
                 c.changeConstraint(cid, maxForce=strength)
-                self.cohesion[(a, b)] = (cid, lb.anchor_world - la.anchor_world)
+                self.cohesion[(a, b)] = (cid, lb.anchor_mm - la.anchor_mm)
                 self._layout = None
 
     def _unjoin(self, which) -> None:

@@ -8,6 +8,15 @@ the tool tip within ``grasp_reach_mm`` of the flap's grasp point attaches the fl
 a force-limited constraint (``grip_force_n``); opening the jaw lets go. Each step the monitor
 checks that the flap stays in the jaws: once it has slipped ``slip_mm`` the grasp is lost, the
 attachment is removed and the jaw reports why (``holding_lost``).
+
+Scene motion (``setup.scene.phantom.motion``, :meth:`TopLayer.follow`): the flap's rest place and
+its grasp point belong to the tissue and move with it. A free flap moves with them (one rigid
+step). A grasped flap stays in the retractor's jaws, which do not move (the arms stay): the tissue
+under it moves away or towards it, so its displacement from the rest place, and with it the
+tissue's pull, change by what the motion did (bounded by ``tension_n``, as for any pull). If the
+pull then beats the grip, the flap slips out and the grasp is lost, as it would be on a real
+retractor; nothing is teleported out of the jaws. Every move under a grasp is an event
+(``tissue_moved_under_grasp``, with the displacement before and after).
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from spm_builtins.backends.pybullet.options import TissueOptions
+from spm_builtins.backends.pybullet.placement import Placement
 from spm_builtins.backends.pybullet.units import FORCE_PER_N, MM_PER_M, newtons
 from spm_builtins.backends.pybullet.world import World
 
@@ -33,9 +43,12 @@ class TopLayer:
         self.world = world
         self.options = options
         c = world.client
-        self.rest_world = phantom.pose.to_camera(np.array([uv_mm[0], uv_mm[1], -FLAP_HALF_MM[2]]))
-        self.grasp_point_world = phantom.pose.to_camera(np.array([uv_mm[0], uv_mm[1], 0.0]))
-        """Where a tip closing on the flap grasps it (its underside, on the phantom's surface)."""
+        self.rest_tissue = phantom.pose.to_camera(np.array([uv_mm[0], uv_mm[1], -FLAP_HALF_MM[2]]))
+        """The flap's rest place in the tissue frame (mm; the world before any scene motion)."""
+        self.grasp_point_tissue = phantom.pose.to_camera(np.array([uv_mm[0], uv_mm[1], 0.0]))
+        """Where a tip closing on the flap grasps it (its underside, on the phantom's surface), tissue frame."""
+        self.placement = Placement.identity()
+        """Where the tissue frame is in the world now (:meth:`follow`)."""
         visual = c.createVisualShape(c.GEOM_BOX, halfExtents=list(FLAP_HALF_MM), rgbaColor=list(FLAP_RGBA))
         # a multibody (not a maximal-coordinates rigid body): PyBullet attaches those to an arm's link
         shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=list(FLAP_HALF_MM))  # for its inertia; it collides with nothing
@@ -51,6 +64,34 @@ class TopLayer:
         self.grip_force_n = options.grip_force_n
         self.events: list[dict] = []
         self._steps = 0
+
+    @property
+    def rest_world(self) -> np.ndarray:
+        """The flap's rest place in the world now (mm)."""
+        return self.placement.to_world(self.rest_tissue)
+
+    @property
+    def grasp_point_world(self) -> np.ndarray:
+        """The grasp point in the world now (mm): where the retractor must close to hold the flap."""
+        return self.placement.to_world(self.grasp_point_tissue)
+
+    def follow(self, placement: Placement) -> None:
+        """The tissue moved to ``placement``: a free flap moves with it (pose and velocity, one rigid
+        step); a grasped one stays in the jaws and only its rest place moves (see the module)."""
+        c = self.world.client
+        step = self.placement.inverse().then(placement)
+        before = self.displacement_mm()
+        self.placement = placement
+        if self.grasp is None:
+            position, orientation = c.getBasePositionAndOrientation(self.body)
+            linear, angular = c.getBaseVelocity(self.body)
+            c.resetBasePositionAndOrientation(self.body, *step.world_pose(position, orientation))
+            c.resetBaseVelocity(self.body, step.rotate(linear).tolist(), step.rotate(angular).tolist())
+            return
+        self.events.append({
+            "event": "tissue_moved_under_grasp", "arm": self.grasp["arm"].name, "t_s": round(self.world.now(), 4),
+            "displacement_before_mm": round(before, 3), "displacement_after_mm": round(self.displacement_mm(), 3),
+        })
 
     def displacement_mm(self) -> float:
         position, _ = self.world.client.getBasePositionAndOrientation(self.body)
