@@ -16,7 +16,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from pybullet_support import dissection, enabled, line_px, make_backend, to_base, workflow_doc, write_workflow  # skips without PyBullet
+from pybullet_support import dissection, enabled, make_backend, to_base, workflow_doc, write_workflow  # skips without PyBullet
 
 from spm.geometry import Pose
 from spm_builtins.backends.pybullet.placement import Placement
@@ -165,3 +165,85 @@ def test_a_grasped_flap_stays_in_the_jaws_while_the_tissue_moves_under_it():
         assert top.tension_n() == pytest.approx(be.options.tissue.tension_n, rel=0.1), "4 mm from its rest place: the full pull"
     finally:
         be.stop()
+
+
+SHORT_LINE_MM = 12.0
+"""Half length of the short line dissected (as tests/test_pybullet_scenario.py: a short run)."""
+
+
+def _operator_line_px(phantom, inset: float = 0.05) -> list[list[float]]:
+    """Where the phantom's line (``inset`` of its length in from each end, on the surface) is seen in
+    the left image now: what an operator clicks on the frame shown."""
+    length = phantom.segment.length_mm
+    uv = phantom.segment.point(np.array([inset * length, (1 - inset) * length]))
+    return _project(phantom.pose.to_camera(np.column_stack([uv, np.zeros(2)]))).tolist()
+
+
+def _confirmed_on_the_console(operator):
+    """Hand-overs that the operator confirms at once (as a page would)."""
+    from spm.run.handover import HandOvers
+
+    real_ask = operator.ask_hand_over
+
+    def ask(subtask: str, name: str) -> None:
+        real_ask(subtask, name)
+        operator.command("confirm_hand_over", "page-test", subtask=subtask)
+
+    operator.ask_hand_over = ask
+    return HandOvers(True, "the test's operator confirms each hand-over")
+
+
+def test_a_drifting_physical_phantom_is_dissected_with_the_operator_line_tracked(tmp_path):
+    """A short closed-loop dissection (``line: operator``) while the tissue, held by the retractor,
+    drifts 0.6 mm right and 0.3 mm down per capture (about 2.3 px) from the second capture on: the
+    line is marked once and tracked every iteration, the breaks follow the moved groove, and the
+    tissue opens until exposed."""
+    from spm.console.operator import Operator
+    from spm.plan.validate import validate_file
+    from spm.run.engine import Engine
+
+    shift = np.array([0.6, 0.3, 0.0])
+
+    def edit(doc):
+        phantom = doc["setup"]["scene"]["phantom"]
+        phantom["line"] = {"start_mm": [-SHORT_LINE_MM, 0], "end_mm": [SHORT_LINE_MM, 0]}
+        phantom["motion"] = {"shift_mm": shift.tolist(), "from_capture": 2}
+        dissection(doc)["params"]["line"] = "operator"
+        doc["setup"]["backends"]["pybullet"] = {}
+
+    path = write_workflow(tmp_path, edit)
+    operator = Operator()
+    engine = Engine(validate_file(path, backend="pybullet"), tmp_path / "run", seed=3, operator=operator)
+    asked: list[dict] = []
+
+    def answer(event: dict) -> None:
+        if event["type"] != "operator_request":
+            return
+        assert event["kind"] == "line", event
+        points = _operator_line_px(engine.backend.phantom)
+        asked.append({**event, "answer": points})
+        assert operator.command("mark", "page-test", request=event["request"], points=points) is None
+
+    engine.listeners.append(answer)
+    engine.hand_overs = _confirmed_on_the_console(operator)
+    result = engine.run()
+    backend = engine.backend
+    evs = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    sub = next(r for r in result.results if r.id == "dissect_calot_triangle")
+    assert result.status == "succeeded" and sub.status == "succeeded", (result.reason, sub.reason)
+    assert len(asked) == 1, "the drift is followed: the line is marked once"
+    tracked = [e for e in evs if e["type"] == "line_tracked"]
+    assert len(tracked) >= 2 and not any(e["type"] == "line_lost" for e in evs)
+    # the tracked line is where the line truly is in the last frame (the phantom moved since the mark)
+    moves = backend.phantom.moves
+    assert moves >= len(tracked)
+    drift_px = F_PX * shift[:2] / DISTANCE_MM * moves
+    truth = np.array(_operator_line_px(backend.phantom))
+    assert np.linalg.norm(truth[0] - np.asarray(asked[0]["answer"][0])) == pytest.approx(np.linalg.norm(drift_px), abs=0.5)
+    assert np.abs(np.asarray(tracked[-1]["pixels"]) - truth).max() < 2.0, (tracked[-1]["pixels"], truth)
+    # the tissue really opened along the moved line, by psm1, and the retractor held throughout
+    assert backend.tissue.exposure_fraction(5.0) >= 0.8, "perception said exposed but the tissue is not open"
+    assert backend.tissue.breaks and {b["arm"] for b in backend.tissue.breaks} == {"psm1"}
+    grasp_events = [e["event"] for e in backend.top_layer.events]
+    assert "tissue_moved_under_grasp" in grasp_events and "slipped" not in grasp_events, grasp_events
+    assert grasp_events[0] == "grasped" and grasp_events[-1] in ("tissue_moved_under_grasp", "released"), grasp_events

@@ -157,7 +157,8 @@ class PhantomParams(StrictModel):
     seed: Seed = 0
     motion: PhantomMotion | None = None
     """Scene motion between captures (None: the phantom stays where it is); the dry-run backend
-    simulates it (see :class:`PhantomMotion`)."""
+    moves its rendered phantom, the pybullet backend every body of its physical phantom, the same
+    way (see :class:`PhantomMotion`)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> PhantomParams:

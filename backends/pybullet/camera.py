@@ -13,9 +13,9 @@ then lets one frame period of physics pass, then renders: a capture that an inje
 
 from __future__ import annotations
 
-import numpy as np
-
 from collections.abc import Callable
+
+import numpy as np
 
 from spm.backend import NoFrame, StereoFrame
 from spm.model.workflow import CameraConfig
