@@ -299,6 +299,37 @@ def test_exposure_flips_when_the_groove_reaches_the_target_depth():
     assert r.exposed
 
 
+def test_exposure_reads_the_lower_median_of_the_last_perceptions():
+    """exposure_history: a point counts as exposed only if the lower median of its depth over the
+    last perceptions (earlier profiles resampled along the line, unmeasured as shallowest) passes."""
+    p = DissectionPerceptionParams(target_depth_mm=5.0, exposed_fraction=0.9)
+    scene = groove_scene(20, depth=lambda s: np.full_like(s, 7.0))
+    alone = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=p)
+    assert alone.status == "ok" and alone.exposed and alone.exposure_fraction == 1.0
+    deep, shallow = np.full(151, 7.0), np.full(151, 3.0)  # other lengths than the 301-point profile: resampled
+    half = np.where(np.arange(151) < 75, 7.0, 3.0)
+    cases = [
+        ([shallow], 0.0),  # two readings: the lower one
+        ([shallow, deep], 1.0),  # three: the median, a single shallow one is outvoted
+        ([shallow, shallow], 0.0),
+        ([half, shallow], 0.5),
+        ([shallow, shallow, deep, deep], 1.0),  # only the last two earlier ones are read
+    ]
+    for earlier, fraction in cases:
+        r = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=p, earlier_depths_mm=earlier)
+        assert r.exposure_fraction == pytest.approx(fraction, abs=0.02), (earlier, r.exposure_fraction)
+        assert r.exposed == (fraction >= 0.9)
+        np.testing.assert_array_equal(r.groove_depth_mm, alone.groove_depth_mm)  # the profile itself is this perception's
+    unmeasured = np.full(151, np.nan)
+    r = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=p, earlier_depths_mm=[unmeasured, deep])
+    assert r.exposure_fraction == 1.0  # one unmeasured of three: the median is the lower of the other two
+    r = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=p, earlier_depths_mm=[unmeasured, unmeasured])
+    assert r.exposure_fraction == 0.0
+    only = p.model_copy(update={"exposure_history": 1})
+    r = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=only, earlier_depths_mm=[shallow, shallow])
+    assert r.exposed and r.exposure_fraction == 1.0
+
+
 def test_fallback_where_the_groove_is_absent():
     scene = groove_scene(10, depth=lambda s: np.where(s < 60.0, 0.0, 5.0))
     r = locate_dissection(scene.disparity, Q, scene.start, scene.end)

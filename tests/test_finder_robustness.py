@@ -105,6 +105,26 @@ def test_a_target_whose_expected_error_is_too_large_is_refused_with_the_reason()
     assert "too uncertain" in strict.reason and "expected error" in strict.reason
 
 
+def test_a_too_uncertain_group_gives_way_to_the_next_group_within_the_threshold():
+    """try_other_groups: with the threshold just below the first group's expected error, the next
+    group in the ranking whose target meets it is taken; without, the same frame is refused."""
+    ph = grooved("tissue", PAPER_RIG_650, seed=5)
+    fr = render(ph, PAPER_RIG_650, np.random.default_rng(5))
+    ends = fr.line_px[0], fr.line_px[-1]
+    first = pipeline(PAPER_RIG_650, 350.0).locate(fr.left, fr.right, *ends, map_points=False).result
+    assert first.status == "ok" and "uncertain_groups_skipped" not in first.target
+    threshold = first.target["expected_error_mm"] - 1e-3
+    refused = pipeline(PAPER_RIG_650, 350.0, max_expected_error_mm=threshold, try_other_groups=False).locate(fr.left, fr.right, *ends, map_points=False).result
+    assert refused.status == "refused" and "too uncertain" in refused.reason and "other groups" not in refused.reason
+    other = pipeline(PAPER_RIG_650, 350.0, max_expected_error_mm=threshold).locate(fr.left, fr.right, *ends, map_points=False).result
+    assert other.status == "ok", other.reason
+    assert other.target["group"] != first.target["group"] and first.target["group"] in other.target["uncertain_groups_skipped"]
+    assert other.target["expected_error_mm"] <= threshold and other.confidence == pytest.approx(hit_probability(other.target["expected_error_mm"], 2.0), abs=1e-3)
+    assert distance_to_line_mm(fr, other.target["mm"]) < 2.0
+    none = pipeline(PAPER_RIG_650, 350.0, max_expected_error_mm=0.05).locate(fr.left, fr.right, *ends, map_points=False).result
+    assert none.status == "refused" and "other groups were too uncertain as well" in none.reason
+
+
 def test_the_re_match_recovers_a_sub_pixel_shift_of_a_real_photo():
     photo = cv2.imread("tests/data/photo_textures/grass.jpg", cv2.IMREAD_GRAYSCALE).astype(np.float32)
     shift = 3.37

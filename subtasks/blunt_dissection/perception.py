@@ -73,7 +73,7 @@ from spm_builtins.subtasks.blunt_dissection.signal import (
     nanmedian_rows,
     rolling_median_sigma,
 )
-from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, expected_target_error, hit_probability
+from spm_builtins.subtasks.blunt_dissection.uncertainty import ErrorModel, ExpectedError, expected_target_error, hit_probability
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
@@ -135,6 +135,14 @@ class DissectionPerceptionParams(StrictModel):
     """A profile point counts as exposed where its measured groove depth exceeds ``target_depth_mm``
     by max(``exposure_margin_mm``, ``exposure_sigmas`` x the measured depth's own noise along the
     profile): a surgeon told "exposed" when it is not is a false success."""
+    exposure_history: int = Field(3, ge=1, le=9)
+    """The exposure decision reads, at each point along the line, the lower median of the groove
+    depth measured there by the last this-many perceptions of the same line (this one included; an
+    unmeasured point counts as the shallowest; the earlier profiles are given by the caller,
+    ``earlier_depths_mm``). A dissection only deepens the groove, so the earlier readings can only
+    delay the decision (the truth there was shallower then, never deeper); one reading that dips onto a wall or jumps too deep no
+    longer decides a point. The margin stays that of this perception's own noise. 1: this
+    perception only."""
     max_offset_slope: NonNegativeFloat = 1.0
     """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
     min_confidence: float = Field(0.5, ge=0, le=1)
@@ -177,6 +185,11 @@ class DissectionPerceptionParams(StrictModel):
     0.83). Chosen on the tune split (``bench/accuracy.py --only worlds``: no status-ok target
     beyond 3 mm) and the closed loop (``bench/scenario.py``: at 1.2 mm, 11 of 36 scenarios were
     refused mid-loop as the groove deepened and its bottom lost texture, none of them wrongly)."""
+    try_other_groups: bool = True
+    """When the target of the chosen group is too uncertain, take the next group in the same ranking
+    (least deep first, the recent picks skipped) whose target is not; each target still meets
+    ``max_expected_error_mm``. The refusal comes only when no group's target does. False: refuse
+    at the first (before: a groove bottom that lost its texture in one group ended the subtask)."""
     texture_gradient_min: PositiveFloat | None = None
     """If set (grey levels per px, 8-bit scale) and the image is given: a texture component, the
     share of the band with a Sobel gradient at least this strong. Off by default."""
@@ -327,10 +340,14 @@ def locate_dissection(
     confidence_map: np.ndarray | None = None,
     recent_targets: Sequence[int] = (),
     params: DissectionPerceptionParams | None = None,
+    earlier_depths_mm: Sequence[np.ndarray] = (),
 ) -> DissectionResult:
     """Find the dissection profile along the surgeon's line and the next target; see the module doc.
 
     ``recent_targets``: group indices of the earlier picks, oldest first (``result.target["group"]``).
+    ``earlier_depths_mm``: the ``groove_depth_mm`` of the earlier status-ok perceptions of the same
+    line, oldest first (mm, any length: resampled along the line); the exposure reads the last
+    ``exposure_history - 1`` of them with this one (see the param).
     ``confidence_map``: H x W in [0, 1] from the stereo module (NaN counts as 0).
     ``right_image``: the rectified right view, same size (with ``left_image``: the profile's
     disparity is re-matched along the line, :mod:`spm_builtins.subtasks.blunt_dissection.refine`).
@@ -352,7 +369,7 @@ def locate_dissection(
     verdict = _Verdict(min(components.values()), [_REASONS[name](value, m.roi.z_range_mm) for name, value in components.items() if value < p.min_confidence])
     contrast = _groove_contrast(m.line, m.groove, m.profile, p)
     _gate_groove(verdict, contrast, m.groove, p)
-    exposure = _exposure_fraction(m.groove.depth_mm, p)
+    exposure = _exposure_fraction(m.groove.depth_mm, p, _fused_depth(m.groove.depth_mm, earlier_depths_mm, p.exposure_history))
     exposed = bool(not verdict.failing and exposure >= p.exposed_fraction)  # decided by the gates, not by the next target
     target = None if verdict.failing else _next_target(verdict, exposed, Q, m, contrast.needed_px, recent_targets, p)
     profile, groove = m.profile, m.groove
@@ -675,11 +692,43 @@ def _group_means(values: np.ndarray, use: np.ndarray, bounds: np.ndarray) -> np.
         return np.add.reduceat(np.where(use, values, 0.0), bounds[:, 0]) / np.add.reduceat(use, bounds[:, 0])
 
 
-def _exposure_fraction(groove_mm: np.ndarray, p: DissectionPerceptionParams) -> float:
-    """Step 8: the share of the profile deeper than ``target_depth_mm`` by the margin its own noise calls for."""
+def _exposure_fraction(groove_mm: np.ndarray, p: DissectionPerceptionParams, fused_mm: np.ndarray | None = None) -> float:
+    """Step 8: the share of the profile deeper than ``target_depth_mm`` by the margin its own noise
+    calls for; with ``fused_mm`` (the depth over the last perceptions, :func:`_fused_depth`) that
+    depth is judged, against the margin of this perception's ``groove_mm``."""
     margin = _exposure_margin_mm(groove_mm, p)
+    depth = groove_mm if fused_mm is None else fused_mm
     with np.errstate(invalid="ignore"):
-        return float(np.mean(groove_mm - margin >= p.target_depth_mm))
+        return float(np.mean(depth - margin >= p.target_depth_mm))
+
+
+def _fused_depth(current_mm: np.ndarray, earlier_mm: Sequence[np.ndarray], history: int) -> np.ndarray:
+    """Per point of ``current_mm`` (N, mm): the lower median of it and the last ``history - 1``
+    profiles of ``earlier_mm`` (each resampled onto the N points by its relative position along the
+    line), NaN counting as the shallowest; NaN where that median is unmeasured."""
+    current = np.asarray(current_mm, float)
+    n = len(current)
+    rows = [current]
+    for earlier in list(earlier_mm)[-(history - 1):] if history > 1 else []:
+        e = np.asarray(earlier, float)
+        if e.ndim != 1 or len(e) < 2 or n < 2:
+            continue
+        rows.append(_resampled(e, n))
+    if len(rows) == 1:
+        return current
+    stack = np.where(np.isfinite(np.stack(rows)), np.stack(rows), -np.inf)
+    fused = np.sort(stack, axis=0)[(len(rows) - 1) // 2]
+    return np.where(np.isfinite(fused), fused, np.nan)
+
+
+def _resampled(values: np.ndarray, n: int) -> np.ndarray:
+    """``values`` sampled evenly along a line, linearly resampled to ``n`` points of the same span;
+    a point next to an unmeasured (NaN) one is NaN."""
+    src = np.linspace(0.0, 1.0, len(values))
+    dst = np.linspace(0.0, 1.0, n)
+    j = np.clip(np.searchsorted(src, dst, side="right") - 1, 0, len(values) - 2)
+    w = (dst - src[j]) / (src[j + 1] - src[j])
+    return values[j] * (1 - w) + values[j + 1] * w
 
 
 def _confidence_components(roi: _Roi, line: _Line, profile: _Profile, confidence_map: np.ndarray | None, left_image: np.ndarray | None,
@@ -772,23 +821,34 @@ def _next_target(verdict: _Verdict, exposed: bool, Q: np.ndarray, m: _Measuremen
             verdict.refuse(f"no part of the line shows the groove clearly enough for a target (a disparity contrast of "
                            f"{contrast_px:.2f} px, {p.end_margin_px:g} px or more from the clicked ends)", p.min_confidence * 0.5)
         return None
-    target = _choose_target(candidate_depth, groove.bounds, list(recent_targets), p.recent_excluded, profile.px, groove.profile_mm,
-                            np.where(candidate, groove.depth_mm, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
-                            None if profile.fitted else profile.minima_offset)
-    target_mm = _target_point(Q, profile.px, np.where(candidate, profile.disparity, np.nan), target["index"], p.target_fit_half_px)
-    target["mm"] = [round(float(c), 4) for c in target_mm]
-    bound = groove.bounds[target["group"]]
-    target["approach"], target["approach_from"] = _approach(Q, windows.raw, windows.grid_u, windows.grid_v, bound, p.surface_end_px, target_mm)
     line_sigma = profile.curve.residual_sigma_px if profile.curve is not None and profile.curve.fitted else float("nan")
-    error = expected_target_error(Q, target_mm, profile.disparity, bound, line_sigma, p.error_model, profile.match_sigma, refined=profile.refined is not None)
-    target["expected_error_mm"] = round(error.total_mm, 4)
-    target["expected_error"] = error.to_json()
+    tried: list[tuple[dict[str, Any], ExpectedError]] = []
+    while len(tried) < len(groove.bounds):
+        target = _choose_target(candidate_depth, groove.bounds, list(recent_targets), p.recent_excluded, profile.px, groove.profile_mm,
+                                np.where(candidate, groove.depth_mm, np.nan) if p.target_in_group == "shallowest" else None, p.target_smooth,
+                                None if profile.fitted else profile.minima_offset, also_skip={t["group"] for t, _ in tried})
+        if target is None:
+            break
+        target_mm = _target_point(Q, profile.px, np.where(candidate, profile.disparity, np.nan), target["index"], p.target_fit_half_px)
+        target["mm"] = [round(float(c), 4) for c in target_mm]
+        bound = groove.bounds[target["group"]]
+        target["approach"], target["approach_from"] = _approach(Q, windows.raw, windows.grid_u, windows.grid_v, bound, p.surface_end_px, target_mm)
+        error = expected_target_error(Q, target_mm, profile.disparity, bound, line_sigma, p.error_model, profile.match_sigma, refined=profile.refined is not None)
+        target["expected_error_mm"] = round(error.total_mm, 4)
+        target["expected_error"] = error.to_json()
+        tried.append((target, error))
+        if exposed or error.total_mm <= p.max_expected_error_mm or not p.try_other_groups:
+            break
+    target, error = tried[0] if not (exposed or tried[-1][1].total_mm <= p.max_expected_error_mm) else tried[-1]
     verdict.confidence = hit_probability(error.total_mm, p.error_model.hit_radius_mm)  # the components gate; this is the chance of a hit
     if not exposed and not (error.total_mm <= p.max_expected_error_mm):
+        others = f"; the targets of {len(tried) - 1} other groups were too uncertain as well" if len(tried) > 1 else ""
         verdict.refuse(f"the target is too uncertain: expected error {error.total_mm:.2f} mm above {p.max_expected_error_mm:g} mm "
                        f"(disparity spread {error.disparity_sigma_px:.2f} px = {error.depth_mm:.2f} mm in depth at Z {error.z_mm:.0f} mm; "
-                       f"line spread {error.lateral_mm:.2f} mm)", p.min_confidence * 0.5)
+                       f"line spread {error.lateral_mm:.2f} mm){others}", p.min_confidence * 0.5)
         return None
+    if len(tried) > 1:
+        target["uncertain_groups_skipped"] = [t["group"] for t, _ in tried[:-1]]
     return target
 
 
@@ -1058,18 +1118,22 @@ def _group_bounds(n: int, size: int) -> np.ndarray:
     return np.array(list(zip(starts, stops)), dtype=np.int64).reshape(-1, 2)
 
 
-def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm, groove=None, smooth: int = 5, offset=None) -> dict[str, Any]:
+def _choose_target(group_depth, bounds, recent, excluded, profile_px, profile_mm, groove=None, smooth: int = 5, offset=None,
+                   also_skip: set[int] | frozenset[int] = frozenset()) -> dict[str, Any] | None:
     """The group of least mean groove depth not among the last ``excluded`` picks (fewer if every
-    measured group was picked that recently); its shallowest point of ``groove`` (moving average of
+    measured group was picked that recently) nor in ``also_skip`` (None if no group is left); its shallowest point of ``groove`` (moving average of
     ``smooth`` samples, NaN-aware; NaN marks untrusted points), or its centre point without
     ``groove``. Points whose across-line ``offset`` strays more than :data:`TARGET_OFFSET_PX` from
     the group's median offset are not candidates (a minimum found on the surface beside the groove)."""
-    order = [int(g) for g in np.argsort(np.where(np.isfinite(group_depth), group_depth, np.inf)) if np.isfinite(group_depth[g])]
+    order = [int(g) for g in np.argsort(np.where(np.isfinite(group_depth), group_depth, np.inf)) if np.isfinite(group_depth[g]) and int(g) not in also_skip]
+    choice = None
     for k in range(min(excluded, len(recent)), -1, -1):
         skip = set(recent[len(recent) - k :]) if k else set()
         choice = next((g for g in order if g not in skip), None)
         if choice is not None:
             break
+    if choice is None:
+        return None
     a, b = bounds[choice]
     i = int(a + (b - a) // 2)
     if groove is not None:

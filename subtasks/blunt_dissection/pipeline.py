@@ -9,8 +9,8 @@ rectified image first.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import numpy as np
 from pydantic import Field
@@ -55,7 +55,8 @@ class DissectionPipeline:
         self.params = params or BluntDissectionPerceptionParams()
         self.calib = calib
         self.stereo = StereoPipeline(calib if rectify else None, self.params.stereo)
-        self._q = self.stereo.Q if rectify else np.array(calib.Q, float)
+        q = self.stereo.Q if rectify else None
+        self._q = q if q is not None else np.array(calib.Q, float)
 
     def map_points(self, points_px: Sequence[Sequence[float]]) -> np.ndarray:
         """Raw left-image points to the rectified left image (identity for a rectified pair)."""
@@ -101,7 +102,11 @@ class DissectionPipeline:
         x1, y1 = np.maximum(start, end) + grow + 1
         return int(x0), int(y0), int(x1), int(y1)
 
-    def locate(self, left: np.ndarray, right: np.ndarray, start_px, end_px, recent_targets: Sequence[int] = (), map_points: bool = True) -> Located:
+    def locate(self, left: np.ndarray, right: np.ndarray, start_px, end_px, recent_targets: Sequence[int] = (), map_points: bool = True,
+               earlier_depths_mm: Sequence[np.ndarray] = ()) -> Located:
+        """The profile and target on one pair; ``earlier_depths_mm``: the groove depth profiles of the
+        earlier status-ok perceptions of the same line, oldest first (the exposure reads them too:
+        ``profile.exposure_history``)."""
         t0 = time.perf_counter()
         start, end = self.map_points([start_px, end_px]) if map_points else np.asarray([start_px, end_px], float)
         stereo = self.stereo.process(left, right, roi=self.roi(start, end, left.shape[:2]))
@@ -116,6 +121,7 @@ class DissectionPipeline:
             confidence_map=stereo.data["confidence_map"],
             recent_targets=recent_targets,
             params=self.params.profile,
+            earlier_depths_mm=earlier_depths_mm,
         )
         result = self._check_surroundings(result, stereo.data, start, end)
         t2 = time.perf_counter()

@@ -4,7 +4,9 @@ The record has, per subtask, one ``perception_setup`` event (the calibration and
 params as run: the stereo search range from ``depth_range_mm`` and the exposure detector from
 ``target_depth_mm`` / ``exposed_fraction`` already folded in, and the surgeon's line), and per
 decision a ``perception`` event naming its lossless pair (``stereo_pair``) and the groups picked
-before it (``recent_groups``, which the next target avoids). With the recorded params the replay
+before it (``recent_groups``, which the next target avoids). The exposure also reads the groove
+depth of the earlier status-ok decisions (``profile.exposure_history``): the replay passes its own
+replayed ones, as the subtask passed its own. With the recorded params the replay
 is the same computation on the same pixels, so every decision comes out the same; with new params
 (``overrides`` of the ``perception`` params, e.g. ``{"profile": {"target_in_group": "centre"}}``)
 it shows where a decision changes: the status (ok or refused), the reason, the target, the
@@ -16,6 +18,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 DECISION_FIELDS = ("status", "reason", "exposed", "exposure_fraction", "target_px", "target_group", "confidence")
 
@@ -95,8 +99,14 @@ def replay_decisions(run_dir: Path, events: list[dict], subtask: str, overrides:
     pipeline = DissectionPipeline(StereoCalibration.model_validate(setup["calibration"]), perception_params(setup, overrides))
     line = setup["line"]
     out = []
+    depths: list[np.ndarray] = []
+    history = pipeline.params.profile.exposure_history
     for e in events:
-        if e.get("type") != "perception" or e.get("subtask") != subtask or not e.get("stereo_pair"):
+        if e.get("type") != "perception" or e.get("subtask") != subtask:
+            continue
+        if not e.get("stereo_pair"):  # not replayable: the exposure of the next one reads what was recorded
+            if e.get("status") == "ok" and e.get("groove_depth_mm") is not None:
+                depths.append(np.array([np.nan if v is None else v for v in e["groove_depth_mm"]], float))
             continue
         images = []
         for side in ("left", "right"):
@@ -108,7 +118,10 @@ def replay_decisions(run_dir: Path, events: list[dict], subtask: str, overrides:
             if img is None:
                 raise ReplayInputError(f"{run_dir / rel}: not an image OpenCV can read")
             images.append(img)
-        located = pipeline.locate(images[0], images[1], line["start_px"], line["end_px"], e.get("recent_groups") or [])
+        earlier = depths[-(history - 1):] if history > 1 else []
+        located = pipeline.locate(images[0], images[1], line["start_px"], line["end_px"], e.get("recent_groups") or [], earlier_depths_mm=earlier)
+        if located.result.status == "ok":
+            depths.append(np.asarray(located.result.groove_depth_mm, float))
         recorded, replayed = recorded_decision(e), replayed_decision(located.result)
         out.append({
             "subtask": subtask,

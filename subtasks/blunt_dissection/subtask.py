@@ -35,6 +35,9 @@ class BluntDissectionRun(SubtaskRun):
         self.perceived_frame = None
         self.located = None
         self.recent_groups: list[int] = []
+        self.depth_history: list[np.ndarray] = []
+        """The groove depth profiles (mm) of the status-ok perceptions of the current line, oldest first:
+        the exposure decision reads the last of them too (``perception.profile.exposure_history``)."""
         self.calls = []
         self.target: dict | None = None
         self.before_depth: float | None = None
@@ -51,9 +54,11 @@ class BluntDissectionRun(SubtaskRun):
         calib = ctx.camera_calibration(p.camera)
         if calib is None:
             raise Refusal(f"no calibration for camera {p.camera}: set setup.cameras.{p.camera}.calibration")
-        self.hand_eye = ctx.hand_eye(ctx.arm.name, p.camera)
+        arm = ctx.arm
+        assert arm is not None  # the subtask requires a jaw, so an arm: validation refuses one without
+        self.hand_eye = ctx.hand_eye(arm.name, p.camera)
         if self.hand_eye is None:
-            raise Refusal(f"no hand-eye transform between camera {p.camera} and arm {ctx.arm.name}: set setup.hand_eye")
+            raise Refusal(f"no hand-eye transform between camera {p.camera} and arm {arm.name}: set setup.hand_eye")
         perception = p.perception.model_copy(deep=True)
         if "min_disparity" not in perception.stereo.disparity.model_fields_set:
             rect_f = calib.P1[0][0] if calib.P1 else calib.left.K[0][0]
@@ -68,7 +73,10 @@ class BluntDissectionRun(SubtaskRun):
     def _record_setup(self) -> None:
         calib, perception = self._setup
         if self.ctx.record_images != "none":  # what spm replay needs besides the pairs: the calibration and the params as run
-            self.ctx.record("perception_setup", camera=self.p.camera, calibration=calib.model_dump(mode="json"), perception=perception.model_dump(mode="json"), line={"start_px": list(self.line[0]), "end_px": list(self.line[1])})
+            self.ctx.record(
+                "perception_setup", camera=self.p.camera, calibration=calib.model_dump(mode="json"), perception=perception.model_dump(mode="json"),
+                line={"start_px": list(self.line[0]), "end_px": list(self.line[1])},
+            )
 
     def _follow_operator_line(self, previous) -> bool:
         """``line: operator``: ask for the line on the first frame; later, track it into the new
@@ -83,7 +91,7 @@ class BluntDissectionRun(SubtaskRun):
         if previous is None:
             return False
         line, problem = track_line(previous.left, self.frame.left, self.line, self.p.track_max_jump_px)
-        if problem is not None:
+        if problem is not None or line is None:
             self.ctx.record("line_lost", reason=problem, pixels=[list(self.line[0]), list(self.line[1])])
             self.operator_line.ask(self.frame, f"{problem}: mark the line again")
             return True
@@ -109,7 +117,9 @@ class BluntDissectionRun(SubtaskRun):
 
         recent = list(self.recent_groups)
         pair = self.ctx.save_stereo_pair(self.frame, f"iter_{self.ctx.iterations:03d}")
-        located = self.pipeline.locate(self.frame.left, self.frame.right, self.line[0], self.line[1], self.recent_groups)
+        history = self.pipeline.params.profile.exposure_history
+        earlier = self.depth_history[-(history - 1):] if history > 1 else []
+        located = self.pipeline.locate(self.frame.left, self.frame.right, self.line[0], self.line[1], self.recent_groups, earlier_depths_mm=earlier)
         self.located = located
         self.perceived_frame = self.frame
         r = located.result
@@ -139,6 +149,7 @@ class BluntDissectionRun(SubtaskRun):
         )
         if r.status != "ok":
             raise Refusal(f"perception refused: {r.reason}")
+        self.depth_history = [*self.depth_history[-8:], np.asarray(r.groove_depth_mm, float)]
 
     # ---------------------------------------------------------------- states
     def do_capture(self) -> Literal["first_frame", "new_frame", "needs_line"]:
@@ -156,6 +167,7 @@ class BluntDissectionRun(SubtaskRun):
         if line is None:
             return "waiting"
         first, self.line = self.line is None, line
+        self.depth_history = []  # a line marked again: the earlier profiles were read along another one
         if first:
             self._record_setup()
         return "line_remarked" if self.ctx.iterations else "line_marked"
@@ -177,12 +189,14 @@ class BluntDissectionRun(SubtaskRun):
         r = self.located.result
         target = r.target
         cam = np.asarray(target["mm"], float)
-        R, t = self.hand_eye
+        arm, hand_eye = self.ctx.arm, self.hand_eye
+        assert arm is not None and hand_eye is not None  # both checked when the subtask began (a Refusal without)
+        R, t = hand_eye
         base_mm = R @ cam + t
         approach_cam = np.asarray(target["approach"], float)
         axis = R @ approach_cam
         shaft = base_mm / np.linalg.norm(base_mm)
-        if math.degrees(math.acos(float(np.clip(np.dot(axis, shaft), -1, 1)))) > math.degrees(self.ctx.arm.limits.wrist) * 0.9:
+        if math.degrees(math.acos(float(np.clip(np.dot(axis, shaft), -1, 1)))) > math.degrees(arm.limits.wrist) * 0.9:
             axis = shaft  # the wrist cannot align with the surface normal: go in along the shaft
         axis = axis / np.linalg.norm(axis)
         approach = base_mm - axis * self.p.approach_offset_mm
@@ -205,7 +219,10 @@ class BluntDissectionRun(SubtaskRun):
             raise LimitViolation(f"target {np.round(base_mm, 1).tolist()} mm (arm base) rejected before motion: {exc}") from None
         depth = r.groove_depth_mm[target["index"]]
         self.before_depth = None if not np.isfinite(depth) else float(depth)
-        self.target = {"px": target["px"], "camera_mm": target["mm"], "base_mm": base_mm.round(3).tolist(), "tool_axis": axis.round(5).tolist(), "jaw_direction": None if jaws is None else np.round(jaws, 5).tolist(), "group": target["group"], "index": target["index"]}
+        self.target = {
+            "px": target["px"], "camera_mm": target["mm"], "base_mm": base_mm.round(3).tolist(), "tool_axis": axis.round(5).tolist(),
+            "jaw_direction": None if jaws is None else np.round(jaws, 5).tolist(), "group": target["group"], "index": target["index"],
+        }
         self.recent_groups.append(int(target["group"]))
         self.ctx.record("target", iteration=self.ctx.iterations, **self.target, groove_depth_before_mm=self.before_depth)
         return "target_found"
@@ -323,7 +340,10 @@ class BluntDissection(SubtaskPlugin):
             out += line_problems(p, p.camera, cam)
         if ctx.limits is not None:
             lim = ctx.limits
-            for field, speed in (("speed_mm_s", p.speed_mm_s), ("contact_speed_mm_s", p.contact_speed_mm_s), ("penetration_speed_mm_s", p.penetration_speed_mm_s), ("pull_out_speed_mm_s", p.pull_out_speed_mm_s)):
+            for field, speed in (
+                ("speed_mm_s", p.speed_mm_s), ("contact_speed_mm_s", p.contact_speed_mm_s), ("penetration_speed_mm_s", p.penetration_speed_mm_s),
+                ("pull_out_speed_mm_s", p.pull_out_speed_mm_s),
+            ):
                 out += [(field, v) for v in lim.speed_violations(speed / 1000.0)]
             if p.approach_offset_mm / 1000.0 > 2 * lim.insertion[1]:  # two points of the workspace are at most this far apart
                 out.append(("approach_offset_mm", f"approach_offset_mm {p.approach_offset_mm:g} is more than the workspace of {ctx.arm} is wide "
