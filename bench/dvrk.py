@@ -197,7 +197,7 @@ def _has_param(rosgraph, uri: str, name: str) -> bool:
     try:
         rosgraph.Master("/bench", master_uri=uri).getParam(name)
         return True
-    except Exception:  # noqa: BLE001
+    except Exception:  # noqa: BLE001 - not set, or no master to ask: not there
         return False
 
 

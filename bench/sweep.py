@@ -46,8 +46,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT / "tests"))
-import _common  # noqa: E402
-import _docs  # noqa: E402
+import _common  # noqa: E402 - the benchmarks' helpers, after the path is set
+import _docs  # noqa: E402 - as above
 from sweep_support import write_spec  # noqa: E402 - the tests' small SPEC
 
 GOAL_SCALING = 1.8

@@ -19,9 +19,9 @@ import numpy as np
 from spm_builtins.backends.dvrk.ros2.env import activate
 
 activate()
-import rclpy  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+import rclpy  # noqa: E402 - after activate() puts the ROS 2 wheels on the path
+from rclpy.node import Node  # noqa: E402 - as above
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402 - as above
 
 
 class Peer:

@@ -79,7 +79,7 @@ def _executor(args, spec):
 
     if args.ray is not None:
         try:
-            import ray  # noqa: F401
+            import ray  # noqa: F401 - only whether Ray is installed
         except ImportError:
             raise UsageError("--ray needs Ray: pip install 'spm-automation[ray]'") from None
         return RayExecutor(args.ray, spec.model.cpus_per_sample)

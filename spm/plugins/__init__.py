@@ -219,7 +219,7 @@ def _check_machine(plugin: object, plugin_name: str) -> None:
     """A subtask whose state machine breaks the contract is refused at registration, not at run time."""
     from spm.run.machine import contract_problems
 
-    problems = contract_problems(plugin)  # type: ignore[arg-type]
+    problems = contract_problems(plugin)  # type: ignore[arg-type]  # registered as a subtask: checked here whatever its class
     if problems:
         name = getattr(plugin, "name", type(plugin).__name__)
         raise RegistryError(f"plugin {plugin_name!r}: subtask {name!r}: " + "; ".join(problems))

@@ -544,7 +544,7 @@ class Engine:
             own = reason if failed is None or arm.name == failed.spec.arm else f"the run stopped because {reason}"
             try:
                 problems = arm.safe_stop(own)
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001 - a safe stop tries every arm
                 problems = [repr(exc)]
             if problems:
                 self.event("fault", arm=arm.name, reason="safe stop incomplete: " + "; ".join(problems))

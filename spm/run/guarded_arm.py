@@ -237,7 +237,7 @@ class GuardedArm:
                 continue
             try:
                 self.run_step(step, "safe_stop")
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001 - a safe stop tries everything it can
                 problems.append(f"{what}: {exc}")
             else:
                 if isinstance(step, JawMove) and step.release:
