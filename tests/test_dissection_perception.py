@@ -302,7 +302,7 @@ def test_exposure_flips_when_the_groove_reaches_the_target_depth():
 def test_exposure_reads_the_lower_median_of_the_last_perceptions():
     """exposure_history: a point counts as exposed only if the lower median of its depth over the
     last perceptions (earlier profiles resampled along the line, unmeasured as shallowest) passes."""
-    p = DissectionPerceptionParams(target_depth_mm=5.0, exposed_fraction=0.9)
+    p = DissectionPerceptionParams(target_depth_mm=5.0, exposed_fraction=0.9, exposure_history=3)
     scene = groove_scene(20, depth=lambda s: np.full_like(s, 7.0))
     alone = locate_dissection(scene.disparity, Q, scene.start, scene.end, params=p)
     assert alone.status == "ok" and alone.exposed and alone.exposure_fraction == 1.0

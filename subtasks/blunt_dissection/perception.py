@@ -135,14 +135,17 @@ class DissectionPerceptionParams(StrictModel):
     """A profile point counts as exposed where its measured groove depth exceeds ``target_depth_mm``
     by max(``exposure_margin_mm``, ``exposure_sigmas`` x the measured depth's own noise along the
     profile): a surgeon told "exposed" when it is not is a false success."""
-    exposure_history: int = Field(3, ge=1, le=9)
+    exposure_history: int = Field(1, ge=1, le=9)
     """The exposure decision reads, at each point along the line, the lower median of the groove
     depth measured there by the last this-many perceptions of the same line (this one included; an
     unmeasured point counts as the shallowest; the earlier profiles are given by the caller,
     ``earlier_depths_mm``). A dissection only deepens the groove, so the earlier readings can only
     delay the decision (the truth there was shallower then, never deeper); one reading that dips onto a wall or jumps too deep no
-    longer decides a point. The margin stays that of this perception's own noise. 1: this
-    perception only."""
+    longer decides a point. The margin stays that of this perception's own noise. 1 (the
+    default): this perception only. Off by default because it did not help on unseen scenarios:
+    ``bench/scenario.py --seed 9413`` (with ``try_other_groups``) exposed the target in 32 of 36 at 3
+    against 33 of 36 at 1 (the lower median lags a clean reading by about one iteration; one
+    scenario that made it at iteration 80 then did not), no false success either way."""
     max_offset_slope: NonNegativeFloat = 1.0
     """Continuity: the profile may drift across the line by this many px per px along (+1 px)."""
     min_confidence: float = Field(0.5, ge=0, le=1)
