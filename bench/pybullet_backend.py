@@ -57,9 +57,9 @@ _spec = importlib.util.spec_from_file_location("_docs", HERE / "_docs.py")
 _docs = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_docs)
 
-from pybullet_support import enabled, make_backend, to_base  # noqa: E402
+from pybullet_support import enabled, make_backend, to_base  # noqa: E402 - after the benchmarks' helpers are loaded
 
-from spm.geometry import Pose  # noqa: E402
+from spm.geometry import Pose  # noqa: E402 - as above
 
 
 def steps_per_s(step, n: int) -> float:
@@ -123,38 +123,44 @@ def bench_render(n: int) -> dict:
         cam.get_stereo(1.0)
         ours.append((time.perf_counter() - t0) * 1000)
     be.stop()
-    return {"scene_pair_ms_median": float(np.median(ours)), "scene_pair_ms_best": float(np.min(ours)), "bare_empty_pair_ms_median": float(np.median(bare)), "ratio": float(np.median(ours) / np.median(bare))}
+    return {
+        "scene_pair_ms_median": float(np.median(ours)), "scene_pair_ms_best": float(np.min(ours)), "bare_empty_pair_ms_median": float(np.median(bare)),
+        "ratio": float(np.median(ours) / np.median(bare)),
+    }
 
 
 def bench_tracking() -> list[dict]:
-    rows = []
-    for speed in (5.0, 10.0, 20.0, 30.0):
-        be = enabled(make_backend())
-        arm = be.arms["psm1"]
-        start = arm.measured_cp().pose
-        goal = Pose.from_position(start.position + np.array([0.03, 0.02, -0.045]) * (60 / np.linalg.norm([30, 20, 45])))
-        motion = arm.move_cp(goal, speed / 1000.0)
-        length = start.distance_to(goal)
-        errors = []
+    return [track_one_move(speed) for speed in (5.0, 10.0, 20.0, 30.0)]
 
-        def sample():
-            t = be.world.now() - motion.t0
-            f = min(1.0, t * motion.speed_m_s / length)
-            commanded = start.position + (goal.position - start.position) * f
-            errors.append(float(np.linalg.norm(arm.body.tip_pose().position - commanded)) * 1000)
 
-        be.world.on_step(sample)
-        motion.wait(60)
-        final = arm.measured_cp().pose.distance_to(goal) * 1000
-        e = np.array(errors)
-        rows.append({"speed_mm_s": speed, "length_mm": length * 1000, "rms_mm": float(np.sqrt(np.mean(e**2))), "max_mm": float(e.max()), "final_mm": final})
-        be.stop()
-    return rows
+def track_one_move(speed_mm_s: float) -> dict:
+    """One 60 mm move at ``speed_mm_s`` on a fresh backend: the tip's distance to the commanded point at every
+    simulation step (mm)."""
+    be = enabled(make_backend())
+    arm = be.arms["psm1"]
+    start = arm.measured_cp().pose
+    goal = Pose.from_position(start.position + np.array([0.03, 0.02, -0.045]) * (60 / np.linalg.norm([30, 20, 45])))
+    motion = arm.move_cp(goal, speed_mm_s / 1000.0)
+    length = start.distance_to(goal)
+    errors = []
+
+    def sample():
+        t = be.world.now() - motion.t0
+        f = min(1.0, t * motion.speed_m_s / length)
+        commanded = start.position + (goal.position - start.position) * f
+        errors.append(float(np.linalg.norm(arm.body.tip_pose().position - commanded)) * 1000)
+
+    be.world.on_step(sample)
+    motion.wait(60)
+    final = arm.measured_cp().pose.distance_to(goal) * 1000
+    e = np.array(errors)
+    be.stop()
+    return {"speed_mm_s": speed_mm_s, "length_mm": length * 1000, "rms_mm": float(np.sqrt(np.mean(e**2))), "max_mm": float(e.max()), "final_mm": final}
 
 
 def bench_scenario() -> dict:
-    from spm.run.engine import Engine
     from spm.plan.validate import validate_file
+    from spm.run.engine import Engine
 
     out = {}
     for backend in ("pybullet", "dry-run"):
@@ -203,8 +209,8 @@ def _retract_at_the_flap(doc: dict) -> None:
 def bench_variants(n: int) -> list[dict]:
     import yaml
 
-    from spm.run.engine import Engine
     from spm.plan.validate import validate_file
+    from spm.run.engine import Engine
 
     sc_mod = _scenario_module()
     base = yaml.safe_load((ROOT / "workflows" / "cholecystectomy.yaml").read_text())
@@ -266,15 +272,29 @@ def measure_and_print(args: argparse.Namespace) -> dict:
             ["World.step, jaws opening in the tissue", ph["jaws_opening_in_tissue"]],
         ])
         r = summary["render"]
-        table("render: one 640 x 480 stereo pair (TinyRenderer)", ["what", "ms"], [["bare getCameraImage x2, empty world (baseline)", r["bare_empty_pair_ms_median"]], ["our scene, median", r["scene_pair_ms_median"]], ["our scene, best", r["scene_pair_ms_best"]]])
-        table("tracking: commanded vs measured tool tip, 60 mm straight moves", ["speed mm/s", "RMS mm", "max mm", "at the end mm"], [[t["speed_mm_s"], t["rms_mm"], t["max_mm"], t["final_mm"]] for t in summary["tracking"]])
+        table(
+            "render: one 640 x 480 stereo pair (TinyRenderer)", ["what", "ms"],
+            [["bare getCameraImage x2, empty world (baseline)", r["bare_empty_pair_ms_median"]], ["our scene, median", r["scene_pair_ms_median"]], ["our scene, best", r["scene_pair_ms_best"]]],
+        )
+        table(
+            "tracking: commanded vs measured tool tip, 60 mm straight moves", ["speed mm/s", "RMS mm", "max mm", "at the end mm"],
+            [[t["speed_mm_s"], t["rms_mm"], t["max_mm"], t["final_mm"]] for t in summary["tracking"]],
+        )
         if "scenario" in summary:
             s = summary["scenario"]
-            table("Calot-triangle scenario (workflows/cholecystectomy.yaml, seed 1)", ["backend", "status", "wall s", "sim s", "iterations", "true exposure"], [[k, v["status"], v["wall_s"], v["sim_s"], v["iterations"], v["true_exposure_5mm"]] for k, v in s.items() if isinstance(v, dict)])
+            table(
+                "Calot-triangle scenario (workflows/cholecystectomy.yaml, seed 1)", ["backend", "status", "wall s", "sim s", "iterations", "true exposure"],
+                [[k, v["status"], v["wall_s"], v["sim_s"], v["iterations"], v["true_exposure_5mm"]] for k, v in s.items() if isinstance(v, dict)],
+            )
             print(f"\ngoal: the scenario on pybullet in under 60 s: {'met' if s['goal_under_60s'] else 'NOT met'}", file=sys.stderr)
         if "variants" in summary:
-            table("randomised scenarios (bench/scenario.py's draw): pybullet, dry run", ["#", "texture", "rot deg", "dist mm", "pybullet", "iter", "wall s", "true exp", "dry run", "iter", "true exp"], [
-                [v["index"], v["texture"], v["rotation_deg"], v["distance_mm"], v["pybullet"]["status"], v["pybullet"]["iterations"], v["pybullet"]["wall_s"], v["pybullet"]["true_exposure_5mm"], v["dry-run"]["status"], v["dry-run"]["iterations"], v["dry-run"]["true_exposure_5mm"]]
+            table("randomised scenarios (bench/scenario.py's draw): pybullet, dry run",
+                  ["#", "texture", "rot deg", "dist mm", "pybullet", "iter", "wall s", "true exp", "dry run", "iter", "true exp"], [
+                [
+                    v["index"], v["texture"], v["rotation_deg"], v["distance_mm"], v["pybullet"]["status"], v["pybullet"]["iterations"],
+                    v["pybullet"]["wall_s"], v["pybullet"]["true_exposure_5mm"], v["dry-run"]["status"], v["dry-run"]["iterations"],
+                    v["dry-run"]["true_exposure_5mm"],
+                ]
                 for v in summary["variants"]
             ])
             for v in summary["variants"]:

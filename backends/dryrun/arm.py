@@ -9,6 +9,7 @@ time; the measured pose is the commanded one plus optional Gaussian noise. A mov
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,12 +36,13 @@ class _Motion:
     ``partial(frac)`` puts the arm ``frac`` (0..1) of the way along; ``hold()`` makes it stay
     where it is (its setpoint the pose reached)."""
 
-    finish: callable
+    finish: Callable[[], None]
     duration_s: float
     clock: SimClock
     fault: str | None
-    partial: callable
-    hold: callable
+    partial: Callable[..., None]
+    """``partial(frac, fault=False)``."""
+    hold: Callable[[], None]
 
     def wait(self, timeout_s: float) -> None:
         """Block (in simulated time) until the move completes; :class:`MoveTimeout` past
@@ -97,7 +99,7 @@ class DryRunJaw:
     def __init__(self, arm: DryRunArm):
         self.arm = arm
         self.angle = 0.0
-        self.on_opened = None
+        self.on_opened: Callable[[DryRunArm, float], None] | None = None
         """Called as ``on_opened(arm, angle_rad)`` when an opening move completes (the scene hook)."""
 
     def measured_js(self) -> JointState:

@@ -44,7 +44,7 @@ class DryRunCamera:
         texture = cv2.resize(noise, (w, h), interpolation=cv2.INTER_CUBIC)
         texture = cv2.normalize(texture, None, 20, 235, cv2.NORM_MINMAX)
         self._left = cv2.cvtColor(texture.astype(np.uint8), cv2.COLOR_GRAY2BGR)
-        shift = np.float32([[1, 0, -self.disparity_px], [0, 1, 0]])
+        shift = np.array([[1, 0, -self.disparity_px], [0, 1, 0]], np.float32)
         self._right = cv2.warpAffine(self._left, shift, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
     def get_stereo(self, timeout_s: float) -> StereoFrame:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -15,6 +16,10 @@ from spm_builtins.backends.dryrun.clock import SimClock
 from spm_builtins.backends.dryrun.faults import FaultBook
 from spm_builtins.backends.dryrun.options import DryRunOptions
 from spm_builtins.backends.phantom.scene import SceneSpec, ToolMarkerSpec
+
+if TYPE_CHECKING:
+    from spm.backend import Camera
+    from spm_builtins.backends.phantom.phantom import Phantom
 
 
 class DryRunBackend:
@@ -45,7 +50,7 @@ class DryRunBackend:
             for name, cfg in setup.arms.items()
         }
         self.scene = scene
-        self.phantom = None
+        self.phantom: Phantom | None = None
         self.dissections: list[dict] = []
         """Every jaw opening the phantom counted as a dissection: ground truth for tests and benchmarks."""
         if scene is not None and scene.phantom is not None:
@@ -59,7 +64,7 @@ class DryRunBackend:
         from spm_builtins.backends.dryrun.camera import DryRunCamera, PhantomCamera  # OpenCV only when a backend is made
 
         self.scene_distance_mm = options.scene_distance_mm
-        self.cameras = {}
+        self.cameras: dict[str, Camera] = {}
         for name, cfg in setup.cameras.items():
             cam_seed = int(rng.integers(2**31))
             if self.phantom is not None:
@@ -70,7 +75,7 @@ class DryRunBackend:
     def _tool_marker(self, scene: SceneSpec | None):
         """The tool-tip checkerboard of ``scene.tool_marker`` (None without one)."""
         spec = scene.tool_marker if scene is not None else None
-        if spec is None:
+        if scene is None or spec is None:
             return None
         if spec.arm not in self.arms:
             raise BackendError(f"setup.scene.tool_marker.arm: '{spec.arm}' is not an arm of the setup ({', '.join(self.arms)})")
@@ -83,12 +88,16 @@ class DryRunBackend:
 
     def _jaw_opened(self, arm: DryRunArm, angle_rad: float) -> None:
         """Opening the jaws at (or inside) the groove surface dissects the phantom there."""
-        tip_cam = self.scene.mount(arm.name).base_to_camera(arm._pose.position * 1000.0)
-        done = self.phantom.dissect_if_touching(tip_cam, math.degrees(angle_rad), self.scene.dissection_reach_mm)
+        scene, phantom = self.scene, self.phantom
+        mount = scene.mount(arm.name) if scene is not None else None
+        if scene is None or phantom is None or mount is None:  # the hook is set only with all three
+            return
+        tip_cam = mount.base_to_camera(arm._pose.position * 1000.0)
+        done = phantom.dissect_if_touching(tip_cam, math.degrees(angle_rad), scene.dissection_reach_mm)
         if done is None:
             return  # opened in the air above the tissue
         step, below = done
-        plane = self.phantom.pose.to_plane(tip_cam)  # where on the phantom, whatever it does later (setup.scene.phantom.motion)
+        plane = phantom.pose.to_plane(tip_cam)  # where on the phantom, whatever it does later (setup.scene.phantom.motion)
         self.dissections.append({"arm": arm.name, "tip_camera_mm": tip_cam.tolist(), "tip_plane_mm": plane.tolist(), "below_surface_mm": below,
                                  "jaw_deg": math.degrees(angle_rad), "t_s": self.clock.now(), "step": step})
 
@@ -97,7 +106,8 @@ class DryRunBackend:
         from spm.perception.calibration import StereoCalibration
 
         cfg = self.setup.cameras[camera]
-        return StereoCalibration.rectified_pinhole(tuple(cfg.image_size_px), cfg.focal_px, cfg.baseline_mm)
+        width_px, height_px = cfg.image_size_px
+        return StereoCalibration.rectified_pinhole((width_px, height_px), cfg.focal_px, cfg.baseline_mm)
 
     def hand_eye(self, arm: str, camera: str):
         """The true camera-to-arm transform of the scene, (R, t_mm): p_base = R p_camera + t."""

@@ -27,14 +27,13 @@ import time
 
 from spm.backend import DEFAULT_ANGULAR_SPEED_RAD_S, ArmFault, BackendError, JointState, MeasuredPose, MoveTimeout, OperatingState, State
 from spm.geometry import Pose
-
 from spm_builtins.backends.dvrk.motion import CartesianMotion, JawMotion, Motion
 
 log = logging.getLogger("spm.dvrk")
 
 
 class DvrkJaw:
-    def __init__(self, arm: "DvrkArm"):
+    def __init__(self, arm: DvrkArm):
         self.arm = arm
 
     def measured_js(self) -> JointState:

@@ -19,12 +19,12 @@ import time
 import numpy as np
 
 from spm.backend import BackendError, Capability
-
 from spm_builtins.backends.dvrk.arm import DvrkArm
 from spm_builtins.backends.dvrk.camera import OpenCvStereoCamera, RosStereoCamera
 from spm_builtins.backends.dvrk.clock import TransportClock
+from spm_builtins.backends.dvrk.link import Transport
 from spm_builtins.backends.dvrk.plugin import BASE_CAPABILITIES
-from spm_builtins.backends.dvrk.priority import restore_nice, set_nice
+from spm_builtins.backends.dvrk.priority import NiceChange, restore_nice, set_nice
 
 log = logging.getLogger("spm.dvrk")
 
@@ -59,14 +59,15 @@ class DvrkBackend:
         self.setup = setup
         self.options = options
         self.clock = TransportClock()
-        self.transport = None
+        self.transport: Transport | None = None
+        """Made by :meth:`start`."""
         self.arms: dict[str, DvrkArm] = {}
         self.cameras: dict = {}
         self.capabilities = BASE_CAPABILITIES
         self.truth: dict = {}
         """What the simulator published under ``simulator_ns`` (empty on a real robot)."""
         self._calibrations: dict = {}
-        self._nice = None
+        self._nice: NiceChange | None = None
         """The priority change made at start (:func:`~spm_builtins.backends.dvrk.priority.set_nice`), undone at stop."""
 
     # -- connection -------------------------------------------------------------------------
@@ -116,7 +117,7 @@ class DvrkBackend:
             if arm.jaw is not None:
                 topics["jaw/measured_js"] = lambda a=arm: a.feed.jaw_js
             left = max(0.0, deadline - time.monotonic())
-            arm.feed.wait(lambda: all(get() is not None for get in topics.values()), left)
+            arm.feed.wait(lambda topics=topics: all(get() is not None for get in topics.values()), left)
             missing = [f"{arm.namespace}/{t}" for t, get in topics.items() if get() is None]
             if missing:
                 raise BackendError(
@@ -133,13 +134,15 @@ class DvrkBackend:
         if not ns:
             return
         name = ns.rstrip("/")
-        truth = self.transport.param(name, None)
+        transport = self.transport
+        assert transport is not None  # start() made it before reading the simulator's truth
+        truth = transport.param(name, None)
         if not (isinstance(truth, dict) and truth):
             return
-        if self.transport.param("/use_sim_time", False) is not True:
+        if transport.param("/use_sim_time", False) is not True:
             log.warning("parameters under %s ignored: the master does not use simulated time (left there by a simulator that stopped?)", name)
             return
-        if not self.transport.node_alive(name):
+        if not transport.node_alive(name):
             log.warning("parameters under %s ignored: no live node %s on the master (left there by a simulator that was killed?)", name, name)
             return
         self.truth = truth

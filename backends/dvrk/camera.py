@@ -65,7 +65,8 @@ class OpenCvStereoCamera:
         self.config = config
         self.options = options
         self.clock = clock
-        self.caps = []
+        self.caps: list = []
+        """The cv2.VideoCapture of each device, once :meth:`open`."""
 
     def open(self) -> None:
         """Open both devices; if either cannot be opened, release the one that was and raise."""

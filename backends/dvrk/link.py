@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Protocol
 
 from spm.geometry import Pose
-
 from spm_builtins.backends.dvrk.feed import ArmFeed, StereoFeed
 
 

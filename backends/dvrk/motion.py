@@ -27,9 +27,9 @@ import numpy as np
 
 from spm.backend import ArmFault, BackendError, MoveTimeout, State, move_duration
 from spm.geometry import Pose
-
 from spm_builtins.backends import quaternion
 from spm_builtins.backends.dvrk.pacing import WallPacer
+
 
 class Stop(Exception):
     """The move was stopped by ``hold``."""
@@ -52,6 +52,10 @@ class Motion:
 
     kind = "move"
 
+    def run(self) -> None:
+        """The motion itself, on its thread (each kind of motion implements it)."""
+        raise NotImplementedError
+
     def __init__(self, arm):
         self.arm = arm
         self.error: BackendError | None = None
@@ -59,7 +63,7 @@ class Motion:
         self._thread = threading.Thread(target=self._main, name=f"{arm.name}-{self.kind}", daemon=True)
         self.seq0 = arm.feed.seq()
 
-    def start(self) -> "Motion":
+    def start(self) -> Motion:
         self._thread.start()
         return self
 

@@ -101,7 +101,7 @@ class DvrkOptions(StrictModel):
     machine's scheduling delays. None: unchanged."""
     node_name: Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]*$")] = "spm"
 
-    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+    def check_against(self, setup: SetupSpec) -> list[tuple[tuple, str]]:
         """Every arm and camera configured here is one of ``setup``'s (a misspelt one would leave
         the real one on the defaults; see :meth:`spm.plan.validate.Validator.against_setup`)."""
         return [

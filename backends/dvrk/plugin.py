@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from spm.backend import BackendPlugin, Capability
 from spm.hookspecs import hookimpl
-
 from spm_builtins.backends.dvrk.options import DvrkOptions
 from spm_builtins.backends.phantom.scene import SceneSpec
 

@@ -25,6 +25,26 @@ plane (u, v) mm from its centre, w into the phantom (see :mod:`spm_builtins.back
 """
 
 import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the names as a type checker sees them; at run time __getattr__ imports each when first used
+    from spm_builtins.backends.phantom.params import DEFAULT_FOCAL_PX, DissectionParams, DuctParams, LineParams, PhantomParams, StereoRigParams
+    from spm_builtins.backends.phantom.phantom import Phantom
+    from spm_builtins.backends.phantom.photos import HELD_OUT_TEXTURES, PHOTO_TEXTURES, PROCEDURAL_TEXTURES, TEXTURES, TUNE_TEXTURES
+    from spm_builtins.backends.phantom.progress import DissectionStep, GrooveProfile
+    from spm_builtins.backends.phantom.renderer import StereoRender, StereoRenderer, render
+    from spm_builtins.backends.phantom.rig import (
+        LAPAROSCOPE_DISTANCE_MM,
+        LAPAROSCOPE_HD_RIG,
+        LAPAROSCOPE_RIG,
+        PAPER_DISTANCE_MM,
+        PAPER_RIG_650,
+        PAPER_RIG_1200,
+        camera_matrix,
+        project,
+        q_matrix,
+    )
+    from spm_builtins.backends.phantom.worlds import phantom_for_rig
 
 _HOME = {
     **dict.fromkeys(("DEFAULT_FOCAL_PX", "DissectionParams", "DuctParams", "LineParams", "PhantomParams", "StereoRigParams"), "params"),

@@ -48,7 +48,7 @@ class PlanePose:
     """(3,), the phantom centre; on the optical axis at the phantom distance."""
 
     @classmethod
-    def from_params(cls, rotation_deg: float, tilt_deg: float, distance_mm: float) -> "PlanePose":
+    def from_params(cls, rotation_deg: float, tilt_deg: float, distance_mm: float) -> PlanePose:
         return cls(rotation_matrix(rotation_deg, tilt_deg), np.array([0.0, 0.0, distance_mm]))
 
     def to_camera(self, uvw_mm: np.ndarray) -> np.ndarray:
@@ -73,7 +73,7 @@ class Segment:
     length_mm: float
 
     @classmethod
-    def from_points(cls, start_mm, end_mm) -> "Segment":
+    def from_points(cls, start_mm, end_mm) -> Segment:
         a, b = np.asarray(start_mm, float), np.asarray(end_mm, float)
         length = float(np.linalg.norm(b - a))
         return cls(a, (b - a) / length, length)
@@ -184,7 +184,7 @@ class ArcSegment:
         r = self.side * (np.hypot(qu, qv) - self.radius_mm)
         for end, s_end, beyond in ((self.start_mm, 0.0, phi < -self.half_angle_rad), (self.end_mm, self.length_mm, phi > self.half_angle_rad)):
             if np.any(beyond):
-                t = self.tangent(np.float64(s_end))
+                t = self.tangent(np.float64(s_end))  # type: ignore[arg-type]  # a numpy scalar s: the arithmetic takes it as a 0-d array
                 n = _rot90(t)
                 du, dv = u - end[0], v - end[1]
                 s = np.where(beyond, s_end + du * t[0] + dv * t[1], s)

@@ -34,7 +34,8 @@ class Phantom:
         self.pose = PlanePose.from_params(p.rotation_deg, p.tilt_deg, p.distance_mm)
         self.segment: Segment | ArcSegment = line_curve(p.line.start_mm, p.line.end_mm, p.line.bend_mm)
         """The dissection line (straight, or an arc if ``line.bend_mm``): ``coordinates(u, v) -> (s, r)``, ``point(s)``."""
-        self.grid = PlaneGrid(tuple(p.size_mm), p.texel_mm)
+        width_mm, height_mm = p.size_mm
+        self.grid = PlaneGrid((width_mm, height_mm), p.texel_mm)
         self.texture: Texture = surface_texture(p.texture, self.grid, p.seed)
         self.groove = GrooveState(self.segment.length_mm, p.groove_depth_mm, p.groove_width_mm, p.dissection, p.groove_asymmetry)
         uu, vv = np.meshgrid(self.grid.u_mm, self.grid.v_mm)
@@ -72,7 +73,7 @@ class Phantom:
         """Fraction of the line where the true groove depth >= ``target_depth_mm``."""
         return self.groove.exposure_fraction(target_depth_mm)
 
-    def line_position(self, at: Sequence[float]) -> tuple[float, float]:
+    def line_position(self, at: Sequence[float] | np.ndarray) -> tuple[float, float]:
         """Nearest line position of a point: ``(s_mm, offset_mm)``; ``at`` is ``(u, v)`` in the phantom
         plane or ``(x, y, z)`` in the left camera frame (projected along the plane normal). ``s`` is
         not clipped (< 0 or > length beyond the ends)."""
@@ -84,7 +85,7 @@ class Phantom:
         s, r = self.segment.coordinates(a[0], a[1])
         return float(s), float(r)
 
-    def dissect(self, at: Sequence[float], jaw_open_deg: float = 40.0, *, jaw_length_mm: float | None = None) -> DissectionStep:
+    def dissect(self, at: Sequence[float] | np.ndarray, jaw_open_deg: float = 40.0, *, jaw_length_mm: float | None = None) -> DissectionStep:
         """One blunt dissection at ``at`` ((u, v) plane mm, or (x, y, z) left-camera mm) with the jaw
         opened to ``jaw_open_deg``: deepens and widens the groove around the nearest line position
         (see :meth:`GrooveState.dissect`)."""
@@ -189,7 +190,7 @@ class Phantom:
         d = self.depth_field()[rows, cols]
         if self.params.texture == "tissue":
             k = (np.clip(d / 1.5, 0, 1) * 0.5)[..., None]
-            a = a * (1 - k) + np.float32(CONNECTIVE_BGR) * k
+            a = a * (1 - k) + np.asarray(CONNECTIVE_BGR, np.float32) * k
         duct = self.params.duct
         if duct is not None:
             radius = duct.diameter_mm / 2
@@ -198,5 +199,5 @@ class Phantom:
             alpha = np.clip((d - top) / 0.3, 0, 1) * (r_abs < radius)
             if alpha.any():
                 alpha = alpha[..., None]
-                a = a * (1 - alpha) + (np.float32(duct.color_bgr) / 255.0) * alpha
+                a = a * (1 - alpha) + (np.asarray(duct.color_bgr, np.float32) / 255.0) * alpha
         return np.ascontiguousarray(a, dtype=np.float32)

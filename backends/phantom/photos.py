@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from spm.plugins.lazy import lazy_import
 from spm_builtins.backends.phantom.geometry import PlaneGrid
 from spm_builtins.backends.phantom.textures import GENERATORS, Material, Texture, make_texture
-from spm.plugins.lazy import lazy_import
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
@@ -70,7 +70,10 @@ PHOTOS: dict[str, Photo] = {
         "no licence stated: testing only",
     ),
     "retina": Photo("retina.jpg", "fundus photograph of a normal left eye (vessels on red tissue)", "M. Haggstrom (2014), Wikimedia Commons, via scikit-image 0.26 data", "CC0 1.0"),
-    "ihc": Photo("ihc.jpg", "immunohistochemistry slide of colonic glands (DAB, hematoxylin)", "Center for Microscopy and Molecular Imaging (CMMI), via scikit-image 0.26 data", "no known copyright restrictions"),
+    "ihc": Photo(
+        "ihc.jpg", "immunohistochemistry slide of colonic glands (DAB, hematoxylin)",
+        "Center for Microscopy and Molecular Imaging (CMMI), via scikit-image 0.26 data", "no known copyright restrictions",
+    ),
     "grass": Photo("grass.jpg", "grass and leaves, grey", "linolafett (DeviantArt), via scikit-image 0.26 data", "CC0"),
     "gravel": Photo("gravel.jpg", "gravel, grey", "CC0Textures Gravel04, via scikit-image 0.26 data", "CC0"),
 }

@@ -25,7 +25,16 @@ import numpy as np
 
 from spm_builtins.backends.phantom.params import StereoRigParams
 from spm_builtins.backends.phantom.phantom import Phantom
-from spm_builtins.backends.phantom.rig import camera_centres, camera_matrix, falloff_reference_mm, light_position, principal_point, project, q_matrix, vignetting_gain
+from spm_builtins.backends.phantom.rig import (
+    camera_centres,
+    camera_matrix,
+    falloff_reference_mm,
+    light_position,
+    principal_point,
+    project,
+    q_matrix,
+    vignetting_gain,
+)
 from spm_builtins.backends.phantom.shading import shaded_maps
 
 BACKGROUND = 28.0
@@ -142,7 +151,7 @@ class StereoRenderer:
                 raise ValueError("some pixel rays do not meet the phantom plane")
             inv_dw = 1.0 / d[2]
             gu, gv = d[0] * inv_dw, d[1] * inv_dw
-            f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+            f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
             tables = {}
             for view, c in self.centres.items():
                 cu, cv_, cw = pose.to_plane(c)
@@ -288,7 +297,7 @@ class StereoRenderer:
         flat = noise.reshape(noise.shape[0], -1)  # one channel: a scalar sigma applies to every value
         out = []
         for img in (left, right):
-            cv2.randn(flat, 0.0, sigma)
+            cv2.randn(flat, 0.0, sigma)  # type: ignore[call-overload]  # scalar mean and sigma: OpenCV takes them, its stubs list arrays only
             out.append(cv2.add(img, noise, dtype=cv2.CV_8U))
         return out[0], out[1]
 

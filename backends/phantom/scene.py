@@ -14,10 +14,10 @@ import numpy as np
 from annotated_types import Len
 from pydantic import Field
 
-from spm_builtins.backends.phantom.params import PhantomParams
-from spm.geometry import rotation_rpy
 from spm.diagnostics import did_you_mean
+from spm.geometry import rotation_rpy
 from spm.model.workflow import Id, StrictModel
+from spm_builtins.backends.phantom.params import PhantomParams
 
 if TYPE_CHECKING:
     from spm.model.workflow import SetupSpec
@@ -83,7 +83,7 @@ class SceneSpec(StrictModel):
     tool_marker: ToolMarkerSpec | None = None
     """A checkerboard target drawn at an arm's tool tip (None: no marker)."""
 
-    def check_against(self, setup: "SetupSpec") -> list[tuple[tuple, str]]:
+    def check_against(self, setup: SetupSpec) -> list[tuple[tuple, str]]:
         """Every mount is of an arm of ``setup`` (a misspelt one leaves the arm on its default
         mount, or none), and the tool marker's arm is one, with a mount (see
         :meth:`spm.plan.validate.Validator.against_setup`)."""

@@ -32,13 +32,13 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _towards(point_mm: np.ndarray, points: np.ndarray) -> np.ndarray:
     p = np.asarray(point_mm, float)
-    return unit(cv2.subtract(points, (float(p[0]), float(p[1]), float(p[2]), 0.0)) * np.float32(-1.0))
+    return unit(cv2.subtract(points, (float(p[0]), float(p[1]), float(p[2]), 0.0)) * np.float32(-1.0))  # type: ignore[call-overload]  # a scalar operand: OpenCV takes one, its stubs list arrays only
 
 
 def inverse_square(light_mm: np.ndarray, points: np.ndarray, reference_mm: float) -> np.ndarray:
     """(r, c) float32 ``(reference / d)^2``, ``d`` the distance (mm) from ``light_mm`` to each point of ``points`` (r, c, 3)."""
     p = np.asarray(light_mm, float)
-    d = cv2.subtract(points, (float(p[0]), float(p[1]), float(p[2]), 0.0))
+    d = cv2.subtract(points, (float(p[0]), float(p[1]), float(p[2]), 0.0))  # type: ignore[call-overload]  # a scalar operand, as above
     return np.float32(reference_mm**2) / np.maximum(_dot(d, d), np.float32(1e-6))
 
 

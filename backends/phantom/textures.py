@@ -18,11 +18,12 @@ specular        liver-like: smooth dark red, glossy (Blinn-Phong highlights per 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
-from spm_builtins.backends.phantom.geometry import PlaneGrid
 from spm.plugins.lazy import lazy_import
+from spm_builtins.backends.phantom.geometry import PlaneGrid
 
 cv2 = lazy_import("cv2")  # OpenCV loads on first use: spm validate imports this module and needs none of it
 
@@ -60,7 +61,7 @@ def smooth_noise(rng: np.random.Generator, shape: tuple[int, int], scale_texels:
 
 
 def fractal(rng: np.random.Generator, shape: tuple[int, int], scales: list[float], gains: list[float]) -> np.ndarray:
-    out = sum(g * smooth_noise(rng, shape, s) for s, g in zip(scales, gains))
+    out = cast(np.ndarray, sum(g * smooth_noise(rng, shape, s) for s, g in zip(scales, gains)))  # sum() starts from 0: an array all the same
     return out / max(float(out.std()), 1e-6)
 
 

@@ -96,10 +96,17 @@ class PoseRecord:
     corners: int = 0
     row_mismatch_px: float | None = None
 
+    def measured(self) -> tuple[list[float], list[float], float]:
+        """``(camera_mm, robot_mm, row_mismatch_px)`` of a used pose."""
+        if self.camera_mm is None or self.robot_mm is None or self.row_mismatch_px is None:
+            raise ValueError(f"pose {self.index} was not measured")
+        return self.camera_mm, self.robot_mm, self.row_mismatch_px
+
     def to_json(self) -> dict:
         out = {"pose": self.index, "status": self.status, "target_mm": [round(v, 3) for v in self.target_mm]}
         if self.status == "used":
-            out.update(camera_mm=[round(v, 4) for v in self.camera_mm], robot_mm=[round(v, 4) for v in self.robot_mm], corners=self.corners, row_mismatch_px=round(self.row_mismatch_px, 4))
+            camera_mm, robot_mm, row_mismatch_px = self.measured()
+            out.update(camera_mm=[round(v, 4) for v in camera_mm], robot_mm=[round(v, 4) for v in robot_mm], corners=self.corners, row_mismatch_px=round(row_mismatch_px, 4))
         else:
             out["reason"] = self.reason
         return out
@@ -139,7 +146,8 @@ class CollectResult:
             w = csv.writer(f)
             w.writerow(CSV_COLUMNS)
             for p in self.used:
-                w.writerow([f"{v:.4f}" for v in p.camera_mm] + [f"{v:.4f}" for v in p.robot_mm] + [p.index, p.corners, f"{p.row_mismatch_px:.4f}"])
+                camera_mm, robot_mm, row_mismatch_px = p.measured()
+                w.writerow([f"{v:.4f}" for v in camera_mm] + [f"{v:.4f}" for v in robot_mm] + [p.index, p.corners, f"{row_mismatch_px:.4f}"])
 
     def to_json(self) -> dict:
         return {

@@ -97,14 +97,15 @@ class Operator:
         return None
 
     def _answer_mark(self, who: str, fields: dict) -> str | None:
-        request = self._requests.get(fields.get("request"))
+        request_id = fields.get("request")
+        request = self._requests.get(request_id) if isinstance(request_id, int) else None
         if request is None:
             return "no mark is awaited with that request id"
         points = fields.get("points")
         need = 2 if request.kind == "line" else 1
         problem = _points_problem(points, need, request.image_size_px)
-        if problem:
-            return problem
+        if problem or points is None:
+            return problem or "no points given"
         request.answer, request.who, request.answered_wall = [[float(u), float(v)] for u, v in points], who, _now_iso()
         return None
 

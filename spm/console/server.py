@@ -88,7 +88,8 @@ class ConsoleServer:
     def start(self) -> str:
         """Serve in the background; return the page's URL (with its token). Raises OSError if the
         address cannot be bound."""
-        self._server.config.install_signal_handlers = False  # the signals are the engine's
+        # the signals are the engine's: uvicorn (>= 0.29, Server.capture_signals) installs no handler
+        # off the main thread, and this server runs on its own thread
         self._thread.start()
         for _ in range(int(START_TIMEOUT_S / 0.02)):
             if self._server.started or not self._thread.is_alive():

@@ -10,7 +10,7 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +50,7 @@ class ValidPhase:
     subtasks: list[ValidSubtask]
     releases: list[tuple[ValidSubtask, list[PrimitiveCall]]]
     """Holding subtasks still holding at the end of the phase, with the plan that releases them."""
-    loc: str
+    loc: Loc
 
     @property
     def id(self) -> str:
@@ -112,7 +112,7 @@ class _Written:
         mark = params.mark_of(param) if isinstance(params, MarkedDict) and param in params else self.mark
         return mark, self.loc.child("params", param)
 
-    def primitive_params(self, call: PrimitiveCall) -> MarkedDict | None:
+    def primitive_params(self, call: PrimitiveCall) -> MarkedDict:
         """The params node of ``call``, one of the subtask's own ``primitives:`` items (an empty
         one if the item has none)."""
         items, index = self.node.get("primitives"), call.loc[len(self.loc) + 1]
@@ -174,7 +174,9 @@ class Validator:
         from spm.calibration.hand_eye import load_hand_eye
         from spm.perception.calibration import StereoCalibration
 
-        cams = node.get("cameras") if isinstance(node.get("cameras"), MarkedDict) else MarkedDict(mark=node.mark)
+        cams = node.get("cameras")
+        if not isinstance(cams, MarkedDict):
+            cams = MarkedDict(mark=node.mark)
         for name, cam in spec.cameras.items():
             if cam.calibration:
                 mark = cams[name].mark_of("calibration") if isinstance(cams.get(name), MarkedDict) else node.mark
@@ -184,8 +186,13 @@ class Validator:
                     self.error(mark, ("setup", "cameras", name, "calibration"), str(exc).replace(str(base / cam.calibration), cam.calibration))
                     continue
                 if list(calib.image_size) != list(cam.image_size_px):
-                    self.error(mark, ("setup", "cameras", name, "calibration"), f"{cam.calibration} is for {calib.image_size[0]}x{calib.image_size[1]} images, the camera is {cam.image_size_px[0]}x{cam.image_size_px[1]}")
-        he = node.get("hand_eye") if isinstance(node.get("hand_eye"), MarkedDict) else MarkedDict(mark=node.mark)
+                    self.error(
+                        mark, ("setup", "cameras", name, "calibration"),
+                        f"{cam.calibration} is for {calib.image_size[0]}x{calib.image_size[1]} images, the camera is {cam.image_size_px[0]}x{cam.image_size_px[1]}",
+                    )
+        he = node.get("hand_eye")
+        if not isinstance(he, MarkedDict):
+            he = MarkedDict(mark=node.mark)
         for arm, file in spec.hand_eye.items():
             mark = he.mark_of(arm)
             if arm not in spec.arms:
@@ -277,6 +284,7 @@ class Validator:
         on params that carry no mark (None, or a scalar where a mapping belongs) is placed at
         ``written_at``. For a frozen model and params of plain scalars only, once per distinct
         params in the workflow, the same object then being shared."""
+        key: tuple | None
         if params is None:
             key = ()
             params = MarkedDict(mark=written_at)
@@ -559,7 +567,7 @@ class Validator:
         self.batches.clear()
 
 
-def _safe_stop_problems(limits: ArmLimits, starts: list[tuple[Any, tuple]]) -> dict[tuple[str, str], list[tuple[tuple | None, Violation]]]:
+def _safe_stop_problems(limits: ArmLimits, starts: Sequence[tuple[Any, Sequence[Any]]]) -> dict[tuple[str, str], list[tuple[Sequence[Any] | None, Violation]]]:
     """The safe stop of ``limits``' arm planned from its safe state and from each ``(pose,
     origin)`` of ``starts``, checked in one batch: ``{(step label, violation kind): [(origin, violation)]}``,
     origin None for the safe state. A move that starts outside the workspace is left out (the step
@@ -576,7 +584,7 @@ def _safe_stop_problems(limits: ArmLimits, starts: list[tuple[Any, tuple]]) -> d
     return found
 
 
-def _stop_origin(label: str, origin: tuple | None, count: int) -> str:
+def _stop_origin(label: str, origin: Sequence[Any] | None, count: int) -> str:
     """Where a safe stop that breaks a limit starts, for its message: nothing for the jaw move (the
     same from every pose), else the safe pose or the planned waypoint, and how many others."""
     if label == "safe_stop_jaw":

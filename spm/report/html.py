@@ -50,10 +50,12 @@ ul.incidents { margin: 4px 0; padding-left: 20px; } ul.incidents li { margin: 3p
 figure { margin: 0; max-width: min(100%, 542px); } figure img { display: block; max-width: 100%; height: auto; border: 1px solid var(--line); }
 figcaption { font-size: 12px; color: #333; max-width: 540px; margin-top: 2px; }
 .iters th { text-align: center; } .iters td { overflow-wrap: break-word; } .iters td:first-child, .iters td:nth-child(2) { white-space: nowrap; }
-.scroll { overflow-x: auto; max-width: 100%; } table.log td { overflow-wrap: break-word; max-width: 460px; } table.log td.fields { max-width: none; } table.log td:first-child, table.log td:nth-child(2) { white-space: nowrap; } tr.gap td { text-align: center; color: var(--muted); font-style: italic; background: #fafafa; }
+.scroll { overflow-x: auto; max-width: 100%; } table.log td { overflow-wrap: break-word; max-width: 460px; } table.log td.fields { max-width: none; }
+table.log td:first-child, table.log td:nth-child(2) { white-space: nowrap; } tr.gap td { text-align: center; color: var(--muted); font-style: italic; background: #fafafa; }
 details.log { margin: 6px 0; } details.log > summary { color: var(--fg); } .kept { font-size: 13px; margin: 2px 0 6px; }
 img.colour-bar { border: none; margin-top: 4px; }
-figure.missing div { width: 320px; height: 120px; display: flex; align-items: center; justify-content: center; border: 1px dashed #c00; color: #c00; font-size: 12px; padding: 8px; text-align: center; }
+figure.missing div { width: 320px; height: 120px; display: flex; align-items: center; justify-content: center; border: 1px dashed #c00; color: #c00; font-size: 12px;
+  padding: 8px; text-align: center; }
 .k { color: var(--muted); } details summary { cursor: pointer; color: #1a5fb4; font-size: 13px; margin: 4px 0; }
 pre { white-space: pre-wrap; font-size: 11px; background: #f5f5f5; padding: 6px; }
 footer { margin-top: 30px; color: var(--muted); font-size: 12px; }

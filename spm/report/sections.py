@@ -289,7 +289,8 @@ def _header(name: str) -> str:
 
 def _trends(sub: Subtask) -> str:
     """The numeric fields of the iteration events against the iteration, one plot per unit."""
-    its = [e for e in sub.iteration_events if number(e.get("iteration")) is not None]
+    numbered = [(e, n) for e in sub.iteration_events if (n := number(e.get("iteration"))) is not None]
+    its = [e for e, _ in numbered]
     if len(its) < 2:
         return ""
     fields: dict[str, list[str]] = {}
@@ -301,7 +302,7 @@ def _trends(sub: Subtask) -> str:
                 if k not in names:
                     names.append(k)
     figs = []
-    x = [shown_iteration(int(number(e["iteration"]))) for e in its]
+    x = [shown_iteration(int(n)) for _, n in numbered]
     for unit, names in fields.items():
         plot = line_plot({n: [e.get(n) for e in its] for n in names}, x=x, size=(FIGURE_PX, 220))
         if plot is not None:
@@ -335,14 +336,16 @@ def _media_event(page: Page, e: dict) -> str:
             facts.append(f'<span class="k">{esc(k)}</span> {esc(fmt.value(v))}')
     out = [f'<p class="facts small"><span class="tag">{esc(e["type"])}</span> ' + " · ".join(facts) + "</p>"]
     figs = []
-    images = e.get("images") if isinstance(e.get("images"), dict) else {}
-    views = e.get("image_views") if isinstance(e.get("image_views"), dict) else {}
+    images = e.get("images")
+    images = images if isinstance(images, dict) else {}
+    views = e.get("image_views")
+    views = views if isinstance(views, dict) else {}
     for caption, rel in images.items():
         view = View()
         if caption in views:
             view, problems = parse_view(views[caption])
-            for problem in problems:
-                page.warn(f"event {e.get('seq')}: image '{caption}': image_views: {problem}; shown whole and plain")
+            for issue in problems:
+                page.warn(f"event {e.get('seq')}: image '{caption}': image_views: {issue}; shown whole and plain")
         image, problem = embed.embed_image(page.run_dir, rel, view.region_px)
         if image is None:
             page.warn(f"event {e.get('seq')}: image '{caption}': {problem}")
@@ -382,8 +385,8 @@ def _image_figure(image: embed.Embedded, caption: str, bar: ColourBar | None) ->
 
 
 def _plot_figure(plot, title: str, x_note: str, legend: bool = False) -> str:
-    legend = "".join(f'<span class="chip"><i style="background:{c}"></i>{esc(n)}</span>' for n, c in plot.legend) if (legend or len(plot.legend) > 1 or not title) else ""
-    cap = f"{esc(title)}" + (f" {legend}" if legend else "") + f' <span class="muted">({esc(x_note)})</span>'
+    chips = "".join(f'<span class="chip"><i style="background:{c}"></i>{esc(n)}</span>' for n, c in plot.legend) if (legend or len(plot.legend) > 1 or not title) else ""
+    cap = f"{esc(title)}" + (f" {chips}" if chips else "") + f' <span class="muted">({esc(x_note)})</span>'
     return f'<figure class="plot"><img src="{embed.data_uri(plot.png)}" width="{plot.width}" height="{plot.height}" alt="{esc(title or "plot")}"><figcaption>{cap}</figcaption></figure>'
 
 

@@ -201,9 +201,11 @@ def bin_segments(segments: list[Segment], slots: int) -> list[Segment]:
     state merged. The tooltip says how many visits a stretch stands for."""
     if len(segments) <= slots:
         return segments
-    timed = all(s.start is not None and s.end is not None for s in segments)
-    t0 = min(s.start for s in segments) if timed else 0.0
-    t1 = max(s.end for s in segments) if timed else float(len(segments))
+    starts = [s.start for s in segments if s.start is not None]
+    ends = [s.end for s in segments if s.end is not None]
+    timed = len(starts) == len(ends) == len(segments)
+    t0 = min(starts) if timed else 0.0
+    t1 = max(ends) if timed else float(len(segments))
     if not timed or t1 <= t0:
         timed, t0, t1 = False, 0.0, float(len(segments))
     width = (t1 - t0) / slots
@@ -211,7 +213,7 @@ def bin_segments(segments: list[Segment], slots: int) -> list[Segment]:
     visits = [0] * slots
     colours: dict[str, str] = {}
     for i, s in enumerate(segments):
-        a, b = (s.start, s.end) if timed else (float(i), float(i + 1))
+        a, b = (starts[i], ends[i]) if timed else (float(i), float(i + 1))
         first = min(int((a - t0) / width), slots - 1)
         last = min(int((b - t0) / width), slots - 1)
         visits[first] += 1

@@ -96,8 +96,8 @@ def parse_view(raw: object) -> tuple[View, list[str]]:
     region = None
     if "region_px" in raw:
         values = raw["region_px"] if isinstance(raw["region_px"], (list, tuple)) else []
-        box = [number(v) for v in values]
-        if len(box) == 4 and all(v is not None and math.isfinite(v) for v in box) and box[2] >= box[0] and box[3] >= box[1]:
+        box = [v for v in (number(v) for v in values) if v is not None]
+        if len(box) == len(values) == 4 and all(math.isfinite(v) for v in box) and box[2] >= box[0] and box[3] >= box[1]:
             region = (box[0], box[1], box[2], box[3])
         else:
             problems.append(f"region_px must be [u0, v0, u1, v1] with u0 <= u1 and v0 <= v1, got {raw['region_px']!r:.80}")
@@ -112,7 +112,9 @@ def parse_view(raw: object) -> tuple[View, list[str]]:
 def _parse_bar(raw: object) -> tuple[ColourBar | None, str | None]:
     if not isinstance(raw, dict):
         return None, f"colour_bar: not a mapping: {raw!r:.80}"
-    rng = raw.get("range") if isinstance(raw.get("range"), (list, tuple)) else []
+    rng = raw.get("range")
+    if not isinstance(rng, (list, tuple)):
+        rng = []
     lo, hi = (number(rng[0]), number(rng[1])) if len(rng) == 2 else (None, None)
     if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
         return None, f"colour_bar: range must be [lo, hi] with lo < hi, got {raw.get('range')!r:.80}"

@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from spm.geometry import Pose
-
 from spm_builtins.backends import quaternion
 
 ENCODINGS = ("bgr8", "rgb8", "mono8", "bgra8", "rgba8")

@@ -8,7 +8,7 @@ catkin build does, so these classes interoperate with a real dVRK: OperatingStat
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 OPERATING_STATE = """\
 Header header
@@ -26,7 +26,7 @@ DEFINITIONS = {"crtk_msgs/OperatingState": OPERATING_STATE, "crtk_msgs/StringSta
 EXPECTED_MD5 = {"crtk_msgs/OperatingState": "b1bd4021639d9d9c5fbfff78d6ff3158", "crtk_msgs/StringStamped": "5e3e46086181199270f1ac3a28a5977f"}
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_class(type_name: str):
     """The generated class of ``crtk_msgs/OperatingState`` or ``crtk_msgs/StringStamped``."""
     import genpy.dynamic
@@ -40,9 +40,9 @@ def message_class(type_name: str):
     return cls
 
 
-def OperatingState():  # noqa: N802 - reads like the message class
+def OperatingState():  # reads like the message class
     return message_class("crtk_msgs/OperatingState")
 
 
-def StringStamped():  # noqa: N802
+def StringStamped():
     return message_class("crtk_msgs/StringStamped")

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import time
 import xmlrpc.client
+from typing import Any
 
 from spm.backend import State
 from spm.geometry import Pose
-
 from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
 from spm_builtins.backends.dvrk.ros1 import convert
 from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
@@ -230,7 +230,8 @@ class Ros1Transport:
         caller = self.rospy.get_name()
         try:
             uri = rosgraph.Master(caller, master_uri=self.master).lookupNode(name)
-            code, _status, _pid = xmlrpc.client.ServerProxy(uri, transport=_TimeoutTransport(timeout_s)).getPid(caller)
+            answer: Any = xmlrpc.client.ServerProxy(uri, transport=_TimeoutTransport(timeout_s)).getPid(caller)
+            code, _status, _pid = answer  # the ROS master API's (code, status message, value)
         except Exception:  # noqa: BLE001 - unknown to the master, refused, timed out: not alive
             return False
         return code == 1

@@ -124,13 +124,26 @@ def compile_all(out: Path, work: Path) -> None:
     _run([cc, *common, *gen_c, "-o", name("rosidl_generator_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_generator_c.so", *rpath_lib, *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
     own = [f"-l{PACKAGE}__rosidl_generator_c"]
     intro = sorted(str(p) for p in (out / "introspection_c").rglob("*.c"))
-    _run([cc, *common, *intro, "-o", name("rosidl_typesupport_introspection_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_introspection_c.so", *rpath_lib, *own, *dep("rosidl_typesupport_introspection_c"), "-lrosidl_typesupport_introspection_c", "-lrosidl_runtime_c"])
+    _run([
+        cc, *common, *intro, "-o", name("rosidl_typesupport_introspection_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_introspection_c.so", *rpath_lib,
+        *own, *dep("rosidl_typesupport_introspection_c"), "-lrosidl_typesupport_introspection_c", "-lrosidl_runtime_c",
+    ])
     fast = sorted(str(p) for p in (out / "fastrtps_c").rglob("*.cpp"))
-    _run([cxx, "-std=c++17", *common, *fast, "-o", name("rosidl_typesupport_fastrtps_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_fastrtps_c.so", *rpath_lib, *own, *dep("rosidl_typesupport_fastrtps_c"), *dep("rosidl_generator_c"), "-lrosidl_typesupport_fastrtps_c", "-lrosidl_typesupport_fastrtps_cpp", "-lfastcdr", "-lrosidl_runtime_c", "-lrcutils"])
+    _run([
+        cxx, "-std=c++17", *common, *fast, "-o", name("rosidl_typesupport_fastrtps_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_fastrtps_c.so",
+        *rpath_lib, *own, *dep("rosidl_typesupport_fastrtps_c"), *dep("rosidl_generator_c"), "-lrosidl_typesupport_fastrtps_c",
+        "-lrosidl_typesupport_fastrtps_cpp", "-lfastcdr", "-lrosidl_runtime_c", "-lrcutils",
+    ])
     disp = sorted(str(p) for p in (out / "typesupport_c").rglob("*.cpp"))
-    _run([cxx, "-std=c++17", *common, *disp, "-o", name("rosidl_typesupport_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_c.so", *rpath_lib, *own, "-lrosidl_typesupport_c", "-lrosidl_runtime_c", "-lrcpputils", "-lrcutils"])
+    _run([
+        cxx, "-std=c++17", *common, *disp, "-o", name("rosidl_typesupport_c"), f"-Wl,-soname,lib{PACKAGE}__rosidl_typesupport_c.so", *rpath_lib, *own,
+        "-lrosidl_typesupport_c", "-lrosidl_runtime_c", "-lrcpputils", "-lrcutils",
+    ])
     conv = sorted(str(p) for p in (out / "py" / "msg").glob("*_s.c"))
-    _run([cc, *common, *conv, "-o", name("rosidl_generator_py"), f"-Wl,-soname,lib{PACKAGE}__rosidl_generator_py.so", *rpath_lib, *own, f"-l{PACKAGE}__rosidl_typesupport_c", *dep("rosidl_generator_py"), *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils"])
+    _run([
+        cc, *common, *conv, "-o", name("rosidl_generator_py"), f"-Wl,-soname,lib{PACKAGE}__rosidl_generator_py.so", *rpath_lib, *own,
+        f"-l{PACKAGE}__rosidl_typesupport_c", *dep("rosidl_generator_py"), *dep("rosidl_generator_c"), "-lrosidl_runtime_c", "-lrcutils",
+    ])
     pkg = _site_packages() / PACKAGE
     if pkg.exists():
         shutil.rmtree(pkg)
@@ -141,7 +154,10 @@ def compile_all(out: Path, work: Path) -> None:
     suffix = sysconfig.get_config_var("EXT_SUFFIX")
     rpath_ext = [f"-Wl,-rpath,{lib}"]
     for ts in TYPESUPPORTS:
-        _run([cc, *common, str(out / "py" / f"_{PACKAGE}_s.ep.{ts}.c"), "-o", str(pkg / f"{PACKAGE}_s__{ts}{suffix}"), *rpath_ext, f"-l{PACKAGE}__rosidl_generator_py", f"-l{PACKAGE}__{ts}", *own, "-lrosidl_runtime_c"])
+        _run([
+            cc, *common, str(out / "py" / f"_{PACKAGE}_s.ep.{ts}.c"), "-o", str(pkg / f"{PACKAGE}_s__{ts}{suffix}"), *rpath_ext,
+            f"-l{PACKAGE}__rosidl_generator_py", f"-l{PACKAGE}__{ts}", *own, "-lrosidl_runtime_c",
+        ])
     index = prefix / "share" / "ament_index" / "resource_index"
     for kind in ("packages", "rosidl_interfaces"):
         (index / kind).mkdir(parents=True, exist_ok=True)

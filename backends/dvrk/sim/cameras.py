@@ -117,7 +117,6 @@ def camera_main(workflow, arms, topics, fps, seed, marker_arm, truth_out, sim_t,
     try:
         from spm.geometry import Pose
         from spm.plan.validate import validate_file
-
         from spm_builtins.backends.dvrk.pacing import WallPacer
         from spm_builtins.backends.dvrk.sim.world import SimWorld
 

@@ -61,18 +61,23 @@ class DvrkSim(Command):
             help="real-time priority (SCHED_FIFO, 1-99) of the arm node, as the dVRK console's control loop; 0: none (default 10; "
             "needs root or CAP_SYS_NICE, else a warning and --nice alone: on a loaded machine the state may then be late)",
         )
-        p.add_argument("--ros", type=int, choices=(1, 2), default=None, help="ROS 1 (a master, ROS_MASTER_URI) or ROS 2 (rclpy, make ros2; ROS_DOMAIN_ID); default: the workflow's setup.backends.dvrk.ros, else $ROS_VERSION, else 1")
+        p.add_argument(
+            "--ros", type=int, choices=(1, 2), default=None,
+            help="ROS 1 (a master, ROS_MASTER_URI) or ROS 2 (rclpy, make ros2; ROS_DOMAIN_ID); default: the workflow's setup.backends.dvrk.ros, else $ROS_VERSION, else 1",
+        )
         p.add_argument("--duration-s", type=float, help="stop after this many wall seconds")
 
     def run(self, args: argparse.Namespace) -> int:
         from spm.backend import BackendError
-
         from spm_builtins.backends.dvrk.sim import faults
         from spm_builtins.backends.dvrk.sim.psm import SimPSM, home_pose
 
         if not 0 <= args.rt_priority <= 99:
             raise UsageError(f"--rt-priority must be 0 (none) to 99, got {args.rt_priority}")
-        for name, value in (("--rate", args.rate), ("--state-rate-hz", args.state_rate_hz), ("--fps", args.fps), ("--move-speed-mm-s", args.move_speed_mm_s), ("--angular-speed-deg-s", args.angular_speed_deg_s)):
+        for name, value in (
+            ("--rate", args.rate), ("--state-rate-hz", args.state_rate_hz), ("--fps", args.fps), ("--move-speed-mm-s", args.move_speed_mm_s),
+            ("--angular-speed-deg-s", args.angular_speed_deg_s),
+        ):
             if not value > 0:
                 raise UsageError(f"{name} must be positive, got {value:g}")
         try:
@@ -117,7 +122,7 @@ class DvrkSim(Command):
         except Exception:  # noqa: BLE001 - pydantic's message names the pattern
             raise UsageError(f"--dvrk-version {version!r}: expected 2.N") from None
         ros = ros or int(DvrkOptions().transport_name()[-1])  # $ROS_VERSION, else 1
-        log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+        log = lambda text: print(text, file=sys.stderr, flush=True)
         from spm_builtins.backends.dvrk.sim.node import SimNode
 
         node_class: type[SimNode] = SimNode

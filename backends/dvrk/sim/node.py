@@ -138,6 +138,7 @@ class SimNode:
     # -- callbacks (rospy threads): decode and queue, nothing else -----------------------------
     def _cb(self, msg, args) -> None:
         key, what = args
+        value: object
         if what in ("move_cp", "servo_cp"):
             value = convert.pose_from_msg(msg)
         elif what in ("jaw/move_jp", "jaw/servo_jp"):
@@ -299,7 +300,8 @@ class SimNode:
             self.cameras.stop()  # writes its part of the truth file
         if self.truth_out is not None:
             doc = json.loads(self.truth_out.read_text()) if self.cameras is not None and self.truth_out.is_file() else {}
-            doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "tick_gaps": self.tick_gaps.summary(), "arms": {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}})
+            arms = {k: {"move_commands": p.move_commands, "state": p.state.value} for k, (_ns, p) in self.psms.items()}
+            doc.update({"sim_time_s": self.sim_t, "ticks": self.ticks, "tick_gaps": self.tick_gaps.summary(), "arms": arms})
             self.truth_out.write_text(json.dumps(doc, indent=1))
         self.rospy.signal_shutdown("dvrk-sim stopped")
 

@@ -26,7 +26,6 @@ import numpy as np
 
 from spm.backend import State, move_duration
 from spm.geometry import Pose
-
 from spm_builtins.backends import quaternion
 from spm_builtins.backends.psm_kinematics import LIMITS, PSM, Unreachable
 

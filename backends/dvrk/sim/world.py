@@ -66,7 +66,10 @@ class SimWorld:
                 return
             step, below_mm = done
             exposure = self.exposure()
-        self.dissections.append({"arm": arm, "tip_camera_mm": [round(float(x), 3) for x in tip_cam], "below_surface_mm": round(below_mm, 3), "jaw_deg": round(math.degrees(angle_rad), 2), "step": _jsonable(step), "exposure": exposure})
+        self.dissections.append({
+            "arm": arm, "tip_camera_mm": [round(float(x), 3) for x in tip_cam], "below_surface_mm": round(below_mm, 3), "jaw_deg": round(math.degrees(angle_rad), 2),
+            "step": _jsonable(step), "exposure": exposure,
+        })
 
     def exposure(self) -> dict:
         """Fraction of the line exposed to 3, 4 and 5 mm depth (keys in mm)."""
