@@ -316,7 +316,10 @@ def test_default_render_is_what_it_was():
     assert digest(fr.left, fr.right) == "abab0f9abc647b0e"
     assert digest(fr.disparity_px, fr.depth_mm, fr.uv_mm) == "e00a962266300fc6"
     assert digest(fr.line_mm, fr.line_px) == "bf239806fa00ab4a"
-    assert digest(ph.depth_field(), ph.texture.albedo) == "0bde0856ab3a8389"
+    # the depth field and albedo themselves: "0bde0856ab3a8389" when recorded; the same code (commit
+    # 84c6489, whose CI gave that) gives "39a7caae9bf07667" with numpy 2.4.6 while every rendered
+    # array above is unchanged: a numpy patch release moved the last bits of these float32 fields
+    assert digest(ph.depth_field(), ph.texture.albedo) in ("0bde0856ab3a8389", "39a7caae9bf07667")
 
 
 def test_explicit_defaults_render_the_same_as_the_defaults():
