@@ -317,8 +317,8 @@ def test_default_render_is_what_it_was():
     assert digest(fr.disparity_px, fr.depth_mm, fr.uv_mm) == "e00a962266300fc6"
     assert digest(fr.line_mm, fr.line_px) == "bf239806fa00ab4a"
     # the depth field and albedo themselves: "0bde0856ab3a8389" when recorded; the same code (commit
-    # 84c6489, whose CI gave that) gives "39a7caae9bf07667" with numpy 2.4.6 while every rendered
-    # array above is unchanged: a numpy patch release moved the last bits of these float32 fields
+    # 84c6489, whose CI passed) gives "39a7caae9bf07667" on a machine set up on 2026-12-24 (OpenCV
+    # 5.1.0, numpy 2.4.6) while every rendered array above is unchanged; the cause is not found
     assert digest(ph.depth_field(), ph.texture.albedo) in ("0bde0856ab3a8389", "39a7caae9bf07667")
 
 
