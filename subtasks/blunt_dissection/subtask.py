@@ -138,7 +138,10 @@ class BluntDissectionRun(SubtaskRun):
             confidence=round(r.confidence, 4),
             exposed=r.exposed,
             exposure_fraction=round(r.exposure_fraction, 4),
-            target=None if r.target is None else {"px": r.target["px"], "mm": r.target["mm"], "group": r.target["group"]},
+            target=None if r.target is None else {
+                "px": r.target["px"], "mm": r.target["mm"], "group": r.target["group"],
+                **({"uncertain_groups_skipped": r.target["uncertain_groups_skipped"]} if "uncertain_groups_skipped" in r.target else {}),
+            },
             profile_px=doc["profile_px"],
             groove_depth_mm=doc["groove_depth_mm"],
             images={"left image: line, profile and target": overlay, "disparity": disparity},
