@@ -122,7 +122,7 @@ class DvrkBackend:
             if missing:
                 raise BackendError(
                     f"arm {name}: nothing received on {', '.join(missing)} within {self.options.connect_timeout_s:g} s: is the dVRK console "
-                    f"(or spm dvrk-sim) running with namespace {arm.namespace} on this ROS master? (setup.backends.dvrk.arms.{name}.namespace)"
+                    f"(or spm dvrk-sim) running with namespace {arm.namespace} on this ROS network (ROS 1 master, or ROS 2 domain)? (setup.backends.dvrk.arms.{name}.namespace)"
                 )
             unheard = arm.link.wait_connected(max(0.0, deadline - time.monotonic()))
             if unheard:

@@ -2,8 +2,8 @@
 
 A :class:`Transport` maps the CRTK topics of an arm namespace and the image topics of a camera onto
 plain data (:mod:`spm_builtins.backends.dvrk.feed`; SI units, :class:`~spm.geometry.Pose` in the arm's base
-frame). ROS 1 (rospy) implements it in :mod:`spm_builtins.backends.dvrk.ros1`; a ROS 2 (rclpy) transport would
-implement the same three classes and register under another ``transport:`` name.
+frame). ROS 1 (rospy) implements it in :mod:`spm_builtins.backends.dvrk.ros1`, ROS 2 (rclpy) in
+:mod:`spm_builtins.backends.dvrk.ros2` (``setup.backends.dvrk.ros: 1|2``, or ``$ROS_VERSION``).
 """
 
 from __future__ import annotations

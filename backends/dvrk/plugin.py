@@ -20,7 +20,7 @@ BASE_CAPABILITIES = frozenset({
 
 
 class Dvrk(BackendPlugin):
-    """The da Vinci Research Kit (dVRK 2.x) over ROS 1 with the CRTK conventions.
+    """The da Vinci Research Kit (dVRK 2.x) over ROS 1 or ROS 2 with the CRTK conventions.
 
     Arms: ``measured_cp``/``operating_state``/... under each arm's namespace (``/PSM1`` for psm1);
     moves are streamed on ``servo_cp`` at the checked speed, then completed with ``move_cp`` and the
@@ -33,7 +33,7 @@ class Dvrk(BackendPlugin):
     """
 
     name = "dvrk"
-    summary = "da Vinci Research Kit arms and stereo camera over ROS 1 (CRTK topics); try it with spm dvrk-sim"
+    summary = "da Vinci Research Kit arms and stereo camera over ROS 1 or ROS 2 (CRTK topics); try it with spm dvrk-sim"
     Options = DvrkOptions
     Scene = SceneSpec
     capabilities = BASE_CAPABILITIES
