@@ -80,13 +80,13 @@ from _common import (
     table,
 )
 
-from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm.perception.calibration import StereoCalibration
 from spm.perception.confidence import region_confidence
 from spm.perception.disparity import compute_disparity
 from spm.perception.params import DisparityParams, StereoParams
 from spm.perception.rectify import Rectifier
 from spm.perception.stereo import StereoPipeline
+from spm_builtins.backends.phantom import Phantom, PhantomParams, StereoRigParams, render
 from spm_builtins.subtasks.blunt_dissection.pipeline import (
     BluntDissectionPerceptionParams,
     DissectionPipeline,
@@ -338,7 +338,8 @@ def exp_rotation(ctx: Context, seeds: list[int], out: Path) -> dict:
             cases.append(case)
             if seed == seeds[0]:
                 tiles.append(caption(overlay(r, loc.left_rectified, fr, scale=1.33),
-                                     [f"rotation {rot} deg: {r.status}", f"in-plane {case.get('in_plane_mm_mean', float('nan')):.2f} mm, groove {case.get('groove_depth_bias_mm', float('nan')):+.2f} mm"]))
+                                     [f"rotation {rot} deg: {r.status}",
+                                      f"in-plane {case.get('in_plane_mm_mean', float('nan')):.2f} mm, groove {case.get('groove_depth_bias_mm', float('nan')):+.2f} mm"]))
     per_rot = []
     for rot in rotations:
         cc = [c for c in cases if c["rotation_deg"] == rot and c["status"] == "ok"]
@@ -501,7 +502,8 @@ def exp_targets(ctx: Context, out: Path) -> dict:
             t.get("true_depth_mm"), t["hit"]] for t in targets])
     print(f"   hits {hits}/{len(targets)} within {HIT_MM:g} mm (paper: {PAPER['hits_of_25']}/25, misses <= {PAPER['max_miss_mm']:g} mm); "
           f"3-D error mean {summary['mean_3d_mm']:.2f} mm, max {summary['max_3d_mm']:.2f}; |lateral| {summary['mean_abs_lateral_mm']:.2f} mm "
-          f"(paper robot in-plane {PAPER['robot_in_plane_mm']}); depth {summary['mean_depth_mm']:+.2f} mm mean, |depth| {summary['mean_abs_depth_mm']:.2f} (paper robot depth {PAPER['robot_depth_mm']})",
+          f"(paper robot in-plane {PAPER['robot_in_plane_mm']}); depth {summary['mean_depth_mm']:+.2f} mm mean, |depth| {summary['mean_abs_depth_mm']:.2f} "
+          f"(paper robot depth {PAPER['robot_depth_mm']})",
           file=sys.stderr)
     c1 = Chart((480, 440), (-3, 3), (-3, 3), "Target error components (mm)", "lateral, in plane (mm)", "depth (target - bottom, mm)")
     c1.circle(0, 0, HIT_MM, (0, 0, 0), "2 mm")
@@ -581,9 +583,9 @@ def exp_cones(out: Path) -> dict:
     print("   data README (earlier run, plain SGBM): bad-2.0 22% all, 5% matched, MAE 0.55 px; 'all' counts unmatched GT pixels as bad; "
           "'MAE all' fills holes with the row's background neighbour (Middlebury style)", file=sys.stderr)
     tiles = [caption(colour_map(np.where(known, gt, np.nan), 0, 60), ["ground truth"])]
-    for name, (d, bad) in maps.items():
+    for name, (d, _bad) in maps.items():
         tiles.append(caption(colour_map(d, 0, 60), [name.split(" (")[0] + " disparity"]))
-    for name, (d, bad) in maps.items():
+    for name, (_d, bad) in maps.items():
         vis = cv2.cvtColor(left, cv2.COLOR_GRAY2BGR) // 2
         vis[bad] = (40, 40, 230)
         tiles.append(caption(vis, [name.split(" (")[0] + ": bad-2 (red)", "incl. unmatched"]))
@@ -937,7 +939,7 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         ap.error(f"unknown experiment(s) {bad}; choose from {', '.join(EXPERIMENTS)}")
     if args.json_only:
-        sys.stderr = open(os.devnull, "w")  # noqa: SIM115 (for the life of the process)
+        sys.stderr = open(os.devnull, "w")  # for the life of the process
     args.out.mkdir(parents=True, exist_ok=True)
     ctx = Context(args.depth_margin_mm)
     seeds_depth = [1] if args.quick else [1, 2, 3]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from spm.cli.command import Command
 from spm.cli.common import UsageError, finite_float, input_file, output_image, positive_float, print_json, write_image
@@ -85,7 +85,7 @@ class Locate(Command):
             rectify = False
         pipeline = DissectionPipeline(calib, params, rectify=rectify)
         rectifier = pipeline.stereo.rectifier
-        rig = (rectifier.rect.focal_px, rectifier.rect.baseline_mm) if rectifier is not None else (args.focal_px, args.baseline_mm)
+        rig = (rectifier.rect.focal_px, rectifier.rect.baseline_mm) if rectifier is not None else cast("tuple[float, float]", (args.focal_px, args.baseline_mm))  # given: checked above
         fields_set = params.stereo.disparity.model_fields_set
         choice = choose_search_range(args, params.stereo.disparity, rig, w, lambda: coarse_pass_on_band(pipeline, left, right, args.start, args.end), fields_set)
         use_search_range(pipeline, choice.params)
@@ -105,7 +105,8 @@ class Locate(Command):
             print_json(doc)
         elif result.status == "ok":
             t = doc["target"]
-            print(f"target at {t['px'][0]:.1f},{t['px'][1]:.1f} px = [{', '.join(f'{x:.1f}' for x in t['mm'])}] mm, expected error {t['expected_error_mm']:.2f} mm; confidence {doc['confidence']:.3f}; exposed: {'yes' if doc['exposed'] else 'no'}")
+            print(f"target at {t['px'][0]:.1f},{t['px'][1]:.1f} px = [{', '.join(f'{x:.1f}' for x in t['mm'])}] mm, expected error {t['expected_error_mm']:.2f} mm; "
+                  f"confidence {doc['confidence']:.3f}; exposed: {'yes' if doc['exposed'] else 'no'}")
         else:
             print(f"refused: {result.reason} (confidence {doc['confidence']:.2f})")
         return 0 if result.status == "ok" else 1

@@ -11,6 +11,8 @@ lost or jumps farther than ``track_max_jump_px`` is never guessed: the operator 
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -81,7 +83,7 @@ def track_line(previous: np.ndarray, current: np.ndarray, line: Line, max_jump_p
     grey = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img for img in (previous, current)]
     ends = np.array(line, np.float32).reshape(-1, 1, 2)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01)
-    lk = {"winSize": (LK_WINDOW_PX, LK_WINDOW_PX), "maxLevel": LK_LEVELS, "criteria": criteria}
+    lk: dict[str, Any] = {"winSize": (LK_WINDOW_PX, LK_WINDOW_PX), "maxLevel": LK_LEVELS, "criteria": criteria}
     moved, found, _ = cv2.calcOpticalFlowPyrLK(grey[0], grey[1], ends, None, **lk)
     back, found_back, _ = cv2.calcOpticalFlowPyrLK(grey[1], grey[0], moved, None, **lk)
     names = ("start", "end")

@@ -33,7 +33,7 @@ class DissectionLine(StrictModel):
     end_px: Px
 
     @model_validator(mode="after")
-    def _distinct(self) -> "DissectionLine":
+    def _distinct(self) -> DissectionLine:
         if self.start_px == self.end_px:
             raise ValueError("start_px and end_px are the same point: a dissection line needs two")
         return self
@@ -73,7 +73,7 @@ class BluntDissectionParams(StrictModel):
     perception: BluntDissectionPerceptionParams = Field(default_factory=BluntDissectionPerceptionParams)
 
     @model_validator(mode="after")
-    def _ranges(self) -> "BluntDissectionParams":
+    def _ranges(self) -> BluntDissectionParams:
         lo, hi = self.depth_range_mm
         if not DEPTH_MM[0] <= lo < hi <= DEPTH_MM[1]:
             raise field_error("BluntDissectionParams", [(("depth_range_mm",), f"depth_range_mm {self.depth_range_mm}: need {DEPTH_MM[0]:g} <= near < far <= {DEPTH_MM[1]:g} mm", self.depth_range_mm)])
@@ -87,7 +87,7 @@ def band_reach_px(perception: BluntDissectionPerceptionParams) -> float:
     return perception.profile.cross_half_width_px + perception.profile.surface_gap_px + _BAND_SUPPORT_PX
 
 
-def line_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraConfig") -> list[tuple[str, str]]:
+def line_problems(p: BluntDissectionParams, camera_name: str, camera: CameraConfig) -> list[tuple[str, str]]:
     """``[(param field, message)]``: what makes the dissection line unusable on ``camera``, seen
     before the run. Each end inside the image; the band the profile is read in (the line and
     :func:`band_reach_px` either side of it) inside it too; and, for a rectified pinhole camera
@@ -118,7 +118,7 @@ def line_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraCon
     return out
 
 
-def _stereo_problems(p: BluntDissectionParams, camera_name: str, camera: "CameraConfig") -> list[tuple[str, str]]:
+def _stereo_problems(p: BluntDissectionParams, camera_name: str, camera: CameraConfig) -> list[tuple[str, str]]:
     """The stereo side of :func:`line_problems` for a rectified pinhole camera: a point at x px in
     the left image is at x - d in the right one, d = f B / Z."""
     w = camera.image_size_px[0]

@@ -17,7 +17,7 @@ from pydantic import Field
 
 from spm.model.workflow import StrictModel
 from spm.perception.calibration import StereoCalibration
-from spm.perception.disparity import disparity_range  # noqa: F401  (moved to spm.perception; imported from here by the subtask, tests and benches)
+from spm.perception.disparity import disparity_range  # noqa: F401 - moved to spm.perception; imported from here by the subtask, tests and benches
 from spm.perception.params import StereoParams
 from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams, DissectionResult, locate_dissection
 

@@ -9,7 +9,6 @@ from typing import Any
 
 from spm.hookspecs import hookimpl
 from spm.perception import PerceptionPlugin, PerceptionResult
-
 from spm_builtins.subtasks.blunt_dissection.locate_cmd import Locate
 
 
@@ -25,7 +24,7 @@ class DissectionProfile(PerceptionPlugin):
     summary = "dissection profile between two tissue layers, the next target and exposure (Elek, Nagy 2017)"
 
     @property
-    def Params(self):  # noqa: N802 - the plugin attribute name
+    def Params(self):  # the plugin attribute name
         from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
 
         return BluntDissectionPerceptionParams

@@ -7,6 +7,8 @@ Positions are sample indices (floats where sub-sample); values keep the input's 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -96,7 +98,7 @@ def hampel(x: np.ndarray, window: int = 7, n_sigmas: float = 3.0, floor: float =
     return np.where(outlier, med, x), outlier
 
 
-def local_minimum(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def local_minimum(rows: np.ndarray) -> tuple[Any, Any, Any]:  # arrays for N x M rows, (float, float, bool) for 1-D
     """The deepest interior local minimum of each row, with sub-sample position.
 
     A local minimum is a sample (or a plateau of equal samples) with a strictly higher valid
