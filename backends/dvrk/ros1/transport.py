@@ -16,22 +16,16 @@ import time
 import xmlrpc.client
 from typing import Any
 
-from spm.backend import State
-from spm.geometry import Pose
-from spm_builtins.backends.dvrk.feed import ArmFeed, OpState, StereoFeed
+from spm_builtins.backends.dvrk.crtk_link import CrtkArmLink
+from spm_builtins.backends.dvrk.feed import ArmFeed, StereoFeed
 from spm_builtins.backends.dvrk.ros1 import convert
 from spm_builtins.backends.dvrk.ros1.crtk_msgs import OperatingState, StringStamped
 from spm_builtins.backends.dvrk.ros1.node import ensure_node, import_ros
 
 
-def _state(text: str) -> State:
-    try:
-        return State(text.upper())
-    except ValueError:
-        return State.FAULT  # an unknown state is not one to move in
+class Ros1ArmLink(CrtkArmLink):
+    convert = convert
 
-
-class Ros1ArmLink:
     def __init__(self, rospy, namespace: str, cp_message: str, jaw: bool):
         from geometry_msgs.msg import PoseStamped, TransformStamped
         from sensor_msgs.msg import JointState
@@ -66,69 +60,15 @@ class Ros1ArmLink:
             self._pubs["jaw/move_jp"] = pub(t("jaw/move_jp"), JointState, queue_size=10, tcp_nodelay=True)
             self._pubs["jaw/servo_jp"] = pub(t("jaw/servo_jp"), JointState, queue_size=10, tcp_nodelay=True)
 
-    def _topic(self, name: str) -> str:
-        return f"{self.ns}/{name}"
+    # -- what rospy says (the rest is CrtkArmLink's) -------------------------------------------
+    def _now_s(self) -> float:
+        return self.rospy.get_time()
 
-    # -- state in -------------------------------------------------------------------------
-    def _on_measured_cp(self, msg) -> None:
-        self.feed.put_measured_cp(convert.pose_from_msg(msg), convert.stamp_s(msg.header))
+    def _stamp_now(self):
+        return self.rospy.Time.now()
 
-    def _on_setpoint_cp(self, msg) -> None:
-        self.feed.put_setpoint_cp(convert.pose_from_msg(msg), convert.stamp_s(msg.header))
-
-    def _on_jaw_js(self, msg) -> None:
-        self.feed.put_jaw_js(tuple(msg.position), convert.stamp_s(msg.header))
-
-    def _on_op_state(self, msg) -> None:
-        self.feed.put_operating_state(OpState(_state(msg.state), bool(msg.is_homed), bool(msg.is_busy)), convert.stamp_s(msg.header))
-
-    def _on_goal_reached(self, msg) -> None:
-        self.feed.put_goal_reached(bool(msg.data), self.rospy.get_time())
-
-    def _on_text(self, msg, kind: str) -> None:
-        self.feed.put_message(kind, msg.data, self.rospy.get_time())
-
-    # -- commands out ---------------------------------------------------------------------
-    def _stamped(self, msg):
-        msg.header.stamp = self.rospy.Time.now()
-        return msg
-
-    def state_command(self, command: str) -> None:
-        msg = self._stamped(self._StringStamped())
-        msg.string = command
-        self._pubs["state_command"].publish(msg)
-
-    def move_cp(self, pose: Pose) -> float:
-        msg = convert.fill_pose(self._stamped(self._cp_type()), pose)
-        self._pubs["move_cp"].publish(msg)
-        return convert.stamp_s(msg.header)
-
-    def servo_cp(self, pose: Pose) -> None:
-        self._pubs["servo_cp"].publish(convert.fill_pose(self._stamped(self._cp_type()), pose))
-
-    def _jaw(self, topic: str, angle_rad: float) -> float:
-        msg = self._stamped(self._JointState())
-        msg.position = [float(angle_rad)]
-        self._pubs[topic].publish(msg)
-        return convert.stamp_s(msg.header)
-
-    def jaw_move_jp(self, angle_rad: float) -> float:
-        return self._jaw("jaw/move_jp", angle_rad)
-
-    def jaw_servo_jp(self, angle_rad: float) -> None:
-        self._jaw("jaw/servo_jp", angle_rad)
-
-    def hold(self) -> None:
-        self._pubs["hold"].publish(self._Empty())
-
-    def wait_connected(self, timeout_s: float) -> list[str]:
-        """Wait (wall) until every command topic has a subscriber; returns those still without one."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            missing = [name for name, p in self._pubs.items() if p.get_num_connections() == 0]
-            if not missing or time.monotonic() > deadline:
-                return [self._topic(m) for m in missing]
-            time.sleep(0.01)
+    def _subscribers(self, publisher) -> int:
+        return publisher.get_num_connections()
 
     def drain(self, timeout_s: float = 0.25) -> None:
         """Wait (wall, at most ``timeout_s``) until the messages published so far (the last
