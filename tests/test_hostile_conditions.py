@@ -430,6 +430,8 @@ def test_an_image_the_disk_cannot_take_stops_the_run_safely_and_the_events_go_on
     after = [e for e in events if e["seq"] > int(problem[2])]
     assert {e["arm"] for e in after if e["type"] == "safe_stop"} == {"psm1", "psm2"}, "the safe stop is recorded"
     assert not (out / problem[1]).exists() and all(p.stat().st_size < 300_000 for p in (out / "images").iterdir())
+    pair = problem[1].rsplit("_", 1)[0]
+    assert not list((out / "images").glob(".*.partial")) and not list(out.glob(f"{pair}_*.png")), "no partial file, no half pair"
     summary = json.loads((out / "summary.json").read_text())
     status = {s["id"]: (s["status"], s["reason"]) for s in summary["subtasks"]}
     assert status["dissect_calot_triangle"][0] == "failed" and "the run record could not be written" in status["dissect_calot_triangle"][1]

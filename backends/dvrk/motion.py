@@ -20,6 +20,7 @@ move as a fault. :meth:`Motion.wait` raises :class:`MoveTimeout` past its timeou
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -102,7 +103,8 @@ class Motion:
                 try:
                     check()
                 except BaseException:
-                    arm.hold()
+                    with contextlib.suppress(Exception):  # the interrupt's reason stands even if hold fails (the safe stop follows)
+                        arm.hold()
                     raise
             if arm.clock.now() - t0 > timeout_s:
                 self.stop()

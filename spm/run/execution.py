@@ -165,7 +165,14 @@ class RunContext:
         if self.record_images == "none" or (not decision and self.record_images != "all"):
             return None
         with ThreadPoolExecutor(max_workers=2) as pool:  # the two PNGs encode at once (OpenCV frees the GIL): a third of the demo's time was PNG writing
-            kept = dict(zip(("left", "right"), pool.map(lambda side: self.save_image(f"{name}_{side}.png", getattr(frame, side)), ("left", "right"))))
+            futures = {side: pool.submit(self.save_image, f"{name}_{side}.png", getattr(frame, side)) for side in ("left", "right")}
+        failed = [exc for f in futures.values() if (exc := f.exception()) is not None]
+        if failed:  # half a pair is no pair: the side that was written goes too
+            for f in futures.values():
+                if f.exception() is None:
+                    (self.recorder.dir / f.result()).unlink(missing_ok=True)
+            raise failed[0]
+        kept = {side: f.result() for side, f in futures.items()}
         self._saved_pairs[id(frame)] = (frame, kept)  # the frame itself is held, so its id is not reused
         while len(self._saved_pairs) > 4:
             self._saved_pairs.pop(next(iter(self._saved_pairs)))

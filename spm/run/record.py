@@ -13,6 +13,7 @@ and the command line says what happened. A summary that cannot be written leaves
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -217,12 +218,16 @@ class RunRecorder:
         encoded, data = cv2.imencode(".jpg" if name.endswith(".jpg") else ".png", image, flags)
         if not encoded:
             raise ValueError(f"OpenCV cannot encode an image of shape {getattr(image, 'shape', None)} as {name}")
+        final = self.dir / relative
+        partial = final.with_name(f".{final.name}.partial")
         try:
-            (self.dir / "images").mkdir(exist_ok=True)
-            (self.dir / relative).write_bytes(data.tobytes())
+            final.parent.mkdir(exist_ok=True)
+            partial.write_bytes(data.tobytes())
+            os.replace(partial, final)  # the image appears whole or not at all (not synced: the events are)
         except OSError as exc:
             self._fail(relative, exc)
-            (self.dir / relative).unlink(missing_ok=True)  # no torn image left behind
+            with contextlib.suppress(OSError):  # no torn image left behind, if the disk lets us
+                partial.unlink(missing_ok=True)
             return None
         return relative
 

@@ -2,7 +2,9 @@
 
 The same CRTK topics as :mod:`spm_builtins.backends.dvrk.ros1.transport`, with the QoS of the dVRK's
 ROS 2 stack: reliable everywhere; ``operating_state``, ``error``, ``warning``, ``status`` and
-``state_command`` transient-local (ROS 1 latches them: a late subscriber still gets the last one;
+``state_command`` transient-local (ROS 1 latches all but ``state_command``: a late subscriber still
+gets the last one; ``state_command`` is transient-local as the dVRK's ROS 2 topics were specified for this backend,
+issue 19, not yet checked against a console;
 ``operating_state`` keeps its last :data:`OP_STATE_DEPTH`);
 the 100 Hz state (``measured_cp``, ``setpoint_cp``, ``jaw/measured_js``) keeps the last message only.
 
