@@ -49,7 +49,7 @@ from spm.calibration import POSES
 from spm.calibration.stereo import CRITERIA, Board, CalibrationError
 from spm.geometry import Pose
 from spm.plan.motion import ArmLimits, Dwell, Move
-from spm.run.guarded_arm import GuardedArm
+from spm.run.guarded_arm import GuardedArm, safe_stop_every_arm
 
 CLEARANCE_MM = 15.0
 """Default: the farthest poses stay this far in front of the scene's nearest surface (camera z)."""
@@ -617,13 +617,7 @@ class _Session:
             return
         reason = "interrupted by the operator" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
         self.record("fault", reason=reason)
-        for g in self.arms.values():
-            try:
-                problems = g.safe_stop(reason)
-            except Exception as stop_exc:  # noqa: BLE001 - a safe stop tries every arm
-                problems = [repr(stop_exc)]
-            if problems:
-                self.record("fault", arm=g.name, reason="safe stop incomplete: " + "; ".join(problems))
+        safe_stop_every_arm(self.arms.values(), lambda _arm: reason, self.record)
         self.record("collect_end", status="aborted" if isinstance(exc, KeyboardInterrupt) else "failed", reason=reason)
 
 

@@ -25,7 +25,7 @@ from spm.console.operator import WAIT_SLICE_S, Operator, wait_a_slice
 from spm.plan.validate import ValidPhase, ValidSubtask, Workflow
 from spm.run import interrupts
 from spm.run.execution import RunContext
-from spm.run.guarded_arm import GuardedArm
+from spm.run.guarded_arm import GuardedArm, safe_stop_every_arm
 from spm.run.handover import HandOvers
 from spm.run.machine import FAILURE_TRIGGERS, SAFE_STOP, STOPPED, TERMINAL_STATUS, build_machine, machine_working_states, returned_trigger_problem
 from spm.run.record import RecordError, RunRecorder
@@ -540,14 +540,10 @@ class Engine:
             self._safe_stop_arms(reason, failed)
 
     def _safe_stop_arms(self, reason: str, failed: ValidSubtask | None) -> None:
-        for arm in self.arms.values():
-            own = reason if failed is None or arm.name == failed.spec.arm else f"the run stopped because {reason}"
-            try:
-                problems = arm.safe_stop(own)
-            except Exception as exc:  # noqa: BLE001 - a safe stop tries every arm
-                problems = [repr(exc)]
-            if problems:
-                self.event("fault", arm=arm.name, reason="safe stop incomplete: " + "; ".join(problems))
+        def own(arm: GuardedArm) -> str:
+            return reason if failed is None or arm.name == failed.spec.arm else f"the run stopped because {reason}"
+
+        safe_stop_every_arm(self.arms.values(), own, self.event)
 
     def _end_phase(self, phase: ValidPhase) -> str | None:
         """Release the tissue still held by this phase's subtasks. Returns a failure reason, if any."""

@@ -15,7 +15,7 @@ exception goes on to the engine (which runs the safe stop). Other motions are wa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Protocol, runtime_checkable
 
 from spm.backend import Arm, ArmFault, GraspSensing, LimitViolation, SafeStopBracketing, State, move_duration
@@ -255,3 +255,15 @@ class GuardedArm:
 
     def pose(self) -> Pose:
         return self.arm.measured_cp().pose
+
+
+def safe_stop_every_arm(arms: Iterable[GuardedArm], reason_of: Callable[[GuardedArm], str], record: Callable[..., object]) -> None:
+    """Every arm through its safe stop, whatever the others did; an arm whose safe stop could not
+    do everything (or raised) gets a ``fault`` event naming what was left (``record(type, **fields)``)."""
+    for arm in arms:
+        try:
+            problems = arm.safe_stop(reason_of(arm))
+        except Exception as exc:  # noqa: BLE001 - a safe stop tries every arm
+            problems = [repr(exc)]
+        if problems:
+            record("fault", arm=arm.name, reason="safe stop incomplete: " + "; ".join(problems))
