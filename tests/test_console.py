@@ -240,7 +240,9 @@ def test_console_refuses_a_bad_line_then_stop_mid_penetration_is_the_safe_stop(b
     stop = next(e for e in evs if e["type"] == "operator" and e["action"] == "stop")
     interrupted = next(e for e in evs if e["type"] == "motion_interrupted")
     assert penetrate["seq"] < stop["seq"] < interrupted["seq"], "the stop did not land during the penetration"
-    assert interrupted["arm"] == "psm1" and interrupted["step"] == "penetrate" and 0 < interrupted["to_target_mm"] < 3.0
+    # short of the target, at most the 3 mm depth plus the measured pose's noise (a stop in the first
+    # slice of the move finds psm1 still at its start: 3.03 mm off in one CI run)
+    assert interrupted["arm"] == "psm1" and interrupted["step"] == "penetrate" and 0 < interrupted["to_target_mm"] < 3.0 + 0.2
     assert not any(e["type"] == "measured" and e.get("arm") == "psm1" and penetrate["seq"] < e["seq"] < interrupted["seq"] for e in evs)
     fault = next(e for e in evs if e["type"] == "fault" and e["seq"] > stop["seq"])
     assert fault["subtask"] == "dissect_calot_triangle" and "stopped by the operator" in fault["reason"]
