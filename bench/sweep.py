@@ -2,9 +2,12 @@
 of 2 workers and on a local Ray cluster of 2 CPUs, in one run.
 
 What it measures
-    N samples (default 24) of the Calot workflow on 320 x 240 images with ``--iterations`` (4)
-    dissection iterations each (the tests' small SPEC, ``tests/sweep_support.py``): a few seconds
-    of one CPU per sample. Each executor runs the same samples into a fresh folder through
+    N samples (default 24) of the Calot workflow on 320 x 240 images with ``--iterations`` (16)
+    dissection iterations each (the tests' small SPEC, ``tests/sweep_support.py``): about 1.5 s
+    of one CPU per sample (a sample of ``make sweep`` takes several, so fixed per-sample costs
+    weigh more here than in a campaign; 4 iterations gave 0.5 s samples). A sample runs on one
+    CPU (``cv2.setNumThreads(1)``, its PNGs encoded one after the other), the CPU the pool slot
+    or Ray's ``num_cpus`` reserved for it. Each executor runs the same samples into a fresh folder through
     :func:`spm.sweep.campaign.run_sweep` (no page, no report per run: ``reports`` off, so the
     samples measure the engine, not the HTML).
 
@@ -111,7 +114,7 @@ class LocalRay:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("-n", "--samples", type=int, default=24)
-    ap.add_argument("--iterations", type=int, default=4, help="dissection iterations per sample (max_iterations)")
+    ap.add_argument("--iterations", type=int, default=16, help="dissection iterations per sample (max_iterations)")
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--json-only", action="store_true")
     _docs.add_docs_arguments(ap)

@@ -290,3 +290,20 @@ def test_a_bad_replay_spec_is_exit_2_at_its_line(tmp_path, capsys):
     spec.write_text(f"sweep: 1\nreplay: nowhere/*\nworkflow: {ROOT / 'workflows' / 'cholecystectomy.yaml'}\n")
     code, err = spm_in_process(capsys, "sweep", spec, "-o", tmp_path / "out")
     assert code == 2 and f"{spec}:1:" in err and "give either workflow (a workflow to run) or replay" in err
+
+
+def test_a_process_given_one_cpu_encodes_its_pngs_on_one_thread():
+    """A sweep sample runs with ``cv2.setNumThreads(1)`` (the one CPU its pool slot or Ray task
+    reserved): the two PNGs of a stereo pair are then encoded one after the other, not at once."""
+    import cv2
+
+    from spm.run.execution import _png_threads
+
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(1)
+        assert _png_threads() == 1
+        cv2.setNumThreads(2)
+        assert _png_threads() == 2
+    finally:
+        cv2.setNumThreads(before)

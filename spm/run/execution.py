@@ -16,6 +16,15 @@ from spm.run.record import RecordError, RunRecorder
 from spm.subtask import PlanContext, PrimitiveCall
 
 
+def _png_threads() -> int:
+    """Two threads encode a pair's PNGs at once (OpenCV frees the GIL; a third of the demo's time
+    was PNG writing), unless the process was given one CPU (``cv2.setNumThreads(1)``, as a sweep
+    sample is): then one, so that a sample uses the one CPU the pool or Ray reserved for it."""
+    import cv2
+
+    return 2 if cv2.getNumThreads() > 1 else 1
+
+
 @dataclass
 class RunContext:
     """Handed to a :class:`~spm.subtask.SubtaskRun`; ``arm`` is None for arm-less subtasks."""
@@ -164,7 +173,7 @@ class RunContext:
             return known[1]
         if self.record_images == "none" or (not decision and self.record_images != "all"):
             return None
-        with ThreadPoolExecutor(max_workers=2) as pool:  # the two PNGs encode at once (OpenCV frees the GIL): a third of the demo's time was PNG writing
+        with ThreadPoolExecutor(max_workers=_png_threads()) as pool:
             futures = {side: pool.submit(self.save_image, f"{name}_{side}.png", getattr(frame, side)) for side in ("left", "right")}
         failed = [exc for f in futures.values() if (exc := f.exception()) is not None]
         if failed:  # half a pair is no pair: the side that was written goes too
