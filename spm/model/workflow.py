@@ -91,7 +91,7 @@ class StrictModel(BaseModel):
     ``.nan`` or ``.inf`` (YAML floats) where a number is expected: a position or speed that is not
     finite would pass every comparison with a limit."""
 
-    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields)  # field docs: see spm.model.field_docs
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields, defer_build=True)  # field docs: see spm.model.field_docs
 
 
 def _check_range(name: str, r: list[float] | None) -> None:

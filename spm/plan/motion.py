@@ -552,6 +552,10 @@ class PlanBatch:
                 state = apply_step(step, state)
         return plan.end or state
 
+    def queued(self) -> int:
+        """How many steps are queued."""
+        return len(self._moves) + len(self._others)
+
     def _queue(self, order: int, tag: object, index: int, step: Step, state: ArmState) -> None:
         if isinstance(step, Move):
             self._moves.append(order, tag, index, step, state)

@@ -162,8 +162,11 @@ class Validator:
         self.base_dir: Path | None = None
         self.setup_node: Any = None
         self.safe_stop_starts: dict[str, dict[tuple[bytes, bytes], tuple]] = {}
-        """Per arm, every distinct pose a checked plan moves it to, with where (``(call, plan,
-        step index)``): a safe stop may start from each (see :meth:`check_safe_stops`)."""
+        """Per arm, every distinct pose a checked plan moves it to, with where (``(call, step
+        label, step index)``): a safe stop may start from each (see :meth:`check_safe_stops`)."""
+        self.problems_at_params: dict[tuple[Mark, Loc, Violation], list[str]] = {}
+        """The plan problems traced to a subtask's param so far, with the calls they show in
+        (reported once each, at the end: see :meth:`flush_plan_checks`)."""
 
     def error(self, mark: Mark | None, loc: tuple | str, message: str) -> None:
         self.errors.append(Diagnostic.at(mark, loc if isinstance(loc, str) else format_loc(loc), message))  # Loc too
@@ -328,6 +331,7 @@ class Validator:
             phase = self.phase(pnode, ("procedure", "phases", pi), phases_node.mark_of(pi), walk, phase_ids)
             if phase is not None:
                 phases.append(phase)
+            self.flush_plan_checks_if_many()  # between phases: a subtask's plans are checked together
         return phases
 
     def phase(self, pnode: Any, ploc: tuple, pmark: Mark, walk: _WalkState, phase_ids: dict[str, Mark]) -> ValidPhase | None:
@@ -530,7 +534,7 @@ class Validator:
             state = batch.add(plan, state, (call, plan, written))
             for index, step in enumerate(plan.steps):
                 if type(step) is Move:
-                    starts.setdefault((step.target.position.tobytes(), step.target.rotation.tobytes()), (step.target, call, plan, index))
+                    starts.setdefault((step.target.position.tobytes(), step.target.rotation.tobytes()), (step.target, call, step.label, index))
         return state
 
     def check_safe_stops(self, limits: dict[str, ArmLimits]) -> None:
@@ -549,22 +553,33 @@ class Validator:
                 self.error(mark, loc, f"the safe stop of {name}{_stop_origin(label, origin, len(hits))} would be refused at run time: {label}: {violation}")
 
     def flush_plan_checks(self) -> None:
-        """Report the problems of every plan queued. A problem traced to a param of its subtask is
-        reported once at that param, with the calls it shows in (a speed used by three moves is
-        one error); others at the call, with the waypoint. A move that starts outside the
-        workspace is not reported: the step that ended there is."""
-        at_params: dict[tuple[Mark, Loc, Violation], list[str]] = {}
+        """Check every plan queued, and let the queue go. A problem traced to a param of its
+        subtask is kept for :meth:`report_problems_at_params`; others are reported at the call,
+        with the waypoint. A move that starts outside the workspace is not reported: the step
+        that ended there is."""
         for batch in self.batches.values():
             for (call, plan, written), index, violation in batch.problems(from_outside=False):
                 mark, loc, at_param = written.problem_site(call, violation)
                 if at_param:
-                    at_params.setdefault((mark, loc, violation), []).append(str(call.loc[-1]))
+                    self.problems_at_params.setdefault((mark, loc, violation), []).append(str(call.loc[-1]))
                 else:
                     label = getattr(plan.steps[index], "label", "step")
                     self.error(mark, loc, f"waypoint {index + 1} ({label}): {violation}")
-        for (mark, loc, violation), calls in at_params.items():
-            self.error(mark, loc, f"{violation} (in {', '.join(dict.fromkeys(calls))})")
         self.batches.clear()
+
+    def flush_plan_checks_if_many(self) -> None:
+        """:meth:`flush_plan_checks` once :data:`FLUSH_STEPS` steps are queued: a long workflow's
+        plans are then freed as it goes rather than all kept to its end (fewer objects for the
+        garbage collector to walk), and the batches stay large enough to pay."""
+        if sum(batch.queued() for batch in self.batches.values()) >= FLUSH_STEPS:
+            self.flush_plan_checks()
+
+    def report_problems_at_params(self) -> None:
+        """Each plan problem traced to a param, once at that param, with the calls it shows in (a
+        speed used by three moves is one error)."""
+        for (mark, loc, violation), calls in self.problems_at_params.items():
+            self.error(mark, loc, f"{violation} (in {', '.join(dict.fromkeys(calls))})")
+        self.problems_at_params.clear()
 
 
 def _safe_stop_problems(limits: ArmLimits, starts: Sequence[tuple[Any, Sequence[Any]]]) -> dict[tuple[str, str], list[tuple[Sequence[Any] | None, Violation]]]:
@@ -592,8 +607,8 @@ def _stop_origin(label: str, origin: Sequence[Any] | None, count: int) -> str:
     if origin is None:
         where = " from its safe pose"
     else:
-        call, plan, index = origin
-        where = f" from waypoint {index + 1} ({getattr(plan.steps[index], 'label', 'step')}) of {call.loc}"
+        call, step_label, index = origin
+        where = f" from waypoint {index + 1} ({step_label}) of {call.loc}"
     return where + (f" (and from {count - 1} other planned pose{'s' if count > 2 else ''})" if count > 1 else "")
 
 
@@ -612,6 +627,10 @@ kind); anything else: ``safe_stop``. (``jaw: close`` closes to ``jaw.grasp_deg``
 keeps inside the jaw's range.)"""
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
+
+FLUSH_STEPS = 20_000
+"""The plan checks queued are run (and their plans freed) between phases once this many steps
+are queued (see :meth:`Validator.flush_plan_checks_if_many`)."""
 
 
 def _plain_key(params: Any) -> tuple | None:
@@ -691,6 +710,7 @@ def _validate_file(path: str | Path, registry: Registry | None, backend: str | N
     walk = _WalkState(setup, limits, setup.cameras if setup else {}, setup is not None, _all_ids(phases_node))
     phases = v.phases(phases_node, walk)
     v.flush_plan_checks()
+    v.report_problems_at_params()
     v.check_safe_stops(limits)
     if v.errors or procedure is None or setup is None or backend_name is None or options is None:
         raise WorkflowError(v.errors or [Diagnostic.at(doc.mark, "", "invalid workflow")])
