@@ -60,12 +60,14 @@ class MarkedDict(dict):
     The marks are kept as plain tuples ``(file, line, column)``, which the garbage collector
     stops tracking (it never does for a tuple subclass such as :class:`Mark`: a workflow has tens
     of thousands of marks, and every full collection would walk them), and handed out as a
-    :class:`Mark`."""
+    :class:`Mark`. A key's two marks are one tuple ``(file, line, column, file, line, column)``:
+    one object per key rather than three, so that reading a long workflow triggers fewer
+    collections."""
 
     __slots__ = ("_mark", "_marks")
     _mark: tuple[str, int, int]
-    _marks: dict[Any, tuple[tuple[str, int, int], tuple[str, int, int]]]
-    """Each key's ``(key mark, value mark)``."""
+    _marks: dict[Any, tuple[str, int, int, str, int, int]]
+    """Each key's key mark followed by its value mark."""
 
     def __init__(self, mark: Mark | tuple[str, int, int] | None = None):
         super().__init__()
@@ -80,12 +82,12 @@ class MarkedDict(dict):
     def mark_of(self, key: Any) -> Mark:
         """Where the value of ``key`` is written (the mapping itself if it has no such key)."""
         marks = self._marks.get(key)
-        return _as_mark(marks[1] if marks is not None else self._mark)
+        return _as_mark(marks[3:] if marks is not None else self._mark)
 
     def key_mark_of(self, key: Any) -> Mark:
         """Where ``key`` itself is written (the mapping itself if it has no such key)."""
         marks = self._marks.get(key)
-        return _as_mark(marks[0] if marks is not None else self._mark)
+        return _as_mark(marks[:3] if marks is not None else self._mark)
 
     def has_marks(self, key: Any) -> bool:
         """Whether ``key`` was written (it has marks of its own)."""
@@ -94,11 +96,11 @@ class MarkedDict(dict):
     def set(self, key: Any, value: Any, key_mark: Mark, value_mark: Mark) -> None:
         """``self[key] = value``, ``key`` written at ``key_mark`` and the value at ``value_mark``."""
         self[key] = value
-        self._marks[key] = (_plain_mark(key_mark), _plain_mark(value_mark))
+        self.set_marks(key, key_mark, value_mark)
 
     def set_marks(self, key: Any, key_mark: Mark, value_mark: Mark) -> None:
         """Where ``key`` (already in the mapping) and its value are written."""
-        self._marks[key] = (_plain_mark(key_mark), _plain_mark(value_mark))
+        self._marks[key] = (*key_mark, *value_mark)
 
     def __copy__(self) -> MarkedDict:
         new = type(self).__new__(type(self))
@@ -289,7 +291,8 @@ class _Frame:
         self.size = 1
         self.anchor = anchor
         self.key: Any = None
-        self.key_mark: tuple[str, int, int] | None = None
+        self.key_mark: tuple[str, int, int] = ("", 0, 0)
+        """Where the key waiting for its value is written (meaningful while ``has_key``)."""
         self.has_key = False
 
 
@@ -418,7 +421,7 @@ class _Builder:
         if key is not _SKIP:
             mapping = frame.value
             mapping[key] = value
-            mapping._marks[key] = (frame.key_mark, mark)
+            mapping._marks[key] = frame.key_mark + mark
 
     def key(self, frame: _Frame, key: Any, mark: tuple[str, int, int], is_scalar: bool, style: str | None) -> Any:
         """``key`` if it can be one of ``frame``'s keys, else :data:`_SKIP` with the problem recorded."""
@@ -430,7 +433,7 @@ class _Builder:
             self.fail(mark, "merge keys (<<) are not supported: write the keys out, or share them with 'use:'", self.loc())
             return _SKIP
         if key in mapping:
-            first_line = mapping._marks[key][0][1]
+            first_line = mapping._marks[key][1]
             frame.key = key
             self.errors.append(Diagnostic.at(_as_mark(mark), self.loc(), f"duplicate key '{key}' (first defined at line {first_line})"))
             return _SKIP
@@ -497,7 +500,7 @@ def _build(text: str, file: str) -> tuple[Any, _Builder]:
                     key = frame.key
                     if key is not _SKIP:
                         container[key] = value
-                        container._marks[key] = (frame.key_mark, mark)
+                        container._marks[key] = frame.key_mark + mark
             elif kind is MappingEndEvent or kind is SequenceEndEvent:
                 builder.end()
             elif kind is MappingStartEvent or kind is SequenceStartEvent:

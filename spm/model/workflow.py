@@ -89,7 +89,10 @@ def field_of_view_problem(width_px: float, focal_px: float) -> str | None:
 class StrictModel(BaseModel):
     """Base of every model read from YAML: no unknown keys, no silent type coercion, and no
     ``.nan`` or ``.inf`` (YAML floats) where a number is expected: a position or speed that is not
-    finite would pass every comparison with a limit."""
+    finite would pass every comparison with a limit.
+
+    Each model's validator is built when it is first used (``defer_build``): ``spm validate``
+    imports every plugin, and builds only the models of what the workflow names."""
 
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, json_schema_extra=describe_fields, defer_build=True)  # field docs: see spm.model.field_docs
 

@@ -396,16 +396,17 @@ class Validator:
         if params is None or not (arm_ok and primitives_ok):
             ctx.invalid.add(spec.id)
             return None
-        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, Loc(loc), mark)
+        where = Loc(loc)  # one object for the subtask, its plan context and its written form
+        pctx = PlanContext(spec, params, spec.arm, limits, calls, self.registry, where, mark)
         self.requirements(plugin, pctx, node, loc, ctx)
         self.plugin_checks(plugin, pctx, node, loc, mark, ctx)
-        written = _Written(node, Loc(loc), mark, pctx)
+        written = _Written(node, where, mark, pctx)
         try:
             plan = plugin.static_plan(pctx)
         except PlanError as exc:
             self.plan_error(exc, written)
             return None
-        sub = ValidSubtask(spec, plugin, pctx, plan, Loc(loc), mark)
+        sub = ValidSubtask(spec, plugin, pctx, plan, where, mark)
         if limits is not None and spec.arm is not None:
             self.follow_arm(sub, plugin, spec.arm, limits, written, ctx)
         return sub
@@ -628,7 +629,7 @@ keeps inside the jaw's range.)"""
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
 
-FLUSH_STEPS = 20_000
+FLUSH_STEPS = 5_000
 """The plan checks queued are run (and their plans freed) between phases once this many steps
 are queued (see :meth:`Validator.flush_plan_checks_if_many`)."""
 
