@@ -201,7 +201,8 @@ def test_the_dvrk_conforms_against_the_simulator_over_ros(tmp_path):
     try:
         wf = _dvrk_workflow(tmp_path)
         listener = Listener(master, COMMAND_TOPICS, tmp_path)
-        sim = Sim(master, "--scene", wf, "--rate", "2", "--nice", "0", log_dir=tmp_path)  # a move's 1 s timeout margin is 1/rate s of wall time: 0.5 s, not 0.2 s (a CI run on 2 busy cores missed 0.2 s)
+        # at 2x, a move's 1 s timeout margin is 0.5 s of wall time (1/rate s); at 5x it was 0.2 s, missed in a CI run on 2 busy cores
+        sim = Sim(master, "--scene", wf, "--rate", "2", "--nice", "0", log_dir=tmp_path)
         listener.wait_ready()
         try:
             env = dict(os.environ, **master.env())
