@@ -2,7 +2,7 @@
 of 2 workers and on a local Ray cluster of 2 CPUs, in one run.
 
 What it measures
-    N samples (default 24) of the Calot workflow on 320 x 240 images with ``--iterations`` (16)
+    N samples (default 48) of the Calot workflow on 320 x 240 images with ``--iterations`` (16)
     dissection iterations each (the tests' small SPEC, ``tests/sweep_support.py``): about 1.5 s
     of one CPU per sample (a sample of ``make sweep`` takes several, so fixed per-sample costs
     weigh more here than in a campaign; 4 iterations gave 0.5 s samples). A sample runs on one
@@ -18,6 +18,15 @@ What it measures
       workers) / N: what scheduling, worker start-up (imports), result collection and idle slots
       at the end cost each sample;
     * ``ray start`` itself, once.
+
+    The executors take turns: ``--rounds`` R (default 3) rounds, each of N / R samples of its own
+    (the SPEC's seed differs per round), every executor running the same samples in a round, the
+    order of the executors turned by one each round. This VM's speed drifts by a fifth over a few
+    minutes (a sample's own CPU time moved from 1.19 to 1.54 s between two executors run one after
+    the other); taking turns spreads the drift over all of them, where running each once in a row
+    put it on whichever ran last. The Ray cluster is up for the whole run, so its idle daemons
+    share the machine with every executor alike. The figures are totals over the rounds; the
+    ratios of each round are printed too.
 
     Goals (printed met/missed): 2 workers >= 1.8 x the throughput of 1; Ray >= 0.9 x the pool at
     the same 2 workers; per-sample overhead <= 0.5 s. The machine's load is printed too: on 2
@@ -113,8 +122,9 @@ class LocalRay:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("-n", "--samples", type=int, default=24)
+    ap.add_argument("-n", "--samples", type=int, default=48)
     ap.add_argument("--iterations", type=int, default=16, help="dissection iterations per sample (max_iterations)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds the executors take in turns, each of samples / rounds samples")
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--json-only", action="store_true")
     _docs.add_docs_arguments(ap)
@@ -128,33 +138,72 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def measure_and_print(args: argparse.Namespace) -> dict:
-    """Time the pool of 1 and 2 workers and Ray; print the table on stderr unless ``--json-only``; the report."""
+    """Time the pool of 1 and 2 workers and Ray in turns; print the table on stderr unless
+    ``--json-only``; the report."""
     from spm.sweep.executors import PoolExecutor, RayExecutor
     from spm.sweep.spec import load_spec
 
     work = Path(tempfile.mkdtemp(prefix="spm-bench-sweep-"))
-    results: dict[str, dict] = {}
+    runs: dict[str, list[dict]] = {"pool_1": [], "pool_2": []}
     load = {"before": os.getloadavg()}
+    cluster = None
+    per_round = max(1, args.samples // args.rounds)
     try:
-        spec = load_spec(write_spec(work, samples=args.samples, seed=11, iterations=args.iterations))
-        for workers in (1, 2):
-            results[f"pool_{workers}"] = measure(spec, PoolExecutor(workers), work / f"pool{workers}")
-            if not args.json_only:
-                _docs.progress(f"  pool of {workers}: {results[f'pool_{workers}']}")
+        executors = {"pool_1": lambda: PoolExecutor(1), "pool_2": lambda: PoolExecutor(2)}
         if not args.no_ray:
             cluster = LocalRay()
-            try:
-                results["ray_2"] = measure(spec, RayExecutor(cluster.address, 1.0), work / "ray")
-                results["ray_2"]["ray_start_s"] = round(cluster.start_s, 2)
-            finally:
-                cluster.stop()
-            if not args.json_only:
-                _docs.progress(f"  ray: {results['ray_2']}")
+            runs["ray_2"] = []
+            address = cluster.address
+            executors["ray_2"] = lambda: RayExecutor(address, 1.0)
+        names = list(executors)
+        for k in range(args.rounds):
+            (work / f"round{k}").mkdir()
+            spec = load_spec(write_spec(work / f"round{k}", samples=per_round, seed=11 + k, iterations=args.iterations))
+            for name in names[k % len(names):] + names[: k % len(names)]:
+                runs[name].append(measure(spec, executors[name](), work / f"round{k}" / name))
+                if not args.json_only:
+                    _docs.progress(f"  round {k + 1}/{args.rounds}, {name}: {runs[name][-1]}")
     finally:
+        if cluster is not None:
+            cluster.stop()
         shutil.rmtree(work, ignore_errors=True)
     load["after"] = os.getloadavg()
+    results = {name: combined(r) for name, r in runs.items()}
+    if cluster is not None:
+        results["ray_2"]["ray_start_s"] = round(cluster.start_s, 2)
+    goals, rounds = judge(results, runs)
+    if not args.json_only:
+        print_table(args, results, goals, rounds, load)
+    config = {"samples": per_round * args.rounds, "rounds": args.rounds, "iterations": args.iterations, "python": platform.python_version(),
+              "cpus": os.cpu_count(), "load_average": load}
+    return {"config": config, "results": results, "rounds": rounds, "goals": goals}
+
+
+def combined(runs: list[dict]) -> dict:
+    """One executor's rounds as one figure: totals of samples and wall time, means per sample."""
+    n = sum(r["samples"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    work = sum(r["sample_wall_s_mean"] * r["samples"] for r in runs)
+    slots = runs[0]["slots"]
+    return {
+        "executor": runs[0]["executor"],
+        "slots": slots,
+        "samples": n,
+        "succeeded": sum(r["succeeded"] for r in runs),
+        "wall_s": round(wall, 3),
+        "throughput_per_min": round(n / wall * 60.0, 3),
+        "sample_wall_s_mean": round(work / n, 3),
+        "sample_cpu_s_mean": round(sum(r["sample_cpu_s_mean"] * r["samples"] for r in runs) / n, 3),
+        "overhead_per_sample_s": round((wall * slots - work) / n, 3),
+        "crashed": sum(r["crashed"] for r in runs),
+    }
+
+
+def judge(results: dict[str, dict], runs: dict[str, list[dict]]) -> tuple[list[dict], dict[str, list[float]]]:
+    """The goals on the totals, and the two ratios of each round."""
     p1, p2 = results["pool_1"], results["pool_2"]
     scaling = p2["throughput_per_min"] / p1["throughput_per_min"]
+    rounds = {"scaling": [round(b["throughput_per_min"] / a["throughput_per_min"], 3) for a, b in zip(runs["pool_1"], runs["pool_2"], strict=True)]}
     goals = [
         {"goal": f"2 workers >= {GOAL_SCALING}x the throughput of 1", "value": f"{scaling:.2f}x", "met": scaling >= GOAL_SCALING},
         {
@@ -164,21 +213,28 @@ def measure_and_print(args: argparse.Namespace) -> dict:
     ]
     if "ray_2" in results:
         ratio = results["ray_2"]["throughput_per_min"] / p2["throughput_per_min"]
+        rounds["ray_vs_pool"] = [round(b["throughput_per_min"] / a["throughput_per_min"], 3) for a, b in zip(runs["pool_2"], runs["ray_2"], strict=True)]
         goals.insert(1, {"goal": f"Ray >= {GOAL_RAY}x the pool's throughput at 2 workers", "value": f"{ratio:.2f}x", "met": ratio >= GOAL_RAY})
-    if not args.json_only:
-        _common.table(
-            f"spm sweep executors: {args.samples} dry-run samples (320x240, {args.iterations} iterations); load average {load['before'][0]:.1f} -> {load['after'][0]:.1f} on {os.cpu_count()} cores",
-            ["executor", "slots", "wall s", "samples/min", "sample wall s", "sample cpu s", "overhead s/sample", "succeeded"],
-            [[v["executor"], v["slots"], v["wall_s"], v["throughput_per_min"], v["sample_wall_s_mean"], v["sample_cpu_s_mean"], v["overhead_per_sample_s"],
-              f"{v['succeeded']}/{v['samples']}"] for v in results.values()],
-            sys.stderr,
-            digits=3,
-        )
-        if "ray_2" in results:
-            print(f"ray start: {results['ray_2']['ray_start_s']} s (once, not in the Ray figures)", file=sys.stderr)
-        for g in goals:
-            print(f"  [{'met' if g['met'] else 'MISSED'}] {g['goal']}: {g['value']}", file=sys.stderr)
-    return {"config": {"samples": args.samples, "iterations": args.iterations, "python": platform.python_version(), "cpus": os.cpu_count(), "load_average": load}, "results": results, "goals": goals}
+    return goals, rounds
+
+
+def print_table(args: argparse.Namespace, results: dict[str, dict], goals: list[dict], rounds: dict[str, list[float]], load: dict) -> None:
+    n = results["pool_1"]["samples"]
+    _common.table(
+        f"spm sweep executors: {n} dry-run samples (320x240, {args.iterations} iterations) in {args.rounds} rounds taken in turns; "
+        f"load average {load['before'][0]:.1f} -> {load['after'][0]:.1f} on {os.cpu_count()} cores",
+        ["executor", "slots", "wall s", "samples/min", "sample wall s", "sample cpu s", "overhead s/sample", "succeeded"],
+        [[v["executor"], v["slots"], v["wall_s"], v["throughput_per_min"], v["sample_wall_s_mean"], v["sample_cpu_s_mean"], v["overhead_per_sample_s"],
+          f"{v['succeeded']}/{v['samples']}"] for v in results.values()],
+        sys.stderr,
+        digits=3,
+    )
+    if "ray_2" in results:
+        print(f"ray start: {results['ray_2']['ray_start_s']} s (once, not in the Ray figures)", file=sys.stderr)
+    print("per round: 2 workers / 1: " + ", ".join(f"{v:.2f}x" for v in rounds["scaling"])
+          + ("; Ray / pool of 2: " + ", ".join(f"{v:.2f}x" for v in rounds["ray_vs_pool"]) if "ray_vs_pool" in rounds else ""), file=sys.stderr)
+    for g in goals:
+        print(f"  [{'met' if g['met'] else 'MISSED'}] {g['goal']}: {g['value']}", file=sys.stderr)
 
 
 if __name__ == "__main__":
