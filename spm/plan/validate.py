@@ -10,7 +10,7 @@ before the run, each step checked against its arm's workspace, speed and jaw lim
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from spm.diagnostics import Diagnostic, Loc, Mark, WorkflowError, did_you_mean, format_loc
+from spm.geometry import Pose
 from spm.load.compose import Composer, Unresolved
 from spm.load.yamlio import MarkedDict, MarkedList, locate, read_yaml_file
 from spm.model.schema_errors import validate_model
@@ -161,9 +162,9 @@ class Validator:
         self.scene: BaseModel | None = None
         self.base_dir: Path | None = None
         self.setup_node: Any = None
-        self.safe_stop_starts: dict[str, dict[tuple[bytes, bytes], tuple]] = {}
-        """Per arm, every distinct pose a checked plan moves it to, with where (``(call, step
-        label, step index)``): a safe stop may start from each (see :meth:`check_safe_stops`)."""
+        self.safe_stops: dict[str, _SafeStopChecks] = {}
+        """Per arm, its safe stop checked from every distinct pose a checked plan moves it to (see
+        :meth:`check_safe_stops`)."""
         self.problems_at_params: dict[tuple[Mark, Loc, Violation], list[str]] = {}
         """The plan problems traced to a subtask's param so far, with the calls they show in
         (reported once each, at the end: see :meth:`flush_plan_checks`)."""
@@ -529,13 +530,15 @@ class Validator:
         batch = self.batches.get(limits.name)
         if batch is None:
             batch = self.batches[limits.name] = PlanBatch(limits)
-        starts = self.safe_stop_starts.setdefault(limits.name, {})
+        safe_stops = self.safe_stops.get(limits.name)
+        if safe_stops is None:
+            safe_stops = self.safe_stops[limits.name] = _SafeStopChecks(limits)
         for call in calls:
             plan = call.primitive.plan(call.params, PlanInput(state, limits, subtask_id))
             state = batch.add(plan, state, (call, plan, written))
             for index, step in enumerate(plan.steps):
                 if type(step) is Move:
-                    starts.setdefault((step.target.position.tobytes(), step.target.rotation.tobytes()), (step.target, call, step.label, index))
+                    safe_stops.add_start(step.target, call, step.label, index)
         return state
 
     def check_safe_stops(self, limits: dict[str, ArmLimits]) -> None:
@@ -544,20 +547,22 @@ class Validator:
         to, and check each against the arm's limits: the guarded arm would refuse at run time a step
         that fails here, and leave the arm where the fault caught it. One problem per arm, step
         (jaw, withdraw, retreat) and kind, at the ``safe_stop`` field that sets it, with the first
-        pose it starts from and how many others."""
+        pose it starts from and how many others. The poses are checked as plan checks are
+        flushed (:meth:`flush_plan_checks`), those still waiting here."""
         for name, lim in limits.items():
-            starts = [(pose, origin) for pose, *origin in self.safe_stop_starts.get(name, {}).values()]
-            for (label, kind), hits in _safe_stop_problems(lim, starts).items():
-                origin, violation = hits[0]
+            checks = self.safe_stops.get(name) or _SafeStopChecks(lim)
+            checks.check_waiting()
+            for (label, kind), (origin, violation, count) in checks.found.items():
                 loc = ("setup", "arms", name, *_SAFE_STOP_FIELDS.get((label, kind), "safe_stop").split("."))
                 mark = locate(self.setup_node, loc[1:]) if self.setup_node is not None else None
-                self.error(mark, loc, f"the safe stop of {name}{_stop_origin(label, origin, len(hits))} would be refused at run time: {label}: {violation}")
+                self.error(mark, loc, f"the safe stop of {name}{_stop_origin(label, origin, count)} would be refused at run time: {label}: {violation}")
 
     def flush_plan_checks(self) -> None:
-        """Check every plan queued, and let the queue go. A problem traced to a param of its
-        subtask is kept for :meth:`report_problems_at_params`; others are reported at the call,
-        with the waypoint. A move that starts outside the workspace is not reported: the step
-        that ended there is."""
+        """Check every plan queued, and the safe stops from the poses they reach, and let the
+        queues go. A problem traced to a param of its subtask is kept for
+        :meth:`report_problems_at_params`, a safe stop's for :meth:`check_safe_stops`; others are
+        reported at the call, with the waypoint. A move that starts outside the workspace is not
+        reported: the step that ended there is."""
         for batch in self.batches.values():
             for (call, plan, written), index, violation in batch.problems(from_outside=False):
                 mark, loc, at_param = written.problem_site(call, violation)
@@ -567,6 +572,8 @@ class Validator:
                     label = getattr(plan.steps[index], "label", "step")
                     self.error(mark, loc, f"waypoint {index + 1} ({label}): {violation}")
         self.batches.clear()
+        for safe_stops in self.safe_stops.values():
+            safe_stops.check_waiting()
 
     def flush_plan_checks_if_many(self) -> None:
         """:meth:`flush_plan_checks` once :data:`FLUSH_STEPS` steps are queued: a long workflow's
@@ -583,24 +590,49 @@ class Validator:
         self.problems_at_params.clear()
 
 
-def _safe_stop_problems(limits: ArmLimits, starts: Sequence[tuple[Any, Sequence[Any]]]) -> dict[tuple[str, str], list[tuple[Sequence[Any] | None, Violation]]]:
-    """The safe stop of ``limits``' arm planned from its safe state and from each ``(pose,
-    origin)`` of ``starts``, checked in one batch: ``{(step label, violation kind): [(origin, violation)]}``,
-    origin None for the safe state. A move that starts outside the workspace is left out (the step
-    that got there is the problem)."""
-    batch = PlanBatch(limits)
-    safe = limits.safe_state()
-    origins = [None] + [origin for _pose, origin in starts]
-    states = [safe] + [ArmState(pose, safe.jaw_rad) for pose, _origin in starts]
-    for start, origin, stop in zip(states, origins, safe_stop_plans(limits, states)):
-        batch.add(stop, start, (origin, stop))
-    found: dict[tuple[str, str], list] = {}
-    for (origin, stop), index, violation in batch.problems(from_outside=False):
-        found.setdefault((stop.steps[index].label, violation.kind), []).append((origin, violation))
-    return found
+class _SafeStopChecks:
+    """One arm's safe stop, checked from its safe state and from each distinct pose a checked plan
+    moves it to, in the order they are planned; the poses wait in :attr:`waiting` until
+    :meth:`check_waiting`, so that a long workflow's are checked (and let go) as it goes."""
+
+    def __init__(self, limits: ArmLimits):
+        self.limits = limits
+        self.seen: set[tuple[bytes, bytes]] = set()
+        """Every pose added so far (position and rotation as bytes): each is checked once."""
+        self.waiting: list[tuple[Pose, tuple[PrimitiveCall, str, int]]] = []
+        """Poses not checked yet, each with where it is planned: ``(call, step label, step index)``."""
+        self.safe_state_checked = False
+        self.found: dict[tuple[str, str], tuple[tuple[PrimitiveCall, str, int] | None, Violation, int]] = {}
+        """``{(step label, violation kind): (first origin, its violation, how many origins)}``, in
+        the order first found; origin None for the safe state."""
+
+    def add_start(self, pose: Pose, call: PrimitiveCall, step_label: str, index: int) -> None:
+        """A pose step ``index`` (``step_label``) of ``call`` moves the arm to; a safe stop may start there."""
+        key = (pose.position.tobytes(), pose.rotation.tobytes())
+        if key not in self.seen:
+            self.seen.add(key)
+            self.waiting.append((pose, (call, step_label, index)))
+
+    def check_waiting(self) -> None:
+        """Plan and check, in one batch, the safe stop from the safe state (the first time) and
+        from every waiting pose, adding what breaks a limit to :attr:`found`. A move that starts
+        outside the workspace is left out (the step that got there is the problem)."""
+        limits, batch = self.limits, PlanBatch(self.limits)
+        safe = limits.safe_state()
+        origins: list[tuple[PrimitiveCall, str, int] | None] = [] if self.safe_state_checked else [None]
+        states = [] if self.safe_state_checked else [safe]
+        origins += [origin for _pose, origin in self.waiting]
+        states += [ArmState(pose, safe.jaw_rad) for pose, _origin in self.waiting]
+        self.safe_state_checked, self.waiting = True, []
+        for start, origin, stop in zip(states, origins, safe_stop_plans(limits, states)):
+            batch.add(stop, start, (origin, stop))
+        for (origin, stop), index, violation in batch.problems(from_outside=False):
+            key = (stop.steps[index].label, violation.kind)
+            first = self.found.get(key)
+            self.found[key] = (origin, violation, 1) if first is None else (first[0], first[1], first[2] + 1)
 
 
-def _stop_origin(label: str, origin: Sequence[Any] | None, count: int) -> str:
+def _stop_origin(label: str, origin: tuple[PrimitiveCall, str, int] | None, count: int) -> str:
     """Where a safe stop that breaks a limit starts, for its message: nothing for the jaw move (the
     same from every pose), else the safe pose or the planned waypoint, and how many others."""
     if label == "safe_stop_jaw":
