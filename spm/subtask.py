@@ -23,7 +23,7 @@ waiting on the clock (:mod:`spm.run.stall`), also ends in ``safe_stop`` as ``fai
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import FrozenInstanceError, dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ValidationError
@@ -47,19 +47,55 @@ class SubtaskAbort(Exception):
     """An iteration, time or operator limit ends the subtask (status ``aborted``)."""
 
 
-@dataclass(frozen=True, slots=True)
 class PrimitiveCall:
-    """A primitive with validated params, and where in the workflow it was written."""
+    """A primitive with validated params, and where in the workflow it was written; immutable,
+    equal (and hashed) by value.
 
+    ``loc`` and ``mark`` are kept as plain tuples and handed out as a :class:`Loc` and a
+    :class:`Mark`: the garbage collector stops tracking a plain tuple of strings and numbers, never
+    a tuple subclass, and a long workflow has tens of thousands of calls (every full collection
+    would walk two more objects for each)."""
+
+    __slots__ = ("name", "primitive", "params", "_loc", "_mark", "origins")
     name: str
     primitive: PrimitivePlugin
     params: BaseModel
-    loc: Loc
-    """Where it was written (or which subtask built it); ``str(loc)`` is the dotted path."""
-    mark: Mark
-    origins: tuple[tuple[str, str], ...] = ()
+    _loc: tuple[str | int, ...]
+    _mark: tuple[str, int, int] | None
+    origins: tuple[tuple[str, str], ...]
     """For a call a plugin built: ``(primitive field, subtask param)`` pairs it named with
     ``from_param`` (see :meth:`PlanContext.call` and :mod:`spm.plan.origins`)."""
+
+    def __init__(self, name: str, primitive: PrimitivePlugin, params: BaseModel, loc: tuple[str | int, ...], mark: Mark | None, origins: tuple[tuple[str, str], ...] = ()):
+        for slot, value in (("name", name), ("primitive", primitive), ("params", params), ("origins", origins)):
+            object.__setattr__(self, slot, value)
+        object.__setattr__(self, "_loc", tuple(loc))
+        object.__setattr__(self, "_mark", None if mark is None else (mark[0], mark[1], mark[2]))
+
+    @property
+    def loc(self) -> Loc:
+        """Where it was written (or which subtask built it); ``str(loc)`` is the dotted path."""
+        return Loc(self._loc)
+
+    @property
+    def mark(self) -> Mark:
+        """The file, line and column where it was written (or where its subtask is)."""
+        return Mark(*self._mark) if self._mark is not None else None  # type: ignore[return-value]  # None if built without one
+
+    def _fields(self) -> tuple:
+        return (self.name, self.primitive, self.params, self._loc, self._mark, self.origins)
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is PrimitiveCall and self._fields() == other._fields()
+
+    def __hash__(self) -> int:
+        return hash(self._fields())
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __repr__(self) -> str:
+        return f"PrimitiveCall(name={self.name!r}, primitive={self.primitive!r}, params={self.params!r}, loc={self.loc!r}, mark={self.mark!r}, origins={self.origins!r})"
 
 
 @dataclass(frozen=True)

@@ -280,7 +280,7 @@ class Validator:
             if primitive.needs_jaw and arm is not None and arm.jaw is None:
                 self.error(item.key_mark_of(name), loc + ("primitives", i), f"primitive '{name}' needs a jaw, and arm '{spec.arm}' has none")
                 continue
-            calls.append(PrimitiveCall(name, primitive, validated, Loc(call_loc), item.key_mark_of(name)))
+            calls.append(PrimitiveCall(name, primitive, validated, call_loc, item.key_mark_of(name)))
         return calls
 
     def params_once(self, model: type[BaseModel], params: Any, loc: tuple, written_at: Mark | None = None) -> BaseModel | None:
