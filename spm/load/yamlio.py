@@ -118,11 +118,13 @@ class MarkedDict(dict):
 
 class MarkedList(list):
     """A list that knows the :class:`Mark` of itself and of each item (kept as
-    :class:`MarkedDict` keeps them)."""
+    :class:`MarkedDict` keeps them). The reader stores a list's item marks as a tuple once the
+    list is complete (the collector stops tracking a tuple of plain tuples, never a list); adding
+    an item turns them back into a list."""
 
     __slots__ = ("_mark", "_item_marks")
     _mark: tuple[str, int, int]
-    _item_marks: list[tuple[str, int, int]]
+    _item_marks: list[tuple[str, int, int]] | tuple[tuple[str, int, int], ...]
 
     def __init__(self, *args: Any, mark: Mark | tuple[str, int, int] | None = None):
         super().__init__(*args)
@@ -143,7 +145,10 @@ class MarkedList(list):
     def add(self, value: Any, mark: Mark) -> None:
         """Append ``value``, written at ``mark``."""
         self.append(value)
-        self._item_marks.append(_plain_mark(mark))
+        marks = self._item_marks
+        if isinstance(marks, tuple):
+            self._item_marks = marks = list(marks)
+        marks.append(_plain_mark(mark))
 
     def __copy__(self) -> MarkedList:
         new = MarkedList(self)
@@ -396,6 +401,8 @@ class _Builder:
 
     def end(self) -> None:
         frame = self.stack.pop()
+        if not frame.is_map:
+            frame.value._item_marks = tuple(frame.value._item_marks)  # complete: see MarkedList
         if frame.anchor is not None:
             self.open_anchors.discard(frame.anchor)
             self.anchors[frame.anchor] = (frame.value, frame.size)
