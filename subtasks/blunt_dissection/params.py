@@ -11,9 +11,7 @@ from annotated_types import Len
 from pydantic import Field, model_validator
 
 from spm.model.workflow import Id, SpeedMmS, StrictModel, components_within, field_error
-from spm.perception.disparity import disparity_range
-from spm_builtins.subtasks.blunt_dissection.perception import _BAND_SUPPORT_PX
-from spm_builtins.subtasks.blunt_dissection.pipeline import BluntDissectionPerceptionParams
+from spm_builtins.subtasks.blunt_dissection.perception_params import BAND_SUPPORT_PX, BluntDissectionPerceptionParams
 
 if TYPE_CHECKING:
     from spm.model.workflow import CameraConfig
@@ -84,7 +82,7 @@ def band_reach_px(perception: BluntDissectionPerceptionParams) -> float:
     """How far (px) either side of the line the profile finder reads the image: its cross window
     (``profile.cross_half_width_px``), the surface beyond it (``profile.surface_gap_px``) and the
     support of its bilinear sampling (:func:`~spm_builtins.subtasks.blunt_dissection.perception.locate_dissection`)."""
-    return perception.profile.cross_half_width_px + perception.profile.surface_gap_px + _BAND_SUPPORT_PX
+    return perception.profile.cross_half_width_px + perception.profile.surface_gap_px + BAND_SUPPORT_PX
 
 
 def line_problems(p: BluntDissectionParams, camera_name: str, camera: CameraConfig) -> list[tuple[str, str]]:
@@ -109,10 +107,10 @@ def line_problems(p: BluntDissectionParams, camera_name: str, camera: CameraConf
     along = (end - start) / np.linalg.norm(end - start)
     normal = np.array([-along[1], along[0]])
     reach = band_reach_px(p.perception)
-    corners = [a + s * _BAND_SUPPORT_PX * along + k * reach * normal for a, s in ((start, -1), (end, 1)) for k in (-1, 1)]
+    corners = [a + s * BAND_SUPPORT_PX * along + k * reach * normal for a, s in ((start, -1), (end, 1)) for k in (-1, 1)]
     if not all(0 <= x <= w - 1 and 0 <= y <= h - 1 for x, y in corners):
         out.append(("line", f"the band the profile is read in, {reach:g} px either side of the line (perception.profile.cross_half_width_px "
-                            f"+ surface_gap_px + {_BAND_SUPPORT_PX:g}), leaves the {w}x{h} image of camera {camera_name}: draw the line farther inside"))
+                            f"+ surface_gap_px + {BAND_SUPPORT_PX:g}), leaves the {w}x{h} image of camera {camera_name}: draw the line farther inside"))
     if camera.calibration is None:
         out += _stereo_problems(p, camera_name, camera)
     return out
@@ -137,6 +135,8 @@ def _stereo_problems(p: BluntDissectionParams, camera_name: str, camera: CameraC
             out.append(("perception", f"perception.stereo.disparity: min_disparity + num_disparities = {disparity.min_disparity + disparity.num_disparities} px "
                                       f"exceeds the {w} px width of the image of camera {camera_name}"))
     else:
+        from spm.perception.disparity import disparity_range  # here: validation imports no image processing
+
         lo, num = disparity_range(f, b, near, far)
         if lo + num > w:
             out.append(("depth_range_mm", f"at the near end of depth_range_mm ({near:g} mm) a point is {f * b / near:.0f} px apart in the two images "

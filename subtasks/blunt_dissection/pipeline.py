@@ -13,26 +13,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from pydantic import Field
 
-from spm.model.workflow import StrictModel
 from spm.perception.calibration import StereoCalibration
 from spm.perception.disparity import disparity_range  # noqa: F401 - moved to spm.perception; imported from here by the subtask, tests and benches
-from spm.perception.params import StereoParams
-from spm_builtins.subtasks.blunt_dissection.perception import DissectionPerceptionParams, DissectionResult, locate_dissection
-
-
-class BluntDissectionPerceptionParams(StrictModel):
-    """Stereo matching and profile-finding parameters (``spm locate --params``, the subtask's ``perception``)."""
-
-    stereo: StereoParams = Field(default_factory=StereoParams)
-    profile: DissectionPerceptionParams = Field(default_factory=DissectionPerceptionParams)
-    roi_only: bool = True
-    """Match only the band around the line (the rest of the disparity is NaN); False: the whole image."""
-    core_fraction: float = Field(default=0.7, ge=0, lt=1)
-    """The surface check leaves out the strip within this share of the cross half-width of the line
-    (the groove walls: their shading is texture a plain surface does not have). Measured on the
-    phantom, band texture beyond 0.7 x 20 px: plain 0.13-0.17, kraft 0.63, tissue 0.99."""
+from spm_builtins.subtasks.blunt_dissection.perception import DissectionResult, locate_dissection
+from spm_builtins.subtasks.blunt_dissection.perception_params import BluntDissectionPerceptionParams
 
 
 @dataclass
