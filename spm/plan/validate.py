@@ -661,9 +661,12 @@ keeps inside the jaw's range.)"""
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
 
-FLUSH_STEPS = 5_000
+FLUSH_STEPS = 300
 """The plan checks queued are run (and their plans freed) between phases once this many steps
-are queued (see :meth:`Validator.flush_plan_checks_if_many`)."""
+are queued (see :meth:`Validator.flush_plan_checks_if_many`): a few phases' worth, so that most
+plans are freed before the garbage collector moves them to its oldest generation, whose
+collections walk every object kept (on 10,000 subtasks: 9 full collections rather than 12 with
+5,000), and batches still of hundreds of steps."""
 
 
 def _plain_key(params: Any) -> tuple | None:
