@@ -86,13 +86,19 @@ class PrimitiveCall:
         return (self.name, self.primitive, self.params, self._loc, self._mark, self.origins)
 
     def __eq__(self, other: object) -> bool:
-        return type(other) is PrimitiveCall and self._fields() == other._fields()
+        if type(other) is not PrimitiveCall:
+            return NotImplemented
+        return self._fields() == other._fields()
 
     def __hash__(self) -> int:
         return hash(self._fields())
 
     def __setattr__(self, name: str, value: object) -> None:
         raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __reduce__(self) -> tuple:
+        """Copied and pickled through the constructor (attributes cannot be set)."""
+        return (PrimitiveCall, self._fields())
 
     def __repr__(self) -> str:
         return f"PrimitiveCall(name={self.name!r}, primitive={self.primitive!r}, params={self.params!r}, loc={self.loc!r}, mark={self.mark!r}, origins={self.origins!r})"
