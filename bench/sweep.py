@@ -120,11 +120,18 @@ class LocalRay:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("-n", "--samples", type=int, default=48)
+    ap.add_argument("-n", "--samples", type=_positive_int, default=48)
     ap.add_argument("--iterations", type=int, default=16, help="dissection iterations per sample (max_iterations)")
-    ap.add_argument("--rounds", type=int, default=3, help="rounds the executors take in turns, each of samples / rounds samples")
+    ap.add_argument("--rounds", type=_positive_int, default=3, help="rounds the executors take in turns, each of samples / rounds samples")
     ap.add_argument("--no-ray", action="store_true")
     ap.add_argument("--json-only", action="store_true")
     _docs.add_docs_arguments(ap)

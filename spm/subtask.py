@@ -96,6 +96,9 @@ class PrimitiveCall:
     def __setattr__(self, name: str, value: object) -> None:
         raise FrozenInstanceError(f"cannot assign to field {name!r}")
 
+    def __delattr__(self, name: str) -> None:
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
     def __reduce__(self) -> tuple:
         """Copied and pickled through the constructor (attributes cannot be set)."""
         return (PrimitiveCall, self._fields())

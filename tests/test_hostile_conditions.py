@@ -300,8 +300,11 @@ MID_RUN = {
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM", "SIGHUP"])  # SIGHUP: the terminal was closed
 @pytest.mark.parametrize("moment", list(MID_RUN))
 def test_a_signal_mid_run_safe_stops_and_exits_130(write, tmp_path, signame, moment):
+    """At 20x real time the run lasts seconds (as fast as possible it ends 15 ms after the retraction
+    starts, and a CI run's signal came after run_end), so the signal lands mid-run."""
     out = tmp_path / "run"
-    proc = start_spm("run", write(workflow(TWO_ARM)), "--out", out, "-q")
+    setup = SETUP + "  backends:\n    dry-run:\n      real_time_factor: 20\n"
+    proc = start_spm("run", write(workflow(TWO_ARM, setup)), "--out", out, "-q")
     wait_until(lambda: recorded(out, MID_RUN[moment]), proc, f"the {moment}")
     proc.send_signal(getattr(signal, signame))
     assert_interrupted(proc, signame)

@@ -1,12 +1,15 @@
 """Plans and limits: RCM kinematics, workspace, speed, jaw and path checks, primitive plans."""
 
+import copy
 import dataclasses
 import math
+import pickle
 import warnings
 
 import numpy as np
 import pytest
 
+from spm.diagnostics import Loc, Mark
 from spm.geometry import Pose, rcm_joints, rcm_joints_many, rcm_position
 from spm.model.workflow import ArmConfig, WorkspaceLimits
 from spm.plan.motion import ArmLimits, ArmState, Dwell, JawMove, MotionPlan, Move, PlanBatch
@@ -325,3 +328,9 @@ def test_the_planning_value_classes():
     call = PrimitiveCall("n", None, None, ("a",), None)
     assert call.name == "n" and call == PrimitiveCall("n", None, None, ("a",), None)
     assert hash(call) == hash(PrimitiveCall("n", None, None, ("a",), None))  # frozen + eq: hashed by value
+    for change in (lambda c: setattr(c, "name", "m"), lambda c: delattr(c, "name"), lambda c: setattr(c, "other", 1)):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            change(call)
+    marked = PrimitiveCall("n", None, None, ("a", 0), Mark("f.yaml", 3, 4), (("speed", "jaw_speed"),))
+    assert copy.copy(marked) == marked and copy.deepcopy(marked) == marked and pickle.loads(pickle.dumps(marked)) == marked
+    assert isinstance(marked.loc, Loc) and str(marked.loc) == str(Loc(("a", 0))) and marked.mark == Mark("f.yaml", 3, 4)

@@ -36,3 +36,23 @@ def test_hookimpl_with_unknown_argument_is_rejected(tmp_path):
     _fake_dist(tmp_path, "from spm.hookspecs import hookimpl\n\n@hookimpl\ndef spm_register_primitives(register, extra):\n    pass\n")
     res = run_spm("plugins", env={"PYTHONPATH": str(tmp_path)})
     assert res.code == 2 and "does not match the hook specs" in res.err
+
+
+def test_a_params_model_pydantic_cannot_build_is_named_not_an_internal_error():
+    """Models are built on first use (``defer_build``), so a plugin's model that pydantic cannot
+    build fails when a workflow first uses it: that is a diagnostic naming the model, not exit 3."""
+    from spm.model.schema_errors import validate_model
+    from spm.model.workflow import StrictModel
+
+    class Opaque:  # no pydantic schema for it, and arbitrary types are not allowed
+        pass
+
+    class BrokenParams(StrictModel):
+        thing: Opaque
+
+    errors: list = []
+    assert validate_model(BrokenParams, {"thing": 1}, ("subtasks", "s", "params"), errors) is None
+    assert len(errors) == 1
+    message = str(errors[0])
+    assert f"{__name__}.test_a_params_model_pydantic_cannot_build_is_named_not_an_internal_error.<locals>.BrokenParams" in message
+    assert "cannot be built" in message and "PydanticSchemaGenerationError" in message and "subtasks.s.params" in message

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 from conftest import marked_line, run_spm, workflow
 
+from spm.diagnostics import WorkflowError
+
 GOOD_RETRACTION = """
         - id: retract
           type: retraction
@@ -411,3 +413,51 @@ def test_items_that_are_not_mappings_are_each_reported_once_at_their_line(write)
             "each primitive is a mapping with one key, the primitive's name (e.g. '- open_jaw: {angle_deg: 40}')",
         ),
     ], found
+
+
+def _phases_with_plan_errors(n: int) -> str:
+    """A workflow of ``n`` phases, each a psm1 sequence with a move over the speed limit and a
+    waypoint beyond the insertion range: plan errors in every phase."""
+    phases = "".join(f"""
+    - id: phase_{i}
+      subtasks:
+        - id: probe_{i}
+          type: sequence
+          arm: psm1
+          primitives:
+            - move_to: {{position_mm: [0, {i}, -110], speed_mm_s: 10}}
+            - move_to: {{position_mm: [0, 10, -100], speed_mm_s: {100 + i}}}
+            - move_to: {{position_mm: [0, 0, -{260 + i}], speed_mm_s: 10}}
+            - retreat: {{}}""" for i in range(n))
+    return f"""spm: 1
+procedure:
+  id: many_phases
+  phases:{phases}
+setup:
+  backend: dry-run
+  arms:
+    psm1:
+      tool: large_needle_driver
+      workspace: {{yaw_deg: [-60, 60], pitch_deg: [-45, 45], insertion_mm: [25, 200]}}
+      speed_limits: {{linear_mm_s: 30, jaw_deg_s: 90}}
+      safe_pose: {{position_mm: [0, 0, -40], jaw_deg: 0}}
+"""
+
+
+def test_plan_checks_flushed_between_phases_report_what_one_flush_at_the_end_does(tmp_path, monkeypatch):
+    """Validation checks queued plans between phases once FLUSH_STEPS steps wait (a long workflow's
+    plans are freed as it goes): flushing after every phase or only at the end gives the same
+    diagnostics, at the same places, in the same order."""
+    import spm.plan.validate as validate_module
+
+    path = tmp_path / "many.yaml"
+    path.write_text(_phases_with_plan_errors(8))
+    found = {}
+    for flush_steps in (1, 10**9):
+        monkeypatch.setattr(validate_module, "FLUSH_STEPS", flush_steps)
+        with pytest.raises(WorkflowError) as exc:
+            validate_module.validate_file(path)
+        found[flush_steps] = [str(d) for d in exc.value.diagnostics]
+    assert found[1] == found[10**9]
+    assert sum("exceeds the limit 30.0 mm/s" in d for d in found[1]) == 8, found[1]
+    assert all(any(f"phases[{i}]" in d for d in found[1]) for i in range(8))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import types
 from typing import Annotated, Any, Union, get_args, get_origin
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, PydanticUserError, ValidationError
 from pydantic_core import ErrorDetails
 
 from spm.diagnostics import Diagnostic, Mark, did_you_mean, format_loc
@@ -97,4 +97,9 @@ def validate_model(model: type[BaseModel], node: Any, base_loc: tuple, errors: l
         return model.__pydantic_validator__.validate_python(node)
     except ValidationError as exc:
         errors.extend(diagnostics_from(exc, model, node, base_loc, where))
+        return None
+    except PydanticUserError as exc:  # models are built on first use (defer_build): a model pydantic cannot build fails here, not at import
+        mark = mark_of_node(node) or where
+        errors.append(Diagnostic.at(mark, format_loc(base_loc), f"the model {model.__module__}.{model.__qualname__} that checks this cannot be built "
+                                                                f"(a defect of the plugin that defines it, not of the workflow): {type(exc).__name__}: {exc}"))
         return None

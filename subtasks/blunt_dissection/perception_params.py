@@ -40,12 +40,12 @@ class DissectionPerceptionParams(StrictModel):
     hampel_floor_px: NonNegativeFloat = 0.25
     """Deviations below this (offset and disparity, px) are never outliers, even where MAD = 0."""
     surface_end_px: int = Field(4, ge=1)
+    """Samples at each end of a cross window whose median disparity is the surface there."""
     surface_gap_px: int = Field(8, ge=0)
     """The surface beside the groove is read this far beyond the ends of the cross window (its last
     ``surface_end_px`` samples shifted outwards): a groove widened by the dissections reaches past
     the +-``cross_half_width_px`` window, and the surface read inside it came out 0.35-0.5 mm too
     deep on the phantom (f 1200 px, 350 mm, 8-10 mm wide groove)."""
-    """Samples at each end of a cross window whose median disparity is the surface there."""
     group_size: int = Field(30, ge=1)
     """Profile points per target group (the authors' ``groupN``)."""
     recent_excluded: int = Field(3, ge=0)
