@@ -93,6 +93,36 @@ phases:
 """A procedure body: psm2 retracts and holds, then psm1 probes and penetrates (for ``workflow``)."""
 
 
+SEQUENCE = """
+id: proc
+phases:
+  - id: p
+    subtasks:
+      - id: probe
+        type: sequence
+        arm: psm1
+        primitives:
+{primitives}
+"""
+"""A procedure body: one psm1 ``sequence`` subtask ``probe``; ``{primitives}`` its primitives, each
+line indented by 10 spaces (``          - move_to: {...}``), for ``workflow``."""
+
+
+def confirmed_on_the_console(operator):
+    """Hand-overs that ``operator`` (a :class:`spm.console.operator.Operator`) confirms at once, as
+    a page would."""
+    from spm.run.handover import HandOvers
+
+    real_ask = operator.ask_hand_over
+
+    def ask(subtask: str, name: str) -> None:
+        real_ask(subtask, name)
+        operator.command("confirm_hand_over", "page-test", subtask=subtask)
+
+    operator.ask_hand_over = ask
+    return HandOvers(True, "the test's operator confirms each hand-over")
+
+
 def workflow(body: str, setup: str = SETUP) -> str:
     """``spm: 1`` + a procedure body (indented under ``procedure:``) + the standard two-arm setup."""
     return "spm: 1\nprocedure:\n" + textwrap.indent(textwrap.dedent(body).strip("\n"), "  ") + "\n" + setup.lstrip("\n")

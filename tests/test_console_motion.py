@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import events, run_spm
+from conftest import confirmed_on_the_console, events, run_spm
 from test_console import GRASP, small_workflow
 
 from spm.console.operator import Operator
@@ -90,22 +90,8 @@ def _operator_run(tmp_path, motion: str, workflow_path=None):
         assert operator.command("mark", "page-test", request=event["request"], points=points) is None
 
     engine.listeners.append(answer)
-    engine.hand_overs = _confirmed_on_the_console(operator)
+    engine.hand_overs = confirmed_on_the_console(operator)
     return engine.run(), events(tmp_path / "run"), asked
-
-
-def _confirmed_on_the_console(operator: Operator):
-    """Hand-overs that the operator confirms at once (as a page would)."""
-    from spm.run.handover import HandOvers
-
-    real_ask = operator.ask_hand_over
-
-    def ask(subtask: str, name: str) -> None:
-        real_ask(subtask, name)
-        operator.command("confirm_hand_over", "page-test", subtask=subtask)
-
-    operator.ask_hand_over = ask
-    return HandOvers(True, "the test's operator confirms each hand-over")
 
 
 def test_a_drifting_scene_is_tracked_and_the_run_succeeds(tmp_path):

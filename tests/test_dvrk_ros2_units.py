@@ -6,19 +6,9 @@ from __future__ import annotations
 import re
 
 import pytest
-from conftest import SETUP, run_spm, workflow
+from conftest import SEQUENCE, SETUP, run_spm, workflow
 
-BODY = """
-id: proc
-phases:
-  - id: p
-    subtasks:
-      - id: probe
-        type: sequence
-        arm: psm1
-        primitives:
-          - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}
-"""
+BODY = SEQUENCE.format(primitives="          - move_to: {position_mm: [0, 0, -110], speed_mm_s: 10}")
 
 
 def dvrk_workflow(tmp_path, options: str) -> str:

@@ -16,6 +16,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from conftest import confirmed_on_the_console
 from pybullet_support import dissection, enabled, make_backend, to_base, workflow_doc, write_workflow  # skips without PyBullet
 
 from spm.geometry import Pose
@@ -179,20 +180,6 @@ def _operator_line_px(phantom, inset: float = 0.05) -> list[list[float]]:
     return _project(phantom.pose.to_camera(np.column_stack([uv, np.zeros(2)]))).tolist()
 
 
-def _confirmed_on_the_console(operator):
-    """Hand-overs that the operator confirms at once (as a page would)."""
-    from spm.run.handover import HandOvers
-
-    real_ask = operator.ask_hand_over
-
-    def ask(subtask: str, name: str) -> None:
-        real_ask(subtask, name)
-        operator.command("confirm_hand_over", "page-test", subtask=subtask)
-
-    operator.ask_hand_over = ask
-    return HandOvers(True, "the test's operator confirms each hand-over")
-
-
 def test_a_drifting_physical_phantom_is_dissected_with_the_operator_line_tracked(tmp_path):
     """A short closed-loop dissection (``line: operator``) while the tissue, held by the retractor,
     drifts 0.6 mm right and 0.3 mm down per capture (about 2.3 px) from the second capture on: the
@@ -225,7 +212,7 @@ def test_a_drifting_physical_phantom_is_dissected_with_the_operator_line_tracked
         assert operator.command("mark", "page-test", request=event["request"], points=points) is None
 
     engine.listeners.append(answer)
-    engine.hand_overs = _confirmed_on_the_console(operator)
+    engine.hand_overs = confirmed_on_the_console(operator)
     result = engine.run()
     backend = engine.backend
     evs = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]

@@ -14,7 +14,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import ROOT, SETUP, events, marked_line, run_spm, workflow
+from conftest import ROOT, SEQUENCE, SETUP, events, marked_line, run_spm, workflow
 
 CHOLECYSTECTOMY = (ROOT / "workflows" / "cholecystectomy.yaml").read_text()
 
@@ -242,17 +242,6 @@ def test_a_grasp_point_of_minus_1e308(library, write):
 
 
 # ------------------------------------------------------------------ the safe stop, planned and checked
-SEQUENCE = """
-id: proc
-phases:
-  - id: p
-    subtasks:
-      - id: probe
-        type: sequence
-        arm: psm1
-        primitives:
-{primitives}
-"""
 PSM1_SAFE_POSE = "      safe_pose: {position_mm: [0, 0, -40]}\n    psm2:"
 
 
