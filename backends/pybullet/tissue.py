@@ -115,15 +115,18 @@ class Tissue:
 
     def exposure_fraction(self, target_depth_mm: float) -> float:
         """Fraction of the line (bins whose centre lies on it) dissected to ``target_depth_mm``."""
+        return float(np.mean(self.groove_depth_mm()[self._on_line()] >= target_depth_mm - 1e-9))
+
+    def _on_line(self) -> np.ndarray:
+        """The bins whose centre lies on the dissection line (bool, per bin)."""
         g = self.geometry
-        on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
-        return float(np.mean(self.groove_depth_mm()[on_line] >= target_depth_mm - 1e-9))
+        return (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
 
     def line_points(self) -> tuple[np.ndarray, np.ndarray]:
         """The true dissection line now: the bins' arc positions on the line (N,) and the groove's
         bottom there in the world (N, 3), mm (it follows the scene's motion)."""
         g = self.geometry
-        on_line = (g.s_centres >= 0) & (g.s_centres <= self.phantom.segment.length_mm)
+        on_line = self._on_line()
         s = g.s_centres[on_line]
         srw = np.column_stack([s, np.zeros_like(s), self.groove_depth_mm()[on_line]])
         return s, self.placement.to_world(g.to_world(srw))

@@ -75,11 +75,16 @@ def field_error(title: str, problems: list[tuple[tuple[str | int, ...], str, Any
     )
 
 
+def field_of_view_deg(width_px: float, focal_px: float) -> float:
+    """Horizontal field of view, deg, of a pinhole ``width_px`` wide with focal length ``focal_px``."""
+    return math.degrees(2.0 * math.atan(width_px / (2.0 * focal_px)))
+
+
 def field_of_view_problem(width_px: float, focal_px: float) -> str | None:
     """Why a pinhole camera ``width_px`` wide with focal length ``focal_px`` (> 0, px) is
     implausible: a horizontal field of view, 2 atan(w / 2 f), outside :data:`FIELD_OF_VIEW_DEG`
     (None: it is plausible). The workflow's camera model and calibration files share it."""
-    fov = math.degrees(2 * math.atan(width_px / (2 * focal_px)))
+    fov = field_of_view_deg(width_px, focal_px)
     lo, hi = FIELD_OF_VIEW_DEG
     if not lo <= fov <= hi:
         return f"focal_px {focal_px:g} with a {width_px:g} px wide image is a field of view of {fov:.3g} deg; a camera's is between {lo:g} and {hi:g} deg"

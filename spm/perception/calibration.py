@@ -8,7 +8,6 @@ at +x, T_mm[0] is negative). Camera frames: x right, y down, z forward (mm).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -27,11 +26,6 @@ Matrix4 = Annotated[list[Annotated[list[float], Len(4, 4)]], Len(4, 4)]
 # calibration file is held to the same plausible camera as a workflow's camera model.
 ROTATION_TOLERANCE = 1e-3
 """Largest entry of R R^T - I for R to count as a rotation (a YAML of 6-digit decimals is within 1e-5)."""
-
-
-def field_of_view_deg(width_px: float, focal_px: float) -> float:
-    """Horizontal field of view, deg, of a pinhole ``width_px`` wide with focal length ``focal_px``."""
-    return math.degrees(2.0 * math.atan(width_px / (2.0 * focal_px)))
 
 
 def rotation_problem(R: np.ndarray) -> str | None:

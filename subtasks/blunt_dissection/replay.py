@@ -100,13 +100,12 @@ def replay_decisions(run_dir: Path, events: list[dict], subtask: str, overrides:
     line = setup["line"]
     out = []
     depths: list[np.ndarray] = []
-    history = pipeline.params.profile.exposure_history
     for e in events:
         if e.get("type") != "perception" or e.get("subtask") != subtask:
             continue
         if not e.get("stereo_pair"):  # not replayable: the exposure of the next one reads what was recorded
             if e.get("status") == "ok" and e.get("groove_depth_mm") is not None:
-                depths.append(np.array([np.nan if v is None else v for v in e["groove_depth_mm"]], float))
+                depths.append(np.array(e["groove_depth_mm"], float))  # None (unmeasured) becomes NaN
             continue
         images = []
         for side in ("left", "right"):
@@ -118,8 +117,7 @@ def replay_decisions(run_dir: Path, events: list[dict], subtask: str, overrides:
             if img is None:
                 raise ReplayInputError(f"{run_dir / rel}: not an image OpenCV can read")
             images.append(img)
-        earlier = depths[-(history - 1):] if history > 1 else []
-        located = pipeline.locate(images[0], images[1], line["start_px"], line["end_px"], e.get("recent_groups") or [], earlier_depths_mm=earlier)
+        located = pipeline.locate(images[0], images[1], line["start_px"], line["end_px"], e.get("recent_groups") or [], earlier_depths_mm=depths)
         if located.result.status == "ok":
             depths.append(np.asarray(located.result.groove_depth_mm, float))
         recorded, replayed = recorded_decision(e), replayed_decision(located.result)

@@ -117,9 +117,7 @@ class BluntDissectionRun(SubtaskRun):
 
         recent = list(self.recent_groups)
         pair = self.ctx.save_stereo_pair(self.frame, f"iter_{self.ctx.iterations:03d}")
-        history = self.pipeline.params.profile.exposure_history
-        earlier = self.depth_history[-(history - 1):] if history > 1 else []
-        located = self.pipeline.locate(self.frame.left, self.frame.right, self.line[0], self.line[1], self.recent_groups, earlier_depths_mm=earlier)
+        located = self.pipeline.locate(self.frame.left, self.frame.right, self.line[0], self.line[1], self.recent_groups, earlier_depths_mm=self.depth_history)
         self.located = located
         self.perceived_frame = self.frame
         r = located.result
@@ -152,7 +150,8 @@ class BluntDissectionRun(SubtaskRun):
         )
         if r.status != "ok":
             raise Refusal(f"perception refused: {r.reason}")
-        self.depth_history = [*self.depth_history[-8:], np.asarray(r.groove_depth_mm, float)]
+        kept = self.pipeline.params.profile.exposure_history - 1  # what the next perception's exposure reads (perception._fused_depth)
+        self.depth_history = [*self.depth_history, np.asarray(r.groove_depth_mm, float)][-kept:] if kept else []
 
     # ---------------------------------------------------------------- states
     def do_capture(self) -> Literal["first_frame", "new_frame", "needs_line"]:
