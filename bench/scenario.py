@@ -69,6 +69,7 @@ How to run
     .venv/bin/python bench/scenario.py --moving -n 6 # the moving scene, tracking on and off
     .venv/bin/python bench/scenario.py --quick       # 6 scenarios
     .venv/bin/python bench/scenario.py --json-only   # JSON only
+    .venv/bin/python bench/scenario.py --held-out-only --seed 31337 -n 18   # only the held-out photographs, a new draw
     .venv/bin/python bench/scenario.py -n 12 --seed 3 --keep /tmp/records --fixed-mounts
     .venv/bin/python bench/scenario.py --param timeout_s=1500 --only 0,1,11   # an experiment
 
@@ -128,8 +129,8 @@ def dissection_subtask(doc: dict) -> dict:
     raise SystemExit(f"{WORKFLOW}: no blunt_dissection subtask")
 
 
-def draw_scenarios(n: int, seed: int) -> list[dict]:
-    """Stratified rotation and distance (each range cut in n strata, each used once), textures in turn."""
+def draw_scenarios(n: int, seed: int, textures: tuple[str, ...] = TEXTURES) -> list[dict]:
+    """Stratified rotation and distance (each range cut in n strata, each used once), ``textures`` in turn."""
     rng = np.random.default_rng(seed)
     rot = (rng.permutation(n) + rng.random(n)) / n
     dist = (rng.permutation(n) + rng.random(n)) / n
@@ -138,7 +139,7 @@ def draw_scenarios(n: int, seed: int) -> list[dict]:
         out.append(
             {
                 "index": i,
-                "texture": TEXTURES[i % len(TEXTURES)],
+                "texture": textures[i % len(textures)],
                 "rotation_deg": round(float(ROTATION_DEG[0] + rot[i] * (ROTATION_DEG[1] - ROTATION_DEG[0])), 1),
                 "distance_mm": round(float(DISTANCE_MM[0] + dist[i] * (DISTANCE_MM[1] - DISTANCE_MM[0])), 1),
                 "phantom_seed": int(rng.integers(1, 10_000)),
@@ -652,6 +653,7 @@ def main(argv: list[str] | None = None) -> int:
         help="an experiment: set a blunt-dissection param in every variant (e.g. timeout_s=1500, perception.profile.min_groove_contrast_px=0.1); the workflow is not changed",
     )
     ap.add_argument("--only", help="comma-separated scenario indices to run (after the same draw)")
+    ap.add_argument("--held-out-only", action="store_true", help="only the held-out photographs (porcine_opencas, grass, retina), in turn: textures the finder was never tuned on")
     ap.add_argument("--moving", action="store_true", help="the moving scene: every scenario with the tissue drifting between captures, run with tracking on (line: operator) and off (fixed pixels)")
     args = ap.parse_args(argv)
     overrides = {}
@@ -663,7 +665,8 @@ def main(argv: list[str] | None = None) -> int:
     n = 6 if args.quick else args.scenarios
 
     base = yaml.safe_load(WORKFLOW.read_text())
-    scenarios = draw_scenarios(n, args.seed)
+    textures = tuple(t for t in TEXTURES if t.startswith("photo:")) if args.held_out_only else TEXTURES
+    scenarios = draw_scenarios(n, args.seed, textures)
     draw_motions(scenarios, args.seed)
     modes = MOVING_MODES if args.moving else ("static",)
     if args.only:
@@ -677,7 +680,7 @@ def main(argv: list[str] | None = None) -> int:
         "workflow": str(WORKFLOW.relative_to(ROOT)),
         "scenarios": n,
         "seed": args.seed,
-        "textures": list(TEXTURES),
+        "textures": list(textures),
         "rotation_deg": list(ROTATION_DEG),
         "distance_mm": list(DISTANCE_MM),
         "click_noise_px": CLICK_NOISE_PX,
